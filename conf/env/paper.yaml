@@ -1,0 +1,20 @@
+# The paper's world. An environment id fixes the map layout and the hidden spawn model P.
+id: 0                  # training environment (the paper trains on ids 0..19)
+batch_size: 64         # parallel episodes per env step
+budget: 10             # goals per episode
+mask_visited: true     # never offer an already visited pose again
+fresh_layouts: false   # false: the id's fixed layout, targets re-spawned each episode (paper)
+ontology: paper        # conf/ontology/<name>.yaml, or a path to a YAML file
+unseen_ids:            # held-out environments for eval.env_set=unseen_env|unseen_classes
+  start: 1000
+  count: 100           # 100 maps x 10 targets = the paper's 1000 episodes per agent
+world:
+  num_poses: 1000
+  room_stay_prob: 0.95
+  landmarks_min: 100
+  landmarks_max: 500
+  visibility_prob: 0.5
+  max_visibility: 16
+  edges_per_landmark: 4
+  spawn_low: 0.1
+  spawn_high: 0.9

@@ -1,0 +1,48 @@
+"""Every TensorDict key used by keys_rl, defined once.
+
+Environment observations are dense, padded tensors (batch size ``[B]``, ``N`` node
+slots = pose nodes first, then landmark slots; ``E`` edge slots):
+
+=================  ============  ==========================================================
+key                shape         meaning
+=================  ============  ==========================================================
+``node_class``     [B, N] int64  class id of each node (row of the ontology's class table);
+                                 0 (``"<pose>"``) for pose nodes and padding
+``node_mask``      [B, N] bool   the slot holds a node
+``pose_mask``      [B, N] bool   the node is a pose node
+``edge_index``     [B, 2, E]     undirected edges, each stored once (padding points at 0)
+``edge_mask``      [B, E] bool   the edge slot holds an edge
+``target``         [B] int64     class id of the episode's target object
+``action_mask``    [B, N] bool   poses that may be chosen (landmarks and, by default,
+                                 visited poses are masked); never all False
+``step_count``     [B, 1] int64  goals already chosen in this episode
+``oracle_prob``    [B, N] float  privileged (``privileged=True`` only): exact posterior
+                                 probability that the pose sees the target
+``oracle_paper``   [B, N] float  privileged: probability of the single most likely
+                                 landmark seen from the pose (the paper's wording)
+=================  ============  ==========================================================
+"""
+
+NODE_CLASS = "node_class"
+NODE_MASK = "node_mask"
+POSE_MASK = "pose_mask"
+EDGE_INDEX = "edge_index"
+EDGE_MASK = "edge_mask"
+TARGET = "target"
+ACTION_MASK = "action_mask"
+STEP_COUNT = "step_count"
+ORACLE_PROB = "oracle_prob"
+ORACLE_PAPER = "oracle_paper"
+
+ACTION = "action"
+LOGITS = "logits"
+SAMPLE_LOG_PROB = "action_log_prob"
+REWARD = "reward"
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+
+#: observation keys a policy may read (no privileged information)
+POLICY_KEYS = (NODE_CLASS, NODE_MASK, POSE_MASK, EDGE_INDEX, EDGE_MASK, TARGET, ACTION_MASK)
+#: privileged keys, written only by ``SemanticMapEnv(privileged=True)`` for the oracles
+PRIVILEGED_KEYS = (ORACLE_PROB, ORACLE_PAPER)
