@@ -99,6 +99,8 @@ class SemanticMapEnv(EnvBase):
         self._models = models.to(self.device)
         self._target_ids = self.ontology.target_ids(targets).to(self.device)
         self._episodes = torch.zeros(batch_size, dtype=torch.long, device=self.device)
+        self._id_table = torch.tensor(self.env_ids, dtype=torch.long, device=self.device)
+        self._row_bank = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self._state: TensorDict | None = None
         self._make_spec()
         self.set_seed(seed)
@@ -143,6 +145,7 @@ class SemanticMapEnv(EnvBase):
         idx = rows.nonzero().squeeze(-1)
         bank = (idx + self._episodes[idx] * B) % len(self.env_ids)
         self._episodes = self._episodes + rows
+        self._row_bank = self._row_bank.index_put((idx,), bank)
         if self.fresh_layouts:
             layouts = generate_layouts(len(idx), self.world, self.ontology, self._rng).select(*_LAYOUT_KEYS)
         else:
@@ -265,6 +268,12 @@ class SemanticMapEnv(EnvBase):
             return TensorDict({K.ACTION: action}, batch_size=self.batch_size, device=self.device)
         tensordict.set(K.ACTION, action)
         return tensordict
+
+    @property
+    def current_env_ids(self) -> torch.Tensor:
+        """``[B]`` int64: the environment id of the episode each row plays now (its ``P``,
+        and its layout unless ``fresh_layouts``)."""
+        return self._id_table[self._row_bank]
 
     @property
     def num_classes(self) -> int:
