@@ -44,6 +44,31 @@ from keys_rl.world import WorldConfig, environment, generate_layouts
 _LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
 
 
+def landmark_edges(layouts: TensorDict, capacity: int | None = None) -> TensorDict:
+    """The (landmark, pose) visibility edges of ``layouts``, packed and oriented.
+
+    Returns ``lm_src`` (landmark node), ``lm_dst`` (pose node) and ``lm_edge_mask``,
+    each ``[n, capacity]`` (default capacity: the largest count in the batch). The env
+    uses these for spawning and the oracles, which never need pose-pose edges.
+    """
+    src, dst = layouts[K.EDGE_INDEX].unbind(1)
+    pose = layouts[K.POSE_MASK]
+    src_pose, dst_pose = pose.gather(1, src), pose.gather(1, dst)
+    keep = layouts[K.EDGE_MASK] & (src_pose != dst_pose)
+    lm, ps = torch.where(src_pose, dst, src), torch.where(src_pose, src, dst)
+    count = keep.sum(1)
+    cap = max(int(count.max()), 1) if capacity is None else capacity
+    slot = torch.where(keep, keep.cumsum(1) - 1, cap)
+    out = torch.zeros(2, lm.shape[0], cap + 1, dtype=torch.long, device=lm.device)
+    out[0].scatter_(1, slot, lm)
+    out[1].scatter_(1, slot, ps)
+    mask = torch.arange(cap, device=lm.device) < count[:, None]
+    return TensorDict(
+        {"lm_src": out[0, :, :cap] * mask, "lm_dst": out[1, :, :cap] * mask, "lm_edge_mask": mask},
+        batch_size=layouts.batch_size,
+    )
+
+
 class SemanticMapEnv(EnvBase):
     """Find a target object on a semantic graph map within a budget of goals.
 
@@ -96,6 +121,8 @@ class SemanticMapEnv(EnvBase):
         self.mask_visited, self.privileged, self.validate_actions = mask_visited, privileged, validate_actions
         layouts, models = environment(self.env_ids, self.world, self.ontology)
         self._layouts = layouts.select(*_LAYOUT_KEYS).to(self.device)
+        self._lm_capacity = self.world.num_edges - (self.world.num_poses - 1)
+        self._layouts.update(landmark_edges(self._layouts, None if not fresh_layouts else self._lm_capacity))
         self._models = models.to(self.device)
         self._target_ids = self.ontology.target_ids(targets).to(self.device)
         self._episodes = torch.zeros(batch_size, dtype=torch.long, device=self.device)
@@ -148,6 +175,7 @@ class SemanticMapEnv(EnvBase):
         self._row_bank = self._row_bank.index_put((idx,), bank)
         if self.fresh_layouts:
             layouts = generate_layouts(len(idx), self.world, self.ontology, self._rng).select(*_LAYOUT_KEYS)
+            layouts.update(landmark_edges(layouts, self._lm_capacity))
         else:
             layouts = self._layouts[bank]
         episode = self._spawn(layouts, self._models[bank])
@@ -197,10 +225,9 @@ class SemanticMapEnv(EnvBase):
 
     @staticmethod
     def _pose_any(layouts: TensorDict, node_flag: torch.Tensor) -> torch.Tensor:
-        """``[n, N]``: pose sees at least one landmark with ``node_flag`` (over landmark edges)."""
-        src, dst = layouts[K.EDGE_INDEX].unbind(1)
-        hit = node_flag.gather(1, src) & layouts[K.EDGE_MASK]
-        return torch.zeros_like(node_flag).scatter_reduce(1, dst, hit, "amax") & layouts[K.POSE_MASK]
+        """``[n, N]``: pose sees at least one landmark with ``node_flag``."""
+        hit = node_flag.gather(1, layouts["lm_src"]) & layouts["lm_edge_mask"]
+        return torch.zeros_like(node_flag).scatter_reduce(1, layouts["lm_dst"], hit, "amax")
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -219,10 +246,9 @@ class SemanticMapEnv(EnvBase):
         hit = s["found"].gather(1, action)
         s["visited"] = s["visited"].scatter(1, action, True)
         s[K.STEP_COUNT] = s[K.STEP_COUNT] + 1
-        if self.privileged:
-            src, dst = s[K.EDGE_INDEX].unbind(1)
-            seen = s["visited"].gather(1, dst) & s[K.EDGE_MASK]
-            s["checked"] = s["checked"].scatter_reduce(1, src, seen, "amax")
+        if self.privileged:  # landmarks seen from the chosen pose are now known to be empty
+            seen = (s["lm_dst"] == action) & s["lm_edge_mask"]
+            s["checked"] = s["checked"].scatter_reduce(1, s["lm_src"], seen, "amax")
         self._state = s
         exhausted = ~(s[K.POSE_MASK] & ~s["visited"]).any(-1, keepdim=True)
         truncated = ~hit & ((s[K.STEP_COUNT] >= self.budget) | exhausted)
@@ -246,8 +272,8 @@ class SemanticMapEnv(EnvBase):
 
     def _oracle_scores(self, s: TensorDict) -> dict:
         """Exact posterior per pose (landmarks seen from visited poses are known empty) and the paper's max."""
-        src, dst = s[K.EDGE_INDEX].unbind(1)
-        p = s["landmark_prob"].gather(1, src) * s[K.EDGE_MASK]
+        src, dst = s["lm_src"], s["lm_dst"]
+        p = s["landmark_prob"].gather(1, src) * s["lm_edge_mask"]
         open_ = ~s["checked"].gather(1, src)
         log_miss = torch.zeros_like(s["landmark_prob"]).scatter_add(1, dst, torch.log1p(-p * open_))
         best = torch.zeros_like(s["landmark_prob"]).scatter_reduce(1, dst, p, "amax")
@@ -263,7 +289,7 @@ class SemanticMapEnv(EnvBase):
             mask = tensordict.get(K.ACTION_MASK)
         if mask is None:
             return super().rand_action(tensordict)
-        action = torch.multinomial(mask.float(), 1).squeeze(-1)
+        action = torch.rand(mask.shape, device=mask.device).masked_fill_(~mask, -1.0).argmax(-1)
         if tensordict is None:
             return TensorDict({K.ACTION: action}, batch_size=self.batch_size, device=self.device)
         tensordict.set(K.ACTION, action)

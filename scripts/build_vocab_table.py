@@ -44,7 +44,8 @@ def build() -> tuple[np.ndarray, np.ndarray]:
     missing = [n for n in names if n not in glove]
     if missing:
         raise SystemExit(f"GloVe-6B has no vector for: {', '.join(missing)}")
-    tokens = sorted(t for t in vocab.tokens_needed(names) if t in glove._index)
+    known = set(glove.words)
+    tokens = sorted(t for t in vocab.tokens_needed(names) if t in known)
     vectors = np.stack([glove.vector(t).numpy() for t in tokens]).astype(np.float32)
     return np.array(tokens), vectors
 
@@ -61,7 +62,8 @@ def main() -> None:
         print(f"{args.out}: {'up to date' if same else 'STALE, rerun without --check'}")
         raise SystemExit(0 if same else 1)
     np.savez_compressed(args.out, words=words, vectors=vectors)
-    print(f"wrote {args.out}: {len(words)} tokens x {vectors.shape[1]} ({args.out.stat().st_size / 1024:.0f} KiB)")
+    size = args.out.stat().st_size / 1024
+    print(f"wrote {args.out}: {len(words)} tokens x {vectors.shape[1]} ({size:.0f} KiB)")
 
 
 if __name__ == "__main__":
