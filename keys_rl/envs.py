@@ -125,6 +125,9 @@ class SemanticMapEnv(EnvBase):
         self._layouts.update(landmark_edges(self._layouts, None if not fresh_layouts else self._lm_capacity))
         self._models = models.to(self.device)
         self._target_ids = self.ontology.target_ids(targets).to(self.device)
+        if not self.fresh_layouts:
+            lm_prob = self._landmark_probs(self._layouts, self._models)
+            self._bank_probs = (lm_prob, -torch.expm1(torch.log1p(-lm_prob).sum(-1)))
         self._episodes = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self._id_table = torch.tensor(self.env_ids, dtype=torch.long, device=self.device)
         self._row_bank = torch.zeros(batch_size, dtype=torch.long, device=self.device)
@@ -178,7 +181,7 @@ class SemanticMapEnv(EnvBase):
             layouts.update(landmark_edges(layouts, self._lm_capacity))
         else:
             layouts = self._layouts[bank]
-        episode = self._spawn(layouts, self._models[bank])
+        episode = self._spawn(layouts, self._models[bank], None if self.fresh_layouts else bank)
         if self._state is None:
             self._state = episode
         else:  # out of place: tensors handed out in earlier observations stay intact
@@ -187,41 +190,61 @@ class SemanticMapEnv(EnvBase):
                 self._state.set(key, self._state.get(key).index_put((idx,), value))
         return self._observation(self._state, torch.zeros(B, 1, dtype=torch.bool, device=self.device))
 
-    def _spawn(self, layouts: TensorDict, models: torch.Tensor) -> TensorDict:
-        """Spawns target objects on ``layouts`` by ``models`` and picks each episode's target."""
+    def _spawn(self, layouts: TensorDict, models: torch.Tensor, bank: torch.Tensor | None = None) -> TensorDict:
+        """Spawns the episode's target objects on ``layouts`` by the hidden ``models``.
+
+        Every landmark spawns every allowed target independently; the episode's target
+        is uniform among the classes with at least one instance. Only the chosen
+        class's objects matter, so this samples the same joint law in three cheaper
+        steps: which classes are present (``P(present) = 1 - prod(1 - P)``), the
+        target among them, then its objects conditioned on at least one instance.
+        """
         n, N = layouts.batch_size[0], self.world.num_nodes
-        cls, node_mask, pose_mask = layouts[K.NODE_CLASS], layouts[K.NODE_MASK], layouts[K.POSE_MASK]
-        lm = node_mask & ~pose_mask
-        # P[target, class of node] for every (target, landmark) pair: [n, T, N]
-        prob = models[:, self._target_ids].gather(2, cls[:, None].expand(-1, len(self._target_ids), -1))
-        prob = torch.where(lm[:, None], prob, 0.0)
-        for _ in range(100):
-            spawned = torch.rand(prob.shape, generator=self._rng, device=self.device) < prob
-            present = spawned.any(-1)
-            if present.any(-1).all():
-                break
-        else:
-            raise KeysRLError(
-                "no target object could be spawned in some maps after 100 draws: their furniture allows none "
-                f"of the {self.target_set} targets. Use more landmarks (env.world.landmarks_min) or another ontology."
-            )
-        choice = torch.multinomial(present.float(), 1, generator=self._rng).squeeze(-1)
-        target = self._target_ids[choice]
-        spawned = spawned[torch.arange(n, device=self.device), choice]  # [n, N]
-        found = self._pose_any(layouts, spawned)
+        ar = torch.arange(n, device=self.device)
+        if bank is None:
+            lm_prob = self._landmark_probs(layouts, models)  # [n, T, N]
+            p_present = -torch.expm1(torch.log1p(-lm_prob).sum(-1))  # [n, T]
+        else:  # fixed layouts: both precomputed per environment id
+            lm_prob, p_present = self._bank_probs
+            p_present = p_present[bank]
+        present = self._draw_until_any(p_present, "target class")
+        choice = torch.rand(present.shape, generator=self._rng, device=self.device).masked_fill_(~present, -1).argmax(-1)
+        prob = lm_prob[ar, choice] if bank is None else lm_prob[bank, choice]  # [n, N]
+        spawned = self._draw_until_any(prob, "target object")
         state = layouts.clone(False)
         state.update(
             {
-                K.TARGET: target,
-                "found": found,
+                K.TARGET: self._target_ids[choice],
+                "found": self._pose_any(layouts, spawned),
                 "visited": torch.zeros(n, N, dtype=torch.bool, device=self.device),
                 K.STEP_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
             }
         )
         if self.privileged:
-            state["landmark_prob"] = prob[torch.arange(n, device=self.device), choice]
+            state["landmark_prob"] = prob
             state["checked"] = torch.zeros(n, N, dtype=torch.bool, device=self.device)
         return state
+
+    def _landmark_probs(self, layouts: TensorDict, models: torch.Tensor) -> torch.Tensor:
+        """``[n, T, N]``: ``P(target t | class of node)`` on landmark nodes, 0 elsewhere."""
+        cls = torch.where(layouts[K.POSE_MASK], 0, layouts[K.NODE_CLASS])  # class 0 never holds a target
+        T = len(self._target_ids)
+        return models[:, self._target_ids].gather(2, cls[:, None].expand(-1, T, -1))
+
+    def _draw_until_any(self, prob: torch.Tensor, what: str) -> torch.Tensor:
+        """Bernoulli draws of ``prob [n, K]`` conditioned on at least one success per row."""
+        if not (prob > 0).any(-1).all():
+            raise KeysRLError(
+                f"some maps cannot hold any {self.target_set} {what}: none of their furniture appears in the "
+                "ontology's spawn rules. Use more landmarks (env.world.landmarks_min) or another ontology."
+            )
+        out = torch.rand(prob.shape, generator=self._rng, device=self.device) < prob
+        redo = ~out.any(-1)
+        while redo.any():  # rejection sampling on the rows with no success
+            rows = redo.nonzero().squeeze(-1)
+            out[rows] = torch.rand((len(rows), prob.shape[1]), generator=self._rng, device=self.device) < prob[rows]
+            redo = ~out.any(-1)
+        return out
 
     @staticmethod
     def _pose_any(layouts: TensorDict, node_flag: torch.Tensor) -> torch.Tensor:
