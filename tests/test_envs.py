@@ -149,3 +149,28 @@ def test_bad_arguments():
         SemanticMapEnv(env_id=-1)
     with pytest.raises(KeysRLError, match="target set"):
         SemanticMapEnv(targets="all")
+
+
+def test_spawn_sampler_matches_naive_joint_sampling(tiny_world):
+    """The env's three-step sampler has the law of: spawn every target everywhere, pick a present one."""
+    env = make(tiny_world, batch_size=4000, env_id=2, seed=0)
+    td = env.reset()
+    lay, P = env._layouts[0], env._models[0]
+    T = env._target_ids
+    cls = lay[K.NODE_CLASS].clone()
+    cls[lay[K.POSE_MASK]] = 0
+    g = torch.Generator().manual_seed(1)
+    prob = P[T][:, cls]  # [T, N]
+    spawned = torch.rand((4000, *prob.shape), generator=g) < prob
+    present = spawned.any(-1)
+    choice = torch.multinomial(present.float(), 1, generator=g).squeeze(-1)
+    naive_freq = torch.bincount(choice, minlength=len(T)).float() / 4000
+    env_choice = (td[K.TARGET][:, None] == T).float().argmax(-1)
+    env_freq = torch.bincount(env_choice, minlength=len(T)).float() / 4000
+    assert (naive_freq - env_freq).abs().max() < 0.035
+    # given the target, the number of poses that see an instance agrees in the mean
+    found = env._state["found"].sum(-1).float()
+    for t in naive_freq.topk(3).indices:
+        naive = torch.stack([env._pose_any(lay[None], s[None])[0].sum() for s in spawned[choice == t][:300, t]])
+        mine = found[env_choice == t]
+        assert abs(naive.float().mean() - mine.mean()) < 0.25 * naive.float().mean() + 0.3, (t, naive, mine)
