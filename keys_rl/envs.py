@@ -86,6 +86,10 @@ class SemanticMapEnv(EnvBase):
         seed: seed of the env's generator (target spawns, target choice, fresh layouts).
         device: torch device of every tensor.
         validate_actions: raise on an action outside ``action_mask``.
+        layouts: optional ``[M]`` TensorDict of fixed maps in the layout format of
+            :func:`keys_rl.world.generate_layouts` (e.g. ``SemanticMap.to_layout()`` of a
+            map file), used instead of the ids' generated layouts; the hidden spawn
+            models still come from ``env_id`` (``M`` is 1 or ``len(env_id)``).
 
     ``SemanticMapEnv()`` is the paper's environment 0 with batch size 1.
     """
@@ -107,6 +111,7 @@ class SemanticMapEnv(EnvBase):
         seed: int = 0,
         device: torch.device | str = "cpu",
         validate_actions: bool = True,
+        layouts: TensorDictBase | None = None,
     ):
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ConfigError("env.batch_size", batch_size, "a positive integer", "e.g. env.batch_size=64")
@@ -119,8 +124,10 @@ class SemanticMapEnv(EnvBase):
         self.target_set = targets
         self.fresh_layouts, self.budget = bool(fresh_layouts), budget
         self.mask_visited, self.privileged, self.validate_actions = mask_visited, privileged, validate_actions
-        layouts, models = environment(self.env_ids, self.world, self.ontology)
+        generated, models = environment(self.env_ids, self.world, self.ontology)
+        layouts = generated if layouts is None else self._check_layouts(layouts)
         self._layouts = layouts.select(*_LAYOUT_KEYS).to(self.device)
+        self._num_nodes, self._num_edges = self._layouts[K.NODE_CLASS].shape[-1], self._layouts[K.EDGE_MASK].shape[-1]
         self._lm_capacity = self.world.num_edges - (self.world.num_poses - 1)
         self._layouts.update(landmark_edges(self._layouts, None if not fresh_layouts else self._lm_capacity))
         self._models = models.to(self.device)
@@ -137,7 +144,7 @@ class SemanticMapEnv(EnvBase):
 
     # ------------------------------------------------------------------ specs
     def _make_spec(self):
-        B, N, E, C = self.batch_size[0], self.world.num_nodes, self.world.num_edges, len(self.ontology.classes)
+        B, N, E, C = self.batch_size[0], self._num_nodes, self._num_edges, len(self.ontology.classes)
         mask = lambda: Binary(n=N, shape=(B, N), dtype=torch.bool, device=self.device)  # noqa: E731
         obs = {
             K.NODE_CLASS: Bounded(0, C - 1, shape=(B, N), dtype=torch.long, device=self.device),
@@ -159,6 +166,27 @@ class SemanticMapEnv(EnvBase):
         self.done_spec = Composite(
             {K.DONE: done(), K.TERMINATED: done(), K.TRUNCATED: done()}, shape=(B,), device=self.device
         )
+
+    def _check_layouts(self, layouts: TensorDictBase) -> TensorDictBase:
+        missing = [k for k in _LAYOUT_KEYS if k not in layouts.keys()]
+        if missing:
+            raise KeysRLError(f"layouts lack the keys {missing}; build them with SemanticMap.to_layout().")
+        if self.fresh_layouts:
+            raise ConfigError("env.fresh_layouts", True, "false when fixed layouts are given", "set env.fresh_layouts=false")
+        M = layouts.batch_size[0]
+        if M not in (1, len(self.env_ids)):
+            raise ConfigError("env_id", self.env_ids, f"1 or {M} ids for {M} layouts (one hidden model per layout)")
+        if M == 1 and len(self.env_ids) > 1:
+            layouts = layouts.expand(len(self.env_ids)).clone()
+        C = len(self.ontology.classes)
+        extra = layouts[K.NODE_CLASS][layouts[K.NODE_CLASS] >= C].unique().tolist()
+        if extra:
+            raise KeysRLError(
+                f"layouts use class ids {extra}, which ontology {self.ontology.name!r} does not define (it has {C} "
+                "classes); the hidden spawn model has no entry for them. Load the map with "
+                "load_map(..., allow_extra_classes=False) to see which landmark classes are unknown."
+            )
+        return layouts
 
     def _set_seed(self, seed: int | None):
         self._rng = torch.Generator(device=self.device)
@@ -199,7 +227,7 @@ class SemanticMapEnv(EnvBase):
         steps: which classes are present (``P(present) = 1 - prod(1 - P)``), the
         target among them, then its objects conditioned on at least one instance.
         """
-        n, N = layouts.batch_size[0], self.world.num_nodes
+        n, N = layouts.batch_size[0], self._num_nodes
         ar = torch.arange(n, device=self.device)
         if bank is None:
             lm_prob = self._landmark_probs(layouts, models)  # [n, T, N]

@@ -21,6 +21,15 @@ key                shape         meaning
 ``oracle_paper``   [B, N] float  privileged: probability of the single most likely
                                  landmark seen from the pose (the paper's wording)
 =================  ============  ==========================================================
+
+Layouts (:func:`keys_rl.world.generate_layouts`, :meth:`keys_rl.maps_io.SemanticMap.to_layout`)
+may also carry, beside the five map keys above:
+
+=================  ============  ==========================================================
+``room``           [B, P] int64  room type of each pose (generator maps only)
+``edge_length``    [B, E] float  length of each pose–pose edge (1.0 on hop-metric maps);
+                                 0 on visibility edges and padding (loaded maps only)
+=================  ============  ==========================================================
 """
 
 NODE_CLASS = "node_class"
@@ -33,6 +42,8 @@ ACTION_MASK = "action_mask"
 STEP_COUNT = "step_count"
 ORACLE_PROB = "oracle_prob"
 ORACLE_PAPER = "oracle_paper"
+ROOM = "room"
+EDGE_LENGTH = "edge_length"
 
 ACTION = "action"
 LOGITS = "logits"

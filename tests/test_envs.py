@@ -174,3 +174,19 @@ def test_spawn_sampler_matches_naive_joint_sampling(tiny_world):
         naive = torch.stack([env._pose_any(lay[None], s[None])[0].sum() for s in spawned[choice == t][:300, t]])
         mine = found[env_choice == t]
         assert abs(naive.float().mean() - mine.mean()) < 0.25 * naive.float().mean() + 0.3, (t, naive, mine)
+
+
+def test_custom_layouts_hook(tiny_world):
+    from keys_rl.world import WorldConfig, generate_layouts
+
+    onto = SemanticMapEnv(world=tiny_world).ontology
+    lay = generate_layouts(1, WorldConfig(**tiny_world), onto, torch.Generator().manual_seed(9))
+    env = SemanticMapEnv(batch_size=2, env_id=[0, 1], layouts=lay, world=tiny_world)
+    td = env.reset()
+    assert torch.equal(td[K.NODE_CLASS][0], lay[K.NODE_CLASS][0]) and torch.equal(td[K.NODE_CLASS][1], lay[K.NODE_CLASS][0])
+    with pytest.raises(ConfigError, match="fresh_layouts"):
+        SemanticMapEnv(layouts=lay, fresh_layouts=True, world=tiny_world)
+    bad = lay.clone()
+    bad[K.NODE_CLASS][0, -1] = len(onto.classes) + 3
+    with pytest.raises(KeysRLError, match="does not define"):
+        SemanticMapEnv(layouts=bad, world=tiny_world)
