@@ -243,7 +243,7 @@ class SemanticMapEnv(EnvBase):
         state.update(
             {
                 K.TARGET: self._target_ids[choice],
-                "found": self._pose_any(layouts, spawned),
+                "found": poses_seeing(layouts, spawned),
                 "visited": torch.zeros(n, N, dtype=torch.bool, device=self.device),
                 K.STEP_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
             }
@@ -273,12 +273,6 @@ class SemanticMapEnv(EnvBase):
             out[rows] = torch.rand((len(rows), prob.shape[1]), generator=self._rng, device=self.device) < prob[rows]
             redo = ~out.any(-1)
         return out
-
-    @staticmethod
-    def _pose_any(layouts: TensorDict, node_flag: torch.Tensor) -> torch.Tensor:
-        """``[n, N]``: pose sees at least one landmark with ``node_flag``."""
-        hit = node_flag.gather(1, layouts["lm_src"]) & layouts["lm_edge_mask"]
-        return torch.zeros_like(node_flag).scatter_reduce(1, layouts["lm_dst"], hit, "amax")
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -355,6 +349,15 @@ class SemanticMapEnv(EnvBase):
     @property
     def num_classes(self) -> int:
         return len(self.ontology.classes)
+
+
+def poses_seeing(layouts: TensorDictBase, node_flag: torch.Tensor) -> torch.Tensor:
+    """``[n, N]`` bool: the pose sees at least one landmark whose ``node_flag [n, N]`` is set.
+
+    ``layouts`` must carry the packed edges of :func:`landmark_edges`.
+    """
+    hit = node_flag.gather(1, layouts["lm_src"]) & layouts["lm_edge_mask"]
+    return torch.zeros_like(node_flag).scatter_reduce(1, layouts["lm_dst"], hit, "amax")
 
 
 #: evaluation sets: name -> (which ids, which targets)

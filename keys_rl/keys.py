@@ -57,3 +57,6 @@ TRUNCATED = "truncated"
 POLICY_KEYS = (NODE_CLASS, NODE_MASK, POSE_MASK, EDGE_INDEX, EDGE_MASK, TARGET, ACTION_MASK)
 #: privileged keys, written only by ``SemanticMapEnv(privileged=True)`` for the oracles
 PRIVILEGED_KEYS = (ORACLE_PROB, ORACLE_PAPER)
+
+#: proxy pre-training labels ``[B, N]`` bool: the pose sees an instance of the query class
+PROXY_LABEL = "proxy_label"

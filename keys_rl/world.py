@@ -130,7 +130,9 @@ def _run_ends(room: torch.Tensor) -> torch.Tensor:
     return ends.flip(-1).cummin(-1).values.flip(-1)
 
 
-def generate_layouts(n: int, cfg: WorldConfig, ontology: Ontology, generator: torch.Generator) -> TensorDict:
+def generate_layouts(
+    n: int, cfg: WorldConfig, ontology: Ontology, generator: torch.Generator, room_table=None
+) -> TensorDict:
     """Samples ``n`` map layouts (graph + furniture) on the generator's device.
 
     Args:
@@ -138,6 +140,8 @@ def generate_layouts(n: int, cfg: WorldConfig, ontology: Ontology, generator: to
         cfg: sizes and probabilities.
         ontology: rooms and their furniture.
         generator: the only source of randomness.
+        room_table: optional ``(table [R, F], counts [R])`` of class ids per room type,
+            instead of the ontology's (the proxy task places other classes).
 
     Returns:
         A TensorDict of batch size ``[n]`` with ``node_class [n, N]``, ``node_mask``,
@@ -147,7 +151,8 @@ def generate_layouts(n: int, cfg: WorldConfig, ontology: Ontology, generator: to
         ``(landmark, pose)`` visibility edges, packed, grouped by landmark.
     """
     dev = generator.device
-    P, L, V, R = cfg.num_poses, cfg.landmarks_max, cfg.max_visibility, len(ontology.rooms)
+    table, counts = (t.to(dev) for t in (room_table or ontology.room_table))
+    P, L, V, R = cfg.num_poses, cfg.landmarks_max, cfg.max_visibility, len(counts)
     rand = lambda *s: torch.rand(*s, generator=generator, device=dev)  # noqa: E731
     randint = lambda lo, hi, *s: torch.randint(lo, hi, s, generator=generator, device=dev)  # noqa: E731
 
@@ -163,7 +168,6 @@ def generate_layouts(n: int, cfg: WorldConfig, ontology: Ontology, generator: to
     valid = torch.arange(L, device=dev) < count[:, None]
     anchor = randint(0, P, n, L)
     lm_room = room.gather(1, anchor)
-    table, counts = (t.to(dev) for t in ontology.room_table)
     pick = (rand(n, L) * counts[lm_room]).long().clamp_max(counts[lm_room] - 1)
     lm_class = table[lm_room, pick]
     p = cfg.visibility_prob

@@ -4,6 +4,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from keys_rl import SemanticMapEnv
+from keys_rl.envs import poses_seeing
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError, KeysRLError
 
@@ -171,7 +172,7 @@ def test_spawn_sampler_matches_naive_joint_sampling(tiny_world):
     # given the target, the number of poses that see an instance agrees in the mean
     found = env._state["found"].sum(-1).float()
     for t in naive_freq.topk(3).indices:
-        naive = torch.stack([env._pose_any(lay[None], s[None])[0].sum() for s in spawned[choice == t][:300, t]])
+        naive = torch.stack([poses_seeing(lay[None], s[None])[0].sum() for s in spawned[choice == t][:300, t]])
         mine = found[env_choice == t]
         assert abs(naive.float().mean() - mine.mean()) < 0.25 * naive.float().mean() + 0.3, (t, naive, mine)
 
