@@ -1,0 +1,26 @@
+# python -m keys_rl.evaluate policy=<random|oracle|oracle_paper|CHECKPOINT> eval.env_set=<train|unseen_env|unseen_classes>
+defaults:
+  - env: paper
+  - vocab: bundled
+  - _self_
+
+policy: random          # a baseline name (random | oracle | oracle_paper) or a policy checkpoint file
+seed: 0                 # env generator seed (and the baselines' own generator): same seed, same episodes
+device: cpu
+
+eval:
+  episodes: 1000
+  env_set: train        # train | unseen_env | unseen_classes
+  batch_size: 1000      # parallel episodes per wave (capped at eval.episodes)
+  fresh_layouts: null   # null: use env.fresh_layouts; true: a new layout every episode
+  deterministic: false  # true: act with the policy's mode instead of sampling goals
+  progress: true
+
+hydra:
+  run:
+    dir: outputs/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: outputs/evaluate-multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

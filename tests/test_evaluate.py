@@ -1,0 +1,167 @@
+"""The evaluation protocol, its metrics, and the ``python -m keys_rl.evaluate`` CLI."""
+
+import json
+import os
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from keys_rl import keys as K
+from keys_rl.baselines import RandomPolicy, make_baseline
+from keys_rl.envs import make_env
+from keys_rl.errors import ConfigError, KeysRLError
+from keys_rl.evaluate import evaluate, needs_privileged, run_episodes, summarize
+from keys_rl.ontology import Ontology
+
+ROOT = Path(__file__).resolve().parent.parent
+REQUIRED = ("policy", "env_set", "episodes", "success_rate", "success_std", "steps_to_target", "steps_std",
+            "per_class", "fresh_layouts", "env_ids")
+
+
+@pytest.fixture
+def env_cfg(tiny_world):
+    cfg = OmegaConf.load(ROOT / "conf" / "env" / "paper.yaml")
+    cfg.world = OmegaConf.merge(cfg.world, tiny_world)
+    cfg.unseen_ids.count = 7
+    return cfg
+
+
+def _run(env_cfg, policy, env_set="train", seed=0, episodes=50, batch=20, **kw):
+    env = make_env(env_cfg, env_set, batch_size=batch, seed=seed, privileged=True, **kw)
+    return run_episodes(env, make_baseline(policy, seed=seed), episodes, progress=False)
+
+
+def test_results_shapes_and_semantics(env_cfg):
+    r = _run(env_cfg, "random", episodes=45, batch=20)  # 3 waves, the last one cut to 5 rows
+    assert [r[k].shape for k in ("success", "steps", "target", "env_id")] == [(45,)] * 4
+    assert r["success"].dtype == torch.bool and r["steps"].dtype == torch.long
+    assert ((r["steps"] >= 1) & (r["steps"] <= 10)).all()
+    assert (r["steps"][~r["success"]] == 10).all()  # a failure uses the whole budget
+    assert 0 < r["success"].float().mean() < 1 and (r["env_id"] == 0).all() and not bool(r["fresh_layouts"])
+
+
+def test_same_seed_same_results_other_seed_other_results(env_cfg):
+    a, b = _run(env_cfg, "oracle", seed=3), _run(env_cfg, "oracle", seed=3)
+    assert all(torch.equal(a[k], b[k]) for k in ("success", "steps", "target", "env_id"))
+    c = _run(env_cfg, "oracle", seed=4)
+    assert not torch.equal(a["target"], c["target"])
+
+
+def test_policies_see_the_same_episodes(env_cfg):
+    """Env RNG use does not depend on the policy: random and oracle play the same targets and ids."""
+    runs = [_run(env_cfg, p, env_set="unseen_env", seed=1, episodes=60, batch=14) for p in ("random", "oracle")]
+    assert torch.equal(runs[0]["target"], runs[1]["target"])
+    assert torch.equal(runs[0]["env_id"], runs[1]["env_id"])
+    assert set(runs[0]["env_id"].tolist()) == set(range(1000, 1007))  # rows cycle through the held-out ids
+    assert runs[1]["success"].float().mean() > runs[0]["success"].float().mean()
+    # a prefix of episodes does not depend on how many episodes follow
+    short = _run(env_cfg, "random", env_set="unseen_env", seed=1, episodes=28, batch=14)
+    assert torch.equal(short["target"], runs[0]["target"][:28])
+
+
+def test_oracle_beats_oracle_paper_beats_random(env_cfg):
+    m = {p: evaluate(p, env_cfg, "train", 300, seed=0, batch_size=100, progress=False) for p in
+         ("random", "oracle_paper", "oracle")}
+    assert m["random"]["success_rate"] < m["oracle_paper"]["success_rate"] <= m["oracle"]["success_rate"]
+    assert m["oracle"]["steps_to_target"] < m["oracle_paper"]["steps_to_target"] < m["random"]["steps_to_target"]
+    assert all(k in m["oracle"] for k in REQUIRED) and m["oracle"]["policy"] == "oracle"
+
+
+def test_summarize_hand_made_results():
+    onto = Ontology.load("paper")
+    keys, milk = onto.class_id("keys"), onto.class_id("milk")
+    results = {
+        "success": torch.tensor([True, False, True, True, False]),
+        "steps": torch.tensor([2, 10, 4, 1, 10]),
+        "target": torch.tensor([keys, keys, keys, milk, milk]),
+        "env_id": torch.tensor([3, 3, 5, 5, 5]),
+    }
+    m = summarize(results, onto, "random", "train", extra={"seed": 7})
+    assert m["episodes"] == 5 and m["success_rate"] == pytest.approx(0.6)
+    assert m["success_std"] == pytest.approx((0.6 * 0.4) ** 0.5)
+    assert m["steps_to_target"] == pytest.approx(7 / 3)  # successful episodes only
+    assert m["per_class"]["keys"]["episodes"] == 3
+    assert m["per_class"]["keys"]["success_rate"] == pytest.approx(2 / 3)
+    assert m["per_class"]["keys"]["steps_to_target"] == pytest.approx(3.0)
+    assert m["per_class"]["milk"]["success_rate"] == 0.5 and m["per_class"]["milk"]["steps_to_target"] == 1.0
+    assert list(m["per_class"]) == ["milk", "keys"]  # ontology order
+    assert m["per_env"]["5"]["episodes"] == 3 and m["env_ids"] == [3, 5]
+    assert m["seed"] == 7 and m["policy"] == "random" and m["fresh_layouts"] is None
+    json.dumps(m)
+
+
+def test_deterministic_flag_sets_exploration_type(env_cfg):
+    seen = []
+
+    class Probe(TensorDictModuleBase):
+        in_keys, out_keys = [K.ACTION_MASK], [K.ACTION]
+
+        def __init__(self):
+            super().__init__()
+            self.inner = RandomPolicy(seed=0)
+
+        def forward(self, td):
+            seen.append(exploration_type())
+            return self.inner(td)
+
+    env = make_env(env_cfg, batch_size=4)
+    run_episodes(env, Probe(), 4, progress=False)
+    run_episodes(env, Probe(), 4, progress=False, deterministic=True)
+    assert seen[0] == ExplorationType.RANDOM and seen[-1] == ExplorationType.DETERMINISTIC
+
+
+def test_checkpoint_hook(env_cfg, tmp_path, monkeypatch):
+    ckpt = tmp_path / "policy.pt"
+    ckpt.write_bytes(b"fake")
+    fake = types.ModuleType("keys_rl.checkpoint")
+    fake.load_policy = lambda path, device="cpu", ontology=None: RandomPolicy(seed=0)
+    monkeypatch.setitem(sys.modules, "keys_rl.checkpoint", fake)
+    m = evaluate(str(ckpt), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
+    assert m["policy"] == str(ckpt) and m["episodes"] == 10
+    monkeypatch.setitem(sys.modules, "keys_rl.checkpoint", None)  # import fails
+    with pytest.raises(KeysRLError, match="keys_rl.checkpoint"):
+        evaluate(str(ckpt), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
+    with pytest.raises(ConfigError, match="no file"):
+        evaluate(str(tmp_path / "missing.pt"), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
+
+
+def _cli(*overrides, tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    tiny = ["env.world.num_poses=50", "env.world.landmarks_min=5", "env.world.landmarks_max=20",
+            "eval.episodes=40", "eval.progress=false", f"hydra.run.dir={tmp_path}"]
+    return subprocess.run([sys.executable, "-m", "keys_rl.evaluate", *tiny, *overrides], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=180)
+
+
+def test_cli_writes_metrics(tmp_path):
+    proc = _cli("policy=oracle", "eval.env_set=unseen_env", tmp_path=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert all(k in m for k in REQUIRED)
+    assert m["policy"] == "oracle" and m["env_set"] == "unseen_env" and m["episodes"] == 40
+    assert sum(c["episodes"] for c in m["per_class"].values()) == 40
+    assert m["env_ids"][0] == 1000 and m["fresh_layouts"] is False and m["config"]["eval"]["episodes"] == 40
+    assert "steps to target" in proc.stdout and "oracle" in proc.stdout
+
+
+def test_cli_unknown_policy_is_one_paragraph_exit_2(tmp_path):
+    proc = _cli("policy=orakle", tmp_path=tmp_path)
+    assert proc.returncode == 2
+    err = proc.stderr.strip()
+    assert "Traceback" not in proc.stderr and "orakle" in err and "did you mean policy=oracle" in err
+    assert "\n\n" not in err and err.startswith("error:")
+
+
+def test_privileged_scores_cost_no_randomness(env_cfg):
+    """evaluate() drops the oracle scores for policies that do not read them: same episodes either way."""
+    assert not needs_privileged(make_baseline("random")) and needs_privileged(make_baseline("oracle_paper"))
+    runs = [run_episodes(make_env(env_cfg, batch_size=16, seed=2, privileged=p), make_baseline("random"), 32,
+                         progress=False) for p in (False, True)]
+    assert all(torch.equal(runs[0][k], runs[1][k]) for k in ("success", "steps", "target", "env_id"))
