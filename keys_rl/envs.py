@@ -133,7 +133,7 @@ class SemanticMapEnv(EnvBase):
         self._models = models.to(self.device)
         self._target_ids = self.ontology.target_ids(targets).to(self.device)
         if not self.fresh_layouts:
-            lm_prob = self._landmark_probs(self._layouts, self._models)
+            lm_prob = self._landmark_probs(self._layouts[K.NODE_CLASS], self._layouts[K.POSE_MASK], self._models)
             self._bank_probs = (lm_prob, -torch.expm1(torch.log1p(-lm_prob).sum(-1)))
         self._episodes = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self._id_table = torch.tensor(self.env_ids, dtype=torch.long, device=self.device)
@@ -229,15 +229,19 @@ class SemanticMapEnv(EnvBase):
         """
         n, N = layouts.batch_size[0], self._num_nodes
         ar = torch.arange(n, device=self.device)
-        if bank is None:
-            lm_prob = self._landmark_probs(layouts, models)  # [n, T, N]
+        if bank is None:  # fresh generator maps: landmarks live in slots [P, N)
+            P = self.world.num_poses
+            lm_prob = self._landmark_probs(layouts[K.NODE_CLASS][:, P:], layouts[K.POSE_MASK][:, P:], models)  # [n, T, L]
             p_present = -torch.expm1(torch.log1p(-lm_prob).sum(-1))  # [n, T]
         else:  # fixed layouts: both precomputed per environment id
             lm_prob, p_present = self._bank_probs
             p_present = p_present[bank]
         present = self._draw_until_any(p_present, "target class")
         choice = torch.rand(present.shape, generator=self._rng, device=self.device).masked_fill_(~present, -1).argmax(-1)
-        prob = lm_prob[ar, choice] if bank is None else lm_prob[bank, choice]  # [n, N]
+        if bank is None:
+            prob = torch.nn.functional.pad(lm_prob[ar, choice], (P, 0))  # [n, N]
+        else:
+            prob = lm_prob[bank, choice]
         spawned = self._draw_until_any(prob, "target object")
         state = layouts.clone(False)
         state.update(
@@ -253,9 +257,9 @@ class SemanticMapEnv(EnvBase):
             state["checked"] = torch.zeros(n, N, dtype=torch.bool, device=self.device)
         return state
 
-    def _landmark_probs(self, layouts: TensorDict, models: torch.Tensor) -> torch.Tensor:
+    def _landmark_probs(self, node_class: torch.Tensor, pose_mask: torch.Tensor, models: torch.Tensor) -> torch.Tensor:
         """``[n, T, N]``: ``P(target t | class of node)`` on landmark nodes, 0 elsewhere."""
-        cls = torch.where(layouts[K.POSE_MASK], 0, layouts[K.NODE_CLASS])  # class 0 never holds a target
+        cls = torch.where(pose_mask, 0, node_class)  # class 0 never holds a target
         T = len(self._target_ids)
         return models[:, self._target_ids].gather(2, cls[:, None].expand(-1, T, -1))
 
