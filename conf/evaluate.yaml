@@ -14,6 +14,8 @@ eval:
   batch_size: 1000      # parallel episodes per wave (capped at eval.episodes)
   fresh_layouts: null   # null: use env.fresh_layouts; true: a new layout every episode
   deterministic: false  # true: act with the policy's mode instead of sampling goals
+  path: true            # random start pose; also report path length and SPL (cheap; keys_rl.evaluate docstring)
+  map: null             # a keys_rl.map file to play on instead of the generated layouts (examples/apartment.json)
   progress: true
 
 hydra:

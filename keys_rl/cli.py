@@ -4,6 +4,17 @@ User errors (:class:`~keys_rl.errors.KeysRLError`: a bad config value, a missing
 are printed as one paragraph on stderr and end the process with exit status 2, without
 a traceback; every other exception is a bug and keeps its traceback.
 
+Inside a Hydra **multirun** job the wrapper never exits the process: ``sys.exit`` there
+would stop the whole sweep (the basic launcher runs jobs in its own process, the joblib
+launcher aborts every pending job when a worker raises ``SystemExit``). The job's error
+is instead written to ``failed.json`` in its run directory (:data:`FAILED_FILE`: type,
+message, traceback, overrides) and raised as a :class:`SweepJobError` (a plain, always
+picklable exception: the joblib and submitit launchers send job results between
+processes, and an exception that cannot be unpickled there aborts every job), which
+Hydra records as a failed job while the other jobs go on; the sweep command still ends non-zero and
+``python -m keys_rl.report`` lists the failed runs. A job that succeeds removes a
+``failed.json`` left by an earlier attempt.
+
 Example:
     >>> import hydra
     >>> from keys_rl.cli import run_cli
@@ -16,13 +27,31 @@ Example:
 from __future__ import annotations
 
 import functools
+import json
+import os
 import sys
 import textwrap
+import time
+import traceback
+from pathlib import Path
 
 from keys_rl.errors import KeysRLError
 
+__all__ = ["FAILED_FILE", "SweepJobError", "USER_ERROR_EXIT", "format_user_error", "run_cli", "write_failure"]
+
 #: exit status of a run stopped by a user error
 USER_ERROR_EXIT = 2
+#: written into a Hydra job's run directory when the job raises
+FAILED_FILE = "failed.json"
+
+
+class SweepJobError(RuntimeError):
+    """A multirun job failed; the message names the original error, ``failed.json`` has the rest."""
+
+
+def _job_error(err: BaseException, run_dir: Path) -> SweepJobError:
+    what = f"sys.exit({err.code!r})" if isinstance(err, SystemExit) else f"{type(err).__name__}: {' '.join(str(err).split())}"
+    return SweepJobError(f"{what} (details: {run_dir / FAILED_FILE})")
 
 
 def format_user_error(err: BaseException) -> str:
@@ -31,20 +60,78 @@ def format_user_error(err: BaseException) -> str:
     return textwrap.fill(f"error: {text}", width=100)
 
 
+def _hydra_job():
+    """``(run_dir, is_multirun, overrides)`` of the current Hydra job, or ``None`` outside Hydra."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+
+        if not HydraConfig.initialized():
+            return None
+        hc = HydraConfig.get()
+        return Path(hc.runtime.output_dir), hc.mode == RunMode.MULTIRUN, list(hc.overrides.task)
+    except Exception:  # noqa: BLE001 - no Hydra, or no job config: behave like a plain CLI
+        return None
+
+
+def write_failure(run_dir, err: BaseException, overrides=None) -> Path:
+    """Writes ``failed.json`` (error type, message, traceback, overrides) atomically into ``run_dir``."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record = {
+        "status": "failed",
+        "user_error": isinstance(err, KeysRLError),
+        "error_type": type(err).__name__,
+        "message": " ".join(str(err).split()),
+        "traceback": "".join(traceback.format_exception(type(err), err, err.__traceback__)),
+        "overrides": list(overrides or []),
+        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    path = run_dir / FAILED_FILE
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record, indent=2) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
 def run_cli(main_fn):
     """Decorates a CLI body so that a :class:`KeysRLError` exits 2 with a one-paragraph message.
 
     Put it *under* ``@hydra.main`` (so it runs inside Hydra's job and Hydra never sees the
-    exception). The wrapped function keeps its name, docstring and return value.
+    exception). The wrapped function keeps its name, docstring and return value. In a
+    Hydra job, any failure also writes :data:`FAILED_FILE`; in a multirun job the error
+    is re-raised as an ordinary exception instead of exiting (see the module docstring).
     """
 
     @functools.wraps(main_fn)
     def wrapper(*args, **kwargs):
+        job = _hydra_job()
+        if job is not None:
+            (job[0] / FAILED_FILE).unlink(missing_ok=True)
         try:
-            return main_fn(*args, **kwargs)
+            result = main_fn(*args, **kwargs)
         except KeysRLError as err:
             sys.stdout.flush()
             print(format_user_error(err), file=sys.stderr, flush=True)
+            if job is not None:
+                write_failure(job[0], err, job[2])
+                if job[1]:
+                    raise _job_error(err, job[0]) from None
             sys.exit(USER_ERROR_EXIT)
+        except SystemExit as err:
+            if job is None or err.code in (None, 0):
+                raise
+            write_failure(job[0], err, job[2])
+            if job[1]:
+                raise _job_error(err, job[0]) from None
+            raise
+        except Exception as err:
+            if job is None:
+                raise
+            write_failure(job[0], err, job[2])
+            if job[1]:
+                raise _job_error(err, job[0]) from err
+            raise
+        return result
 
     return wrapper

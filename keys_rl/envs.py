@@ -19,16 +19,45 @@ like a wrapped simulator; observations are the dense tensors listed in
 :mod:`keys_rl.keys`. Map tensors are replaced, never written in place, so the
 observations of earlier steps in a rollout stay valid without copies.
 
+Paths (optional; the defaults leave the env exactly as without them). The robot moves
+along pose–pose edges, and a move from pose ``u`` to the next goal ``v`` travels the
+geodesic distance :math:`d(u, v)` of :mod:`keys_rl.graph` (edge lengths of a layout's
+``edge_length``, else hops). ``start_pose`` puts the robot somewhere at every reset: a
+pose node index, or ``"random"`` (uniform over the poses, drawn from a generator of its
+own, so maps, targets and spawns stay those of the same seed without a start pose). With
+``start_pose=None`` the path starts at the first goal: the first move is free and travel
+counts from goal 1 to goal 2 onwards. ``travel_cost`` subtracts
+``travel_cost * d(u, v)`` from every step's reward (the paper's future work, "reward the
+shortest path length"). ``track_path=True`` adds the observations ``current_pose [B]``
+and ``distance [B, 1]`` (the length of the last move), and
+:attr:`SemanticMapEnv.optimal_path_length` gives each episode's shortest path from its
+start to the nearest pose that sees a target instance (the ``l`` of SPL).
+
+Distances are looked up, never searched per step. The generator's maps (and every
+layout whose pose–pose edges are exactly the chain ``(i, i+1)`` over pose slots
+``[0, P)``) use the coordinate along the chain, :math:`d(i, j) = |x_i - x_j|`, with
+:math:`x` the cumulative edge length: an ``[N]`` row per map, no matrix (an episode wave
+of ``B = 1000`` on the paper env, reset + 10 steps, goes from 0.56-0.58 s to 0.60 s
+with tracking, one CPU thread). Any other fixed layout gets its ``[P, P]`` all-pairs
+table (Floyd–Warshall in torch, float32: 4 MB and about 0.6 s for 1000 poses, computed
+once, the first time an episode uses that layout). Fresh layouts must be chains (the
+generator's always are).
+
 Example:
     >>> from keys_rl import SemanticMapEnv
     >>> env = SemanticMapEnv(batch_size=4, env_id=3, seed=0)
-    >>> td = env.rollout(10)
+    >>> td = env.rollout(10, break_when_any_done=False)
     >>> td["next", "reward"].shape
     torch.Size([4, 10, 1])
+    >>> env = SemanticMapEnv(batch_size=4, env_id=3, seed=0, start_pose="random", track_path=True)
+    >>> td = env.rollout(10, break_when_any_done=False)
+    >>> td["next", "distance"].shape, bool((td["next", "distance"] >= 0).all())
+    (torch.Size([4, 10, 1]), True)
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -42,6 +71,70 @@ from keys_rl.ontology import Ontology
 from keys_rl.world import WorldConfig, environment, generate_layouts
 
 _LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
+_START_SEED_MIX = 0x9E3779B97F4A7C15  # seed of the start-pose generator: a mix of the env seed
+
+
+def chain_coordinates(layouts: TensorDictBase,
+                      edge_length: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""Coordinates along the pose chain, for maps whose pose graph is the chain ``0 - 1 - ... - (P-1)``.
+
+    A layout is a *chain* when its pose nodes are the slots ``[0, P)``, edge slot ``k``
+    (``k < P - 1``) joins poses ``k`` and ``k + 1`` (either orientation) and no other
+    edge slot joins two poses: the generator's maps, and their exports. On a chain the
+    geodesic distance is :math:`d(i, j) = |x_i - x_j|` with
+    :math:`x_i = \sum_{k < i} w_k`, :math:`w_k` the length of edge slot ``k`` (1: hops).
+
+    Args:
+        layouts: ``[n]`` layouts (``pose_mask``, ``edge_index``, ``edge_mask``).
+        edge_length: optional ``[n, E]`` edge lengths (default: 1 per edge).
+
+    Returns:
+        ``(coord, is_chain)``: ``coord [n, N]`` float32, :math:`x_i` on the pose slots of
+        chain rows and NaN elsewhere (landmarks, padding, rows that are not chains);
+        ``is_chain [n]`` bool.
+
+    Example:
+        >>> from keys_rl.ontology import Ontology
+        >>> from keys_rl.world import WorldConfig, environment
+        >>> lay, _ = environment(0, WorldConfig(), Ontology.load("paper"))
+        >>> coord, chain = chain_coordinates(lay)
+        >>> bool(chain[0]), coord[0, :3].tolist(), bool(coord[0, 1000:].isnan().all())
+        (True, [0.0, 1.0, 2.0], True)
+    """
+    pose, edge_index, edge_mask = layouts[K.POSE_MASK], layouts[K.EDGE_INDEX], layouts[K.EDGE_MASK]
+    n, N = pose.shape
+    E = edge_mask.shape[-1]
+    dev = pose.device
+    P = pose.sum(1)
+    src, dst = edge_index[:, 0], edge_index[:, 1]
+    both = edge_mask & pose.gather(1, src) & pose.gather(1, dst)
+    k = torch.arange(E, device=dev)
+    in_chain = k < (P - 1)[:, None]
+    lo, hi = torch.minimum(src, dst), torch.maximum(src, dst)
+    slot_ok = ~in_chain | (both & (lo == k) & (hi == k + 1))
+    chain = (pose == (torch.arange(N, device=dev) < P[:, None])).all(1) & slot_ok.all(1) & ~(both & ~in_chain).any(1)
+    chain &= (P - 1) <= E
+    width = max(int(P.max()) - 1, 0) if n else 0
+    weight = torch.zeros(n, width, dtype=torch.float32, device=dev)
+    take = min(width, E)
+    w = torch.ones(n, take, device=dev) if edge_length is None else edge_length[:, :take].to(torch.float32)
+    weight[:, :take] = torch.where(in_chain[:, :take], w, 0.0)
+    coord = torch.zeros(n, N, dtype=torch.float32, device=dev)
+    coord[:, 1:width + 1] = weight.cumsum(1)
+    return torch.where(pose & chain[:, None], coord, math.nan), chain
+
+
+def _all_pairs(num: int, src: torch.Tensor, dst: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``[num, num]`` float32 geodesic distances of an undirected graph (Floyd–Warshall, ``inf`` = unreachable)."""
+    dist = torch.full((num * num,), math.inf, dtype=torch.float32, device=src.device)
+    w = weight.to(torch.float32)
+    dist.scatter_reduce_(0, src * num + dst, w, "amin")
+    dist.scatter_reduce_(0, dst * num + src, w, "amin")
+    dist = dist.view(num, num)
+    dist.fill_diagonal_(0.0)
+    for k in range(num):
+        torch.minimum(dist, dist[:, k:k + 1] + dist[k:k + 1], out=dist)
+    return dist
 
 
 def landmark_edges(layouts: TensorDict, capacity: int | None = None) -> TensorDict:
@@ -89,9 +182,22 @@ class SemanticMapEnv(EnvBase):
         layouts: optional ``[M]`` TensorDict of fixed maps in the layout format of
             :func:`keys_rl.world.generate_layouts` (e.g. ``SemanticMap.to_layout()`` of a
             map file), used instead of the ids' generated layouts; the hidden spawn
-            models still come from ``env_id`` (``M`` is 1 or ``len(env_id)``).
+            models still come from ``env_id`` (``M`` is 1 or ``len(env_id)``). Their
+            ``edge_length`` entry, if any, gives the travel distances.
+        start_pose: where the robot is at every reset: ``None`` (default: nowhere, the
+            path starts at the first goal), a pose node index, or ``"random"`` (uniform
+            over the poses, from a generator of its own seeded by ``seed``).
+        travel_cost: reward term per step, ``-travel_cost * d(current pose, goal)``
+            (default 0: rewards are exactly the success indicator).
+        track_path: add the observations ``current_pose`` and ``distance`` (length of
+            the last move) and enable :attr:`optimal_path_length`.
 
     ``SemanticMapEnv()`` is the paper's environment 0 with batch size 1.
+
+    Shapes (``track_path=True``):
+        - ``current_pose``: ``[B]`` int64 node index (-1 before the first goal when
+          ``start_pose`` is None)
+        - ``distance``: ``[B, 1]`` float32 geodesic length of the last move (0 after a reset)
     """
 
     batch_locked = True
@@ -112,6 +218,9 @@ class SemanticMapEnv(EnvBase):
         device: torch.device | str = "cpu",
         validate_actions: bool = True,
         layouts: TensorDictBase | None = None,
+        start_pose: int | str | None = None,
+        travel_cost: float = 0.0,
+        track_path: bool = False,
     ):
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ConfigError("env.batch_size", batch_size, "a positive integer", "e.g. env.batch_size=64")
@@ -126,6 +235,7 @@ class SemanticMapEnv(EnvBase):
         self.mask_visited, self.privileged, self.validate_actions = mask_visited, privileged, validate_actions
         generated, models = environment(self.env_ids, self.world, self.ontology)
         layouts = generated if layouts is None else self._check_layouts(layouts)
+        edge_length = layouts.get(K.EDGE_LENGTH) if K.EDGE_LENGTH in layouts.keys() else None
         self._layouts = layouts.select(*_LAYOUT_KEYS).to(self.device)
         self._num_nodes, self._num_edges = self._layouts[K.NODE_CLASS].shape[-1], self._layouts[K.EDGE_MASK].shape[-1]
         self._lm_capacity = self.world.num_edges - (self.world.num_poses - 1)
@@ -139,6 +249,11 @@ class SemanticMapEnv(EnvBase):
         self._id_table = torch.tensor(self.env_ids, dtype=torch.long, device=self.device)
         self._row_bank = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self._state: TensorDict | None = None
+        self.start_pose, self.travel_cost, self.track_path = self._check_path_args(start_pose, travel_cost, track_path)
+        #: whether moves are measured (start pose, travel cost or tracking requested)
+        self._paths = self.track_path or self.travel_cost != 0.0 or self.start_pose is not None
+        if self._paths and not self.fresh_layouts:
+            self._setup_bank_metric(None if edge_length is None else edge_length.to(self.device))
         self._make_spec()
         self.set_seed(seed)
 
@@ -159,6 +274,9 @@ class SemanticMapEnv(EnvBase):
         if self.privileged:
             for key in K.PRIVILEGED_KEYS:
                 obs[key] = Bounded(0.0, 1.0, shape=(B, N), dtype=torch.float32, device=self.device)
+        if self.track_path:
+            obs[K.CURRENT_POSE] = Bounded(-1, N - 1, shape=(B,), dtype=torch.long, device=self.device)
+            obs[K.DISTANCE] = Unbounded(shape=(B, 1), dtype=torch.float32, device=self.device)
         self.observation_spec = Composite(obs, shape=(B,), device=self.device)
         self.action_spec = Categorical(N, shape=(B,), dtype=torch.long, device=self.device)
         self.reward_spec = Unbounded(shape=(B, 1), dtype=torch.float32, device=self.device)
@@ -188,9 +306,139 @@ class SemanticMapEnv(EnvBase):
             )
         return layouts
 
+    def _check_path_args(self, start_pose, travel_cost, track_path):
+        if not isinstance(track_path, bool):
+            raise ConfigError("env.track_path", track_path, "true or false")
+        number = isinstance(travel_cost, (int, float)) and not isinstance(travel_cost, bool)
+        if not number or not math.isfinite(travel_cost) or travel_cost < 0:
+            raise ConfigError("env.travel_cost", travel_cost, "a finite number >= 0 (reward -= travel_cost * distance)",
+                              "e.g. env.travel_cost=0.01, or 0 for the paper's reward")
+        if start_pose is None or start_pose == "random":
+            return start_pose, float(travel_cost), track_path
+        fix = ("env.start_pose=random, env.start_pose=null, or the node index of a pose (for the pose ids of a map "
+               "file: SemanticMap.pose_index(id))")
+        if isinstance(start_pose, bool) or not isinstance(start_pose, int):
+            raise ConfigError("env.start_pose", start_pose, "null, 'random' or a pose node index (an integer)", fix)
+        if self.fresh_layouts:
+            ok = 0 <= start_pose < self.world.num_poses
+            what = f"a pose node index in [0, {self.world.num_poses})"
+        else:
+            ok = 0 <= start_pose < self._num_nodes and bool(self._layouts[K.POSE_MASK][:, start_pose].all())
+            what = "the node index of a pose in every layout"
+        if not ok:
+            raise ConfigError("env.start_pose", start_pose, what, fix)
+        return start_pose, float(travel_cost), track_path
+
+    def _setup_bank_metric(self, edge_length: torch.Tensor | None) -> None:
+        """Chain coordinates of the fixed layouts; a connectivity check for the others (their tables come lazily)."""
+        from keys_rl.graph import pose_distances
+
+        self._bank_edge_length = edge_length
+        self._bank_coord, self._bank_chain = chain_coordinates(self._layouts, edge_length)
+        self._pair_tables: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        self._any_general = not bool(self._bank_chain.all())
+        # identical layouts (one map file for many ids) share one connectivity check and one table
+        self._table_row: dict[int, int] = {}
+        first: dict[tuple, int] = {}
+        for m in (~self._bank_chain).nonzero().squeeze(-1).tolist():
+            row = self._bank_row(m)
+            key = tuple(row.get(k).cpu().numpy().tobytes() for k in sorted(row.keys()))
+            self._table_row[m] = first.setdefault(key, m)
+            if self._table_row[m] != m:
+                continue
+            pose = row[K.POSE_MASK][0]
+            dist = pose_distances(row, int(pose.nonzero()[0, 0]))[0]
+            cut = pose & torch.isinf(dist)
+            if cut.any():
+                raise KeysRLError(
+                    f"the layout of environment id {self.env_ids[m]} (row {m}) has {int(cut.sum())} of its "
+                    f"{int(pose.sum())} poses unreachable from pose node {int(pose.nonzero()[0, 0])} (e.g. node "
+                    f"{int(cut.nonzero()[0, 0])}): path lengths need a connected pose graph. Fix: add the missing "
+                    "pose–pose edges to the map, or turn path tracking off (start_pose=None, travel_cost=0, "
+                    "track_path=False; eval.path=false for python -m keys_rl.evaluate)."
+                )
+
+    def _bank_row(self, m: int) -> TensorDict:
+        row = self._layouts[m:m + 1].select(K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
+        if self._bank_edge_length is not None:
+            row.set(K.EDGE_LENGTH, self._bank_edge_length[m:m + 1])
+        return row
+
+    def _pair_table(self, m: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(rank [N], dist [P_m, P_m])`` of bank row ``m``: pose rank of every node (-1: not a pose), all-pairs."""
+        m = self._table_row[m]
+        if m not in self._pair_tables:
+            row = self._bank_row(m)[0]
+            pose = row[K.POSE_MASK]
+            rank = torch.where(pose, pose.cumsum(0) - 1, -1)
+            src, dst = row[K.EDGE_INDEX]
+            keep = row[K.EDGE_MASK] & pose[src] & pose[dst]
+            if K.EDGE_LENGTH in row.keys():
+                w = row[K.EDGE_LENGTH][keep]
+            else:
+                w = torch.ones(int(keep.sum()), device=self.device)
+            self._pair_tables[m] = (rank, _all_pairs(int(pose.sum()), rank[src[keep]], rank[dst[keep]], w))
+        return self._pair_tables[m]
+
+    def _distances(self, coord: torch.Tensor, bank: torch.Tensor | None, source: torch.Tensor) -> torch.Tensor:
+        """``[n, N]`` geodesic distances from pose node ``source [n]`` to every node (``inf``: not a pose)."""
+        d = (coord - coord.gather(1, source[:, None])).abs().nan_to_num(nan=math.inf)
+        if bank is not None and self._any_general:
+            rows = (~self._bank_chain[bank]).nonzero().squeeze(-1)
+            for m in bank[rows].unique().tolist():
+                r = rows[bank[rows] == m]
+                rank, table = self._pair_table(m)
+                out = torch.full((len(r), d.shape[1]), math.inf, device=d.device)
+                pose = rank >= 0
+                out[:, pose] = table[rank[source[r]]]
+                d[r] = out
+        return d
+
+    def _move_length(self, coord: torch.Tensor, bank: torch.Tensor | None, src: torch.Tensor,
+                     dst: torch.Tensor) -> torch.Tensor:
+        """``[n]`` geodesic distance between pose nodes ``src [n]`` and ``dst [n]``."""
+        d = (coord.gather(1, dst[:, None]) - coord.gather(1, src[:, None])).abs().squeeze(1)
+        if bank is not None and self._any_general:
+            rows = (~self._bank_chain[bank]).nonzero().squeeze(-1)
+            for m in bank[rows].unique().tolist():
+                r = rows[bank[rows] == m]
+                rank, table = self._pair_table(m)
+                d[r] = table[rank[src[r]], rank[dst[r]]]
+        return d
+
+    def _path_state(self, layouts: TensorDict, bank: torch.Tensor | None, found: torch.Tensor) -> dict:
+        """Start pose, chain coordinates and shortest path to the target of new episodes."""
+        n = found.shape[0]
+        if bank is None:
+            coord, chain = chain_coordinates(layouts)
+            if not chain.all():
+                raise KeysRLError(
+                    "path tracking on fresh layouts needs the generator's pose chain (pose i joined to pose i+1 and "
+                    "nothing else), and a generated layout breaks it. Fix: use fixed layouts (env.fresh_layouts=false)."
+                )
+        else:
+            coord = self._bank_coord[bank]
+        pose = layouts[K.POSE_MASK]
+        if self.start_pose is None:
+            start = torch.full((n,), -1, dtype=torch.long, device=self.device)
+            optimal = torch.zeros(n, device=self.device)
+        else:
+            if self.start_pose == "random":
+                keys = torch.rand(pose.shape, generator=self._start_rng, device=self.device)
+                start = keys.masked_fill_(~pose, -1.0).argmax(-1)
+            else:
+                start = torch.full((n,), self.start_pose, dtype=torch.long, device=self.device)
+            dist = self._distances(coord, bank, start)
+            optimal = torch.where(found, dist, math.inf).amin(-1)
+        return {"pose_coord": coord, "position": start, "optimal": optimal,
+                "moved": torch.zeros(n, 1, device=self.device)}
+
     def _set_seed(self, seed: int | None):
+        seed = int(seed) if seed is not None else torch.seed()
         self._rng = torch.Generator(device=self.device)
-        self._rng.manual_seed(int(seed) if seed is not None else torch.seed())
+        self._rng.manual_seed(seed)
+        self._start_rng = torch.Generator(device=self.device)
+        self._start_rng.manual_seed((seed * _START_SEED_MIX + 1) % (2**63 - 1))
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -210,6 +458,8 @@ class SemanticMapEnv(EnvBase):
         else:
             layouts = self._layouts[bank]
         episode = self._spawn(layouts, self._models[bank], None if self.fresh_layouts else bank)
+        if self._paths:
+            episode.update(self._path_state(layouts, None if self.fresh_layouts else bank, episode["found"]))
         if self._state is None:
             self._state = episode
         else:  # out of place: tensors handed out in earlier observations stay intact
@@ -295,6 +545,12 @@ class SemanticMapEnv(EnvBase):
         hit = s["found"].gather(1, action)
         s["visited"] = s["visited"].scatter(1, action, True)
         s[K.STEP_COUNT] = s[K.STEP_COUNT] + 1
+        if self._paths:  # travel from the current pose (none yet: the first goal is free)
+            pos = s["position"]
+            bank = None if self.fresh_layouts else self._row_bank
+            length = self._move_length(s["pose_coord"], bank, pos.clamp_min(0), action.squeeze(1))
+            s["moved"] = torch.where(pos >= 0, length, 0.0)[:, None]
+            s["position"] = action.squeeze(1)
         if self.privileged:  # landmarks seen from the chosen pose are now known to be empty
             seen = (s["lm_dst"] == action) & s["lm_edge_mask"]
             s["checked"] = s["checked"].scatter_reduce(1, s["lm_src"], seen, "amax")
@@ -302,7 +558,10 @@ class SemanticMapEnv(EnvBase):
         exhausted = ~(s[K.POSE_MASK] & ~s["visited"]).any(-1, keepdim=True)
         truncated = ~hit & ((s[K.STEP_COUNT] >= self.budget) | exhausted)
         out = self._observation(s, hit | truncated, hit, truncated)
-        out.set(K.REWARD, hit.float())
+        reward = hit.float()
+        if self.travel_cost != 0.0:
+            reward = reward - self.travel_cost * s["moved"]
+        out.set(K.REWARD, reward)
         return out
 
     # ------------------------------------------------------------ observation
@@ -317,6 +576,8 @@ class SemanticMapEnv(EnvBase):
         out.update({K.ACTION_MASK: self._action_mask(s), K.DONE: done, K.TERMINATED: terminated, K.TRUNCATED: truncated})
         if self.privileged:
             out.update(self._oracle_scores(s))
+        if self.track_path:
+            out.update({K.CURRENT_POSE: s["position"], K.DISTANCE: s["moved"]})
         return out
 
     def _oracle_scores(self, s: TensorDict) -> dict:
@@ -351,6 +612,20 @@ class SemanticMapEnv(EnvBase):
         return self._id_table[self._row_bank]
 
     @property
+    def optimal_path_length(self) -> torch.Tensor:
+        """``[B]`` float: per row, the geodesic distance from the current episode's start pose to
+        the nearest pose that sees an instance of its target (0 when ``start_pose`` is None:
+        the first goal is free). Privileged information, for metrics such as SPL.
+
+        Raises:
+            KeysRLError: path tracking is off, or no episode has started.
+        """
+        if not self._paths or self._state is None:
+            raise KeysRLError("optimal_path_length needs path tracking and a reset: build the env with "
+                              "track_path=True (or a start_pose / travel_cost) and call reset() first.")
+        return self._state["optimal"]
+
+    @property
     def num_classes(self) -> int:
         return len(self.ontology.classes)
 
@@ -382,15 +657,23 @@ def held_out_ids(env_cfg) -> list[int]:
     return list(range(start, start + count))
 
 
+_UNSET = object()
+
+
 def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, seed: int = 0,
-             device="cpu", privileged: bool = False, fresh_layouts: bool | None = None) -> SemanticMapEnv:
+             device="cpu", privileged: bool = False, fresh_layouts: bool | None = None,
+             layouts: TensorDictBase | None = None, start_pose=_UNSET, travel_cost: float | None = None,
+             track_path: bool = False) -> SemanticMapEnv:
     """Builds the env of an ``env`` config node (``conf/env/*.yaml``) for one evaluation set.
 
     Args:
         env_cfg: mapping with ``id``, ``batch_size``, ``budget``, ``mask_visited``,
-            ``fresh_layouts``, ``ontology``, ``unseen_ids``, ``world``.
+            ``fresh_layouts``, ``ontology``, ``unseen_ids``, ``world``, and optionally
+            ``start_pose`` (default None) and ``travel_cost`` (default 0).
         env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"`` (:data:`ENV_SETS`).
-        batch_size, fresh_layouts: override the config's values.
+        batch_size, fresh_layouts, start_pose, travel_cost: override the config's values.
+        layouts: fixed map layouts for the set's ids (:class:`SemanticMapEnv` ``layouts``).
+        track_path: see :class:`SemanticMapEnv`.
 
     Example:
         >>> from omegaconf import OmegaConf
@@ -423,4 +706,8 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
         ontology=env_cfg["ontology"],
         seed=seed,
         device=device,
+        layouts=layouts,
+        start_pose=env_cfg.get("start_pose") if start_pose is _UNSET else start_pose,
+        travel_cost=(env_cfg.get("travel_cost") or 0.0) if travel_cost is None else travel_cost,
+        track_path=track_path,
     )

@@ -1,4 +1,4 @@
-"""The evaluation protocol: run a policy for ``N`` episodes, report success and steps.
+r"""The evaluation protocol: run a policy for ``N`` episodes, report success and steps.
 
 Protocol. Episodes run in *waves*: every wave resets all ``B`` rows of the env at once
 (no partial resets) and steps until every row is done; a row's statistics are taken at
@@ -16,12 +16,48 @@ Metrics (the paper's "Performance Metrics"):
   ``steps_std``;
 * ``per_class``: the same per target class; ``per_env``: per environment id.
 
+Path metrics (``eval.path=true``, :func:`evaluate` ``path=True``; both the default). The robot travels
+along pose–pose edges; a goal costs the geodesic distance from the pose it stands at
+(:mod:`keys_rl.graph`: edge lengths, or hops on the generator's maps). Every episode
+then starts at a pose drawn uniformly at random (``env.start_pose`` if the env config
+sets one), from a generator of its own: maps, targets and spawns, hence success and
+steps, are exactly those of the same seed without ``eval.path``. Beside them:
+
+* ``path_length``: mean travelled length ``p_i`` over all episodes (a failed episode
+  travels all its ``budget`` goals), ``path_length_success`` over successful ones;
+* ``shortest_path_length``: mean of ``l_i``, the geodesic distance from the start pose
+  to the nearest pose that sees an instance of the target;
+* ``spl``: *success weighted by path length* (Anderson et al., 2018, "On Evaluation of
+  Embodied Navigation Agents"),
+
+  .. math::
+      \mathrm{SPL} = \frac{1}{n} \sum_{i=1}^{n} S_i \, \frac{l_i}{\max(p_i, l_i)},
+
+  adapted to the graph: the goal region is the set of poses that see an instance of
+  the target (where a goal ends the episode successfully), ``l_i`` the shortest path to
+  its nearest member and ``p_i`` the length of the goals' path. A start pose that sees
+  the target itself has ``l_i = 0``; its ratio is 1 if the policy picks it first
+  (``p_i = 0``) and 0 otherwise. ``spl`` is 1 only for a policy that walks straight to
+  the nearest pose that sees the target; the oracles, which pick the *most likely* pose
+  wherever it is, score well below 1 on success rates near 1 — SPL measures the path,
+  not the search.
+
+The same fields appear per class and per environment. They cost little on the
+generator's maps (distances are chain coordinates, see :class:`~keys_rl.envs.SemanticMapEnv`):
+one wave of 1000 episodes of the paper env (a reset and 10 oracle steps) took 0.56-0.58 s
+without and 0.60 s with them (one thread, medians of 5), hence on by default. ``eval.path=false`` turns
+them off (a map whose pose graph is not connected has no path lengths).
+
 Command line::
 
     python -m keys_rl.evaluate policy=oracle env=paper eval.episodes=10000 eval.env_set=unseen_env
+    python -m keys_rl.evaluate policy=oracle eval.path=false                   # success and steps only
+    python -m keys_rl.evaluate policy=oracle eval.map=examples/apartment.json  # on a map file
 
 ``policy`` is a baseline name (:data:`keys_rl.baselines.BASELINES`) or the path of a
-policy checkpoint file. The summary is printed and written to ``metrics.json`` in the
+policy checkpoint file. ``eval.map`` replaces the generated layouts by one map file
+(:mod:`keys_rl.maps_io`; every environment id of the set keeps its hidden spawn model
+``P``, on that map). The summary is printed and written to ``metrics.json`` in the
 Hydra run directory (``outputs/evaluate/<date>/<time>/``).
 
 Example:
@@ -50,11 +86,13 @@ from keys_rl.errors import ConfigError, KeysRLError
 
 __all__ = [
     "evaluate", "format_summary", "load_policy_checkpoint", "needs_privileged", "resolve_policy", "run_episodes",
-    "summarize",
+    "spl_terms", "summarize",
 ]
 
 #: fields of :func:`run_episodes`' result, each a tensor of shape ``[n]``
 RESULT_FIELDS = ("success", "steps", "target", "env_id")
+#: further ``[n]`` fields when the env tracks paths (``track_path=True``)
+PATH_FIELDS = ("path_length", "shortest_path_length")
 
 
 def run_episodes(env, policy, episodes: int, progress: bool = True, *, deterministic: bool = False) -> dict:
@@ -74,7 +112,10 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
         A dict of CPU tensors: ``success [n]`` bool, ``steps [n]`` int64 (goals used until
         success, else until the episode ended), ``target [n]`` int64 (class id),
         ``env_id [n]`` int64 (environment id of the episode), and ``fresh_layouts``
-        (0-d bool).
+        (0-d bool). If the env tracks paths (``track_path=True``), also
+        ``path_length [n]`` float (length travelled until the episode ended) and
+        ``shortest_path_length [n]`` float (:attr:`~keys_rl.envs.SemanticMapEnv.optimal_path_length`;
+        NaN without a start pose).
 
     Shapes:
         - each wave: ``env.reset()`` -> ``[B]`` observations; ``env.step`` until all done.
@@ -84,7 +125,10 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
     B = env.batch_size[0]
     max_steps = getattr(env, "budget", None)
     limit = (max_steps if max_steps is not None else 10_000) + 1
-    out = {f: [] for f in RESULT_FIELDS}
+    track = bool(getattr(env, "track_path", False))
+    has_start = track and getattr(env, "start_pose", None) is not None
+    fields = RESULT_FIELDS + (PATH_FIELDS if track else ())
+    out = {f: [] for f in fields}
     from tqdm.auto import tqdm
 
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
@@ -98,10 +142,16 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
             finished = torch.zeros(B, dtype=torch.bool, device=td.device)
             success = torch.zeros_like(finished)
             steps = torch.zeros(B, dtype=torch.long, device=td.device)
+            if track:
+                travelled = torch.zeros(B, device=td.device)
+                shortest = (env.optimal_path_length.clone() if has_start
+                            else torch.full((B,), float("nan"), device=td.device))
             for _ in range(limit):
                 td = env.step(policy(td))
                 nxt: TensorDictBase = td.get("next")
                 done = nxt.get(K.DONE).reshape(B)
+                if track:
+                    travelled = travelled + torch.where(finished, 0.0, nxt.get(K.DISTANCE).reshape(B))
                 new = done & ~finished
                 success = torch.where(new, nxt.get(K.TERMINATED).reshape(B), success)
                 steps = torch.where(new, nxt.get(K.STEP_COUNT).reshape(B), steps)
@@ -112,7 +162,8 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
             else:
                 raise RuntimeError(f"episodes did not end within {limit} steps (budget {max_steps})")
             take = min(B, episodes - done_eps)
-            for name, value in zip(RESULT_FIELDS, (success, steps, target, env_id)):
+            values = (success, steps, target, env_id) + ((travelled, shortest) if track else ())
+            for name, value in zip(fields, values):
                 out[name].append(value[:take].cpu())
             done_eps += take
             bar.update(take)
@@ -122,12 +173,41 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
     return results
 
 
-def _stats(success: torch.Tensor, steps: torch.Tensor) -> dict:
+def spl_terms(success: torch.Tensor, path_length: torch.Tensor, shortest: torch.Tensor) -> torch.Tensor:
+    r"""Per-episode SPL terms :math:`S_i \, l_i / \max(p_i, l_i)` (1 for a success with ``l = p = 0``).
+
+    Args:
+        success: ``[n]`` bool :math:`S_i`.
+        path_length: ``[n]`` travelled lengths :math:`p_i`.
+        shortest: ``[n]`` shortest-path lengths :math:`l_i` (NaN: no start pose, term NaN).
+
+    Returns:
+        ``[n]`` float64 terms; their mean is the SPL.
+
+    Example:
+        >>> spl_terms(torch.tensor([True, True, False, True]), torch.tensor([4.0, 2.0, 9.0, 0.0]),
+        ...           torch.tensor([2.0, 2.0, 3.0, 0.0]))
+        tensor([0.5000, 1.0000, 0.0000, 1.0000], dtype=torch.float64)
+    """
+    p, l = path_length.double(), shortest.double()
+    longest = torch.maximum(p, l)
+    ratio = torch.where(longest > 0, l / longest.clamp_min(1e-300), 1.0)
+    return torch.where(torch.isnan(l), math.nan, success.double() * ratio)
+
+
+def _mean_std(x: torch.Tensor, prefix: str) -> dict:
+    nan = float("nan")
+    n = x.numel()
+    return {prefix: x.mean().item() if n else nan, f"{prefix}_std": x.std(correction=0).item() if n else nan}
+
+
+def _stats(success: torch.Tensor, steps: torch.Tensor, path: torch.Tensor | None = None,
+           shortest: torch.Tensor | None = None) -> dict:
     n = success.numel()
     s = success.double()
     ok = steps[success].double()
     nan = float("nan")
-    return {
+    out = {
         "episodes": n,
         "success_rate": s.mean().item() if n else nan,
         "success_std": s.std(correction=0).item() if n else nan,
@@ -136,6 +216,19 @@ def _stats(success: torch.Tensor, steps: torch.Tensor) -> dict:
         "steps_std": ok.std(correction=0).item() if ok.numel() else nan,
         "steps_sem": (ok.std(correction=0) / math.sqrt(ok.numel())).item() if ok.numel() else nan,
     }
+    if path is not None:
+        path = path.double()
+        out.update(_mean_std(path, "path_length"))
+        out["path_length_success"] = path[success].mean().item() if ok.numel() else nan
+        if shortest is not None and n and not torch.isnan(shortest).all():
+            out.update(_mean_std(shortest.double(), "shortest_path_length"))
+            terms = spl_terms(success, path, shortest)
+            out.update(_mean_std(terms, "spl"))
+            out["spl_sem"] = (terms.std(correction=0) / math.sqrt(n)).item()
+        else:
+            out.update({"shortest_path_length": nan, "shortest_path_length_std": nan, "spl": nan, "spl_std": nan,
+                        "spl_sem": nan})
+    return out
 
 
 def summarize(results: dict, ontology, policy_name: str, env_set: str, extra: dict | None = None) -> dict:
@@ -143,7 +236,8 @@ def summarize(results: dict, ontology, policy_name: str, env_set: str, extra: di
 
     Args:
         results: ``success``, ``steps``, ``target``, ``env_id`` tensors of shape ``[n]``
-            (optionally ``fresh_layouts``).
+            (optionally ``fresh_layouts``, and the path fields ``path_length``,
+            ``shortest_path_length``).
         ontology: the :class:`~keys_rl.ontology.Ontology` whose class ids ``target`` uses.
         policy_name: name to report (a baseline name or a checkpoint path).
         env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"``.
@@ -155,7 +249,12 @@ def summarize(results: dict, ontology, policy_name: str, env_set: str, extra: di
         successful episodes; NaN if none), ``steps_std``, ``steps_sem``, ``per_class``
         ``{class: {success_rate, steps_to_target, episodes, ...}}`` (classes in
         ontology order, only those that occurred), ``per_env`` ``{id: {...}}``,
-        ``fresh_layouts`` and ``env_ids`` (sorted ids that occurred).
+        ``fresh_layouts``, ``env_ids`` (sorted ids that occurred) and ``steps_hist``
+        (``steps_hist[k]`` = successful episodes that took ``k`` goals: the exact
+        distribution behind box plots, :mod:`keys_rl.report`). With path fields in
+        ``results``, every level also has ``path_length`` (and ``_std``),
+        ``path_length_success``, ``shortest_path_length`` (and ``_std``) and ``spl``
+        (and ``_std``, ``_sem``); NaN where undefined (no start pose, no success).
 
     Example:
         >>> import torch
@@ -164,31 +263,39 @@ def summarize(results: dict, ontology, policy_name: str, env_set: str, extra: di
         >>> r = {"success": torch.tensor([True, False]), "steps": torch.tensor([3, 10]),
         ...      "target": torch.tensor([keys, keys]), "env_id": torch.tensor([0, 0])}
         >>> m = summarize(r, onto, "random", "train")
-        >>> m["success_rate"], m["steps_to_target"], m["per_class"]["keys"]["episodes"]
-        (0.5, 3.0, 2)
+        >>> m["success_rate"], m["steps_to_target"], m["per_class"]["keys"]["episodes"], m["steps_hist"]
+        (0.5, 3.0, 2, [0, 0, 0, 1])
     """
     success = results["success"].bool().cpu()
     steps = results["steps"].long().cpu()
     target = results["target"].long().cpu()
     env_id = results["env_id"].long().cpu()
+    path = results["path_length"].cpu() if "path_length" in results else None
+    shortest = results["shortest_path_length"].cpu() if path is not None and "shortest_path_length" in results else None
+
+    def stats(sel=None):
+        if sel is None:
+            return _stats(success, steps, path, shortest)
+        return _stats(success[sel], steps[sel], None if path is None else path[sel],
+                      None if shortest is None else shortest[sel])
+
     per_class = {}
     for cid in sorted(set(target.tolist())):
-        sel = target == cid
         name = ontology.classes[cid] if 0 <= cid < len(ontology.classes) else str(cid)
-        per_class[name] = _stats(success[sel], steps[sel])
+        per_class[name] = stats(target == cid)
     per_env = {}
     for eid in sorted(set(env_id.tolist())):
-        sel = env_id == eid
-        per_env[str(eid)] = _stats(success[sel], steps[sel])
+        per_env[str(eid)] = stats(env_id == eid)
     fresh = results.get("fresh_layouts")
     summary = {
         "policy": str(policy_name),
         "env_set": env_set,
-        **_stats(success, steps),
+        **stats(),
         "per_class": per_class,
         "per_env": per_env,
         "fresh_layouts": None if fresh is None else bool(fresh),
         "env_ids": sorted(set(env_id.tolist())),
+        "steps_hist": torch.bincount(steps[success]).tolist() if bool(success.any()) else [],
     }
     if extra:
         summary.update(extra)
@@ -254,7 +361,8 @@ def needs_privileged(policy) -> bool:
 
 def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, seed: int = 0,
              batch_size: int = 1000, device="cpu", fresh_layouts: bool | None = None, progress: bool = True,
-             deterministic: bool = False, policy_name: str | None = None) -> dict:
+             deterministic: bool = False, policy_name: str | None = None, path: bool = True,
+             map=None) -> dict:
     """Evaluates ``policy`` on one evaluation set and returns :func:`summarize`'s metrics.
 
     Args:
@@ -269,10 +377,16 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         progress: tqdm progress bar.
         deterministic: act with the policy distribution's mode.
         policy_name: name reported in the metrics (default: the baseline name or class name).
+        path: also measure travelled path length and SPL (module docstring); episodes start
+            at ``env_cfg.start_pose`` if set, else at a uniformly random pose.
+        map: play on this map instead of the generated layouts: a
+            :class:`~keys_rl.maps_io.SemanticMap` or a map file path (its landmark classes
+            must be the ontology's); the env set's ids still pick the hidden spawn models.
 
     Returns:
         The metrics dict, plus ``seed``, ``batch_size``, ``deterministic``, ``budget``,
-        ``mask_visited`` and ``env_id`` (the training id of ``env_cfg``).
+        ``mask_visited`` and ``env_id`` (the training id of ``env_cfg``); with ``path`` or
+        ``map`` also ``path``, ``start_pose`` and ``map`` (the map's source, or None).
     """
     from keys_rl.envs import make_env
     from keys_rl.ontology import Ontology
@@ -284,14 +398,45 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         raise ConfigError("eval.batch_size", batch_size, "a positive integer", "e.g. eval.batch_size=1000")
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ConfigError("eval.episodes", episodes, "a positive integer", "e.g. eval.episodes=1000")
+    if not isinstance(path, bool):
+        raise ConfigError("eval.path", path, "true or false")
+    path_kw = {}
+    if path:
+        start = env_cfg.get("start_pose") if hasattr(env_cfg, "get") else None
+        path_kw = {"start_pose": "random" if start is None else start, "track_path": True}
+    layouts, map_source = None, None
+    if map is not None:
+        smap = _load_eval_map(map, onto)
+        layouts, map_source = smap.to_layout(), smap.source
+        if fresh_layouts:
+            raise ConfigError("eval.fresh_layouts", fresh_layouts,
+                              "null or false with eval.map (a map is one fixed layout)",
+                              "drop eval.fresh_layouts or eval.map")
+        fresh_layouts = False
     env = make_env(env_cfg, env_set, batch_size=min(batch_size, episodes), seed=seed, device=device,
-                   privileged=needs_privileged(module), fresh_layouts=fresh_layouts)
+                   privileged=needs_privileged(module), fresh_layouts=fresh_layouts, layouts=layouts, **path_kw)
     if hasattr(module, "to"):
         module = module.to(device)
     results = run_episodes(env, module, episodes, progress=progress, deterministic=deterministic)
     extra = {"seed": seed, "batch_size": env.batch_size[0], "deterministic": deterministic,
              "budget": env.budget, "mask_visited": env.mask_visited, "env_id": env_cfg["id"]}
+    if path or map is not None:
+        extra.update({"path": path, "start_pose": env.start_pose, "map": map_source})
     return summarize(results, env.ontology, policy_name or name, env_set, extra)
+
+
+def _load_eval_map(map_, ontology):
+    from keys_rl.maps_io import SemanticMap, load_map
+
+    if isinstance(map_, SemanticMap):
+        smap = map_
+    else:
+        smap = load_map(str(map_), ontology, vocab=False, allow_extra_classes=False)
+    if smap.extra_classes:
+        raise KeysRLError(f"map {smap.source!r} has landmark classes {list(smap.extra_classes)} that the ontology "
+                          "lacks; the hidden spawn models know nothing about them. Fix: evaluate on a map whose "
+                          "landmarks use ontology classes only.")
+    return smap
 
 
 def format_summary(m: dict) -> str:
@@ -300,12 +445,18 @@ def format_summary(m: dict) -> str:
     ids = m.get("env_ids", [])
     id_text = f"{ids[0]}..{ids[-1]}" if len(ids) > 1 else (str(ids[0]) if ids else "?")
     head = (f"policy={m['policy']}  env_set={m['env_set']}  episodes={m['episodes']}  "
-            f"{layout}  env ids {id_text}")
-    rows = [f"{'class':<16}{'episodes':>9}{'success':>16}{'steps to target':>20}"]
+            f"{layout}  env ids {id_text}" + (f"  map {m['map']}" if m.get("map") else "")
+            + (f"  start {m['start_pose']}" if "path_length" in m and m.get("start_pose") is not None else ""))
+    paths = "path_length" in m
+    rows = [f"{'class':<16}{'episodes':>9}{'success':>16}{'steps to target':>20}"
+            + (f"{'path length':>14}{'SPL':>8}" if paths else "")]
 
     def row(name, s):
-        return (f"{name:<16}{s['episodes']:>9}{s['success_rate']:>9.3f} ± {s['success_std']:.2f}"
+        text = (f"{name:<16}{s['episodes']:>9}{s['success_rate']:>9.3f} ± {s['success_std']:.2f}"
                 f"{s['steps_to_target']:>13.2f} ± {s['steps_std']:.2f}")
+        if paths:
+            text += f"{s['path_length']:>14.2f}{s['spl']:>8.3f}"
+        return text
 
     rows.append(row("all", m))
     rows.append("-" * len(rows[0]))
@@ -332,6 +483,7 @@ def _main(cfg) -> dict:
     metrics = evaluate(
         cfg.policy, cfg.env, e.env_set, e.episodes, seed=cfg.seed, batch_size=e.batch_size, device=cfg.device,
         fresh_layouts=e.fresh_layouts, progress=e.progress, deterministic=e.deterministic,
+        path=e.get("path", True), map=e.get("map"),
     )
     metrics["config"] = OmegaConf.to_container(cfg, resolve=True)
     out_dir = Path(HydraConfig.get().runtime.output_dir)

@@ -20,6 +20,11 @@ key                shape         meaning
                                  probability that the pose sees the target
 ``oracle_paper``   [B, N] float  privileged: probability of the single most likely
                                  landmark seen from the pose (the paper's wording)
+``current_pose``   [B] int64     path tracking (``track_path=True``) only: the pose the
+                                 robot is at (its last goal, or the start pose); -1
+                                 before the first goal when there is no start pose
+``distance``       [B, 1] float  path tracking only: geodesic length travelled by the
+                                 last step (0 after a reset)
 =================  ============  ==========================================================
 
 Layouts (:func:`keys_rl.world.generate_layouts`, :meth:`keys_rl.maps_io.SemanticMap.to_layout`)
@@ -44,6 +49,8 @@ ORACLE_PROB = "oracle_prob"
 ORACLE_PAPER = "oracle_paper"
 ROOM = "room"
 EDGE_LENGTH = "edge_length"
+CURRENT_POSE = "current_pose"
+DISTANCE = "distance"
 
 ACTION = "action"
 LOGITS = "logits"

@@ -5,6 +5,8 @@ budget: 10             # goals per episode
 mask_visited: true     # never offer an already visited pose again
 fresh_layouts: false   # false: the id's fixed layout, targets re-spawned each episode (paper)
 ontology: paper        # conf/ontology/<name>.yaml, or a path to a YAML file
+start_pose: null       # null: travel counts from the first goal; random; or a pose node index
+travel_cost: 0.0       # reward -= travel_cost * geodesic length of each move (0: the paper's reward)
 unseen_ids:            # held-out environments for eval.env_set=unseen_env|unseen_classes
   start: 1000
   count: 100           # 100 maps x 10 targets = the paper's 1000 episodes per agent
