@@ -1,0 +1,52 @@
+# python -m keys_rl.train: the paper's GCN policy trained with REINFORCE on one environment,
+# then evaluated on the `train` and `unseen_env` sets. Examples:
+#   python -m keys_rl.train                              # env 0, seed 0, 50,000 episodes
+#   python -m keys_rl.train env.id=7 seed=3 train.episodes=20000
+#   python -m keys_rl.train +experiment=paper_faithful   # lr 1e-4, one episode per update, no baseline
+#   python -m keys_rl.train log.logger=tensorboard       # needs pip install 'keys_rl[tensorboard]'
+defaults:
+  - env: paper
+  - vocab: bundled
+  - model: gcn
+  - loss: reinforce
+  - _self_
+
+seed: 0                 # weights init, action sampling (torch.manual_seed) and the training env's generator
+device: cpu
+threads: null           # torch.set_num_threads; null: all cores available to the process
+run_dir: null           # null: Hydra's run directory (outputs/train/<date>/<time>)
+pretrained: null        # path of a policy checkpoint to initialise the network from (must match model/vocab/ontology)
+
+train:
+  episodes: 50000       # the paper's budget per agent, rounded up to whole batches
+  batch_size: 64        # episodes per update (parallel rows of the training env, one wave of full episodes)
+  lr: 3.0e-3            # Adam (the paper: 1e-4 with one episode per update, see experiment/paper_faithful)
+  lr_schedule: cosine   # constant | cosine (anneals from train.lr to train.lr_min over the run)
+  lr_min: 1.0e-4
+  max_grad_norm: null   # clip the gradient norm (null: no clipping)
+  reuse_logits: true    # run the network once per episode while collecting (exact for the GCN policy)
+  progress: true        # tqdm bar: episodes, success rate, steps
+
+log:
+  logger: csv           # csv | tensorboard | none  (TorchRL logger, under <run_dir>/curves)
+  every: 1000           # episodes per curve point (averages over that window)
+  plot: true            # write <run_dir>/training_curves.png
+
+eval:
+  episodes: 1000        # per evaluation set (the paper: 1000)
+  env_sets: [train, unseen_env]
+  seed: 100000          # env seed of the evaluation episodes: the same for every run, apart from training seeds
+  batch_size: 1000
+  baselines: [oracle]   # also evaluated on the same episodes; metrics.json gets the steps ratio to them
+  progress: false
+
+checkpoint: policy.pt   # file name in the run directory
+
+hydra:
+  run:
+    dir: outputs/train/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: outputs/train-multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

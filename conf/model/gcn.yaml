@@ -1,0 +1,6 @@
+# The paper's policy network (keys_rl.models.GCNPolicyNet): one Kipf GCN layer d -> 64,
+# target embedding relu(y_target Theta) with the same Theta, concatenation, MLP 128 -> 64 -> 32 -> 1.
+name: gcn
+gcn_channels: [64]      # output size of each GCN layer (paper: one layer of 64)
+mlp_channels: [64, 32]  # hidden sizes after the concatenation (paper: 64, 32); a final layer to 1 logit is added
+target_bias: false      # add the GCN bias to the target embedding (paper formula: no bias)

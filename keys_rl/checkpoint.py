@@ -1,0 +1,264 @@
+"""Policy checkpoints: the network's weights plus everything needed to rebuild and check it.
+
+A checkpoint is one ``torch.save`` file holding only tensors and plain Python values (so
+it loads with ``torch.load(weights_only=True)``, never unpickling code)::
+
+    {
+      "format": "keys_rl.policy", "version": 1,
+      "state_dict": {...},                 # GCNPolicyNet weights, incl. the class-vector buffer
+      "model": {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False},
+      "vocab": {"source": "bundled", "path": None, "preprocess": "raw"},
+      "ontology": {"name": "paper", "classes": ["<pose>", "kitchen-table", ...]},
+      "config": {...},                     # the run's resolved config (or None)
+      "extra": {...},                      # anything else the writer adds (episodes trained, ...)
+    }
+
+The word vectors travel inside the weights (``class_vectors`` buffer), so loading needs
+neither the vector files nor network access. Loading refuses a checkpoint whose
+architecture, word vectors or ontology classes differ from what the caller expects, with
+a :class:`CheckpointMismatchError` naming the field, both values and a fix.
+
+Example:
+    >>> import tempfile, os
+    >>> from keys_rl import SemanticMapEnv
+    >>> from keys_rl.models import build_actor
+    >>> from keys_rl.ontology import Ontology
+    >>> onto, model = Ontology.load("paper"), {"gcn_channels": [64], "mlp_channels": [64, 32]}
+    >>> actor = build_actor(model, None, onto)
+    >>> path = os.path.join(tempfile.mkdtemp(), "policy.pt")
+    >>> save_checkpoint(path, actor, model_cfg=model, vocab_cfg=None, ontology=onto)
+    >>> load_policy(path, ontology=onto)(SemanticMapEnv(batch_size=2).reset())["action"].shape
+    torch.Size([2])
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from keys_rl.errors import KeysRLError
+from keys_rl.models import GCNPolicyNet, make_actor, policy_net
+
+__all__ = [
+    "CheckpointMismatchError",
+    "check_compatible",
+    "load_checkpoint",
+    "load_policy",
+    "load_weights",
+    "save_checkpoint",
+]
+
+FORMAT, VERSION = "keys_rl.policy", 1
+_MODEL_FIELDS = ("name", "gcn_channels", "mlp_channels", "target_bias")
+_VOCAB_FIELDS = ("source", "path", "preprocess")
+_VOCAB_CHECKED = ("source", "preprocess")  # the file path may differ between machines; the table is compared instead
+
+
+class CheckpointMismatchError(KeysRLError, ValueError):
+    """A checkpoint does not fit: its architecture, vectors or ontology differ from the expected ones."""
+
+
+def _plain(value):
+    """OmegaConf nodes, tuples and paths -> plain dicts / lists / str (weights_only-safe)."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(value, (DictConfig, ListConfig)):
+            return OmegaConf.to_container(value, resolve=True)
+    except ImportError:  # pragma: no cover - omegaconf ships with hydra
+        pass
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def model_spec(model_cfg) -> dict:
+    """The architecture fields of a ``model`` config, with defaults filled in."""
+    cfg = _plain(model_cfg or {})
+    defaults = {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False}
+    return {k: cfg.get(k, defaults[k]) for k in _MODEL_FIELDS}
+
+
+def vocab_spec(vocab_cfg) -> dict:
+    """The vector-source fields of a ``vocab`` config (``None`` = the bundled table)."""
+    if isinstance(vocab_cfg, str):
+        vocab_cfg = {"source": vocab_cfg}
+    cfg = _plain(vocab_cfg or {})
+    defaults = {"source": "bundled", "path": None, "preprocess": "raw"}
+    return {k: cfg.get(k, defaults[k]) for k in _VOCAB_FIELDS}
+
+
+def save_checkpoint(path, actor: nn.Module, *, model_cfg, vocab_cfg, ontology, config=None, extra=None) -> Path:
+    """Writes the policy network of ``actor`` with its architecture, vector source and ontology.
+
+    Args:
+        path: destination file (parent folders are created).
+        actor: an actor from :func:`keys_rl.models.make_actor`, or the
+            :class:`~keys_rl.models.GCNPolicyNet` itself.
+        model_cfg, vocab_cfg: the ``model`` and ``vocab`` config nodes it was built from.
+        ontology: the :class:`~keys_rl.ontology.Ontology` whose class ids it reads.
+        config: the run's whole config (stored resolved, for reference).
+        extra: more plain values to store (e.g. ``{"episodes": 50000}``).
+
+    Returns:
+        The path written.
+    """
+    net = actor if isinstance(actor, GCNPolicyNet) else policy_net(actor)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+        "model": model_spec(model_cfg),
+        "vocab": vocab_spec(vocab_cfg),
+        "ontology": {"name": ontology.name, "classes": list(ontology.classes)},
+        "config": _plain(config),
+        "extra": _plain(extra or {}),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path, map_location="cpu") -> dict:
+    """Reads a checkpoint file safely (``weights_only=True``) and checks its format.
+
+    Raises:
+        KeysRLError: the file is missing, not a torch file, or not a keys_rl policy checkpoint.
+    """
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise KeysRLError(f"checkpoint {str(path)!r} does not exist. Fix: pass the policy.pt of a training run "
+                          "(outputs/train/<date>/<time>/policy.pt).")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any unpickling failure is a bad file for the user
+        raise KeysRLError(f"checkpoint {str(path)!r} could not be read as a weights-only torch file ({err}). "
+                          "Fix: pass a policy.pt written by keys_rl.train (or keys_rl.checkpoint.save_checkpoint).") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise KeysRLError(f"{str(path)!r} is not a keys_rl policy checkpoint (format {found!r}, expected {FORMAT!r}). "
+                          "Fix: pass a policy.pt written by keys_rl.train.")
+    if payload.get("version", 0) > VERSION:
+        raise KeysRLError(f"checkpoint {str(path)!r} has format version {payload['version']}, newer than this "
+                          f"keys_rl reads ({VERSION}). Fix: upgrade keys_rl.")
+    return payload
+
+
+def _mismatch(path, what: str, found, expected, fix: str) -> CheckpointMismatchError:
+    return CheckpointMismatchError(
+        f"checkpoint {str(path)!r} does not match: {what} is {found!r} in the checkpoint but {expected!r} here. Fix: {fix}"
+    )
+
+
+def check_compatible(payload: dict, *, model_cfg=None, vocab_cfg=None, ontology=None, class_vectors=None,
+                     path="<checkpoint>") -> None:
+    """Raises :class:`CheckpointMismatchError` if the checkpoint differs from what is expected.
+
+    Every argument left ``None`` is not checked.
+
+    Args:
+        payload: a dict from :func:`load_checkpoint`.
+        model_cfg: expected architecture (``model`` config): name, channels, target bias.
+        vocab_cfg: expected vector source and preprocessing (``vocab`` config).
+        ontology: expected ontology; its class list (names and order) must be identical.
+        class_vectors: expected ``[C, d]`` class table; must equal the stored one.
+    """
+    if model_cfg is not None:
+        want, have = model_spec(model_cfg), payload["model"]
+        for key in _MODEL_FIELDS:
+            if have.get(key) != want[key]:
+                raise _mismatch(path, f"the architecture field model.{key}", have.get(key), want[key],
+                                f"set model.{key}={have.get(key)} to use this checkpoint, or train a new one.")
+    if vocab_cfg is not None:
+        want, have = vocab_spec(vocab_cfg), payload["vocab"]
+        for key in _VOCAB_CHECKED:
+            if have.get(key) != want[key]:
+                raise _mismatch(path, f"the word-vector setting vocab.{key}", have.get(key), want[key],
+                                f"set vocab.{key}={have.get(key)} (the vectors it was trained with), or train a new one.")
+    if ontology is not None:
+        have, want = list(payload["ontology"]["classes"]), list(ontology.classes)
+        if have != want:
+            diff = next((i for i, (a, b) in enumerate(zip(have, want)) if a != b), min(len(have), len(want)))
+            raise _mismatch(
+                path, f"the ontology's class list (first difference at class id {diff}; "
+                f"{len(have)} vs {len(want)} classes)",
+                have[diff] if diff < len(have) else "<end>", want[diff] if diff < len(want) else "<end>",
+                f"use the ontology it was trained with (env.ontology={payload['ontology']['name']}).")
+    if class_vectors is not None:
+        stored = payload["state_dict"]["class_vectors"]
+        if stored.shape != class_vectors.shape or not torch.equal(stored, class_vectors.detach().cpu().to(stored.dtype)):
+            raise _mismatch(path, "the class word-vector table", f"{tuple(stored.shape)} table from {payload['vocab']}",
+                            f"{tuple(class_vectors.shape)} table", "use the vocab config the checkpoint was trained with.")
+
+
+def _net_from_payload(payload: dict, path) -> GCNPolicyNet:
+    state = payload["state_dict"]
+    spec = payload["model"]
+    if spec.get("name") != "gcn":
+        raise _mismatch(path, "model.name", spec.get("name"), "gcn", "this keys_rl version only builds model=gcn.")
+    net = GCNPolicyNet(state["class_vectors"], gcn_channels=spec["gcn_channels"], mlp_channels=spec["mlp_channels"],
+                       target_bias=spec["target_bias"])
+    expected = net.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    shapes = [k for k in expected if k in state and expected[k].shape != state[k].shape]
+    if missing or unexpected or shapes:
+        raise CheckpointMismatchError(
+            f"checkpoint {str(path)!r} is inconsistent with its own architecture {spec}: missing weights {missing}, "
+            f"unexpected weights {unexpected}, wrong shapes {shapes}. Fix: re-export it with keys_rl.checkpoint.save_checkpoint."
+        )
+    net.load_state_dict(state)
+    return net
+
+
+def load_policy(path, device="cpu", *, model_cfg=None, vocab_cfg=None, ontology=None):
+    """Rebuilds the trained actor of a checkpoint, ready to act on env observations.
+
+    Args:
+        path: the checkpoint file.
+        device: where to put the actor.
+        model_cfg, vocab_cfg, ontology: if given, the checkpoint must match them
+            (see :func:`check_compatible`).
+
+    Returns:
+        A :func:`~keys_rl.models.make_actor` actor in eval mode that samples goals (use
+        ``set_exploration_type(ExplorationType.DETERMINISTIC)`` for the mode). Its
+        ``checkpoint`` attribute holds the stored metadata (without the weights).
+    """
+    payload = load_checkpoint(path)
+    check_compatible(payload, model_cfg=model_cfg, vocab_cfg=vocab_cfg, ontology=ontology, path=path)
+    actor = make_actor(_net_from_payload(payload, path)).to(device).eval()
+    actor.checkpoint = {k: v for k, v in payload.items() if k != "state_dict"}
+    return actor
+
+
+def load_weights(actor: nn.Module, path, *, model_cfg=None, vocab_cfg=None, ontology=None) -> dict:
+    """Initialises ``actor``'s network from a checkpoint (e.g. a pre-trained one), after checking it fits.
+
+    The stored class-vector table must equal the network's own (same vectors, same
+    preprocessing, same ontology), and the architecture must match.
+
+    Returns:
+        The checkpoint's metadata (without the weights).
+    """
+    net = actor if isinstance(actor, GCNPolicyNet) else policy_net(actor)
+    payload = load_checkpoint(path)
+    check_compatible(payload, model_cfg=model_cfg, vocab_cfg=vocab_cfg, ontology=ontology,
+                     class_vectors=net.class_vectors, path=path)
+    src = _net_from_payload(payload, path)
+    if [tuple(p.shape) for p in src.parameters()] != [tuple(p.shape) for p in net.parameters()]:
+        raise _mismatch(path, "the architecture", f"{src.gcn_channels}/{src.mlp_channels}",
+                        f"{net.gcn_channels}/{net.mlp_channels}", "use a model config with the checkpoint's layer sizes.")
+    net.load_state_dict(src.state_dict())
+    return {k: v for k, v in payload.items() if k != "state_dict"}

@@ -1,0 +1,341 @@
+r"""Training objectives as TorchRL ``LossModule`` subclasses.
+
+:class:`ReinforceLoss` is the paper's REINFORCE ("Training the Graph Convolutional Policy
+Network"). A proxy-task loss for pre-training (the paper's "A Proxy Task for Pre-Training
+the Policy Network") can live beside it as another ``LossModule`` over the same network.
+
+REINFORCE on a batch of ``B`` episodes stored as a rollout ``[B, T]`` (row ``b`` holds one
+episode from its first step, as :meth:`~torchrl.envs.EnvBase.rollout` of full episodes
+returns them). Steps after an episode's first ``done`` are padding and carry no weight.
+With reward-to-go :math:`G_{b,t} = \sum_{k \ge t} \gamma^{k-t} r_{b,k}` and a baseline
+:math:`\beta_{b,t}`,
+
+.. math::
+
+    \mathcal{L}_{\mathrm{objective}} = -\frac{1}{B} \sum_{b=1}^{B} \sum_{t \in \mathrm{valid}(b)}
+        (G_{b,t} - \beta_{b,t}) \log \pi_\theta(a_{b,t} \mid s_{b,t}),
+
+an unbiased estimate of :math:`-\nabla_\theta \mathbb{E}[G_0]` for the baselines below
+(each is independent of the episode's own actions):
+
+* ``"none"``: :math:`\beta = 0` (plain REINFORCE, the paper);
+* ``"batch_mean"``: leave-one-out mean of :math:`G_{\cdot,t}` over the *other* episodes
+  of the batch that are still running at step ``t`` (0 if there is none);
+* ``"running_mean"``: exponential moving average of :math:`G_{\cdot,t}` per step ``t``
+  over earlier batches (bias-corrected; 0 before the first update).
+
+The log-probabilities are recomputed by the actor from the stored observations and the
+stored ``action_mask`` (not read from ``action_log_prob``), so the loss is exact whatever
+the data went through. An optional entropy bonus adds
+:math:`\mathcal{L}_{\mathrm{entropy}} = -\frac{c}{B}\sum_{b,t} \mathcal{H}[\pi_\theta(\cdot \mid s_{b,t})]`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import ProbabilisticTensorDictSequential
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+from keys_rl import keys as K
+from keys_rl.errors import ConfigError
+
+__all__ = ["BASELINES", "ReinforceLoss", "episode_stats", "reward_to_go", "valid_steps"]
+
+BASELINES = ("none", "batch_mean", "running_mean")
+
+
+def valid_steps(done: torch.Tensor) -> torch.Tensor:
+    """``[B, T]`` bool: steps up to and including each row's first ``done``.
+
+    Args:
+        done: ``[B, T]`` or ``[B, T, 1]`` done flags of the transitions (``("next", "done")``).
+    """
+    done = done.reshape(done.shape[0], done.shape[1]).to(torch.long)
+    return (done.cumsum(1) - done) == 0
+
+
+def reward_to_go(reward: torch.Tensor, valid: torch.Tensor, gamma: float) -> torch.Tensor:
+    r""":math:`G_t = \sum_{k \ge t} \gamma^{k-t} r_k` over the valid steps of each row (0 elsewhere).
+
+    Shapes:
+        - **reward:** ``[B, T]`` (or ``[B, T, 1]``); **valid:** ``[B, T]``
+        - **output:** ``[B, T]``
+    """
+    reward = torch.where(valid, reward.reshape(valid.shape), 0.0)
+    out = torch.zeros_like(reward)
+    acc = torch.zeros_like(reward[:, 0])
+    for t in range(reward.shape[1] - 1, -1, -1):
+        acc = reward[:, t] + gamma * acc
+        out[:, t] = acc
+    return torch.where(valid, out, 0.0)
+
+
+def episode_stats(rollout: TensorDictBase, reward_key: NestedKey = K.REWARD, done_key: NestedKey = K.DONE) -> dict:
+    """Per-episode ``success`` ``[B]`` (any positive reward), ``steps`` ``[B]`` and ``return`` of a ``[B, T]`` rollout."""
+    done = rollout.get(("next", done_key))
+    valid = valid_steps(done)
+    reward = torch.where(valid, rollout.get(("next", reward_key)).reshape(valid.shape), 0.0)
+    return {"success": (reward > 0).any(1), "steps": valid.sum(1), "return": reward.sum(1)}
+
+
+class ReinforceLoss(LossModule):
+    r"""REINFORCE with reward-to-go, an optional baseline and an optional entropy bonus.
+
+    Args:
+        actor_network: a probabilistic actor (e.g. :func:`keys_rl.models.make_actor`)
+            whose ``get_dist`` rebuilds the action distribution from observations.
+
+    Keyword Args:
+        gamma: discount of the reward-to-go (1.0: undiscounted).
+        baseline: ``"none"``, ``"batch_mean"`` or ``"running_mean"`` (see the module doc).
+        baseline_decay: decay of the ``running_mean`` baseline per update.
+        entropy_coeff: weight :math:`c` of the entropy bonus; 0 disables ``loss_entropy``.
+        horizon: longest episode the ``running_mean`` baseline has slots for (the env's
+            budget).
+        episode_static: the actor's distribution parameters (the logits, not the mask)
+            stay the same within an episode, so they are computed once per episode from
+            its first observation and combined with every step's stored mask. Exact for
+            :class:`~keys_rl.models.GCNPolicyNet` (it reads the map and the target, which
+            do not change within an episode) and ``T`` times cheaper; leave it False for
+            actors that read step-dependent inputs.
+
+    Input keys (rename with :meth:`set_keys`): ``action``, ``("next", "reward")``,
+    ``("next", "done")`` and the actor's ``in_keys`` (observations and ``action_mask``).
+
+    Returns:
+        a TensorDict with ``loss_objective``, ``loss_entropy`` (if ``entropy_coeff > 0``)
+        and, for logging, ``entropy``, ``return`` (mean :math:`G_0`) and ``baseline``
+        (mean :math:`\beta` over valid steps), all scalars.
+
+    Example:
+        >>> import torch
+        >>> from keys_rl import SemanticMapEnv
+        >>> from keys_rl.models import GCNPolicyNet, make_actor
+        >>> from keys_rl.vocab import class_vectors
+        >>> env = SemanticMapEnv(batch_size=4, seed=0, world={"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15})
+        >>> actor = make_actor(GCNPolicyNet(class_vectors(env.ontology.classes)))
+        >>> loss = ReinforceLoss(actor, gamma=0.9, baseline="batch_mean", entropy_coeff=0.01)
+        >>> out = loss(env.rollout(10, actor, break_when_all_done=True))
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_entropy', 'loss_objective']
+        >>> (out["loss_objective"] + out["loss_entropy"]).backward()
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys of :class:`ReinforceLoss` (change with ``set_keys``).
+
+        Attributes:
+            action: the stored action. Defaults to ``"action"``.
+            reward: the reward, read under ``"next"``. Defaults to ``"reward"``.
+            done: the done flag, read under ``"next"``. Defaults to ``"done"``.
+        """
+
+        action: NestedKey = K.ACTION
+        reward: NestedKey = K.REWARD
+        done: NestedKey = K.DONE
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    actor_network: ProbabilisticTensorDictSequential
+
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        *,
+        gamma: float = 1.0,
+        baseline: str = "none",
+        baseline_decay: float = 0.9,
+        entropy_coeff: float = 0.0,
+        horizon: int = 10,
+        episode_static: bool = False,
+    ):
+        if baseline not in BASELINES:
+            raise ConfigError("loss.baseline", baseline, f"one of {', '.join(BASELINES)}", "e.g. loss.baseline=batch_mean")
+        if not 0.0 <= float(gamma) <= 1.0:
+            raise ConfigError("loss.gamma", gamma, "a discount in [0, 1]", "e.g. loss.gamma=0.9")
+        if not 0.0 <= float(baseline_decay) < 1.0:
+            raise ConfigError("loss.baseline_decay", baseline_decay, "a decay in [0, 1)", "e.g. loss.baseline_decay=0.9")
+        if float(entropy_coeff) < 0.0:
+            raise ConfigError("loss.entropy_coeff", entropy_coeff, "a non-negative weight", "loss.entropy_coeff=0 disables it")
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ConfigError("loss.horizon", horizon, "a positive number of steps (the env budget)")
+        super().__init__()
+        self.actor_network = actor_network
+        self.gamma, self.baseline, self.baseline_decay = float(gamma), baseline, float(baseline_decay)
+        self.entropy_coeff = float(entropy_coeff)
+        self.episode_static = bool(episode_static)
+        self.register_buffer("running_return", torch.zeros(horizon))
+        self.register_buffer("running_weight", torch.zeros(horizon))
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass  # no value estimator
+
+    @property
+    def in_keys(self):
+        keys = [self.tensor_keys.action, ("next", self.tensor_keys.reward), ("next", self.tensor_keys.done)]
+        return list(dict.fromkeys([*keys, *self.actor_network.in_keys]))
+
+    @property
+    def out_keys(self):
+        keys = ["loss_objective"] + (["loss_entropy"] if self.entropy_coeff > 0 else [])
+        return keys + ["entropy", "return", "baseline"]
+
+    # ------------------------------------------------------------- baseline
+    def _baseline(self, returns: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        if self.baseline == "none":
+            return torch.zeros_like(returns)
+        if self.baseline == "batch_mean":
+            n = valid.sum(0, keepdim=True)
+            total = returns.sum(0, keepdim=True)  # returns are 0 on invalid steps
+            others = torch.where(valid, total - returns, total)
+            count = torch.where(valid, n - 1, n)
+            return torch.where(count > 0, others / count.clamp_min(1), 0.0)
+        T = returns.shape[1]
+        if T > self.running_return.numel():
+            raise ConfigError("loss.horizon", self.running_return.numel(),
+                              f">= the rollout length {T} for baseline=running_mean", f"loss.horizon={T}")
+        w = self.running_weight[:T]
+        mean = torch.where(w > 0, self.running_return[:T] / w.clamp_min(1e-12), 0.0)
+        return mean.expand_as(returns)
+
+    @torch.no_grad()
+    def _update_running(self, returns: torch.Tensor, valid: torch.Tensor) -> None:
+        T, d = returns.shape[1], self.baseline_decay
+        n = valid.sum(0)
+        batch = torch.where(n > 0, returns.sum(0) / n.clamp_min(1), 0.0)
+        seen = (n > 0).to(returns.dtype)
+        self.running_return[:T] = torch.where(n > 0, d * self.running_return[:T] + (1 - d) * batch, self.running_return[:T])
+        self.running_weight[:T] = d * self.running_weight[:T] * seen + (1 - d) * seen + self.running_weight[:T] * (1 - seen)
+
+    # ------------------------------------------------------------- forward
+    @staticmethod
+    def _get(tensordict: TensorDictBase, key, name: str) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(f"ReinforceLoss: the rollout has no entry {key!r} ({name}). "
+                           f"Rename it with loss.set_keys({name}=...) if it is stored under another key.")
+        return value
+
+    def _distribution(self, tensordict: TensorDictBase, valid: torch.Tensor):
+        """The actor's distribution at the ``M`` valid steps, rebuilt from stored observations and masks."""
+        actor = self.actor_network
+        if not self.episode_static:
+            return actor.get_dist(tensordict.select(*actor.in_keys, strict=False)[valid])
+        first = tensordict[:, 0].select(*actor.in_keys, strict=False)
+        params = actor.get_dist_params(first.copy())
+        static = [k for k in actor.dist_params_keys if k not in first.keys(True)]
+        steps = tensordict.select(*(k for k in actor.dist_params_keys if k not in static), strict=False)[valid]
+        episode = valid.nonzero()[:, 0]
+        for key in static:
+            steps.set(key, params.get(key)[episode])
+        return actor.build_dist_from_params(steps)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.ndim != 2:
+            raise ValueError(f"ReinforceLoss expects a rollout of batch size [B, T], got {list(tensordict.batch_size)}.")
+        keys = self.tensor_keys
+        B = tensordict.shape[0]
+        valid = valid_steps(self._get(tensordict, ("next", keys.done), "done"))
+        returns = reward_to_go(self._get(tensordict, ("next", keys.reward), "reward"), valid, self.gamma)
+        baseline = self._baseline(returns, valid)
+        advantage = (returns - baseline)[valid]
+
+        dist = self._distribution(tensordict, valid)
+        log_prob = dist.log_prob(self._get(tensordict, keys.action, "action")[valid])
+        out = {"loss_objective": -(advantage.detach() * log_prob).sum() / B}
+        entropy = dist.entropy()
+        if self.entropy_coeff > 0:
+            out["loss_entropy"] = -self.entropy_coeff * entropy.sum() / B
+        out["entropy"] = entropy.detach().mean()
+        out["return"] = returns[:, 0].mean().detach()
+        out["baseline"] = baseline[valid].mean().detach()
+        if self.baseline == "running_mean" and self.training:
+            self._update_running(returns, valid)
+        return TensorDict(out, batch_size=[])
+
+
+class ProxyLoss(LossModule):
+    r"""Binary cross-entropy of the proxy pre-training task (paper: "A Proxy Task").
+
+    For a minibatch of proxy maps and one query class :math:`c` (the ``target`` entry),
+    the policy network's per-pose logits :math:`p_i` are trained to say whether pose
+    :math:`i` sees an instance of :math:`c`:
+
+    .. math::
+
+        \mathcal{L} = -\frac{1}{|\mathcal{X}|}\sum_{i \in \mathcal{X}}
+            w\, y_i \log \sigma(p_i) + (1 - y_i) \log(1 - \sigma(p_i))
+
+    over the pose nodes :math:`\mathcal{X}` only, with ``pos_weight`` :math:`w` (1 in
+    the paper). Landmark nodes never enter the loss.
+
+    Args:
+        actor_network: the actor of :func:`keys_rl.models.make_actor` (or a
+            :class:`~keys_rl.models.GCNPolicyNet`); the same weights the navigation task uses.
+
+    Keyword Args:
+        pos_weight: weight of positive poses (positives are rare: a few percent).
+
+    Input keys (rename with :meth:`set_keys`): ``proxy_label`` (``[B, N]`` bool),
+    ``pose_mask`` and the network's observation keys (``target`` holds the query class).
+
+    Returns:
+        a TensorDict with ``loss_proxy`` (scalar).
+
+    Example:
+        >>> import torch
+        >>> from keys_rl.models import build_actor
+        >>> from keys_rl.ontology import Ontology
+        >>> from keys_rl.pretrain import proxy_batch
+        >>> from keys_rl.world import WorldConfig
+        >>> onto = Ontology.load("paper")
+        >>> actor = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, onto)
+        >>> batch = proxy_batch(4, WorldConfig(num_poses=50), onto, torch.Generator().manual_seed(0))
+        >>> ProxyLoss(actor)(batch)["loss_proxy"].shape
+        torch.Size([])
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable keys of :class:`ProxyLoss`.
+
+        Attributes:
+            label: per-node proxy labels. Defaults to ``"proxy_label"``.
+            pose_mask: which nodes are poses. Defaults to ``"pose_mask"``.
+        """
+
+        label: NestedKey = K.PROXY_LABEL
+        pose_mask: NestedKey = K.POSE_MASK
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(self, actor_network, *, pos_weight: float = 1.0):
+        if not float(pos_weight) > 0:
+            raise ConfigError("pretrain.pos_weight", pos_weight, "a positive weight", "pretrain.pos_weight=1.0")
+        super().__init__()
+        self.actor_network = actor_network
+        self.register_buffer("pos_weight", torch.tensor(float(pos_weight)))
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @staticmethod
+    def pose_logits(network, tensordict: TensorDictBase) -> torch.Tensor:
+        """Per-node logits of the policy network (``action_mask`` = the poses to score)."""
+        from keys_rl.models import GCNPolicyNet, policy_net
+
+        net = network if isinstance(network, GCNPolicyNet) else policy_net(network)
+        return net(*(tensordict.get(k) for k in (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.POSE_MASK)))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        logits = self.pose_logits(self.actor_network, tensordict)
+        pose = tensordict.get(self.tensor_keys.pose_mask)
+        label = tensordict.get(self.tensor_keys.label)[pose].to(logits.dtype)
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(logits[pose], label, pos_weight=self.pos_weight)
+        return TensorDict({"loss_proxy": loss}, batch_size=[])

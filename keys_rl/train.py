@@ -1,0 +1,350 @@
+"""Training: the paper's GCN policy with REINFORCE on one environment, then evaluation.
+
+``python -m keys_rl.train`` (Hydra, ``conf/config.yaml``) runs :func:`train`; tests and
+scripts call :func:`train` directly with a composed config. One iteration is:
+
+1. **collect** one *wave*: ``env.rollout(budget, actor, break_when_all_done=True)`` on the
+   training env with ``train.batch_size`` rows — every row plays exactly one full episode
+   from a fresh reset. Finished rows are not reset and their later entries are padding,
+   so every episode is complete and sampled by the current weights: the REINFORCE returns
+   are exact and the update is on-policy. (A :class:`~torchrl.collectors.Collector` with
+   a fixed ``frames_per_batch`` cuts episodes at batch borders and would need an episode
+   buffer that mixes weights across updates.) With ``train.reuse_logits`` (default) the
+   actor is wrapped in :class:`~keys_rl.models.EpisodeParamsCache`: the network runs once
+   per episode and every step samples from those logits with its current mask — the
+   same distribution as running the network at every step, several times cheaper.
+2. **update**: :class:`~keys_rl.objectives.ReinforceLoss` on the ``[B, T]`` rollout,
+   Adam step.
+3. **log**: success rate, steps to target (successful episodes) and return, averaged over
+   ``log.every`` episodes, to a TorchRL logger (CSV by default) and the progress bar.
+
+At the end the checkpoint (``policy.pt``: weights + resolved config) and a PNG of the
+curves are written to the run directory, the policy is evaluated with
+:func:`keys_rl.evaluate.evaluate` on ``eval.env_sets`` (and the ``eval.baselines`` on the
+same episodes), and everything goes to ``metrics.json``.
+
+Defaults vs. the paper. The paper trains with Adam at lr 1e-4 and (implicitly) one
+episode per update; on 2 CPU cores 50,000 single-episode updates take far longer than
+minutes, and lr 1e-4 over 50,000 / 64 updates does not converge. The defaults therefore
+batch 64 episodes per update, use lr 3e-3 annealed (cosine) to 1e-4, a leave-one-out
+batch-mean baseline and a discount of 0.9 (the paper states none);
+``+experiment=paper_faithful`` restores the paper's recipe (lr 1e-4 constant, one episode
+per update, no baseline).
+
+Example:
+    >>> from hydra import compose, initialize_config_dir
+    >>> with initialize_config_dir(config_dir="/path/to/keys_rl/conf", version_base="1.3"):
+    ...     cfg = compose("config", overrides=["train.episodes=640", "run_dir=/tmp/run"])
+    >>> metrics = train(cfg)  # doctest: +SKIP
+    >>> metrics["train"]["success_rate"]  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from keys_rl.checkpoint import load_weights, save_checkpoint
+from keys_rl.envs import make_env
+from keys_rl.errors import ConfigError
+from keys_rl.models import EpisodeParamsCache, build_actor
+from keys_rl.objectives import ReinforceLoss, episode_stats
+
+__all__ = ["build_loss", "train", "plot_curves"]
+
+CURVE_KEYS = ("return", "success_rate", "steps_to_target", "loss", "entropy")
+
+
+def _positive_int(value, field, fix):
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(field, value, "a positive integer", fix)
+    return value
+
+
+def build_loss(loss_cfg, actor, horizon: int) -> ReinforceLoss:
+    """The loss of a ``loss`` config node (``conf/loss/*.yaml``)."""
+    name = loss_cfg.get("name", "reinforce")
+    if name != "reinforce":
+        raise ConfigError("loss.name", name, "'reinforce' for keys_rl.train", "loss=reinforce")
+    return ReinforceLoss(
+        actor,
+        gamma=loss_cfg.get("gamma", 1.0),
+        baseline=loss_cfg.get("baseline", "none"),
+        baseline_decay=loss_cfg.get("baseline_decay", 0.9),
+        entropy_coeff=loss_cfg.get("entropy_coeff", 0.0),
+        horizon=horizon,
+        episode_static=True,  # GCNPolicyNet's logits depend only on the map and the target
+    )
+
+
+def _run_dir(cfg) -> Path:
+    if cfg.get("run_dir"):
+        return Path(cfg.run_dir)
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return Path(HydraConfig.get().runtime.output_dir)
+    except (ImportError, ValueError):
+        return Path("outputs/train") / time.strftime("%Y-%m-%d/%H-%M-%S")
+
+
+def _make_logger(log_cfg, run_dir: Path):
+    kind = log_cfg.get("logger", "csv")
+    if kind in (None, "none", ""):
+        return None
+    if kind not in ("csv", "tensorboard"):
+        raise ConfigError("log.logger", kind, "csv, tensorboard or none", "log.logger=csv")
+    from torchrl.record.loggers import get_logger
+
+    try:
+        return get_logger(kind, logger_name=str(run_dir), experiment_name="curves")
+    except ImportError as err:
+        raise ConfigError("log.logger", kind, f"an installed logger backend ({err})",
+                          "pip install 'keys_rl[tensorboard]' or log.logger=csv") from None
+
+
+def plot_curves(curve: list[dict], path: Path, title: str = "", references: dict | None = None) -> Path:
+    """Saves return, success rate and steps to target vs. episodes as one PNG.
+
+    Args:
+        curve: points with ``episodes``, ``return``, ``success_rate``, ``steps_to_target``.
+        path: the PNG file.
+        title: figure title.
+        references: ``{label: metrics}`` drawn as horizontal dashed lines on the success and
+            steps panels (e.g. the final evaluation and the oracle on the same episodes).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = [p["episodes"] for p in curve]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    panels = (("return", "mean discounted return (training)"), ("success_rate", "success rate"),
+              ("steps_to_target", "steps to target (successful episodes)"))
+    for ax, (key, label) in zip(axes, panels):
+        ax.plot(x, [p[key] for p in curve], lw=1.5, label="training episodes")
+        for (name, ref), style in zip((references or {}).items(), ("--", ":", "-.")):
+            if key in ref and ref[key] is not None and math.isfinite(ref[key]):
+                ax.axhline(ref[key], ls=style, lw=1.2, color="k" if style == "--" else "tab:red",
+                           label=f"{name}: {ref[key]:.3g}")
+        ax.set_xlabel("training episodes")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+        if key != "return" and references:
+            ax.legend(fontsize=8)
+    axes[1].set_ylim(0, 1.02)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _json_safe(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def _make_schedule(tc, optim, updates: int):
+    kind = tc.get("lr_schedule", "constant")
+    if kind in (None, "constant"):
+        return None
+    if kind != "cosine":
+        raise ConfigError("train.lr_schedule", kind, "constant or cosine", "train.lr_schedule=cosine")
+    lr_min = float(tc.get("lr_min", 0.0))
+    if not 0.0 <= lr_min <= float(tc.lr):
+        raise ConfigError("train.lr_min", tc.get("lr_min"), f"a learning rate in [0, train.lr={tc.lr}]", "train.lr_min=1e-4")
+    return torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(updates, 1), eta_min=lr_min)
+
+
+def _set_threads(threads):
+    if threads is None:
+        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    torch.set_num_threads(_positive_int(threads, "threads", "threads=1, or threads=null for all cores"))
+    return threads
+
+
+def train(cfg) -> dict:
+    """Trains one agent as configured, evaluates it and writes the run directory.
+
+    Args:
+        cfg: the composed ``conf/config.yaml`` (an OmegaConf node or a nested mapping).
+
+    Returns:
+        The content of ``metrics.json``: ``{"train": {...}, "unseen_env": {...}}`` (one entry
+        per ``eval.env_sets``, each the dict of :func:`keys_rl.evaluate.evaluate`),
+        ``"baselines": {name: {env_set: {...}}}``, ``"steps_ratio_to_oracle"``
+        ``{env_set: learned steps / oracle steps}``, ``"training"`` (episodes, updates,
+        seconds, episodes per second, final window), ``"curve"`` (the logged points),
+        ``"checkpoint"`` and ``"run_dir"``.
+
+    Run directory: ``policy.pt``, ``metrics.json``, ``training_curves.png``,
+    ``curves/`` (TorchRL logger), and Hydra's ``.hydra/config.yaml`` when run by Hydra.
+    """
+    from omegaconf import OmegaConf
+
+    from keys_rl.evaluate import evaluate
+
+    t_start = time.perf_counter()
+    run_dir = _run_dir(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    threads = _set_threads(cfg.get("threads"))
+    tc, device = cfg.train, torch.device(cfg.device)
+    episodes = _positive_int(tc.episodes, "train.episodes", "e.g. train.episodes=50000")
+    B = _positive_int(tc.batch_size, "train.batch_size", "e.g. train.batch_size=64")
+    every = _positive_int(cfg.log.every, "log.every", "e.g. log.every=1000")
+    if not float(tc.lr) > 0:
+        raise ConfigError("train.lr", tc.lr, "a positive learning rate", "e.g. train.lr=3e-3")
+
+    # ---------------------------------------------------------------- build
+    torch.manual_seed(cfg.seed)
+    env = make_env(cfg.env, "train", batch_size=B, seed=cfg.seed, device=device)
+    actor = build_actor(cfg.model, cfg.vocab, env.ontology).to(device)
+    if cfg.get("pretrained"):
+        load_weights(actor, cfg.pretrained, model_cfg=cfg.model, vocab_cfg=cfg.vocab, ontology=env.ontology)
+    loss_fn = build_loss(cfg.loss, actor, horizon=env.budget).to(device)
+    optim = torch.optim.Adam(actor.parameters(), lr=float(tc.lr))
+    updates = -(-episodes // B)
+    schedule = _make_schedule(tc, optim, updates)
+    logger = _make_logger(cfg.log, run_dir)
+    policy = EpisodeParamsCache(actor) if tc.get("reuse_logits", True) else actor
+
+    # ---------------------------------------------------------------- loop
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=updates * B, unit="ep", desc="train", disable=not tc.get("progress", True),
+               dynamic_ncols=True, mininterval=1.0)
+    curve, window = [], {k: 0.0 for k in ("n", "success", "steps", "return", "loss", "entropy", "updates")}
+    done_eps, t_loop = 0, time.perf_counter()
+    for _ in range(updates):
+        # collect: one full episode per row, sampled by the current weights
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            rollout = env.rollout(env.budget, policy, break_when_all_done=True, auto_reset=True)
+        # update
+        out = loss_fn(rollout)
+        loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        if tc.get("max_grad_norm"):
+            torch.nn.utils.clip_grad_norm_(actor.parameters(), float(tc.max_grad_norm))
+        optim.step()
+        if schedule is not None:
+            schedule.step()
+        # log
+        stats = episode_stats(rollout)
+        ok = stats["success"]
+        window["n"] += B
+        window["success"] += ok.sum().item()
+        window["steps"] += stats["steps"][ok].sum().item()
+        window["return"] += out["return"].item() * B
+        window["loss"] += loss.item()
+        window["entropy"] += out["entropy"].item()
+        window["updates"] += 1
+        done_eps += B
+        bar.update(B)
+        if window["n"] >= every or done_eps >= updates * B:
+            point = {
+                "episodes": done_eps,
+                "return": window["return"] / window["n"],
+                "success_rate": window["success"] / window["n"],
+                "steps_to_target": window["steps"] / max(window["success"], 1),
+                "loss": window["loss"] / window["updates"],
+                "entropy": window["entropy"] / window["updates"],
+            }
+            curve.append(point)
+            if logger is not None:
+                for key in CURVE_KEYS:
+                    logger.log_scalar(key, point[key], step=done_eps)
+            bar.set_postfix(success=f"{point['success_rate']:.3f}", steps=f"{point['steps_to_target']:.2f}",
+                            refresh=False)
+            window = dict.fromkeys(window, 0.0)
+    bar.close()
+    train_seconds = time.perf_counter() - t_loop
+
+    # ---------------------------------------------------------------- save
+    resolved = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
+    ckpt = save_checkpoint(run_dir / cfg.get("checkpoint", "policy.pt"), actor, model_cfg=cfg.model,
+                           vocab_cfg=cfg.vocab, ontology=env.ontology, config=resolved,
+                           extra={"episodes": done_eps, "updates": updates, "env_id": cfg.env.id, "seed": cfg.seed})
+    # ---------------------------------------------------------------- evaluate
+    ev = cfg.eval
+    metrics: dict = {}
+    actor.eval()
+    for env_set in ev.env_sets:
+        torch.manual_seed(ev.seed)
+        metrics[env_set] = evaluate(actor, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
+                                    device=device, progress=ev.get("progress", False), policy_name=str(ckpt))
+    metrics["baselines"] = {}
+    for name in ev.get("baselines") or []:
+        metrics["baselines"][name] = {}
+        for env_set in ev.env_sets:
+            torch.manual_seed(ev.seed)
+            metrics["baselines"][name][env_set] = evaluate(name, cfg.env, env_set, ev.episodes, seed=ev.seed,
+                                                           batch_size=ev.batch_size, device=device, progress=False)
+    if "oracle" in metrics["baselines"]:
+        metrics["steps_ratio_to_oracle"] = {
+            s: metrics[s]["steps_to_target"] / metrics["baselines"]["oracle"][s]["steps_to_target"] for s in ev.env_sets
+        }
+    metrics["training"] = {
+        "episodes": done_eps, "updates": updates, "batch_size": B, "threads": threads,
+        "seconds": train_seconds, "episodes_per_second": done_eps / train_seconds,
+        "final_window": curve[-1] if curve else None, "fresh_layouts": bool(cfg.env.fresh_layouts),
+    }
+    metrics["curve"] = curve
+    if cfg.log.get("plot", True) and curve:
+        refs = {}
+        if "train" in metrics:
+            refs[f"learned, {ev.episodes} eval episodes"] = metrics["train"]
+            if "oracle" in metrics["baselines"]:
+                refs["exact oracle, same episodes"] = metrics["baselines"]["oracle"]["train"]
+        plot_curves(curve, run_dir / "training_curves.png", references=refs,
+                    title=f"env {cfg.env.id}, seed {cfg.seed}: batch {B}, lr {tc.lr}, gamma {cfg.loss.gamma}, "
+                          f"baseline {cfg.loss.baseline}, vocab {cfg.vocab.source}/{cfg.vocab.preprocess}")
+    metrics["checkpoint"], metrics["run_dir"] = str(ckpt), str(run_dir)
+    metrics["seconds_total"] = time.perf_counter() - t_start
+    (run_dir / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+    return metrics
+
+
+def _summary(m: dict) -> str:
+    lines = [f"trained {m['training']['episodes']} episodes in {m['training']['seconds']:.0f} s "
+             f"({m['training']['episodes_per_second']:.0f} episodes/s)"]
+    for env_set, r in m.items():
+        if isinstance(r, dict) and "success_rate" in r:
+            oracle = m["baselines"].get("oracle", {}).get(env_set)
+            extra = f"   oracle {oracle['success_rate']:.3f} / {oracle['steps_to_target']:.2f}" if oracle else ""
+            lines.append(f"{env_set:<14} success {r['success_rate']:.3f}  steps {r['steps_to_target']:.2f}{extra}")
+    lines.append(f"run dir: {m['run_dir']}")
+    return "\n".join(lines)
+
+
+def _main(cfg) -> dict:
+    metrics = train(cfg)
+    print(_summary(metrics))
+    return metrics
+
+
+def _hydra_entry():
+    import hydra
+
+    from keys_rl.cli import run_cli
+
+    main = hydra.main(version_base="1.3", config_path="../conf", config_name="config")(run_cli(_main))
+    return main()
+
+
+if __name__ == "__main__":
+    _hydra_entry()
