@@ -1,0 +1,246 @@
+"""Proxy-task pre-training of the policy network (paper: "A Proxy Task for Pre-Training").
+
+The proxy task: on randomly generated maps whose landmarks are drawn uniformly from
+the furniture classes *and* the training target classes, predict for a class ``c``
+which pose nodes see an instance of ``c``. One class is drawn per minibatch, the loss
+is binary cross-entropy on the per-pose logits of the same :class:`GCNPolicyNet` that
+the navigation task trains (:class:`keys_rl.objectives.ProxyLoss`).
+
+Why the proxy world has no ontology rules and no hidden model ``P``: the navigation
+agent must *learn* where target objects appear near furniture, and its success on
+unseen environments and classes is only meaningful if nothing of that spawn model
+reached it by another route. Proxy maps place every class uniformly at random in
+every room, so the only thing they teach is to read word vectors: "a pose whose
+neighbourhood holds a vector like the query's is a positive". Unseen target classes
+are never placed (``proxy.classes`` names the sets used).
+
+``python -m keys_rl.pretrain`` (Hydra, ``conf/pretrain.yaml``) writes a checkpoint of the
+network that ``python -m keys_rl.train pretrained=<path>`` starts from;
+``+experiment=pretrained`` uses :func:`default_checkpoint`, pre-training first if it
+does not exist.
+
+Example:
+    >>> import torch
+    >>> from keys_rl.ontology import Ontology
+    >>> from keys_rl.world import WorldConfig
+    >>> onto = Ontology.load("paper")
+    >>> maps = proxy_layouts(2, WorldConfig(num_poses=50), onto, torch.Generator().manual_seed(0))
+    >>> labels = proxy_labels(maps, torch.tensor([onto.class_id("keys")] * 2))
+    >>> labels.shape, bool((labels & ~maps["pose_mask"]).any())
+    (torch.Size([2, 550]), False)
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from keys_rl import keys as K
+from keys_rl.envs import landmark_edges, poses_seeing
+from keys_rl.errors import ConfigError
+from keys_rl.ontology import Ontology
+from keys_rl.world import WorldConfig, generate_layouts
+
+__all__ = ["PROXY_LABEL", "default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels", "proxy_batch",
+           "pretrain", "proxy_metrics"]
+
+PROXY_LABEL = K.PROXY_LABEL
+_SETS = ("furniture", "targets")
+
+
+def proxy_classes(ontology: Ontology, sets=_SETS) -> torch.Tensor:
+    """Class ids placed in proxy maps: ``"furniture"`` and/or ``"targets"`` (never the unseen targets)."""
+    sets = list(sets)
+    bad = [s for s in sets if s not in _SETS]
+    if bad or not sets:
+        raise ConfigError("proxy.classes", sets, f"a non-empty list drawn from {list(_SETS)}",
+                          "proxy.classes=[furniture,targets]")
+    names = [*(ontology.furniture if "furniture" in sets else ()), *(ontology.targets if "targets" in sets else ())]
+    return torch.tensor([ontology.class_id(n) for n in names])
+
+
+def proxy_layouts(n: int, world: WorldConfig, ontology: Ontology, generator: torch.Generator, sets=_SETS) -> TensorDict:
+    """Proxy maps: the generator's pose backbone, landmarks of uniformly random proxy classes."""
+    classes = proxy_classes(ontology, sets)
+    table = (classes[None], torch.tensor([len(classes)]))
+    layouts = generate_layouts(n, world, ontology, generator, room_table=table)
+    layouts.update(landmark_edges(layouts))
+    return layouts
+
+
+def proxy_labels(layouts: TensorDict, query: torch.Tensor) -> torch.Tensor:
+    """``[n, N]`` bool: pose ``i`` of map ``b`` sees a landmark of class ``query[b]``."""
+    is_query = (layouts[K.NODE_CLASS] == query[:, None]) & layouts[K.NODE_MASK] & ~layouts[K.POSE_MASK]
+    return poses_seeing(layouts, is_query)
+
+
+def proxy_batch(n: int, world: WorldConfig, ontology: Ontology, generator: torch.Generator, sets=_SETS) -> TensorDict:
+    """One minibatch: ``n`` fresh proxy maps and one query class (``target``) for all of them.
+
+    The class is drawn among the proxy classes that occur in the batch, so every batch
+    has positives.
+    """
+    maps = proxy_layouts(n, world, ontology, generator, sets)
+    classes = proxy_classes(ontology, sets).to(maps.device)
+    present = (maps[K.NODE_CLASS][..., None] == classes).any(1).any(0)
+    c = classes[present][torch.randint(int(present.sum()), (1,), generator=generator, device=maps.device)]
+    query = c.expand(n)
+    return TensorDict(
+        {**{k: maps[k] for k in (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)},
+         K.TARGET: query, K.ACTION_MASK: maps[K.POSE_MASK], PROXY_LABEL: proxy_labels(maps, query)},
+        batch_size=[n], device=maps.device,
+    )
+
+
+@torch.no_grad()
+def proxy_metrics(net, batches: list[TensorDict]) -> dict:
+    """Ranking and classification quality of ``net`` on held-out proxy batches.
+
+    ``auc``: ROC AUC over all pose nodes; ``r_precision``: precision among the ``k``
+    highest-scored poses, ``k`` = number of positives; ``precision``/``recall`` at
+    probability 0.5; ``bce``; ``positives``: fraction of positive poses.
+    """
+    from keys_rl.objectives import ProxyLoss
+
+    scores, labels, losses = [], [], []
+    for td in batches:
+        logits = ProxyLoss.pose_logits(net, td)
+        pose = td[K.POSE_MASK]
+        scores.append(logits[pose])
+        labels.append(td[PROXY_LABEL][pose])
+        losses.append(torch.nn.functional.binary_cross_entropy_with_logits(logits[pose], labels[-1].float()))
+    s, y = torch.cat(scores), torch.cat(labels)
+    order = s.argsort()
+    ranks = torch.empty_like(s).scatter_(0, order, torch.arange(1, len(s) + 1, dtype=s.dtype))
+    npos, nneg = int(y.sum()), int((~y).sum())
+    auc = float((ranks[y].sum() - npos * (npos + 1) / 2) / max(npos * nneg, 1))
+    pred = s > 0
+    tp = int((pred & y).sum())
+    top = y[order[-npos:]].float().mean() if npos else torch.tensor(0.0)  # precision at k = #positives
+    return {"auc": auc, "r_precision": float(top), "precision": tp / max(int(pred.sum()), 1),
+            "recall": tp / max(npos, 1), "bce": float(torch.stack(losses).mean()), "positives": npos / max(len(s), 1)}
+
+
+def default_checkpoint(cfg) -> Path:
+    """Where ``+experiment=pretrained`` looks for (and writes) the pre-trained network.
+
+    One file per vector source, preprocessing, architecture, ontology and proxy world,
+    under ``outputs/pretrained/``.
+    """
+    m, v, e = cfg.model, cfg.vocab, cfg.env
+    name = (f"{v.source}-{v.preprocess}_{Path(str(e.ontology)).stem}_gcn{'x'.join(map(str, m.gcn_channels))}"
+            f"_mlp{'x'.join(map(str, m.mlp_channels))}_P{e.world.num_poses}_seed{cfg.get('pretrain_seed', 0)}")
+    return Path(cfg.get("pretrained_dir") or "outputs/pretrained") / name / "policy.pt"
+
+
+def pretrain(cfg) -> dict:
+    """Trains the policy network on the proxy task; returns metrics and the checkpoint path.
+
+    Args:
+        cfg: the composed ``conf/pretrain.yaml`` (``env``, ``vocab``, ``model``, ``proxy``,
+            ``seed``, ``device``, ``output``).
+    """
+    from tqdm.auto import tqdm
+
+    from keys_rl.checkpoint import save_checkpoint
+    from keys_rl.models import build_actor, policy_net
+    from keys_rl.objectives import ProxyLoss
+
+    p = cfg.proxy
+    for field in ("steps", "batch_size", "eval_batches"):
+        v = p[field]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(f"proxy.{field}", v, "a positive integer")
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+    ontology = Ontology.load(cfg.env.ontology)
+    world = WorldConfig.from_config(cfg.env.world)
+    actor = build_actor(cfg.model, cfg.vocab, ontology).to(device)
+    net = policy_net(actor)
+    loss_fn = ProxyLoss(actor, pos_weight=p.pos_weight)
+    optim = torch.optim.Adam(loss_fn.parameters(), lr=p.lr)
+    gen = torch.Generator(device=device).manual_seed(cfg.seed)
+    held_gen = torch.Generator(device=device).manual_seed(cfg.seed + 7_777_777)  # held-out proxy maps
+    held = [proxy_batch(p.batch_size, world, ontology, held_gen, p.classes) for _ in range(p.eval_batches)]
+    before = proxy_metrics(net, held)
+    curve, t0 = [], time.perf_counter()
+    bar = tqdm(range(p.steps), desc="pretrain", disable=not p.progress, mininterval=1.0)
+    for step in bar:
+        batch = proxy_batch(p.batch_size, world, ontology, gen, p.classes)
+        loss = loss_fn(batch)["loss_proxy"]
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+        curve.append(float(loss))
+        if step % 50 == 0:
+            bar.set_postfix(bce=f"{sum(curve[-50:]) / len(curve[-50:]):.4f}")
+    seconds = time.perf_counter() - t0
+    after = proxy_metrics(net, held)
+    out = Path(cfg.output) if cfg.get("output") else default_checkpoint(cfg)
+    metrics = {"before": before, "after": after, "steps": p.steps, "seconds": seconds, "checkpoint": str(out),
+               "loss_curve": curve[:: max(1, len(curve) // 200)]}
+    save_checkpoint(out, actor, model_cfg=cfg.model, vocab_cfg=cfg.vocab, ontology=ontology, config=cfg,
+                    extra={"kind": "proxy_pretraining", "metrics": {"before": before, "after": after}})
+    (out.parent / "pretrain_metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def _main(cfg) -> None:
+    metrics = pretrain(cfg)
+    a, b = metrics["after"], metrics["before"]
+    print(f"proxy task on held-out maps: AUC {b['auc']:.3f} -> {a['auc']:.3f}, R-precision {b['r_precision']:.3f} -> "
+          f"{a['r_precision']:.3f}, BCE {b['bce']:.4f} -> {a['bce']:.4f} ({metrics['steps']} steps, "
+          f"{metrics['seconds']:.0f} s)")
+    print(f"checkpoint: {metrics['checkpoint']}")
+
+
+def main() -> None:
+    import hydra
+
+    from keys_rl.cli import run_cli
+
+    hydra.main(version_base="1.3", config_path="../conf", config_name="pretrain")(run_cli(_main))()
+
+
+if __name__ == "__main__":
+    main()
+
+
+def resolve_pretrained(cfg) -> Path | None:
+    """The checkpoint a training run starts from: ``cfg.pretrained`` as a path, or ``"auto"``.
+
+    ``"auto"`` (``+experiment=pretrained``) means :func:`default_checkpoint` for the run's
+    vectors, architecture and world; it is pre-trained first (the run's ``proxy``,
+    ``env``, ``vocab`` and ``model`` settings) if it does not exist yet. A file lock
+    makes parallel sweep jobs wait for one pre-training instead of racing.
+    """
+    value = cfg.get("pretrained")
+    if not value:
+        return None
+    if str(value) != "auto":
+        return Path(str(value)).expanduser()
+    import fcntl
+
+    from omegaconf import OmegaConf
+
+    path = default_checkpoint(cfg)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.parent / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.is_file():
+            if "proxy" not in cfg:
+                raise ConfigError("pretrained", "auto", "a config with a `proxy` section",
+                                  "use +experiment=pretrained, which adds it, or pretrained=<checkpoint path>")
+            pcfg = OmegaConf.create({
+                "seed": int(cfg.get("pretrain_seed", 0)), "device": cfg.device, "threads": cfg.get("threads"),
+                "output": str(path), "env": cfg.env, "vocab": cfg.vocab, "model": cfg.model, "proxy": cfg.proxy,
+            })
+            print(f"pre-training the policy network first (no checkpoint at {path}) ...", flush=True)
+            pretrain(pcfg)
+    return path
