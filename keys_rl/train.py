@@ -55,6 +55,7 @@ from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError
 from keys_rl.models import EpisodeParamsCache, build_actor
 from keys_rl.objectives import ReinforceLoss, episode_stats
+from keys_rl.pretrain import resolve_pretrained
 
 __all__ = ["build_loss", "train", "plot_curves"]
 
@@ -213,8 +214,9 @@ def train(cfg) -> dict:
     torch.manual_seed(cfg.seed)
     env = make_env(cfg.env, "train", batch_size=B, seed=cfg.seed, device=device)
     actor = build_actor(cfg.model, cfg.vocab, env.ontology).to(device)
-    if cfg.get("pretrained"):
-        load_weights(actor, cfg.pretrained, model_cfg=cfg.model, vocab_cfg=cfg.vocab, ontology=env.ontology)
+    pretrained = resolve_pretrained(cfg)  # a path, or "auto": pre-trains first if needed
+    if pretrained is not None:
+        load_weights(actor, pretrained, model_cfg=cfg.model, vocab_cfg=cfg.vocab, ontology=env.ontology)
     loss_fn = build_loss(cfg.loss, actor, horizon=env.budget).to(device)
     optim = torch.optim.Adam(actor.parameters(), lr=float(tc.lr))
     updates = -(-episodes // B)

@@ -73,3 +73,30 @@ def test_proxy_loss_set_keys():
     loss = ProxyLoss(build_actor(MODEL, None, ONTO))
     loss.set_keys(label="my_label")
     assert loss(td)["loss_proxy"].item() > 0
+
+
+def test_train_with_auto_pretraining(tmp_path):
+    """`+experiment=pretrained` pre-trains once into the default location, then starts from it."""
+    from hydra import compose, initialize_config_dir
+
+    from keys_rl.checkpoint import load_checkpoint
+    from keys_rl.pretrain import default_checkpoint
+    from keys_rl.train import train
+
+    tiny = ["env.world.num_poses=40", "env.world.landmarks_min=5", "env.world.landmarks_max=15",
+            "env.world.edges_per_landmark=8", "env.unseen_ids.count=4"]
+    with initialize_config_dir(config_dir=str(__import__("pathlib").Path("conf").resolve()), version_base="1.3"):
+        cfg = compose("config", overrides=[*tiny, "+experiment=pretrained", f"+pretrained_dir={tmp_path / 'pre'}",
+                                           "proxy.steps=30", "proxy.progress=false", "train.episodes=64",
+                                           f"run_dir={tmp_path / 'run'}", "eval.episodes=20", "eval.baselines=[]",
+                                           "log.plot=false", "train.progress=false"])
+    path = default_checkpoint(cfg)
+    assert not path.exists()
+    train(cfg)
+    payload = load_checkpoint(path)
+    assert payload["extra"]["kind"] == "proxy_pretraining"
+    assert (path.parent / "pretrain_metrics.json").is_file()
+    mtime = path.stat().st_mtime
+    cfg.run_dir = str(tmp_path / "run2")
+    train(cfg)  # reuses the checkpoint, no second pre-training
+    assert path.stat().st_mtime == mtime
