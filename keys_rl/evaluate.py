@@ -348,6 +348,16 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None):
     raise AssertionError("unreachable")
 
 
+def episode_cached(policy):
+    """A GCN policy actor wrapped in :class:`~keys_rl.models.EpisodeParamsCache` (logits once per
+    episode: same actions, about ``steps`` times less network work); other policies as they are."""
+    from keys_rl.models import EpisodeParamsCache, GCNPolicyNet
+
+    if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, GCNPolicyNet) for m in policy.modules()):
+        return policy
+    return EpisodeParamsCache(policy)
+
+
 def needs_privileged(policy) -> bool:
     """Whether ``policy`` reads ``oracle_prob`` / ``oracle_paper`` (True when it does not declare
     ``in_keys``). The privileged scores cost compute but no randomness, so episodes are the same
@@ -417,7 +427,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
                    privileged=needs_privileged(module), fresh_layouts=fresh_layouts, layouts=layouts, **path_kw)
     if hasattr(module, "to"):
         module = module.to(device)
-    results = run_episodes(env, module, episodes, progress=progress, deterministic=deterministic)
+    results = run_episodes(env, episode_cached(module), episodes, progress=progress, deterministic=deterministic)
     extra = {"seed": seed, "batch_size": env.batch_size[0], "deterministic": deterministic,
              "budget": env.budget, "mask_visited": env.mask_visited, "env_id": env_cfg["id"]}
     if path or map is not None:

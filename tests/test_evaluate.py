@@ -165,3 +165,25 @@ def test_privileged_scores_cost_no_randomness(env_cfg):
     runs = [run_episodes(make_env(env_cfg, batch_size=16, seed=2, privileged=p), make_baseline("random"), 32,
                          progress=False) for p in (False, True)]
     assert all(torch.equal(runs[0][k], runs[1][k]) for k in ("success", "steps", "target", "env_id"))
+
+
+def test_episode_cache_gives_identical_evaluation(monkeypatch):
+    """Learned policies are evaluated with logits cached per episode: same episodes, same numbers."""
+    import keys_rl.evaluate as ev
+    from omegaconf import OmegaConf
+
+    from keys_rl.models import EpisodeParamsCache, build_actor
+    from keys_rl.ontology import Ontology
+
+    torch.manual_seed(0)
+    actor = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))
+    assert isinstance(ev.episode_cached(actor), EpisodeParamsCache)
+    env_cfg = OmegaConf.load("conf/env/paper.yaml")
+    env_cfg.world.num_poses, env_cfg.world.landmarks_max, env_cfg.world.landmarks_min = 120, 40, 10
+    runs = []
+    for wrap in (ev.episode_cached, lambda p: p):
+        monkeypatch.setattr(ev, "episode_cached", wrap)
+        torch.manual_seed(1)
+        runs.append(ev.evaluate(actor, env_cfg, "train", 200, seed=0, batch_size=100, progress=False))
+    assert runs[0]["success_rate"] == runs[1]["success_rate"] and runs[0]["steps_to_target"] == runs[1]["steps_to_target"]
+    assert runs[0]["per_class"] == runs[1]["per_class"]
