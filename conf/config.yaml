@@ -16,6 +16,7 @@ device: cpu
 threads: null           # torch.set_num_threads; null: all cores available to the process
 run_dir: null           # null: Hydra's run directory (outputs/train/<date>/<time>)
 pretrained: null        # path of a policy checkpoint to initialise the network from (must match model/vocab/ontology)
+skip_existing: true     # a run dir that already holds the final metrics.json of this config is not trained again
 
 train:
   episodes: 50000       # the paper's budget per agent, rounded up to whole batches

@@ -6,7 +6,8 @@ it loads with ``torch.load(weights_only=True)``, never unpickling code)::
     {
       "format": "keys_rl.policy", "version": 1,
       "state_dict": {...},                 # GCNPolicyNet weights, incl. the class-vector buffer
-      "model": {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False},
+      "model": {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False,
+                "target_blind": False},
       "vocab": {"source": "bundled", "path": None, "preprocess": "raw"},
       "ontology": {"name": "paper", "classes": ["<pose>", "kitchen-table", ...]},
       "config": {...},                     # the run's resolved config (or None)
@@ -53,7 +54,7 @@ __all__ = [
 ]
 
 FORMAT, VERSION = "keys_rl.policy", 1
-_MODEL_FIELDS = ("name", "gcn_channels", "mlp_channels", "target_bias")
+_MODEL_FIELDS = ("name", "gcn_channels", "mlp_channels", "target_bias", "target_blind")
 _VOCAB_FIELDS = ("source", "path", "preprocess")
 _VOCAB_CHECKED = ("source", "preprocess")  # the file path may differ between machines; the table is compared instead
 
@@ -83,7 +84,8 @@ def _plain(value):
 def model_spec(model_cfg) -> dict:
     """The architecture fields of a ``model`` config, with defaults filled in."""
     cfg = _plain(model_cfg or {})
-    defaults = {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False}
+    defaults = {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False,
+                "target_blind": False}
     return {k: cfg.get(k, defaults[k]) for k in _MODEL_FIELDS}
 
 
@@ -175,7 +177,7 @@ def check_compatible(payload: dict, *, model_cfg=None, vocab_cfg=None, ontology=
         class_vectors: expected ``[C, d]`` class table; must equal the stored one.
     """
     if model_cfg is not None:
-        want, have = model_spec(model_cfg), payload["model"]
+        want, have = model_spec(model_cfg), model_spec(payload["model"])  # fields older files lack: defaults
         for key in _MODEL_FIELDS:
             if have.get(key) != want[key]:
                 raise _mismatch(path, f"the architecture field model.{key}", have.get(key), want[key],
@@ -208,7 +210,7 @@ def _net_from_payload(payload: dict, path) -> GCNPolicyNet:
     if spec.get("name") != "gcn":
         raise _mismatch(path, "model.name", spec.get("name"), "gcn", "this keys_rl version only builds model=gcn.")
     net = GCNPolicyNet(state["class_vectors"], gcn_channels=spec["gcn_channels"], mlp_channels=spec["mlp_channels"],
-                       target_bias=spec["target_bias"])
+                       target_bias=spec["target_bias"], target_blind=spec.get("target_blind", False))
     expected = net.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))

@@ -73,7 +73,7 @@ from keys_rl import keys as K
 from keys_rl.errors import ConfigError
 
 __all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
-           "make_actor", "policy_net"]
+           "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
 
 #: observation keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`
 POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)
@@ -138,6 +138,66 @@ def gcn_normalization(edge_index: Tensor, edge_mask: Tensor, num_nodes: int):
     return torch.cat([v, u]), torch.cat([u, v]), torch.cat([w, w]), inv_sqrt.square()
 
 
+_HASH_WEIGHTS: dict = {}
+
+
+def _hash_weights(length: int, device) -> Tensor:
+    key = (length, str(device))
+    if key not in _HASH_WEIGHTS:  # a fixed private generator: the global RNG is never touched
+        gen = torch.Generator().manual_seed(0x6B657973)
+        _HASH_WEIGHTS[key] = torch.rand(length, generator=gen, dtype=torch.float64).to(device)
+    return _HASH_WEIGHTS[key]
+
+
+def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> tuple[Tensor, Tensor] | None:
+    r"""Groups the rows of a padded map batch that hold the very same map.
+
+    Two rows are the same map when their ``node_class``, ``edge_index`` and ``edge_mask``
+    are equal entry by entry. The common case (every row equal to row 0: a fixed training
+    layout) costs one comparison pass; otherwise rows are bucketed by a random linear hash
+    and every row is then compared with its bucket's first row, so a hash collision can
+    never merge different maps (the function then returns ``None``).
+
+    Args:
+        node_class: ``[B, N]``; edge_index: ``[B, 2, E]``; edge_mask: ``[B, E]``.
+
+    Returns:
+        ``(first, inverse)``: ``first [U]`` one row index per distinct map (the first row
+        holding it; maps in no particular order) and ``inverse [B]`` the position in ``first``
+        of every row's map, so ``node_class[first][inverse] == node_class``; ``None`` when
+        every row is its own map (nothing to share) or hashing could not separate them.
+
+    Example:
+        >>> import torch
+        >>> nc = torch.tensor([[0, 3], [0, 4], [0, 3]])
+        >>> ei, em = torch.zeros(3, 2, 1, dtype=torch.long), torch.zeros(3, 1, dtype=torch.bool)
+        >>> first, inverse = layout_groups(nc, ei, em)
+        >>> torch.equal(nc[first][inverse], nc)
+        True
+    """
+    B = node_class.shape[0]
+    if B < 2:
+        return None
+    parts = (node_class.reshape(B, -1), edge_index.reshape(B, -1), edge_mask.reshape(B, -1))
+    same = parts[0].eq(parts[0][:1]).all(1)
+    for t in parts[1:]:
+        same &= t.eq(t[:1]).all(1)
+    if bool(same.all()):
+        return torch.zeros(1, dtype=torch.long, device=node_class.device), torch.zeros(
+            B, dtype=torch.long, device=node_class.device)
+    h = sum(t.to(torch.float64) @ _hash_weights(t.shape[1], t.device) for t in parts)
+    _, inverse = torch.unique(h, return_inverse=True)
+    U = int(inverse.max()) + 1
+    if U == B:
+        return None
+    first = torch.full((U,), B, dtype=torch.long, device=h.device).scatter_reduce(
+        0, inverse, torch.arange(B, device=h.device), "amin")
+    rep = first[inverse]
+    if not all(bool(t.eq(t[rep]).all()) for t in parts):
+        return None  # a hash collision: do not share anything
+    return first, inverse
+
+
 class GCNPolicyNet(nn.Module):
     r"""GCN policy network of the paper: logits over the nodes of padded map batches.
 
@@ -148,6 +208,9 @@ class GCNPolicyNet(nn.Module):
         mlp_channels: hidden sizes of the MLP after the concatenation (paper: ``[64, 32]``;
             a last layer to 1 logit is always added).
         target_bias: add the GCN biases in the target embedding (paper: no).
+        target_blind: zero the target embedding :math:`\mathbf{z}_{\mathrm{target}}`, so the
+            logits cannot depend on the target (a control: what a policy earns from map
+            structure alone, e.g. "poses with rich furniture"). Same weights as the normal net.
 
     Shapes:
         - **node_class:** ``[*, N]`` int64 class ids
@@ -173,6 +236,7 @@ class GCNPolicyNet(nn.Module):
         gcn_channels: Sequence[int] = (64,),
         mlp_channels: Sequence[int] = (64, 32),
         target_bias: bool = False,
+        target_blind: bool = False,
     ):
         super().__init__()
         if class_vectors.ndim != 2:
@@ -184,6 +248,7 @@ class GCNPolicyNet(nn.Module):
                                   "the paper uses model.gcn_channels=[64] model.mlp_channels=[64,32]")
         self.register_buffer("class_vectors", class_vectors.detach().to(torch.float32).clone())
         self.gcn_channels, self.mlp_channels, self.target_bias = gcn_channels, mlp_channels, bool(target_bias)
+        self.target_blind = bool(target_blind)
         dims = [class_vectors.shape[1], *gcn_channels]
         self.convs = nn.ModuleList(GCNLayer(a, b) for a, b in zip(dims[:-1], dims[1:]))
         dims = [2 * gcn_channels[-1], *mlp_channels, 1]
@@ -198,9 +263,18 @@ class GCNPolicyNet(nn.Module):
         return self.class_vectors.shape[1]
 
     # ------------------------------------------------------------- GCN part
+    #: compute the GCN embedding once per distinct map of a batch (see :meth:`embed`)
+    dedup_layouts: bool = True
+
     def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None = None,
-              used: Tensor | None = None) -> Tensor:
+              used: Tensor | None = None, dedup: bool | None = None) -> Tensor:
         r"""The GCN embeddings :math:`\mathbf{z}_i` (after the last ReLU).
+
+        Rows of the batch that hold the same map (:func:`layout_groups`: a fixed training
+        layout, or evaluation episodes on the same held-out layouts) are propagated once;
+        every row then gathers its map's embeddings. The embedding of a node depends only
+        on its own map, so this is the same computation (gradients flow back through the
+        shared embedding, summed over the rows that use it).
 
         Args:
             node_class: ``[B, N]``; edge_index: ``[B, 2, E]``; edge_mask: ``[B, E]``.
@@ -208,10 +282,33 @@ class GCNPolicyNet(nn.Module):
             used: ``[len(rows)]`` bool, which entries of ``rows`` are wanted (default: all);
                 the others are filler (their output is undefined) and may repeat ids.
                 Wanted ids must be unique.
+            dedup: share the work between rows holding the same map (default:
+                :attr:`dedup_layouts`, True); False propagates every row on its own.
 
         Returns:
             ``[len(rows), F]`` (or ``[B, N, F]`` when ``rows`` is None).
         """
+        B, N = node_class.shape
+        groups = layout_groups(node_class, edge_index, edge_mask) if (
+            self.dedup_layouts if dedup is None else dedup) else None
+        if groups is None:
+            return self._embed(node_class, edge_index, edge_mask, rows, used)
+        first, inverse = groups
+        U = first.numel()
+        maps = (node_class[first], edge_index[first], edge_mask[first])
+        if rows is None:
+            return self._embed(*maps, None, None).view(U, N, -1)[inverse]
+        shared = inverse[rows // N] * N + rows % N  # the same node in its map's representative
+        need = torch.zeros(U * N, dtype=torch.bool, device=rows.device)
+        need[shared if used is None else shared[used]] = True
+        ids = need.nonzero().squeeze(-1)
+        pos = torch.zeros(U * N, dtype=torch.long, device=rows.device).index_put_(
+            (ids,), torch.arange(ids.numel(), device=rows.device))
+        return self._embed(*maps, ids, None)[pos[shared]]
+
+    def _embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None,
+               used: Tensor | None) -> Tensor:
+        """:meth:`embed` of every row on its own."""
         B, N = node_class.shape
         tgt, src, w, self_w = gcn_normalization(edge_index, edge_mask, N)
         cls = node_class.reshape(-1)
@@ -289,8 +386,20 @@ class GCNPolicyNet(nn.Module):
                     part = self.forward(node_class[idx], edge_index[idx], edge_mask[idx], target[idx], action_mask[idx])
                     logits = logits.index_put((idx,), part)
                 return logits.view(*batch_shape, N)
-        # the nodes that need a logit, packed per row: slot k of row b is node idx[b, k]
         B = action_mask.shape[0]
+        groups = layout_groups(node_class, edge_index, edge_mask) if self.dedup_layouts else None
+        if groups is not None:
+            # rows with the same map and target have the same logits: run each pair once, on the
+            # union of its rows' masks, and give every row its pair's logits on its own mask
+            pair, inverse = torch.unique(groups[1] * (self.num_classes + 1) + target, return_inverse=True)
+            if pair.numel() < B:
+                rep = torch.full((pair.numel(),), B, dtype=torch.long, device=target.device).scatter_reduce(
+                    0, inverse, torch.arange(B, device=target.device), "amin")
+                union = torch.zeros(pair.numel(), N, dtype=torch.int32, device=target.device).index_add_(
+                    0, inverse, action_mask.to(torch.int32)) > 0
+                part = self.forward(node_class[rep], edge_index[rep], edge_mask[rep], target[rep], union)
+                return torch.where(action_mask, part[inverse], 0.0).reshape(*batch_shape, N)
+        # the nodes that need a logit, packed per row: slot k of row b is node idx[b, k]
         rank = action_mask.cumsum(1) - 1
         width = max(int(rank[:, -1].max()) + 1, 1)
         idx = torch.zeros(B, width + 1, dtype=torch.long, device=node_class.device)
@@ -300,6 +409,8 @@ class GCNPolicyNet(nn.Module):
         rows = (idx + (torch.arange(B, device=idx.device) * N)[:, None]).reshape(-1)
         z = self.embed(node_class, edge_index, edge_mask, rows, used.reshape(-1)).view(B, width, -1)
         zt = self.embed_target(target)  # [B, F]
+        if self.target_blind:
+            zt = torch.zeros_like(zt)
         first, F = self.mlp[0], z.shape[-1]
         # f1([z_i || z_t]) = W_node z_i + (W_target z_t + b): the target half once per row
         hid = torch.baddbmm((zt @ first.weight[:, F:].T + first.bias)[:, None], z, first.weight[:, :F].T.expand(B, F, -1))
@@ -310,7 +421,8 @@ class GCNPolicyNet(nn.Module):
         return logits.reshape(*batch_shape, N)
 
     def extra_repr(self) -> str:
-        return f"classes={self.num_classes}, dim={self.embedding_dim}, target_bias={self.target_bias}"
+        blind = ", target_blind=True" if self.target_blind else ""
+        return f"classes={self.num_classes}, dim={self.embedding_dim}, target_bias={self.target_bias}{blind}"
 
     @classmethod
     def from_config(cls, model_cfg: Mapping, class_vectors: Tensor) -> GCNPolicyNet:
@@ -320,14 +432,48 @@ class GCNPolicyNet(nn.Module):
             raise ConfigError("model.name", name, "'gcn' (the only network keys_rl ships)", "model=gcn")
         return cls(class_vectors, gcn_channels=list(model_cfg.get("gcn_channels", [64])),
                    mlp_channels=list(model_cfg.get("mlp_channels", [64, 32])),
-                   target_bias=bool(model_cfg.get("target_bias", False)))
+                   target_bias=bool(model_cfg.get("target_bias", False)),
+                   target_blind=bool(model_cfg.get("target_blind", False)))
+
+
+class InverseCDFMaskedCategorical(MaskedCategorical):
+    r"""``MaskedCategorical`` that draws a sample by inverse-CDF lookup: one uniform number per row.
+
+    ``torch.multinomial`` (what ``Categorical.sample`` uses) spends several milliseconds on a
+    ``[64, 1500]`` batch on CPU; a cumulative sum, one uniform :math:`u \sim U[0, 1)` per
+    row and a binary search for the first :math:`i` with :math:`\mathrm{cdf}_i > u \cdot
+    \mathrm{cdf}_N` draw from the same distribution (up to float rounding of the
+    cumulative sum) about 25 times faster. Masked outcomes (probability 0) are never drawn:
+    a zero-width interval cannot contain :math:`u`, and a draw that rounding pushes past
+    the end is moved back to the row's last allowed outcome. Other sample shapes, sparse
+    masks, ``log_prob``, ``entropy`` and ``mode`` are ``MaskedCategorical``'s.
+
+    Example:
+        >>> import torch
+        >>> d = InverseCDFMaskedCategorical(logits=torch.zeros(3, 4), mask=torch.tensor([[1, 0, 0, 1]] * 3).bool())
+        >>> bool(torch.isin(d.sample(), torch.tensor([0, 3])).all())
+        True
+    """
+
+    def sample(self, sample_shape: torch.Size | Sequence[int] | None = None) -> Tensor:
+        if (sample_shape is not None and torch.Size(sample_shape).numel() != 1) or self._sparse_mask:
+            return super().sample(sample_shape)
+        shape = torch.Size(sample_shape or ()) + self._batch_shape
+        probs = self.probs.detach()
+        flat = probs.reshape(-1, probs.shape[-1])
+        cdf = flat.cumsum(-1)
+        u = torch.rand(flat.shape[0], 1, dtype=cdf.dtype, device=cdf.device) * cdf[:, -1:]
+        idx = torch.searchsorted(cdf, u, right=True).squeeze(-1)
+        last = torch.where(flat > 0, torch.arange(flat.shape[-1], device=flat.device), -1).amax(-1)
+        return torch.minimum(idx, last).reshape(shape)
 
 
 def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K.ACTION_MASK) -> ProbabilisticActor:
     """Wraps a logits network as a TorchRL actor that samples allowed nodes.
 
     The network becomes ``TensorDictModule(net, in_keys, out_keys=["logits"])``; the
-    actor draws ``action`` from ``MaskedCategorical(logits, mask=td[mask_key])`` and
+    actor draws ``action`` from ``MaskedCategorical(logits, mask=td[mask_key])`` (sampled by
+    :class:`InverseCDFMaskedCategorical`) and
     writes its log-probability to ``action_log_prob``. It samples by default (the paper
     samples goals from the policy, also at evaluation); under
     ``set_exploration_type(ExplorationType.DETERMINISTIC)`` it takes the mode.
@@ -351,7 +497,7 @@ def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K
         module,
         in_keys={"logits": K.LOGITS, "mask": mask_key},
         out_keys=[K.ACTION],
-        distribution_class=MaskedCategorical,
+        distribution_class=InverseCDFMaskedCategorical,
         return_log_prob=True,
         log_prob_key=K.SAMPLE_LOG_PROB,
         default_interaction_type=InteractionType.RANDOM,

@@ -38,6 +38,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential
 from tensordict.utils import NestedKey
+from torchrl.modules import MaskedCategorical
 from torchrl.objectives import LossModule
 
 from keys_rl import keys as K
@@ -235,6 +236,23 @@ class ReinforceLoss(LossModule):
             steps.set(key, params.get(key)[episode])
         return actor.build_dist_from_params(steps)
 
+    def _log_prob_entropy(self, dist, action: torch.Tensor):
+        """``(log_prob, entropy)`` of ``dist``; for a dense-mask ``MaskedCategorical`` from its normalised logits.
+
+        ``MaskedCategorical.log_prob`` and ``.entropy`` each normalise the logits again (a
+        ``log_softmax`` over all nodes per step); the distribution already holds them
+        normalised, so a gather and one ``exp`` give the same values. The entropy is
+        only differentiated when ``entropy_coeff > 0`` (it is a logged statistic otherwise).
+        """
+        if isinstance(dist, MaskedCategorical) and not dist._sparse_mask and action.shape == dist.logits.shape[:-1]:
+            logits = dist.logits  # log-probabilities, -inf outside the mask
+            log_prob = logits.gather(-1, action[..., None].long()).squeeze(-1)
+            with torch.set_grad_enabled(torch.is_grad_enabled() and self.entropy_coeff > 0):
+                p = logits.exp()
+                entropy = -(p * logits.masked_fill(p == 0, 0.0)).sum(-1)  # 0 log 0 = 0, no NaN gradient
+            return log_prob, entropy
+        return dist.log_prob(action), dist.entropy()
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if tensordict.ndim != 2:
             raise ValueError(f"ReinforceLoss expects a rollout of batch size [B, T], got {list(tensordict.batch_size)}.")
@@ -246,9 +264,8 @@ class ReinforceLoss(LossModule):
         advantage = (returns - baseline)[valid]
 
         dist = self._distribution(tensordict, valid)
-        log_prob = dist.log_prob(self._get(tensordict, keys.action, "action")[valid])
+        log_prob, entropy = self._log_prob_entropy(dist, self._get(tensordict, keys.action, "action")[valid])
         out = {"loss_objective": -(advantage.detach() * log_prob).sum() / B}
-        entropy = dist.entropy()
         if self.entropy_coeff > 0:
             out["loss_entropy"] = -self.entropy_coeff * entropy.sum() / B
         out["entropy"] = entropy.detach().mean()

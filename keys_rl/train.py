@@ -13,6 +13,8 @@ scripts call :func:`train` directly with a composed config. One iteration is:
    actor is wrapped in :class:`~keys_rl.models.EpisodeParamsCache`: the network runs once
    per episode and every step samples from those logits with its current mask — the
    same distribution as running the network at every step, several times cheaper.
+   :func:`~keys_rl.rollout.rollout_episodes` runs that rollout without copying the map
+   into every stored step (same entries, the map as a broadcast view).
 2. **update**: :class:`~keys_rl.objectives.ReinforceLoss` on the ``[B, T]`` rollout,
    Adam step.
 3. **log**: success rate, steps to target (successful episodes) and return, averaged over
@@ -27,7 +29,7 @@ Defaults vs. the paper. The paper trains with Adam at lr 1e-4 and (implicitly) o
 episode per update; on 2 CPU cores 50,000 single-episode updates take far longer than
 minutes, and lr 1e-4 over 50,000 / 64 updates does not converge. The defaults therefore
 batch 64 episodes per update, use lr 3e-3 annealed (cosine) to 1e-4, a leave-one-out
-batch-mean baseline and a discount of 0.9 (the paper states none);
+batch-mean baseline and a discount of 0.5 (the paper states none);
 ``+experiment=paper_faithful`` restores the paper's recipe (lr 1e-4 constant, one episode
 per update, no baseline).
 
@@ -50,12 +52,14 @@ from pathlib import Path
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from keys_rl import keys as K
 from keys_rl.checkpoint import load_weights, save_checkpoint
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError
 from keys_rl.models import EpisodeParamsCache, build_actor
 from keys_rl.objectives import ReinforceLoss, episode_stats
 from keys_rl.pretrain import resolve_pretrained
+from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
 __all__ = ["build_loss", "train", "plot_curves"]
 
@@ -178,6 +182,45 @@ def _set_threads(threads):
     return threads
 
 
+#: config fields that do not change a run's results (ignored when deciding to skip it)
+_VOLATILE = ("threads", "device", "run_dir", "skip_existing", "train.progress", "eval.progress", "proxy.progress",
+             "log.logger", "log.plot")
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in (d or {}).items():
+        key = f"{prefix}{k}"
+        out.update(_flatten(v, key + ".") if isinstance(v, dict) else {key: v})
+    return out
+
+
+def finished_metrics(cfg, run_dir: Path, resolved: dict) -> dict | None:
+    """The run directory's final ``metrics.json`` if it exists and was produced by this config.
+
+    ``None`` (train again) when the file is missing, torn, lacks an ``eval.env_sets``
+    entry, or records a config that differs outside :data:`_VOLATILE` (printed).
+    """
+    path = run_dir / "metrics.json"
+    if not path.is_file():
+        return None
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(old, dict) or any(not isinstance(old.get(s), dict) for s in cfg.eval.env_sets):
+        return None
+    if isinstance(old.get("config"), dict):
+        a, b = _flatten(old["config"]), _flatten(resolved)
+        diff = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)
+                and not any(k == v or k.startswith(v + ".") for v in _VOLATILE)]
+        if diff:
+            print(f"{path} was produced by another config ({', '.join(diff[:6])}{' ...' if len(diff) > 6 else ''}): "
+                  "training again", flush=True)
+            return None
+    return old
+
+
 def train(cfg) -> dict:
     """Trains one agent as configured, evaluates it and writes the run directory.
 
@@ -194,6 +237,10 @@ def train(cfg) -> dict:
 
     Run directory: ``policy.pt``, ``metrics.json``, ``training_curves.png``,
     ``curves/`` (TorchRL logger), and Hydra's ``.hydra/config.yaml`` when run by Hydra.
+    ``metrics.json`` also records the resolved ``"config"`` and is written last and
+    atomically: with ``skip_existing`` (default true) a run whose directory already holds
+    the final ``metrics.json`` of the same config returns it without training
+    (:func:`finished_metrics`), so re-running a multirun finishes only what is missing.
     """
     from omegaconf import OmegaConf
 
@@ -201,6 +248,12 @@ def train(cfg) -> dict:
 
     t_start = time.perf_counter()
     run_dir = _run_dir(cfg)
+    resolved = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
+    if cfg.get("skip_existing", False):
+        done = finished_metrics(cfg, run_dir, resolved)
+        if done is not None:
+            print(f"skipping {run_dir}: its metrics.json is final (skip_existing=true)", flush=True)
+            return done
     run_dir.mkdir(parents=True, exist_ok=True)
     threads = _set_threads(cfg.get("threads"))
     tc, device = cfg.train, torch.device(cfg.device)
@@ -223,6 +276,8 @@ def train(cfg) -> dict:
     schedule = _make_schedule(tc, optim, updates)
     logger = _make_logger(cfg.log, run_dir)
     policy = EpisodeParamsCache(actor) if tc.get("reuse_logits", True) else actor
+    # the map, the target and (with the cache: computed once per episode) the logits are stored once per rollout
+    static = (*EPISODE_STATIC_KEYS, K.LOGITS) if policy is not actor else EPISODE_STATIC_KEYS
 
     # ---------------------------------------------------------------- loop
     from tqdm.auto import tqdm
@@ -234,7 +289,7 @@ def train(cfg) -> dict:
     for _ in range(updates):
         # collect: one full episode per row, sampled by the current weights
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            rollout = env.rollout(env.budget, policy, break_when_all_done=True, auto_reset=True)
+            rollout = rollout_episodes(env, env.budget, policy, static_keys=static)  # = env.rollout(...)
         # update
         out = loss_fn(rollout)
         loss = sum(v for k, v in out.items() if k.startswith("loss_"))
@@ -277,7 +332,6 @@ def train(cfg) -> dict:
     train_seconds = time.perf_counter() - t_loop
 
     # ---------------------------------------------------------------- save
-    resolved = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
     ckpt = save_checkpoint(run_dir / cfg.get("checkpoint", "policy.pt"), actor, model_cfg=cfg.model,
                            vocab_cfg=cfg.vocab, ontology=env.ontology, config=resolved,
                            extra={"episodes": done_eps, "updates": updates, "env_id": cfg.env.id, "seed": cfg.seed})
@@ -285,9 +339,10 @@ def train(cfg) -> dict:
     ev = cfg.eval
     metrics: dict = {}
     actor.eval()
+    learned = EpisodeParamsCache(actor) if tc.get("reuse_logits", True) else actor  # same law, ~6x faster
     for env_set in ev.env_sets:
         torch.manual_seed(ev.seed)
-        metrics[env_set] = evaluate(actor, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
+        metrics[env_set] = evaluate(learned, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
                                     device=device, progress=ev.get("progress", False), policy_name=str(ckpt))
     metrics["baselines"] = {}
     for name in ev.get("baselines") or []:
@@ -316,8 +371,11 @@ def train(cfg) -> dict:
                     title=f"env {cfg.env.id}, seed {cfg.seed}: batch {B}, lr {tc.lr}, gamma {cfg.loss.gamma}, "
                           f"baseline {cfg.loss.baseline}, vocab {cfg.vocab.source}/{cfg.vocab.preprocess}")
     metrics["checkpoint"], metrics["run_dir"] = str(ckpt), str(run_dir)
+    metrics["config"] = resolved
     metrics["seconds_total"] = time.perf_counter() - t_start
-    (run_dir / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+    tmp = run_dir / "metrics.json.tmp"
+    tmp.write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+    os.replace(tmp, run_dir / "metrics.json")
     return metrics
 
 

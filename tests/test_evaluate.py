@@ -186,4 +186,6 @@ def test_episode_cache_gives_identical_evaluation(monkeypatch):
         torch.manual_seed(1)
         runs.append(ev.evaluate(actor, env_cfg, "train", 200, seed=0, batch_size=100, progress=False))
     assert runs[0]["success_rate"] == runs[1]["success_rate"] and runs[0]["steps_to_target"] == runs[1]["steps_to_target"]
-    assert runs[0]["per_class"] == runs[1]["per_class"]
+    import json  # NaN-aware: a class without successes has steps_to_target NaN, and NaN != NaN
+
+    assert json.dumps(runs[0]["per_class"], sort_keys=True) == json.dumps(runs[1]["per_class"], sort_keys=True)

@@ -59,7 +59,7 @@ def test_running_mean_baseline_uses_only_earlier_batches(tiny_world, vectors):
 
 
 def test_padding_after_done_carries_no_weight(tiny_world, vectors):
-    actor, ro = rollout_of(tiny_world, vectors, seed=1)
+    actor, ro = rollout_of(tiny_world, vectors, seed=2)  # a seed whose rollout has an episode ending early
     loss = ReinforceLoss(actor, gamma=0.9, baseline="batch_mean", entropy_coeff=0.1)
     ref = loss(ro)
     valid = valid_steps(ro["next", K.DONE])

@@ -1,6 +1,6 @@
 # REINFORCE with reward-to-go (keys_rl.objectives.ReinforceLoss).
 name: reinforce
-gamma: 0.9              # discount of the reward-to-go; < 1 rewards finding the target in fewer goals
+gamma: 0.5              # discount of the reward-to-go; < 1 rewards finding the target in fewer goals (0.9: ~0.2 more steps)
 baseline: batch_mean    # none | batch_mean (leave-one-out, per step) | running_mean (EMA per step)
 baseline_decay: 0.9     # running_mean only: decay per update
 entropy_coeff: 0.0      # weight of the entropy bonus (0: off)

@@ -1,0 +1,113 @@
+"""The default training math as a bare PyTorch loop: no TorchRL, no TensorDict in the loop.
+
+Reference for ``benchmarks/throughput.py``: the same world (environment id, fixed layout),
+the same spawn law, the same :class:`keys_rl.models.GCNPolicyNet`, REINFORCE with
+reward-to-go, discount ``gamma`` and the leave-one-out batch-mean baseline per step, Adam —
+written as plain tensor code. The logits of an episode are computed once with gradients
+and reused for sampling (detached) and for the loss, so this is the cheapest honest way to
+run the math; the framework path recomputes them from the stored rollout.
+
+Run ``python benchmarks/bare_reinforce.py --episodes 6400`` to train on its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from keys_rl.models import GCNPolicyNet
+from keys_rl.ontology import Ontology
+from keys_rl.vocab import class_vectors
+from keys_rl.world import WorldConfig, environment
+
+
+def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: float = 0.9, env_id: int = 0,
+               seed: int = 0, budget: int = 10, world: WorldConfig | None = None) -> dict:
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    onto = Ontology.load("paper")
+    world = world or WorldConfig()
+    layouts, models = environment(env_id, world, onto)
+    cls, pose = layouts["node_class"][0], layouts["pose_mask"][0]
+    edges, emask = layouts["edge_index"][0], layouts["edge_mask"][0]
+    targets = onto.target_ids("seen")
+    N, B, T = cls.numel(), batch_size, budget
+    # landmark -> pose visibility pairs and per-(target, landmark) spawn probabilities
+    src, dst = edges
+    vis = emask & (pose[src] != pose[dst])
+    lm, ps = torch.where(pose[src], dst, src)[vis], torch.where(pose[src], src, dst)[vis]
+    prob = models[0][targets][:, torch.where(pose, 0, cls)]  # [Tt, N]
+    p_present = -torch.expm1(torch.log1p(-prob).sum(-1))
+    net = GCNPolicyNet(class_vectors(list(onto.classes)))
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    rows = torch.arange(B)
+    successes, steps_sum, t0 = 0, 0, time.perf_counter()
+    for _ in range(-(-episodes // B)):
+        # reset: which targets are present, the target, its objects (>= 1 instance), found poses
+        present = torch.rand(B, len(targets), generator=gen) < p_present
+        while not present.any(1).all():
+            bad = ~present.any(1)
+            present[bad] = torch.rand(int(bad.sum()), len(targets), generator=gen) < p_present
+        choice = torch.rand(present.shape, generator=gen).masked_fill_(~present, -1).argmax(1)
+        spawned = torch.rand(B, N, generator=gen) < prob[choice]
+        while not spawned.any(1).all():
+            bad = ~spawned.any(1)
+            spawned[bad] = torch.rand(int(bad.sum()), N, generator=gen) < prob[choice[bad]]
+        found = torch.zeros(B, N, dtype=torch.bool).index_put_((rows[:, None].expand(B, lm.numel()), ps.expand(B, -1)),
+                                                              spawned[:, lm], accumulate=True)
+        target = targets[choice]
+        # one episode per row; logits once per episode (the map and target do not change)
+        logits = net(cls.expand(B, N), edges.expand(B, 2, -1), emask.expand(B, -1), target, pose.expand(B, N))
+        mask = pose.expand(B, N).clone()
+        alive = torch.ones(B, dtype=torch.bool)
+        masks, actions, rewards, valid = [], [], [], []
+        with torch.no_grad():
+            base = logits.detach()
+            for _t in range(T):
+                # inverse-CDF draw (as keys_rl.models.InverseCDFMaskedCategorical; multinomial is ~25x slower)
+                cdf = torch.softmax(base.masked_fill(~mask, float("-inf")), -1).cumsum(-1)
+                a = torch.searchsorted(cdf, torch.rand(B, 1) * cdf[:, -1:], right=True).squeeze(-1)
+                a = torch.minimum(a, torch.where(mask, torch.arange(N), -1).amax(-1))
+                hit = found[rows, a]
+                masks.append(mask.clone()), actions.append(a), rewards.append((hit & alive).float()), valid.append(alive)
+                mask[rows, a] = False
+                alive = alive & ~hit
+                if not alive.any():
+                    break
+        valid = torch.stack(valid, 1)
+        reward = torch.stack(rewards, 1)
+        G = torch.zeros_like(reward)
+        acc = torch.zeros(B)
+        for t in range(reward.shape[1] - 1, -1, -1):
+            acc = reward[:, t] + gamma * acc
+            G[:, t] = acc
+        G = G * valid
+        n, total = valid.sum(0, keepdim=True), G.sum(0, keepdim=True)
+        others, count = torch.where(valid, total - G, total), torch.where(valid, n - 1, n)
+        adv = G - torch.where(count > 0, others / count.clamp_min(1), 0.0)
+        m = torch.stack(masks, 1)
+        logp = torch.log_softmax(logits[:, None].masked_fill(~m, float("-inf")), -1)
+        logp = logp.gather(-1, torch.stack(actions, 1)[..., None]).squeeze(-1)
+        loss = -(adv[valid] * logp[valid]).sum() / B
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        ok = (reward > 0).any(1)
+        successes += int(ok.sum())
+        steps_sum += int(valid.sum(1)[ok].sum())
+    seconds = time.perf_counter() - t0
+    done = -(-episodes // B) * B
+    return {"episodes": done, "seconds": seconds, "episodes_per_second": done / seconds,
+            "train_success": successes / done, "train_steps": steps_sum / max(successes, 1)}
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=6400)
+    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    print(bare_train(args.episodes, args.batch_size))

@@ -1,0 +1,143 @@
+"""Throughput benchmark: env, training and evaluation, framework vs. a bare PyTorch loop.
+
+Run by hand (not part of the tests; the machine must be otherwise idle for stable numbers):
+
+    python benchmarks/throughput.py                    # all parts, 3 repeats, 1 thread
+    python benchmarks/throughput.py --parts env eval --repeats 5 --threads 2
+    python benchmarks/throughput.py --json out.json
+
+Every part runs on the same maps and seeds in one process; each figure is the median of
+``--repeats`` runs. Printed: a table and, with ``--json``, the raw numbers.
+
+Parts:
+  env     random policy through ``SemanticMapEnv`` (waves of full resets): env steps/s and
+          episodes/s, fixed layout (env 0) and fresh layouts (incl. map generation)
+  train   the real ``keys_rl.train.train(cfg)`` path (default config, no final evaluation)
+          and ``benchmarks/bare_reinforce.py`` (same math, no TorchRL/TensorDict): episodes/s
+          and the ratio framework / bare (time per episode)
+  eval    ``keys_rl.evaluate.evaluate`` for random, oracle and an (untrained) learned policy
+  memory  peak resident memory of a default training run (its own subprocess)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+
+def median_of(fn, repeats):
+    runs = [fn() for _ in range(repeats)]
+    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+
+
+def bench_env(batch: int, episodes: int, fresh: bool) -> dict:
+    from keys_rl import SemanticMapEnv
+
+    env = SemanticMapEnv(batch_size=batch, env_id=0, seed=0, fresh_layouts=fresh, validate_actions=False)
+    steps, t0 = 0, time.perf_counter()
+    for _ in range(episodes // batch):
+        td = env.reset()
+        for _t in range(env.budget):
+            td = env.step(env.rand_action(td))["next"]
+            steps += batch
+    dt = time.perf_counter() - t0
+    return {"episodes_per_s": (episodes // batch) * batch / dt, "steps_per_s": steps / dt}
+
+
+def compose(overrides):
+    from hydra import compose as hcompose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return hcompose("config", overrides=overrides)
+
+
+def bench_train(episodes: int, threads: int) -> dict:
+    from keys_rl.train import train
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"threads={threads}", "eval.env_sets=[]",
+                       "eval.baselines=[]", "log.plot=false", "log.logger=none", "train.progress=false"])
+        m = train(cfg)
+    return {"episodes_per_s": m["training"]["episodes_per_second"]}
+
+
+def bench_bare(episodes: int) -> dict:
+    from bare_reinforce import bare_train
+
+    return {"episodes_per_s": bare_train(episodes)["episodes_per_second"]}
+
+
+def bench_eval(policy, episodes: int) -> dict:
+    from omegaconf import OmegaConf
+
+    from keys_rl.evaluate import evaluate
+
+    env_cfg = OmegaConf.load(ROOT / "conf" / "env" / "paper.yaml")
+    t0 = time.perf_counter()
+    evaluate(policy, env_cfg, "train", episodes, seed=0, batch_size=1000, device="cpu", progress=False)
+    return {"episodes_per_s": episodes / (time.perf_counter() - t0)}
+
+
+def bench_memory(episodes: int, threads: int) -> dict:
+    code = (
+        "import resource, sys, tempfile; sys.path.insert(0, %r); from throughput import bench_train; "
+        "bench_train(%d, %d); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+    ) % (str(ROOT / "benchmarks"), episodes, threads)
+    out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, check=True)
+    return {"peak_rss_mb": int(out.stdout.strip().splitlines()[-1]) / 1024}
+
+
+def main():
+    ap = argparse.ArgumentParser(description="keys_rl throughput benchmark")
+    ap.add_argument("--parts", nargs="+", default=["env", "train", "eval", "memory"])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--train-episodes", type=int, default=3200)
+    ap.add_argument("--eval-episodes", type=int, default=5000)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    res: dict = {"threads": args.threads, "cpu": os.cpu_count(), "torch": torch.__version__}
+    if "env" in args.parts:
+        res["env_fixed"] = median_of(lambda: bench_env(1000, args.eval_episodes, False), args.repeats)
+        res["env_fresh"] = median_of(lambda: bench_env(1000, args.eval_episodes, True), args.repeats)
+    if "train" in args.parts:
+        res["train_framework"] = median_of(lambda: bench_train(args.train_episodes, args.threads), args.repeats)
+        res["train_bare"] = median_of(lambda: bench_bare(args.train_episodes), args.repeats)
+        res["framework_over_bare"] = res["train_bare"]["episodes_per_s"] / res["train_framework"]["episodes_per_s"]
+    if "eval" in args.parts:
+        from keys_rl.models import build_actor
+        from keys_rl.ontology import Ontology
+
+        learned = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))
+        for name, pol in (("random", "random"), ("oracle", "oracle"), ("learned", learned)):
+            res[f"eval_{name}"] = median_of(lambda: bench_eval(pol, args.eval_episodes), args.repeats)
+    if "memory" in args.parts:
+        res["train_memory"] = bench_memory(args.train_episodes, args.threads)
+    print(f"{'measure':<28}{'value':>14}")
+    for k, v in res.items():
+        if isinstance(v, dict):
+            for kk, vv in v.items():
+                print(f"{k + '.' + kk:<28}{vv:>14.1f}")
+        elif isinstance(v, float):
+            print(f"{k:<28}{v:>14.3f}")
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,204 @@
+"""Exactness of the throughput optimisations: each fast path against its plain version."""
+
+import pytest
+import torch
+
+from keys_rl import SemanticMapEnv
+from keys_rl import keys as K
+from keys_rl.models import GCNPolicyNet, layout_groups
+from keys_rl.ontology import Ontology
+from keys_rl.vocab import class_vectors
+
+
+@pytest.fixture(scope="module")
+def vectors():
+    return class_vectors(list(Ontology.load("paper").classes))
+
+
+def mixed_batch(tiny_world, rows=(0, 1, 0, 2, 1, 0)):
+    """A batch whose rows repeat three distinct maps (rows index the maps)."""
+    env = SemanticMapEnv(batch_size=3, seed=0, world=tiny_world, fresh_layouts=True)
+    td = env.reset()
+    return td[torch.tensor(rows)]
+
+
+def obs(td):
+    return td[K.NODE_CLASS], td[K.EDGE_INDEX], td[K.EDGE_MASK]
+
+
+def test_layout_groups_finds_exactly_the_repeated_maps(tiny_world):
+    td = mixed_batch(tiny_world)
+    first, inverse = layout_groups(*obs(td))
+    assert first.numel() == 3
+    for t in obs(td):
+        assert torch.equal(t[first][inverse], t)
+    # rows in the same group are the rows built from the same map
+    assert torch.equal(inverse[None] == inverse[:, None],
+                       torch.tensor([0, 1, 0, 2, 1, 0])[None] == torch.tensor([0, 1, 0, 2, 1, 0])[:, None])
+    fixed = td[torch.tensor([1, 1, 1, 1])]
+    first, inverse = layout_groups(*obs(fixed))
+    assert first.tolist() == [0] and inverse.tolist() == [0, 0, 0, 0]
+    assert layout_groups(*obs(td[torch.tensor([0, 1, 3])])) is None  # all distinct
+    assert layout_groups(*obs(td[:1])) is None
+    # one differing padding-free entry is enough to separate two rows
+    nc, ei, em = (t.clone() for t in obs(fixed))
+    nc[2, 0] += 1
+    first, inverse = layout_groups(nc, ei, em)
+    assert first.numel() == 2 and inverse[2] != inverse[0] and len(set(inverse.tolist())) == 2
+
+
+@pytest.mark.parametrize("channels", [[64], [16, 8]])
+def test_dedup_embedding_and_gradients_equal_the_plain_computation(tiny_world, vectors, channels):
+    torch.manual_seed(0)
+    td = mixed_batch(tiny_world)
+    net = GCNPolicyNet(vectors, gcn_channels=channels)
+    B, N = td[K.NODE_CLASS].shape
+    full = [net.embed(*obs(td), dedup=d) for d in (True, False)]
+    torch.testing.assert_close(full[0], full[1], rtol=1e-6, atol=1e-7)
+    # selected rows with filler slots (repeated ids), as forward packs them
+    mask = td[K.ACTION_MASK]
+    rows = torch.where(mask, torch.arange(B)[:, None] * N + torch.arange(N), 0).reshape(-1)
+    used = mask.reshape(-1)
+    part = [net.embed(*obs(td), rows, used, dedup=d)[used] for d in (True, False)]
+    torch.testing.assert_close(part[0], part[1], rtol=1e-6, atol=1e-7)
+    # logits and gradients through the shared embedding
+    grads, logits = [], []
+    weight = torch.randn(B, N)
+    for d in (True, False):
+        net.zero_grad()
+        net.dedup_layouts = d
+        out = net(*obs(td), td[K.TARGET], mask)
+        (out * weight).sum().backward()
+        logits.append(out.detach())
+        grads.append({k: p.grad.clone() for k, p in net.named_parameters()})
+    net.dedup_layouts = True
+    torch.testing.assert_close(logits[0], logits[1], rtol=1e-6, atol=1e-6)
+    for k in grads[0]:
+        torch.testing.assert_close(grads[0][k], grads[1][k], rtol=1e-5, atol=1e-6)
+    assert any(g.abs().sum() > 0 for g in grads[0].values())
+
+
+def test_rows_sharing_map_and_target_get_the_plain_logits_and_gradients(tiny_world, vectors):
+    torch.manual_seed(1)
+    td = mixed_batch(tiny_world, rows=(0, 0, 0, 1, 1, 2, 0, 1))
+    target = td[K.TARGET].clone()
+    target[1] = target[0] + 1 if target[0] + 1 < len(vectors) else target[0] - 1  # same map, other target
+    mask = td[K.ACTION_MASK].clone()
+    mask[2, torch.nonzero(mask[2])[:3, 0]] = False  # same map and target as row 0, fewer allowed nodes
+    net = GCNPolicyNet(vectors)
+    weight = torch.randn(mask.shape)
+    res = []
+    for d in (True, False):
+        net.zero_grad()
+        net.dedup_layouts = d
+        out = net(*obs(td), target, mask)
+        (out * weight).sum().backward()
+        res.append((out.detach(), {k: p.grad.clone() for k, p in net.named_parameters()}))
+    net.dedup_layouts = True
+    torch.testing.assert_close(res[0][0], res[1][0], rtol=1e-6, atol=1e-6)
+    assert bool((res[0][0][~mask] == 0).all())  # 0 outside each row's own mask, as documented
+    for k in res[0][1]:
+        torch.testing.assert_close(res[0][1][k], res[1][1][k], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("privileged", [False, True])
+def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged):
+    from keys_rl.models import EpisodeParamsCache, make_actor
+    from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
+
+    env = SemanticMapEnv(batch_size=6, seed=0, world=tiny_world, fresh_layouts=True, privileged=privileged)
+    static = (*EPISODE_STATIC_KEYS, K.LOGITS)  # the cache's logits are fixed within an episode, as in train()
+    actor = make_actor(GCNPolicyNet(vectors))
+    outs = []
+    for fast in (True, False):
+        env.set_seed(3)
+        torch.manual_seed(3)
+        with torch.no_grad():
+            policy = EpisodeParamsCache(actor)
+            outs.append(rollout_episodes(env, env.budget, policy, static_keys=static) if fast else
+                        env.rollout(env.budget, policy, break_when_all_done=True, auto_reset=True))
+    fast, plain = outs
+    assert fast.shape == plain.shape and fast.shape[1] > 1
+    assert set(fast.keys(True, True)) == set(plain.keys(True, True))
+    for key in plain.keys(True, True):
+        assert torch.equal(fast.get(key), plain.get(key)), key
+    assert fast.get(K.NODE_CLASS).stride(1) == 0 and fast.get(K.LOGITS).stride(1) == 0  # stored once
+    assert "_post_step_mdp_hooks" not in vars(env)  # the hook is removed again
+
+
+def test_rollout_episodes_refuses_a_static_key_that_changes(tiny_world):
+    from keys_rl.rollout import rollout_episodes
+
+    env = SemanticMapEnv(batch_size=2, seed=0, world=tiny_world)
+    with pytest.raises(RuntimeError, match="changed within an episode"):
+        rollout_episodes(env, env.budget, static_keys=(K.ACTION_MASK,))
+
+
+def test_inverse_cdf_sampler_draws_from_the_masked_categorical():
+    from keys_rl.models import InverseCDFMaskedCategorical
+
+    torch.manual_seed(0)
+    logits = torch.tensor([0.3, -1.0, 2.0, 0.0, 0.7, 5.0])
+    mask = torch.tensor([True, True, False, True, True, False])
+    n = 200_000
+    dist = InverseCDFMaskedCategorical(logits=logits.expand(n, -1), mask=mask.expand(n, -1))
+    draws = dist.sample()
+    assert draws.shape == (n,)
+    freq = torch.bincount(draws, minlength=6).double() / n
+    p = torch.softmax(logits.masked_fill(~mask, float("-inf")), -1).double()
+    assert bool((freq[~mask] == 0).all())
+    assert bool(((freq - p).abs() <= 5 * (p * (1 - p) / n).sqrt() + 1e-12).all()), (freq, p)
+    # the draw is the inverse CDF of one uniform per row
+    small = InverseCDFMaskedCategorical(logits=torch.randn(50, 6), mask=mask.expand(50, -1))
+    torch.manual_seed(1)
+    got = small.sample()
+    torch.manual_seed(1)
+    u = torch.rand(50, 1)
+    cdf = small.probs.cumsum(-1)
+    expected = (cdf <= u * cdf[:, -1:]).sum(-1)
+    assert torch.equal(got, expected)
+    # same log_prob as the plain MaskedCategorical; other sample shapes fall back
+    from torchrl.modules import MaskedCategorical
+
+    plain = MaskedCategorical(logits=small.logits, mask=mask.expand(50, -1))
+    torch.testing.assert_close(small.log_prob(got), plain.log_prob(got))
+    assert small.sample((3,)).shape == (3, 50)
+
+
+def test_inverse_cdf_sampler_never_draws_a_trailing_masked_outcome(monkeypatch):
+    from keys_rl.models import InverseCDFMaskedCategorical
+
+    mask = torch.tensor([[True, True, False, False], [False, True, True, False]])
+    dist = InverseCDFMaskedCategorical(logits=torch.zeros(2, 4), mask=mask)
+    ones = torch.ones
+    monkeypatch.setattr(torch, "rand", lambda *shape, **kw: ones(*shape, **kw))  # u = 1: past the end
+    assert dist.sample().tolist() == [1, 2]
+
+
+@pytest.mark.parametrize("entropy_coeff", [0.0, 0.05])
+def test_reinforce_log_prob_and_entropy_shortcut_equal_the_distribution_methods(tiny_world, vectors, entropy_coeff,
+                                                                                monkeypatch):
+    from keys_rl.models import make_actor
+    from keys_rl.objectives import ReinforceLoss
+
+    torch.manual_seed(4)
+    env = SemanticMapEnv(batch_size=8, seed=4, world=tiny_world, fresh_layouts=True)
+    actor = make_actor(GCNPolicyNet(vectors))
+    with torch.no_grad():
+        ro = env.rollout(env.budget, actor, break_when_all_done=True)
+    res = []
+    for shortcut in (True, False):
+        if not shortcut:
+            monkeypatch.setattr(ReinforceLoss, "_log_prob_entropy", lambda self, d, a: (d.log_prob(a), d.entropy()))
+        actor.zero_grad()
+        out = ReinforceLoss(actor, gamma=0.9, baseline="batch_mean", entropy_coeff=entropy_coeff,
+                            episode_static=True)(ro)
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        res.append((out, [p.grad.clone() for p in actor.parameters()]))
+    (a, ga), (b, gb) = res
+    assert set(a.keys()) == set(b.keys())
+    for key in a.keys():
+        torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
+    for x, y in zip(ga, gb):
+        torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6)
+    assert a["entropy"] > 0
