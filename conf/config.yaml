@@ -16,6 +16,7 @@ device: cpu
 threads: null           # torch.set_num_threads; null: all cores available to the process
 run_dir: null           # null: Hydra's run directory (outputs/train/<date>/<time>)
 pretrained: null        # path of a policy checkpoint to initialise the network from (must match model/vocab/ontology)
+resume: false           # continue from <run_dir>/resume.pt (written every train.snapshot_every episodes)
 skip_existing: true     # a run dir that already holds the final metrics.json of this config is not trained again
 
 train:
@@ -27,6 +28,7 @@ train:
   max_grad_norm: null   # clip the gradient norm (null: no clipping)
   reuse_logits: true    # run the network once per episode while collecting (exact for the GCN policy)
   progress: true        # tqdm bar: episodes, success rate, steps
+  snapshot_every: 5000  # episodes between resume snapshots (model, optimiser, RNG states, counters); 0: none
 
 log:
   logger: csv           # csv | tensorboard | none  (TorchRL logger, under <run_dir>/curves)

@@ -55,10 +55,11 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from keys_rl import keys as K
 from keys_rl.checkpoint import load_weights, save_checkpoint
 from keys_rl.envs import make_env
-from keys_rl.errors import ConfigError
+from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.models import EpisodeParamsCache, build_actor
 from keys_rl.objectives import ReinforceLoss, episode_stats
 from keys_rl.pretrain import resolve_pretrained
+from keys_rl.resume import load_snapshot, save_snapshot
 from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
 __all__ = ["build_loss", "train", "plot_curves"]
@@ -183,7 +184,7 @@ def _set_threads(threads):
 
 
 #: config fields that do not change a run's results (ignored when deciding to skip it)
-_VOLATILE = ("threads", "device", "run_dir", "skip_existing", "train.progress", "eval.progress", "proxy.progress",
+_VOLATILE = ("threads", "device", "run_dir", "skip_existing", "resume", "train.snapshot_every", "train.progress", "eval.progress", "proxy.progress",
              "log.logger", "log.plot")
 
 
@@ -285,14 +286,30 @@ def train(cfg) -> dict:
     bar = tqdm(total=updates * B, unit="ep", desc="train", disable=not tc.get("progress", True),
                dynamic_ncols=True, mininterval=1.0)
     curve, window = [], {k: 0.0 for k in ("n", "success", "steps", "return", "loss", "entropy", "updates")}
-    done_eps, t_loop = 0, time.perf_counter()
-    for _ in range(updates):
+    done_eps, first, t_loop = 0, 0, time.perf_counter()
+    snap_every = max(1, int(tc.get("snapshot_every", 0) or 0) // B) if tc.get("snapshot_every") else 0
+    if cfg.get("resume"):
+        state = load_snapshot(run_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env)
+        if state is not None:
+            first, done_eps, curve, window = state["update"], state["done_eps"], state["curve"], state["window"]
+            bar.update(done_eps)
+            print(f"resumed {run_dir} at episode {done_eps}", flush=True)
+    for update in range(first, updates):
+        if snap_every and update > first and update % snap_every == 0:
+            save_snapshot(run_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env,
+                          update=update, done_eps=done_eps, curve=curve, window=window)
         # collect: one full episode per row, sampled by the current weights
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             rollout = rollout_episodes(env, env.budget, policy, static_keys=static)  # = env.rollout(...)
         # update
         out = loss_fn(rollout)
         loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+        if not torch.isfinite(loss):
+            raise KeysRLError(
+                f"the training loss became {loss.item()} at episode {done_eps} of {run_dir}; stopped before the "
+                "update so the weights stay finite (the last snapshot, if any, is resume.pt). Fix: lower train.lr "
+                "or set train.max_grad_norm, then rerun (resume=true continues from the snapshot)."
+            )
         optim.zero_grad(set_to_none=True)
         loss.backward()
         if tc.get("max_grad_norm"):
@@ -339,10 +356,9 @@ def train(cfg) -> dict:
     ev = cfg.eval
     metrics: dict = {}
     actor.eval()
-    learned = EpisodeParamsCache(actor) if tc.get("reuse_logits", True) else actor  # same law, ~6x faster
     for env_set in ev.env_sets:
         torch.manual_seed(ev.seed)
-        metrics[env_set] = evaluate(learned, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
+        metrics[env_set] = evaluate(actor, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
                                     device=device, progress=ev.get("progress", False), policy_name=str(ckpt))
     metrics["baselines"] = {}
     for name in ev.get("baselines") or []:

@@ -1,0 +1,63 @@
+"""Training snapshots: everything needed to continue a killed run with the same numbers.
+
+A snapshot (``<run_dir>/resume.pt``) holds the network, the optimiser and the loss's
+buffers, the learning-rate schedule, the torch RNG state that samples actions, the env's
+generator and episode counters, and the loop's counters, curve and log window. Every
+update starts with a full reset of the training env, so these are the whole state: a run
+killed at any moment and resumed (``resume=true``) from its last snapshot ends with the
+same weights as an uninterrupted run (CPU, same seed; ``tests/test_resume.py`` kills a
+real process). Files are written to a temporary name and renamed, so a kill during a
+write leaves the previous snapshot intact; they load with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from keys_rl.errors import KeysRLError
+
+SNAPSHOT = "resume.pt"
+
+
+def atomic_save(obj, path: Path) -> Path:
+    """``torch.save`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update: int, done_eps: int,
+                  curve: list, window: dict) -> Path:
+    return atomic_save({
+        "update": update, "done_eps": done_eps, "curve": curve, "window": window,
+        "actor": actor.state_dict(), "optim": optim.state_dict(), "loss": loss_fn.state_dict(),
+        "schedule": schedule.state_dict() if schedule is not None else None,
+        "torch_rng": torch.get_rng_state(), "env_rng": env._rng.get_state(),
+        "env_episodes": env._episodes.cpu(),
+    }, Path(run_dir) / SNAPSHOT)
+
+
+def load_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env) -> dict | None:
+    """Restores a snapshot into the given objects; returns the loop state, or None if there is none."""
+    path = Path(run_dir) / SNAPSHOT
+    if not path.is_file():
+        return None
+    try:
+        s = torch.load(path, weights_only=True)
+        actor.load_state_dict(s["actor"])
+        optim.load_state_dict(s["optim"])
+        loss_fn.load_state_dict(s["loss"])
+    except Exception as err:  # noqa: BLE001 - any failure here is a bad or foreign snapshot
+        raise KeysRLError(f"the training snapshot {path} cannot be restored ({err}). Fix: delete it to start "
+                          "the run over, or resume with the config it was written with.") from None
+    if schedule is not None and s["schedule"] is not None:
+        schedule.load_state_dict(s["schedule"])
+    torch.set_rng_state(s["torch_rng"])
+    env._rng.set_state(s["env_rng"])
+    env._episodes = s["env_episodes"].to(env._episodes.device)
+    return {k: s[k] for k in ("update", "done_eps", "curve", "window")}

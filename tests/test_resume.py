@@ -1,0 +1,53 @@
+"""Kill a real training process with SIGKILL, resume it, and get the uninterrupted run's weights."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import torch
+
+TINY = ["env.world.num_poses=40", "env.world.landmarks_min=5", "env.world.landmarks_max=15",
+        "env.world.edges_per_landmark=8", "env.unseen_ids.count=4", "train.batch_size=8", "train.episodes=4000",
+        "train.snapshot_every=80", "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none",
+        "train.progress=false", "threads=1", "seed=3"]
+
+
+def run(run_dir, *extra, wait=True):
+    cmd = [sys.executable, "-W", "ignore", "-m", "keys_rl.train", *TINY, f"run_dir={run_dir}",
+           f"hydra.run.dir={run_dir}/hydra", *extra]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    if wait:
+        out, _ = proc.communicate(timeout=300)
+        assert proc.returncode == 0, out
+        proc.output = out
+    return proc
+
+
+def weights(run_dir):
+    return torch.load(run_dir / "policy.pt", weights_only=True)["state_dict"]
+
+
+def test_sigkill_then_resume_gives_the_uninterrupted_weights(tmp_path):
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    run(full)
+    proc = run(killed, wait=False)
+    snap = killed / "resume.pt"
+    deadline = time.time() + 240
+    while time.time() < deadline and not snap.exists():
+        time.sleep(0.05)
+    assert snap.exists(), "no snapshot was written"
+    first = torch.load(snap, weights_only=True)["update"]
+    while time.time() < deadline and snap.exists() and torch.load(snap, weights_only=True)["update"] == first:
+        time.sleep(0.05)  # kill after at least two snapshots, mid-way between them
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "policy.pt").exists(), "the run finished before it was killed; make it longer"
+    run_log = run(killed, "resume=true").output
+    resumed = weights(killed)
+    reference = weights(full)
+    assert "resumed" in run_log  # it did continue from the snapshot, not start over
+    assert resumed.keys() == reference.keys()
+    for key in reference:
+        assert torch.equal(resumed[key], reference[key]), key
