@@ -177,7 +177,7 @@ def pretrain(cfg) -> dict:
         optim.zero_grad()
         loss.backward()
         optim.step()
-        curve.append(float(loss))
+        curve.append(loss.item())
         if step % 50 == 0:
             bar.set_postfix(bce=f"{sum(curve[-50:]) / len(curve[-50:]):.4f}")
     seconds = time.perf_counter() - t0
