@@ -8,7 +8,7 @@ it loads with ``torch.load(weights_only=True)``, never unpickling code)::
       "state_dict": {...},                 # GCNPolicyNet weights, incl. the class-vector buffer
       "model": {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False,
                 "target_blind": False},
-      "vocab": {"source": "bundled", "path": None, "preprocess": "raw"},
+      "vocab": {"source": "bundled", "path": None, "preprocess": "center"},
       "ontology": {"name": "paper", "classes": ["<pose>", "kitchen-table", ...]},
       "config": {...},                     # the run's resolved config (or None)
       "extra": {...},                      # anything else the writer adds (episodes trained, ...)
@@ -94,7 +94,7 @@ def vocab_spec(vocab_cfg) -> dict:
     if isinstance(vocab_cfg, str):
         vocab_cfg = {"source": vocab_cfg}
     cfg = _plain(vocab_cfg or {})
-    defaults = {"source": "bundled", "path": None, "preprocess": "raw"}
+    defaults = {"source": "bundled", "path": None, "preprocess": "center"}  # = conf/vocab/bundled.yaml
     return {k: cfg.get(k, defaults[k]) for k in _VOCAB_FIELDS}
 
 

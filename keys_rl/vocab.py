@@ -82,7 +82,7 @@ HOUSEHOLD_WORDS = DATA_DIR / "household_words.txt"
 DEFAULT_CACHE_DIR = "~/.cache/keys_rl/vectors"
 SOURCES = ("bundled", "fasttext", "glove", "sentence")
 PREPROCESS = ("raw", "center", "unit")
-_DEFAULTS = {"source": "bundled", "path": None, "preprocess": "raw", "cache_dir": DEFAULT_CACHE_DIR}
+_DEFAULTS = {"source": "bundled", "path": None, "preprocess": "center", "cache_dir": DEFAULT_CACHE_DIR}  # = conf/vocab/bundled.yaml
 _FIX = (
     "add the word to the vector file, rename the class in the ontology, or pick another "
     "vocabulary (vocab=bundled|glove|fasttext|sentence)"

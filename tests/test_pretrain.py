@@ -57,7 +57,7 @@ def test_proxy_loss_decreases_and_auc_rises():
     g = torch.Generator().manual_seed(1)
     held = [proxy_batch(16, world, ONTO, torch.Generator().manual_seed(99 + i)) for i in range(4)]
     before = proxy_metrics(actor, held)
-    for _ in range(150):
+    for _ in range(300):
         loss = loss_fn(proxy_batch(16, world, ONTO, g))["loss_proxy"]
         opt.zero_grad()
         loss.backward()

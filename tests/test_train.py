@@ -101,7 +101,7 @@ def test_checkpoint_mismatch_is_refused_with_the_field_named(tmp_path):
     path = save_checkpoint(tmp_path / "p.pt", build_actor(model, None, onto), model_cfg=model, vocab_cfg=None, ontology=onto)
     with pytest.raises(CheckpointMismatchError, match=r"model\.mlp_channels.*\[64, 32\].*\[32\]"):
         load_policy(path, model_cfg={**model, "mlp_channels": [32]})
-    with pytest.raises(CheckpointMismatchError, match=r"vocab\.preprocess.*'raw'.*'unit'"):
+    with pytest.raises(CheckpointMismatchError, match=r"vocab\.preprocess.*'center'.*'unit'"):
         load_policy(path, vocab_cfg={"source": "bundled", "preprocess": "unit"})
     other = Ontology.from_dict({"rooms": {"kitchen": ["fridge", "oven"]}, "targets": {"milk": ["fridge"]}})
     with pytest.raises(CheckpointMismatchError, match="class list"):

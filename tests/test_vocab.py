@@ -110,7 +110,7 @@ def test_preprocess_unit_and_pose_row():
 
 def test_preprocess_center_uses_household_mean(bundled):
     ref = torch.stack([bundled.vector(w) for w in household_words()]).mean(0)
-    raw = class_vectors(["keys", "fridge"])
+    raw = class_vectors(["keys", "fridge"], {"preprocess": "raw"})
     centered = class_vectors([POSE_TOKEN, "keys", "fridge"], {"preprocess": "center"})
     torch.testing.assert_close(centered[1:], raw - ref)
     assert torch.equal(centered[0], torch.zeros(50))
@@ -176,7 +176,7 @@ def test_config_validation_and_hydra_nodes():
         class_vectors(["keys"], {"preprocess": "whiten"})
     for name in ["bundled", "fasttext", "glove", "sentence"]:
         node = yaml.safe_load((ROOT / "conf" / "vocab" / f"{name}.yaml").read_text())
-        assert node["source"] == name and node["preprocess"] == "raw"
+        assert node["source"] == name and node["preprocess"] == "center"
         assert {"path", "cache_dir"} <= set(node) and isinstance(node["cache_dir"], str)
     from omegaconf import OmegaConf
 

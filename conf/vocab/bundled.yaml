@@ -2,5 +2,5 @@
 # Covers the household word list and every class of conf/ontology/*.yaml.
 source: bundled
 path: null            # null: the bundled table; or another .npz with arrays `words` and `vectors`
-preprocess: raw       # raw | center | unit
+preprocess: center    # raw | center | unit (center: chosen by measurement, see README "Word vectors: which source")
 cache_dir: ~/.cache/keys_rl/vectors

@@ -3,5 +3,5 @@
 # The file is streamed once; the needed rows are cached as .npz under cache_dir.
 source: fasttext
 path: null            # required: the .vec file
-preprocess: raw       # raw | center | unit
+preprocess: center    # raw | center | unit (center: chosen by measurement, see README "Word vectors: which source")
 cache_dir: ~/.cache/keys_rl/vectors
