@@ -51,3 +51,27 @@ def test_sigkill_then_resume_gives_the_uninterrupted_weights(tmp_path):
     assert resumed.keys() == reference.keys()
     for key in reference:
         assert torch.equal(resumed[key], reference[key]), key
+
+
+def test_non_finite_loss_stops_before_the_update(tmp_path, monkeypatch):
+    import pytest
+    from hydra import compose, initialize_config_dir
+    from pathlib import Path
+
+    from keys_rl.errors import KeysRLError
+    from keys_rl.objectives import ReinforceLoss
+    from keys_rl.train import train
+
+    real = ReinforceLoss.forward
+
+    def poisoned(self, td):
+        out = real(self, td)
+        out["loss_objective"] = out["loss_objective"] * float("nan")
+        return out
+
+    monkeypatch.setattr(ReinforceLoss, "forward", poisoned)
+    with initialize_config_dir(config_dir=str(Path("conf").resolve()), version_base="1.3"):
+        cfg = compose("config", overrides=[*TINY, "train.episodes=64", f"run_dir={tmp_path}"])
+    with pytest.raises(KeysRLError, match="lower train.lr"):
+        train(cfg)
+    assert not (tmp_path / "policy.pt").exists()
