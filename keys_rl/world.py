@@ -215,7 +215,7 @@ def generate_layouts(
             K.POSE_MASK: pose_mask,
             K.EDGE_INDEX: edge_index,
             K.EDGE_MASK: edge_mask,
-            "room": room,
+            K.ROOM: room,
         },
         batch_size=[n],
         device=dev,

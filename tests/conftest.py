@@ -18,3 +18,18 @@ def _threads():
 @pytest.fixture
 def tiny_world():
     return dict(TINY_WORLD)
+
+
+def run_evaluate_cli(*overrides, tmp_path, episodes=40):
+    """``python -m keys_rl.evaluate`` on a small world, run dir ``tmp_path``; returns the CompletedProcess."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    tiny = ["env.world.num_poses=50", "env.world.landmarks_min=5", "env.world.landmarks_max=20",
+            f"eval.episodes={episodes}", "eval.progress=false", f"hydra.run.dir={tmp_path}"]
+    return subprocess.run([sys.executable, "-m", "keys_rl.evaluate", *tiny, *overrides], cwd=root, env=env,
+                          capture_output=True, text=True, timeout=180)

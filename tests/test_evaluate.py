@@ -13,6 +13,8 @@ from omegaconf import OmegaConf
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from conftest import run_evaluate_cli
+
 from keys_rl import keys as K
 from keys_rl.baselines import RandomPolicy, make_baseline
 from keys_rl.envs import make_env
@@ -133,11 +135,7 @@ def test_checkpoint_hook(env_cfg, tmp_path, monkeypatch):
 
 
 def _cli(*overrides, tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    tiny = ["env.world.num_poses=50", "env.world.landmarks_min=5", "env.world.landmarks_max=20",
-            "eval.episodes=40", "eval.progress=false", f"hydra.run.dir={tmp_path}"]
-    return subprocess.run([sys.executable, "-m", "keys_rl.evaluate", *tiny, *overrides], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=180)
+    return run_evaluate_cli(*overrides, tmp_path=tmp_path, episodes=40)
 
 
 def test_cli_writes_metrics(tmp_path):

@@ -13,6 +13,8 @@ from omegaconf import OmegaConf
 from torchrl.envs.utils import check_env_specs
 
 from keys_rl import SemanticMapEnv
+from conftest import run_evaluate_cli
+
 from keys_rl import keys as K
 from keys_rl.baselines import make_baseline
 from keys_rl.envs import chain_coordinates, make_env
@@ -250,11 +252,7 @@ def test_successful_paths_are_never_shorter_than_the_shortest(env_cfg):
 
 
 def _cli(*overrides, tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    tiny = ["env.world.num_poses=50", "env.world.landmarks_min=5", "env.world.landmarks_max=20",
-            "eval.episodes=30", "eval.progress=false", f"hydra.run.dir={tmp_path}"]
-    return subprocess.run([sys.executable, "-m", "keys_rl.evaluate", *tiny, *overrides], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=180)
+    return run_evaluate_cli(*overrides, tmp_path=tmp_path, episodes=30)
 
 
 def test_cli_metrics_json_has_path_fields(tmp_path):
