@@ -12,7 +12,9 @@ write leaves the previous snapshot intact; they load with ``torch.load(weights_o
 
 from __future__ import annotations
 
+import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -32,9 +34,10 @@ def atomic_save(obj, path: Path) -> Path:
 
 
 def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update: int, done_eps: int,
-                  curve: list, window: dict) -> Path:
+                  curve: list, window: dict, config: dict | None = None) -> Path:
     return atomic_save({
         "update": update, "done_eps": done_eps, "curve": curve, "window": window,
+        "config": json.dumps(config, default=str),
         "actor": actor.state_dict(), "optim": optim.state_dict(), "loss": loss_fn.state_dict(),
         "schedule": schedule.state_dict() if schedule is not None else None,
         "torch_rng": torch.get_rng_state(), "env_rng": env._rng.get_state(),
@@ -42,13 +45,22 @@ def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update
     }, Path(run_dir) / SNAPSHOT)
 
 
-def load_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env) -> dict | None:
-    """Restores a snapshot into the given objects; returns the loop state, or None if there is none."""
+def load_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env,
+                  accept: Callable[[dict], bool] | None = None) -> dict | None:
+    """Restores a snapshot into the given objects; returns the loop state, or None if there is none.
+
+    ``accept(config)`` sees the config the snapshot was written with; a snapshot it rejects
+    (another config in the same run directory) is ignored with a message, and training
+    starts over.
+    """
     path = Path(run_dir) / SNAPSHOT
     if not path.is_file():
         return None
     try:
         s = torch.load(path, weights_only=True)
+        if accept is not None and not accept(json.loads(s.get("config") or "null") or {}):
+            print(f"{path} was written by another config: starting over", flush=True)
+            return None
         actor.load_state_dict(s["actor"])
         optim.load_state_dict(s["optim"])
         loss_fn.load_state_dict(s["loss"])

@@ -196,6 +196,13 @@ def _flatten(d, prefix=""):
     return out
 
 
+def config_diff(old: dict, new: dict) -> list[str]:
+    """Dotted keys whose values differ between two resolved configs, ignoring :data:`_VOLATILE`."""
+    a, b = _flatten(old), _flatten(new)
+    return [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)
+            and not any(k == v or k.startswith(v + ".") for v in _VOLATILE)]
+
+
 def finished_metrics(cfg, run_dir: Path, resolved: dict) -> dict | None:
     """The run directory's final ``metrics.json`` if it exists and was produced by this config.
 
@@ -212,9 +219,7 @@ def finished_metrics(cfg, run_dir: Path, resolved: dict) -> dict | None:
     if not isinstance(old, dict) or any(not isinstance(old.get(s), dict) for s in cfg.eval.env_sets):
         return None
     if isinstance(old.get("config"), dict):
-        a, b = _flatten(old["config"]), _flatten(resolved)
-        diff = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)
-                and not any(k == v or k.startswith(v + ".") for v in _VOLATILE)]
+        diff = config_diff(old["config"], resolved)
         if diff:
             print(f"{path} was produced by another config ({', '.join(diff[:6])}{' ...' if len(diff) > 6 else ''}): "
                   "training again", flush=True)
@@ -289,7 +294,8 @@ def train(cfg) -> dict:
     done_eps, first, t_loop = 0, 0, time.perf_counter()
     snap_every = max(1, int(tc.get("snapshot_every", 0) or 0) // B) if tc.get("snapshot_every") else 0
     if cfg.get("resume"):
-        state = load_snapshot(run_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env)
+        state = load_snapshot(run_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env,
+                              accept=lambda old: not config_diff(old, resolved))
         if state is not None:
             first, done_eps, curve, window = state["update"], state["done_eps"], state["curve"], state["window"]
             bar.update(done_eps)
@@ -297,7 +303,7 @@ def train(cfg) -> dict:
     for update in range(first, updates):
         if snap_every and update > first and update % snap_every == 0:
             save_snapshot(run_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env,
-                          update=update, done_eps=done_eps, curve=curve, window=window)
+                          update=update, done_eps=done_eps, curve=curve, window=window, config=resolved)
         # collect: one full episode per row, sampled by the current weights
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             rollout = rollout_episodes(env, env.budget, policy, static_keys=static)  # = env.rollout(...)

@@ -75,3 +75,24 @@ def test_non_finite_loss_stops_before_the_update(tmp_path, monkeypatch):
     with pytest.raises(KeysRLError, match="lower train.lr"):
         train(cfg)
     assert not (tmp_path / "policy.pt").exists()
+
+
+def test_snapshot_of_another_config_is_not_resumed(tmp_path, capsys):
+    from hydra import compose, initialize_config_dir
+    from pathlib import Path
+
+    from keys_rl.train import train
+
+    def cfg(*extra):
+        with initialize_config_dir(config_dir=str(Path("conf").resolve()), version_base="1.3"):
+            return compose("config", overrides=[*TINY, "train.episodes=160", f"run_dir={tmp_path}", *extra])
+
+    train(cfg("train.lr=0.01"))  # leaves resume.pt behind (snapshot at episode 80)
+    (tmp_path / "metrics.json").unlink()
+    capsys.readouterr()
+    train(cfg("train.lr=0.02", "resume=true"))
+    out = capsys.readouterr().out
+    assert "written by another config: starting over" in out and "resumed" not in out
+    (tmp_path / "metrics.json").unlink()
+    train(cfg("train.lr=0.02", "resume=true"))  # same config as the snapshot now: continues
+    assert "resumed" in capsys.readouterr().out

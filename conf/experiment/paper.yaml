@@ -11,7 +11,7 @@
 #   python -m keys_rl.report outputs/sweeps/paper                              # Table 1, Table 2, figures
 #
 # Re-running the same command continues the sweep: runs whose metrics.json exists are skipped
-# (skip_existing), failed or killed ones run again. Choose the layout regime with the `layouts`
+# (skip_existing), killed ones continue from their last snapshot (resume), failed ones run again. Choose the layout regime with the `layouts`
 # group (layouts=fixed|fresh, part of the run directory name), not with env.fresh_layouts.
 defaults:
   - /variant: scratch
@@ -20,6 +20,7 @@ defaults:
 
 threads: 1                # one torch thread per job: jobs run in parallel (joblib: one per core)
 skip_existing: true
+resume: true              # a killed job continues from <run_dir>/resume.pt (none yet: starts fresh)
 
 train:
   episodes: 50000
