@@ -533,7 +533,7 @@ class SemanticMapEnv(EnvBase):
         s = self._state
         action = tensordict.get(K.ACTION).reshape(-1, 1)
         if self.validate_actions:
-            allowed = self._action_mask(s).gather(1, action)
+            allowed = s[K.ACTION_MASK].gather(1, action)  # the mask the last observation showed
             if not allowed.all():
                 bad = (~allowed.squeeze(1)).nonzero().squeeze(-1)[:5].tolist()
                 raise KeysRLError(
@@ -573,7 +573,8 @@ class SemanticMapEnv(EnvBase):
         terminated = done if terminated is None else terminated
         truncated = done if truncated is None else truncated
         out = s.select(*_LAYOUT_KEYS, K.TARGET, K.STEP_COUNT)
-        out.update({K.ACTION_MASK: self._action_mask(s), K.DONE: done, K.TERMINATED: terminated, K.TRUNCATED: truncated})
+        s[K.ACTION_MASK] = mask = self._action_mask(s)  # kept in the state: validation and rand_action reuse it
+        out.update({K.ACTION_MASK: mask, K.DONE: done, K.TERMINATED: terminated, K.TRUNCATED: truncated})
         if self.privileged:
             out.update(self._oracle_scores(s))
         if self.track_path:
@@ -594,7 +595,7 @@ class SemanticMapEnv(EnvBase):
     def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
         """A uniformly random allowed action (respects ``action_mask``)."""
         if tensordict is None or K.ACTION_MASK not in tensordict.keys():
-            mask = self._action_mask(self._state) if self._state is not None else None
+            mask = self._state[K.ACTION_MASK] if self._state is not None else None
         else:
             mask = tensordict.get(K.ACTION_MASK)
         if mask is None:

@@ -45,10 +45,9 @@ from keys_rl.errors import ConfigError
 from keys_rl.ontology import Ontology
 from keys_rl.world import WorldConfig, generate_layouts
 
-__all__ = ["PROXY_LABEL", "default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels", "proxy_batch",
+__all__ = ["default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels", "proxy_batch",
            "pretrain", "proxy_metrics"]
 
-PROXY_LABEL = K.PROXY_LABEL
 _SETS = ("furniture", "targets")
 
 
@@ -91,7 +90,7 @@ def proxy_batch(n: int, world: WorldConfig, ontology: Ontology, generator: torch
     query = c.expand(n)
     return TensorDict(
         {**{k: maps[k] for k in (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)},
-         K.TARGET: query, K.ACTION_MASK: maps[K.POSE_MASK], PROXY_LABEL: proxy_labels(maps, query)},
+         K.TARGET: query, K.ACTION_MASK: maps[K.POSE_MASK], K.PROXY_LABEL: proxy_labels(maps, query)},
         batch_size=[n], device=maps.device,
     )
 
@@ -111,7 +110,7 @@ def proxy_metrics(net, batches: list[TensorDict]) -> dict:
         logits = ProxyLoss.pose_logits(net, td)
         pose = td[K.POSE_MASK]
         scores.append(logits[pose])
-        labels.append(td[PROXY_LABEL][pose])
+        labels.append(td[K.PROXY_LABEL][pose])
         losses.append(torch.nn.functional.binary_cross_entropy_with_logits(logits[pose], labels[-1].float()))
     s, y = torch.cat(scores), torch.cat(labels)
     order = s.argsort()
