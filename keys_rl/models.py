@@ -61,7 +61,7 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -448,12 +448,20 @@ class InverseCDFMaskedCategorical(MaskedCategorical):
     the end is moved back to the row's last allowed outcome. Other sample shapes, sparse
     masks, ``log_prob``, ``entropy`` and ``mode`` are ``MaskedCategorical``'s.
 
+    ``uniform`` (optional, a callable ``(rows, dtype, device) -> [rows, 1]``) replaces the
+    global-RNG ``torch.rand``: :class:`keys_rl.agents.AgentStreams` gives each agent of a
+    stack its own generator.
+
     Example:
         >>> import torch
         >>> d = InverseCDFMaskedCategorical(logits=torch.zeros(3, 4), mask=torch.tensor([[1, 0, 0, 1]] * 3).bool())
         >>> bool(torch.isin(d.sample(), torch.tensor([0, 3])).all())
         True
     """
+
+    def __init__(self, *args, uniform: Callable[[int, torch.dtype, torch.device], Tensor] | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._uniform = uniform
 
     def sample(self, sample_shape: torch.Size | Sequence[int] | None = None) -> Tensor:
         if (sample_shape is not None and torch.Size(sample_shape).numel() != 1) or self._sparse_mask:
@@ -462,13 +470,18 @@ class InverseCDFMaskedCategorical(MaskedCategorical):
         probs = self.probs.detach()
         flat = probs.reshape(-1, probs.shape[-1])
         cdf = flat.cumsum(-1)
-        u = torch.rand(flat.shape[0], 1, dtype=cdf.dtype, device=cdf.device) * cdf[:, -1:]
+        if self._uniform is None:
+            u = torch.rand(flat.shape[0], 1, dtype=cdf.dtype, device=cdf.device)
+        else:
+            u = self._uniform(flat.shape[0], cdf.dtype, cdf.device)
+        u = u * cdf[:, -1:]
         idx = torch.searchsorted(cdf, u, right=True).squeeze(-1)
         last = torch.where(flat > 0, torch.arange(flat.shape[-1], device=flat.device), -1).amax(-1)
         return torch.minimum(idx, last).reshape(shape)
 
 
-def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K.ACTION_MASK) -> ProbabilisticActor:
+def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K.ACTION_MASK,
+               uniform: Callable | None = None) -> ProbabilisticActor:
     """Wraps a logits network as a TorchRL actor that samples allowed nodes.
 
     The network becomes ``TensorDictModule(net, in_keys, out_keys=["logits"])``; the
@@ -482,6 +495,8 @@ def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K
         net: a module mapping ``in_keys`` (positionally) to logits ``[*, N]``.
         in_keys: keys read by ``net`` (a missing one is passed as None).
         mask_key: the boolean key of allowed actions.
+        uniform: the sampler's source of uniform numbers (default: the global torch RNG;
+            see :class:`InverseCDFMaskedCategorical`).
 
     Example:
         >>> import torch
@@ -498,6 +513,7 @@ def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K
         in_keys={"logits": K.LOGITS, "mask": mask_key},
         out_keys=[K.ACTION],
         distribution_class=InverseCDFMaskedCategorical,
+        distribution_kwargs=None if uniform is None else {"uniform": uniform},
         return_log_prob=True,
         log_prob_key=K.SAMPLE_LOG_PROB,
         default_interaction_type=InteractionType.RANDOM,

@@ -103,6 +103,12 @@ class ReinforceLoss(LossModule):
             :class:`~keys_rl.models.GCNPolicyNet` (it reads the map and the target, which
             do not change within an episode) and ``T`` times cheaper; leave it False for
             actors that read step-dependent inputs.
+        groups: the rollout's rows are ``groups`` independent agents of ``B / groups``
+            rows each, agent after agent (a stack, :mod:`keys_rl.agents`). Baselines are
+            computed within each agent's rows, each agent's objective is normalised by its
+            own row count, ``loss_objective`` is the sum of the agents' objectives (so each
+            agent's parameters get exactly its own gradient), and the logged statistics
+            become ``[groups]`` vectors, with ``loss_per_group`` beside them.
 
     Input keys (rename with :meth:`set_keys`): ``action``, ``("next", "reward")``,
     ``("next", "done")`` and the actor's ``in_keys`` (observations and ``action_mask``).
@@ -154,6 +160,7 @@ class ReinforceLoss(LossModule):
         entropy_coeff: float = 0.0,
         horizon: int = 10,
         episode_static: bool = False,
+        groups: int = 1,
     ):
         if baseline not in BASELINES:
             raise ConfigError("loss.baseline", baseline, f"one of {', '.join(BASELINES)}", "e.g. loss.baseline=batch_mean")
@@ -165,13 +172,17 @@ class ReinforceLoss(LossModule):
             raise ConfigError("loss.entropy_coeff", entropy_coeff, "a non-negative weight", "loss.entropy_coeff=0 disables it")
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ConfigError("loss.horizon", horizon, "a positive number of steps (the env budget)")
+        if isinstance(groups, bool) or not isinstance(groups, int) or groups < 1:
+            raise ConfigError("agents", groups, "a positive number of agents")
         super().__init__()
         self.actor_network = actor_network
         self.gamma, self.baseline, self.baseline_decay = float(gamma), baseline, float(baseline_decay)
         self.entropy_coeff = float(entropy_coeff)
         self.episode_static = bool(episode_static)
-        self.register_buffer("running_return", torch.zeros(horizon))
-        self.register_buffer("running_weight", torch.zeros(horizon))
+        self.groups = groups
+        shape = (horizon,) if groups == 1 else (groups, horizon)  # one running baseline per agent
+        self.register_buffer("running_return", torch.zeros(shape))
+        self.register_buffer("running_weight", torch.zeros(shape))
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator
@@ -184,34 +195,36 @@ class ReinforceLoss(LossModule):
     @property
     def out_keys(self):
         keys = ["loss_objective"] + (["loss_entropy"] if self.entropy_coeff > 0 else [])
-        return keys + ["entropy", "return", "baseline"]
+        return keys + ["entropy", "return", "baseline"] + (["loss_per_group"] if self.groups > 1 else [])
 
     # ------------------------------------------------------------- baseline
     def _baseline(self, returns: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """``[..., B, T]`` baselines of ``[..., B, T]`` returns (leading dims: agents of a stack)."""
         if self.baseline == "none":
             return torch.zeros_like(returns)
         if self.baseline == "batch_mean":
-            n = valid.sum(0, keepdim=True)
-            total = returns.sum(0, keepdim=True)  # returns are 0 on invalid steps
+            n = valid.sum(-2, keepdim=True)
+            total = returns.sum(-2, keepdim=True)  # returns are 0 on invalid steps
             others = torch.where(valid, total - returns, total)
             count = torch.where(valid, n - 1, n)
             return torch.where(count > 0, others / count.clamp_min(1), 0.0)
-        T = returns.shape[1]
-        if T > self.running_return.numel():
-            raise ConfigError("loss.horizon", self.running_return.numel(),
+        T = returns.shape[-1]
+        if T > self.running_return.shape[-1]:
+            raise ConfigError("loss.horizon", self.running_return.shape[-1],
                               f">= the rollout length {T} for baseline=running_mean", f"loss.horizon={T}")
-        w = self.running_weight[:T]
-        mean = torch.where(w > 0, self.running_return[:T] / w.clamp_min(1e-12), 0.0)
-        return mean.expand_as(returns)
+        w = self.running_weight[..., :T]
+        mean = torch.where(w > 0, self.running_return[..., :T] / w.clamp_min(1e-12), 0.0)
+        return mean.unsqueeze(-2).expand_as(returns)
 
     @torch.no_grad()
     def _update_running(self, returns: torch.Tensor, valid: torch.Tensor) -> None:
-        T, d = returns.shape[1], self.baseline_decay
-        n = valid.sum(0)
-        batch = torch.where(n > 0, returns.sum(0) / n.clamp_min(1), 0.0)
+        T, d = returns.shape[-1], self.baseline_decay
+        n = valid.sum(-2)
+        batch = torch.where(n > 0, returns.sum(-2) / n.clamp_min(1), 0.0)
         seen = (n > 0).to(returns.dtype)
-        self.running_return[:T] = torch.where(n > 0, d * self.running_return[:T] + (1 - d) * batch, self.running_return[:T])
-        self.running_weight[:T] = d * self.running_weight[:T] * seen + (1 - d) * seen + self.running_weight[:T] * (1 - seen)
+        ret, wt = self.running_return[..., :T], self.running_weight[..., :T]
+        ret.copy_(torch.where(n > 0, d * ret + (1 - d) * batch, ret))
+        wt.copy_(d * wt * seen + (1 - d) * seen + wt * (1 - seen))
 
     # ------------------------------------------------------------- forward
     @staticmethod
@@ -257,22 +270,38 @@ class ReinforceLoss(LossModule):
         if tensordict.ndim != 2:
             raise ValueError(f"ReinforceLoss expects a rollout of batch size [B, T], got {list(tensordict.batch_size)}.")
         keys = self.tensor_keys
-        B = tensordict.shape[0]
+        G = self.groups
+        if tensordict.shape[0] % G:
+            raise ValueError(f"ReinforceLoss(groups={G}) needs a multiple of {G} rows, got {tensordict.shape[0]}.")
+        B, T = tensordict.shape[0] // G, tensordict.shape[1]  # rows per agent
         valid = valid_steps(self._get(tensordict, ("next", keys.done), "done"))
         returns = reward_to_go(self._get(tensordict, ("next", keys.reward), "reward"), valid, self.gamma)
-        baseline = self._baseline(returns, valid)
+        grouped = (lambda x: x) if G == 1 else (lambda x: x.view(G, B, T))
+        baseline = self._baseline(grouped(returns), grouped(valid)).reshape(returns.shape)
         advantage = (returns - baseline)[valid]
 
         dist = self._distribution(tensordict, valid)
         log_prob, entropy = self._log_prob_entropy(dist, self._get(tensordict, keys.action, "action")[valid])
-        out = {"loss_objective": -(advantage.detach() * log_prob).sum() / B}
+        terms = -(advantage.detach() * log_prob)
+        out = {"loss_objective": terms.sum() / B}
         if self.entropy_coeff > 0:
             out["loss_entropy"] = -self.entropy_coeff * entropy.sum() / B
-        out["entropy"] = entropy.detach().mean()
-        out["return"] = returns[:, 0].mean().detach()
-        out["baseline"] = baseline[valid].mean().detach()
+        if G == 1:
+            out["entropy"] = entropy.detach().mean()
+            out["return"] = returns[:, 0].mean().detach()
+            out["baseline"] = baseline[valid].mean().detach()
+        else:  # per agent, from its own (contiguous) valid steps: what a single run of it computes
+            counts = valid.view(G, -1).sum(1).tolist()
+            per = lambda x, f: torch.stack([f(part) for part in x.detach().split(counts)])  # noqa: E731
+            loss = per(terms, lambda t: t.sum() / B)
+            if self.entropy_coeff > 0:
+                loss = loss + per(entropy, lambda e: -self.entropy_coeff * e.sum() / B)
+            out["entropy"] = per(entropy, torch.mean)
+            out["return"] = torch.stack([r.mean() for r in returns[:, 0].detach().split(B)])
+            out["baseline"] = per(baseline[valid], torch.mean)
+            out["loss_per_group"] = loss
         if self.baseline == "running_mean" and self.training:
-            self._update_running(returns, valid)
+            self._update_running(grouped(returns), grouped(valid))
         return TensorDict(out, batch_size=[])
 
 

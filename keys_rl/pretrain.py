@@ -241,5 +241,6 @@ def resolve_pretrained(cfg) -> Path | None:
                 "output": str(path), "env": cfg.env, "vocab": cfg.vocab, "model": cfg.model, "proxy": cfg.proxy,
             })
             print(f"pre-training the policy network first (no checkpoint at {path}) ...", flush=True)
-            pretrain(pcfg)
+            with torch.random.fork_rng():  # the run's own RNG stream must not depend on who pre-trained
+                pretrain(pcfg)
     return path

@@ -210,6 +210,8 @@ def find_runs(sweep_dir) -> list[Run]:
         except yaml.YAMLError as err:
             runs.append(Run(run_dir, _rel(run_dir, root), "incomplete", {}, [], reason=f"bad config.yaml ({err})"))
             continue
+        if isinstance(config, dict) and int(config.get("agents") or 1) > 1:
+            continue  # a stack of agents (agents=K): its agents' own directories are the runs
         overrides = []
         if (run_dir / OVERRIDES_FILE).is_file():
             overrides = [str(o) for o in (_read_yaml(run_dir / OVERRIDES_FILE) or [])]

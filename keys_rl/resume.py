@@ -34,19 +34,27 @@ def atomic_save(obj, path: Path) -> Path:
 
 
 def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update: int, done_eps: int,
-                  curve: list, window: dict, config: dict | None = None) -> Path:
+                  curve: list, window: dict | list, config: dict | None = None, generators=None) -> Path:
+    """Writes ``<run_dir>/resume.pt``.
+
+    ``generators``: the per-agent action generators of a stack (:mod:`keys_rl.agents`);
+    ``None``: actions come from the global torch RNG. A stack's env (``rng_state()``)
+    stores every member's generator and counters.
+    """
+    stack = hasattr(env, "rng_state")
     return atomic_save({
         "update": update, "done_eps": done_eps, "curve": curve, "window": window,
         "config": json.dumps(config, default=str),
         "actor": actor.state_dict(), "optim": optim.state_dict(), "loss": loss_fn.state_dict(),
         "schedule": schedule.state_dict() if schedule is not None else None,
-        "torch_rng": torch.get_rng_state(), "env_rng": env._rng.get_state(),
-        "env_episodes": env._episodes.cpu(),
+        "torch_rng": torch.get_rng_state() if generators is None else [g.get_state() for g in generators],
+        "env_rng": env.rng_state() if stack else env._rng.get_state(),
+        "env_episodes": None if stack else env._episodes.cpu(),
     }, Path(run_dir) / SNAPSHOT)
 
 
 def load_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env,
-                  accept: Callable[[dict], bool] | None = None) -> dict | None:
+                  accept: Callable[[dict], bool] | None = None, generators=None) -> dict | None:
     """Restores a snapshot into the given objects; returns the loop state, or None if there is none.
 
     ``accept(config)`` sees the config the snapshot was written with; a snapshot it rejects
@@ -69,7 +77,14 @@ def load_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env,
                           "the run over, or resume with the config it was written with.") from None
     if schedule is not None and s["schedule"] is not None:
         schedule.load_state_dict(s["schedule"])
-    torch.set_rng_state(s["torch_rng"])
-    env._rng.set_state(s["env_rng"])
-    env._episodes = s["env_episodes"].to(env._episodes.device)
+    if generators is None:
+        torch.set_rng_state(s["torch_rng"])
+    else:
+        for g, state in zip(generators, s["torch_rng"], strict=True):
+            g.set_state(state)
+    if hasattr(env, "set_rng_state"):
+        env.set_rng_state(s["env_rng"])
+    else:
+        env._rng.set_state(s["env_rng"])
+        env._episodes = s["env_episodes"].to(env._episodes.device)
     return {k: s[k] for k in ("update", "done_eps", "curve", "window")}

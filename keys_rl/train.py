@@ -56,13 +56,13 @@ from keys_rl import keys as K
 from keys_rl.checkpoint import load_weights, save_checkpoint
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.models import EpisodeParamsCache, build_actor
+from keys_rl.models import EpisodeParamsCache, build_actor, make_actor, policy_net
 from keys_rl.objectives import ReinforceLoss, episode_stats
 from keys_rl.pretrain import resolve_pretrained
 from keys_rl.resume import load_snapshot, save_snapshot
 from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
-__all__ = ["build_loss", "train", "plot_curves"]
+__all__ = ["agent_configs", "build_loss", "train", "plot_curves"]
 
 CURVE_KEYS = ("return", "success_rate", "steps_to_target", "loss", "entropy")
 
@@ -73,8 +73,8 @@ def _positive_int(value, field, fix):
     return value
 
 
-def build_loss(loss_cfg, actor, horizon: int) -> ReinforceLoss:
-    """The loss of a ``loss`` config node (``conf/loss/*.yaml``)."""
+def build_loss(loss_cfg, actor, horizon: int, groups: int = 1) -> ReinforceLoss:
+    """The loss of a ``loss`` config node (``conf/loss/*.yaml``); ``groups``: agents in a stack."""
     name = loss_cfg.get("name", "reinforce")
     if name != "reinforce":
         raise ConfigError("loss.name", name, "'reinforce' for keys_rl.train", "loss=reinforce")
@@ -86,6 +86,7 @@ def build_loss(loss_cfg, actor, horizon: int) -> ReinforceLoss:
         entropy_coeff=loss_cfg.get("entropy_coeff", 0.0),
         horizon=horizon,
         episode_static=True,  # GCNPolicyNet's logits depend only on the map and the target
+        groups=groups,
     )
 
 
@@ -227,8 +228,44 @@ def finished_metrics(cfg, run_dir: Path, resolved: dict) -> dict | None:
     return old
 
 
+def agent_configs(cfg, run_dir: Path) -> list[tuple]:
+    """``[(config, run_dir)]`` of every agent of a run: itself for ``agents=1``, else one per agent.
+
+    With ``agents=K > 1``, agent ``k`` gets ``seed = agent_seeds[k]`` (default
+    ``seed + k``), ``env.id = agent_env_ids[k]`` (default ``env.id``), ``agents=1`` and
+    the directory ``<run_dir>/agent<k>_env<id>_seed<seed>``: the config and directory a
+    single run of it would have, so its ``metrics.json`` records the same config.
+    """
+    from omegaconf import OmegaConf
+
+    K = _positive_int(cfg.get("agents", 1), "agents", "e.g. agents=10 (independent agents trained in one process)")
+    if K == 1:
+        if cfg.get("agent_seeds") or cfg.get("agent_env_ids"):
+            raise ConfigError("agents", 1, "agents > 1 when agent_seeds or agent_env_ids are given",
+                              "set agents to their length")
+        return [(cfg, run_dir)]
+    seeds = list(cfg.get("agent_seeds") or [int(cfg.seed) + k for k in range(K)])
+    ids = list(cfg.get("agent_env_ids") or [int(cfg.env.id)] * K)
+    for name, values in (("agent_seeds", seeds), ("agent_env_ids", ids)):
+        if len(values) != K or any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in values):
+            raise ConfigError(name, values, f"a list of {K} non-negative integers (one per agent, agents={K})",
+                              f"e.g. {name}=[{','.join(str(i) for i in range(K))}] or {name}=null")
+    if len(set(zip(seeds, ids))) < K:
+        raise ConfigError("agent_seeds", seeds, "a different (seed, env id) pair for every agent",
+                          "agents with the same seed and env id would be identical")
+    out = []
+    for k, (seed, env_id) in enumerate(zip(seeds, ids)):
+        c = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False)) if OmegaConf.is_config(cfg) else \
+            OmegaConf.create(dict(cfg))
+        sub = run_dir / f"agent{k}_env{env_id}_seed{seed}"
+        c.merge_with({"seed": seed, "agents": 1, "agent_seeds": None, "agent_env_ids": None, "run_dir": str(sub),
+                      "env": {"id": env_id}})
+        out.append((c, sub))
+    return out
+
+
 def train(cfg) -> dict:
-    """Trains one agent as configured, evaluates it and writes the run directory.
+    """Trains the configured agent(s), evaluates them and writes the run directory.
 
     Args:
         cfg: the composed ``conf/config.yaml`` (an OmegaConf node or a nested mapping).
@@ -239,7 +276,8 @@ def train(cfg) -> dict:
         ``"baselines": {name: {env_set: {...}}}``, ``"steps_ratio_to_oracle"``
         ``{env_set: learned steps / oracle steps}``, ``"training"`` (episodes, updates,
         seconds, episodes per second, final window), ``"curve"`` (the logged points),
-        ``"checkpoint"`` and ``"run_dir"``.
+        ``"checkpoint"`` and ``"run_dir"``. With ``agents=K > 1``: ``{"agents": [one such
+        dict per agent], "run_dir": ...}``.
 
     Run directory: ``policy.pt``, ``metrics.json``, ``training_curves.png``,
     ``curves/`` (TorchRL logger), and Hydra's ``.hydra/config.yaml`` when run by Hydra.
@@ -247,20 +285,32 @@ def train(cfg) -> dict:
     atomically: with ``skip_existing`` (default true) a run whose directory already holds
     the final ``metrics.json`` of the same config returns it without training
     (:func:`finished_metrics`), so re-running a multirun finishes only what is missing.
+    With ``agents=K > 1`` (:mod:`keys_rl.agents`) every agent gets such a directory of its
+    own inside the run directory (:func:`agent_configs`; with ``.hydra/config.yaml``, so
+    :mod:`keys_rl.report` finds it), and only unfinished agents are trained.
     """
-    from omegaconf import OmegaConf
-
-    from keys_rl.evaluate import evaluate
-
     t_start = time.perf_counter()
     run_dir = _run_dir(cfg)
-    resolved = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
+    members = agent_configs(cfg, run_dir)
+    results = _train_agents(cfg, members, run_dir, stacked=int(cfg.get("agents", 1)) > 1, t_start=t_start)
+    if len(members) == 1 and int(cfg.get("agents", 1)) == 1:
+        return results[0]
+    return {"agents": results, "run_dir": str(run_dir)}
+
+
+def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, t_start: float) -> list[dict]:
+    from omegaconf import OmegaConf
+
+    resolved = [OmegaConf.to_container(c, resolve=True) if OmegaConf.is_config(c) else dict(c) for c, _ in members]
+    results: list = [None] * len(members)
     if cfg.get("skip_existing", False):
-        done = finished_metrics(cfg, run_dir, resolved)
-        if done is not None:
-            print(f"skipping {run_dir}: its metrics.json is final (skip_existing=true)", flush=True)
-            return done
-    run_dir.mkdir(parents=True, exist_ok=True)
+        for k, ((c, d), r) in enumerate(zip(members, resolved)):
+            results[k] = finished_metrics(c, d, r)
+            if results[k] is not None:
+                print(f"skipping {d}: its metrics.json is final (skip_existing=true)", flush=True)
+    todo = [k for k, r in enumerate(results) if r is None]
+    if not todo:
+        return results
     threads = _set_threads(cfg.get("threads"))
     tc, device = cfg.train, torch.device(cfg.device)
     episodes = _positive_int(tc.episodes, "train.episodes", "e.g. train.episodes=50000")
@@ -268,97 +318,154 @@ def train(cfg) -> dict:
     every = _positive_int(cfg.log.every, "log.every", "e.g. log.every=1000")
     if not float(tc.lr) > 0:
         raise ConfigError("train.lr", tc.lr, "a positive learning rate", "e.g. train.lr=3e-3")
+    for k in todo:
+        members[k][1].mkdir(parents=True, exist_ok=True)
+        if stacked:  # what Hydra writes for a single run: keys_rl.report finds the agent's directory
+            (members[k][1] / ".hydra").mkdir(exist_ok=True)
+            OmegaConf.save(OmegaConf.create(resolved[k]), members[k][1] / ".hydra" / "config.yaml")
+    stack_dir.mkdir(parents=True, exist_ok=True)
 
     # ---------------------------------------------------------------- build
-    torch.manual_seed(cfg.seed)
-    env = make_env(cfg.env, "train", batch_size=B, seed=cfg.seed, device=device)
-    actor = build_actor(cfg.model, cfg.vocab, env.ontology).to(device)
-    pretrained = resolve_pretrained(cfg)  # a path, or "auto": pre-trains first if needed
-    if pretrained is not None:
-        load_weights(actor, pretrained, model_cfg=cfg.model, vocab_cfg=cfg.vocab, ontology=env.ontology)
-    loss_fn = build_loss(cfg.loss, actor, horizon=env.budget).to(device)
+    # every agent exactly as a single run builds it: its seed, its env, its initial weights, and then
+    # the state of the global RNG that samples its actions
+    envs, actors, rng_states = [], [], []
+    for k in todo:
+        c = members[k][0]
+        torch.manual_seed(c.seed)
+        envs.append(make_env(c.env, "train", batch_size=B, seed=c.seed, device=device))
+        actors.append(build_actor(c.model, c.vocab, envs[-1].ontology).to(device))
+        pretrained = resolve_pretrained(c)  # a path, or "auto": pre-trains first if needed
+        if pretrained is not None:
+            load_weights(actors[-1], pretrained, model_cfg=c.model, vocab_cfg=c.vocab, ontology=envs[-1].ontology)
+        rng_states.append(torch.cuda.get_rng_state(device) if device.type == "cuda" else torch.get_rng_state())
+    generators = None
+    if not stacked:
+        env, actor = envs[0], actors[0]
+    else:
+        from keys_rl.agents import AgentStackEnv, AgentStreams, SkipFinishedAgents, StackedPolicyNet
+
+        generators = [torch.Generator(device=device) for _ in todo]
+        for g, state in zip(generators, rng_states):
+            g.set_state(state)
+        env = AgentStackEnv(envs)
+        streams = AgentStreams(generators, B)
+        actor = make_actor(StackedPolicyNet([policy_net(a) for a in actors], B), uniform=streams)
+    A = len(todo)
+    loss_fn = build_loss(cfg.loss, actor, horizon=env.budget, groups=A).to(device)
     optim = torch.optim.Adam(actor.parameters(), lr=float(tc.lr))
     updates = -(-episodes // B)
     schedule = _make_schedule(tc, optim, updates)
-    logger = _make_logger(cfg.log, run_dir)
+    loggers = [_make_logger(cfg.log, members[k][1]) for k in todo]
     policy = EpisodeParamsCache(actor) if tc.get("reuse_logits", True) else actor
+    if stacked:
+        policy = SkipFinishedAgents(policy, streams)
     # the map, the target and (with the cache: computed once per episode) the logits are stored once per rollout
-    static = (*EPISODE_STATIC_KEYS, K.LOGITS) if policy is not actor else EPISODE_STATIC_KEYS
+    static = (*EPISODE_STATIC_KEYS, K.LOGITS) if tc.get("reuse_logits", True) else EPISODE_STATIC_KEYS
 
     # ---------------------------------------------------------------- loop
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=updates * B, unit="ep", desc="train", disable=not tc.get("progress", True),
-               dynamic_ncols=True, mininterval=1.0)
-    curve, window = [], {k: 0.0 for k in ("n", "success", "steps", "return", "loss", "entropy", "updates")}
+    bar = tqdm(total=updates * B * A, unit="ep", desc="train" if A == 1 else f"train {A} agents",
+               disable=not tc.get("progress", True), dynamic_ncols=True, mininterval=1.0)
+    fresh_window = lambda: {k: 0.0 for k in ("n", "success", "steps", "return", "loss", "entropy", "updates")}  # noqa: E731
+    curves, windows = [[] for _ in todo], [fresh_window() for _ in todo]
     done_eps, first, t_loop = 0, 0, time.perf_counter()
     snap_every = max(1, int(tc.get("snapshot_every", 0) or 0) // B) if tc.get("snapshot_every") else 0
+    snap_config = resolved[0] if not stacked else {"agents": [resolved[k] for k in todo]}
     if cfg.get("resume"):
-        state = load_snapshot(run_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env,
-                              accept=lambda old: not config_diff(old, resolved))
+        state = load_snapshot(stack_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env,
+                              generators=generators, accept=lambda old: not config_diff(old, snap_config))
         if state is not None:
-            first, done_eps, curve, window = state["update"], state["done_eps"], state["curve"], state["window"]
-            bar.update(done_eps)
-            print(f"resumed {run_dir} at episode {done_eps}", flush=True)
+            first, done_eps = state["update"], state["done_eps"]
+            curves, windows = (state["curve"], state["window"]) if stacked else ([state["curve"]], [state["window"]])
+            bar.update(done_eps * A)
+            print(f"resumed {stack_dir} at episode {done_eps}", flush=True)
+    nets = [policy_net(a) for a in actors]
     for update in range(first, updates):
         if snap_every and update > first and update % snap_every == 0:
-            save_snapshot(run_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env,
-                          update=update, done_eps=done_eps, curve=curve, window=window, config=resolved)
+            save_snapshot(stack_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env,
+                          generators=generators, update=update, done_eps=done_eps,
+                          curve=curves if stacked else curves[0], window=windows if stacked else windows[0],
+                          config=snap_config)
         # collect: one full episode per row, sampled by the current weights
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             rollout = rollout_episodes(env, env.budget, policy, static_keys=static)  # = env.rollout(...)
         # update
         out = loss_fn(rollout)
-        loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+        loss = sum(v for k, v in out.items() if k.startswith("loss_") and k != "loss_per_group")
         if not torch.isfinite(loss):
             raise KeysRLError(
-                f"the training loss became {loss.item()} at episode {done_eps} of {run_dir}; stopped before the "
+                f"the training loss became {loss.item()} at episode {done_eps} of {stack_dir}; stopped before the "
                 "update so the weights stay finite (the last snapshot, if any, is resume.pt). Fix: lower train.lr "
                 "or set train.max_grad_norm, then rerun (resume=true continues from the snapshot)."
             )
         optim.zero_grad(set_to_none=True)
         loss.backward()
         if tc.get("max_grad_norm"):
-            torch.nn.utils.clip_grad_norm_(actor.parameters(), float(tc.max_grad_norm))
+            for net in nets:  # per agent: a norm over the stack would couple the agents
+                torch.nn.utils.clip_grad_norm_(net.parameters(), float(tc.max_grad_norm))
         optim.step()
         if schedule is not None:
             schedule.step()
         # log
         stats = episode_stats(rollout)
-        ok = stats["success"]
-        window["n"] += B
-        window["success"] += ok.sum().item()
-        window["steps"] += stats["steps"][ok].sum().item()
-        window["return"] += out["return"].item() * B
-        window["loss"] += loss.item()
-        window["entropy"] += out["entropy"].item()
-        window["updates"] += 1
+        ok, steps = stats["success"].view(A, B), stats["steps"].view(A, B)
+        agent_loss = out["loss_per_group"] if stacked else loss.detach().reshape(1)
+        ret, ent = out["return"].reshape(-1).tolist(), out["entropy"].reshape(-1).tolist()
+        successes, step_sums, losses = ok.sum(1).tolist(), (steps * ok).sum(1).tolist(), agent_loss.tolist()
         done_eps += B
-        bar.update(B)
-        if window["n"] >= every or done_eps >= updates * B:
-            point = {
-                "episodes": done_eps,
-                "return": window["return"] / window["n"],
-                "success_rate": window["success"] / window["n"],
-                "steps_to_target": window["steps"] / max(window["success"], 1),
-                "loss": window["loss"] / window["updates"],
-                "entropy": window["entropy"] / window["updates"],
-            }
-            curve.append(point)
-            if logger is not None:
-                for key in CURVE_KEYS:
-                    logger.log_scalar(key, point[key], step=done_eps)
-            bar.set_postfix(success=f"{point['success_rate']:.3f}", steps=f"{point['steps_to_target']:.2f}",
-                            refresh=False)
-            window = dict.fromkeys(window, 0.0)
+        bar.update(B * A)
+        for j in range(A):
+            w = windows[j]
+            w["n"] += B
+            w["success"] += successes[j]
+            w["steps"] += step_sums[j]
+            w["return"] += ret[j] * B
+            w["loss"] += losses[j]
+            w["entropy"] += ent[j]
+            w["updates"] += 1
+            if w["n"] >= every or done_eps >= updates * B:
+                point = {
+                    "episodes": done_eps,
+                    "return": w["return"] / w["n"],
+                    "success_rate": w["success"] / w["n"],
+                    "steps_to_target": w["steps"] / max(w["success"], 1),
+                    "loss": w["loss"] / w["updates"],
+                    "entropy": w["entropy"] / w["updates"],
+                }
+                curves[j].append(point)
+                if loggers[j] is not None:
+                    for key in CURVE_KEYS:
+                        loggers[j].log_scalar(key, point[key], step=done_eps)
+                if j == 0:
+                    bar.set_postfix(success=f"{point['success_rate']:.3f}", steps=f"{point['steps_to_target']:.2f}",
+                                    refresh=False)
+                windows[j] = fresh_window()
     bar.close()
     train_seconds = time.perf_counter() - t_loop
 
-    # ---------------------------------------------------------------- save
+    baseline_cache: dict = {}
+    for j, k in enumerate(todo):
+        c, d = members[k]
+        info = {"episodes": done_eps, "updates": updates, "batch_size": B, "threads": threads,
+                "seconds": train_seconds, "episodes_per_second": done_eps / train_seconds,
+                "final_window": curves[j][-1] if curves[j] else None, "fresh_layouts": bool(c.env.fresh_layouts)}
+        if stacked:
+            info.update({"stacked_agents": A, "stack_episodes_per_second": done_eps * A / train_seconds})
+        results[k] = _finish(c, d, resolved[k], actors[j], envs[j].ontology, curves[j], info, baseline_cache, t_start)
+    return results
+
+
+def _finish(cfg, run_dir: Path, resolved: dict, actor, ontology, curve: list, info: dict, baseline_cache: dict,
+            t_start: float) -> dict:
+    """Saves one agent's checkpoint, evaluates it (and the baselines), writes its plot and ``metrics.json``."""
+    from keys_rl.evaluate import evaluate
+
+    device = torch.device(cfg.device)
     ckpt = save_checkpoint(run_dir / cfg.get("checkpoint", "policy.pt"), actor, model_cfg=cfg.model,
-                           vocab_cfg=cfg.vocab, ontology=env.ontology, config=resolved,
-                           extra={"episodes": done_eps, "updates": updates, "env_id": cfg.env.id, "seed": cfg.seed})
-    # ---------------------------------------------------------------- evaluate
+                           vocab_cfg=cfg.vocab, ontology=ontology, config=resolved,
+                           extra={"episodes": info["episodes"], "updates": info["updates"], "env_id": cfg.env.id,
+                                  "seed": cfg.seed})
     ev = cfg.eval
     metrics: dict = {}
     actor.eval()
@@ -370,18 +477,17 @@ def train(cfg) -> dict:
     for name in ev.get("baselines") or []:
         metrics["baselines"][name] = {}
         for env_set in ev.env_sets:
-            torch.manual_seed(ev.seed)
-            metrics["baselines"][name][env_set] = evaluate(name, cfg.env, env_set, ev.episodes, seed=ev.seed,
-                                                           batch_size=ev.batch_size, device=device, progress=False)
+            key = (name, env_set, int(cfg.env.id))  # agents of a stack differ only in seed and env id
+            if key not in baseline_cache:
+                torch.manual_seed(ev.seed)
+                baseline_cache[key] = evaluate(name, cfg.env, env_set, ev.episodes, seed=ev.seed,
+                                               batch_size=ev.batch_size, device=device, progress=False)
+            metrics["baselines"][name][env_set] = baseline_cache[key]
     if "oracle" in metrics["baselines"]:
         metrics["steps_ratio_to_oracle"] = {
             s: metrics[s]["steps_to_target"] / metrics["baselines"]["oracle"][s]["steps_to_target"] for s in ev.env_sets
         }
-    metrics["training"] = {
-        "episodes": done_eps, "updates": updates, "batch_size": B, "threads": threads,
-        "seconds": train_seconds, "episodes_per_second": done_eps / train_seconds,
-        "final_window": curve[-1] if curve else None, "fresh_layouts": bool(cfg.env.fresh_layouts),
-    }
+    metrics["training"] = info
     metrics["curve"] = curve
     if cfg.log.get("plot", True) and curve:
         refs = {}
@@ -389,8 +495,9 @@ def train(cfg) -> dict:
             refs[f"learned, {ev.episodes} eval episodes"] = metrics["train"]
             if "oracle" in metrics["baselines"]:
                 refs["exact oracle, same episodes"] = metrics["baselines"]["oracle"]["train"]
+        tc = cfg.train
         plot_curves(curve, run_dir / "training_curves.png", references=refs,
-                    title=f"env {cfg.env.id}, seed {cfg.seed}: batch {B}, lr {tc.lr}, gamma {cfg.loss.gamma}, "
+                    title=f"env {cfg.env.id}, seed {cfg.seed}: batch {tc.batch_size}, lr {tc.lr}, gamma {cfg.loss.gamma}, "
                           f"baseline {cfg.loss.baseline}, vocab {cfg.vocab.source}/{cfg.vocab.preprocess}")
     metrics["checkpoint"], metrics["run_dir"] = str(ckpt), str(run_dir)
     metrics["config"] = resolved
@@ -402,6 +509,8 @@ def train(cfg) -> dict:
 
 
 def _summary(m: dict) -> str:
+    if "agents" in m:
+        return "\n\n".join(_summary(a) for a in m["agents"])
     lines = [f"trained {m['training']['episodes']} episodes in {m['training']['seconds']:.0f} s "
              f"({m['training']['episodes_per_second']:.0f} episodes/s)"]
     for env_set, r in m.items():

@@ -1,0 +1,217 @@
+r"""Many independent agents in one process: a stacked env, a stacked network, per-agent RNG streams.
+
+``python -m keys_rl.train agents=K`` trains ``K`` agents as one model. Agent ``k`` owns
+rows ``[k B, (k+1) B)`` of every batch and has everything a single run of it would have:
+
+* **its episodes**: :class:`AgentStackEnv` resets each agent's rows with that agent's own
+  :class:`~keys_rl.envs.SemanticMapEnv` (its environment id, its seed, its generator), so
+  the maps, targets and spawns are the ones a single run with that seed draws; the steps,
+  which draw no random numbers, run once for all ``K B`` rows;
+* **its weights**: :class:`StackedPolicyNet` runs agent ``k``'s own
+  :class:`~keys_rl.models.GCNPolicyNet` on its rows (initialised from its own seed), so a
+  row's logits and the gradients of agent ``k``'s weights are computed exactly as in the
+  single run, on exactly the same tensors;
+* **its actions**: :class:`AgentStreams` draws the sampler's uniform numbers of agent
+  ``k``'s rows from a generator holding the global RNG state its single run would have;
+* **its optimiser state**: Adam is element-wise, so one Adam over the stack is ``K``
+  independent Adams (gradient-norm clipping, which is not, is applied per agent);
+* **its loss**: :class:`~keys_rl.objectives.ReinforceLoss` with ``groups=K`` computes the
+  baseline within each agent's rows and normalises each agent's objective by its own rows.
+
+What the stack shares is the Python and TensorDict work of every env step, rollout,
+sampling call, loss and optimiser step: those run once per update instead of ``K`` times.
+The result is that agent ``k`` of a stack ends with the weights of the single run
+``seed = agent_seeds[k], env.id = agent_env_ids[k]`` (tested bit for bit on CPU in
+``tests/test_agents.py``).
+
+Example:
+    >>> import torch
+    >>> from keys_rl import SemanticMapEnv
+    >>> from keys_rl.models import GCNPolicyNet, make_actor
+    >>> from keys_rl.vocab import class_vectors
+    >>> world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
+    >>> env = AgentStackEnv([SemanticMapEnv(batch_size=4, env_id=i, seed=i, world=world) for i in (0, 1)])
+    >>> vectors = class_vectors(env.ontology.classes)
+    >>> nets = [GCNPolicyNet(vectors) for _ in range(2)]
+    >>> streams = AgentStreams([torch.Generator().manual_seed(s) for s in (0, 1)], rows=4)
+    >>> actor = make_actor(StackedPolicyNet(nets, rows=4), uniform=streams)
+    >>> env.rollout(10, actor, break_when_all_done=True)["action"].shape[0]
+    8
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor, nn
+
+from keys_rl.envs import SemanticMapEnv
+from keys_rl.errors import ConfigError
+from keys_rl.models import GCNPolicyNet
+
+__all__ = ["AgentStackEnv", "AgentStreams", "SkipFinishedAgents", "StackedPolicyNet"]
+
+
+class AgentStackEnv(SemanticMapEnv):
+    """``K`` training envs as one batched env of ``K * B`` rows (agent ``k``: rows ``[kB, (k+1)B)``).
+
+    Every reset is a full reset of all rows (a wave of fresh episodes, as
+    :func:`keys_rl.train.train` collects them): each member env resets its own rows
+    with its own generator, exactly as it would alone; then all rows step together.
+
+    Args:
+        members: ``K`` :class:`~keys_rl.envs.SemanticMapEnv` with the same batch size,
+            budget, world and ontology (different ids and seeds are the point). Path
+            features (``start_pose``, ``travel_cost``, ``track_path``) and privileged
+            observations are not supported in a stack.
+    """
+
+    def __init__(self, members: Sequence[SemanticMapEnv]):
+        members = list(members)
+        if not members:
+            raise ConfigError("agents", 0, "at least one agent")
+        m0 = members[0]
+        for k, m in enumerate(members):
+            same = (m.batch_size == m0.batch_size and m.budget == m0.budget and m.world == m0.world
+                    and m.ontology.classes == m0.ontology.classes and m.target_set == m0.target_set
+                    and m.mask_visited == m0.mask_visited and m.fresh_layouts == m0.fresh_layouts
+                    and m._num_nodes == m0._num_nodes and m._num_edges == m0._num_edges and m.device == m0.device)
+            if not same:
+                raise ConfigError(f"agents[{k}]", f"env {m.env_ids}", "the same batch size, budget, world, ontology "
+                                  "and options as agent 0", "stack only agents that differ in env.id and seed")
+            if m._paths or m.privileged:
+                raise ConfigError(f"agents[{k}]", "path features or privileged observations",
+                                  "a plain training env (no start_pose, travel_cost or track_path)",
+                                  "train such agents one per process (agents=1)")
+        B = m0.batch_size[0]
+        super().__init__(batch_size=B * len(members), env_id=[i for m in members for i in m.env_ids],
+                         targets=m0.target_set, fresh_layouts=m0.fresh_layouts, budget=m0.budget,
+                         mask_visited=m0.mask_visited, world=m0.world, ontology=m0.ontology, device=m0.device,
+                         validate_actions=m0.validate_actions)
+        self.members = members
+        self.rows_per_agent = B
+
+    def _set_seed(self, seed: int | None):
+        super()._set_seed(seed)  # the stack's own generator is never drawn from
+        for k, m in enumerate(getattr(self, "members", ())):
+            m.set_seed(None if seed is None else int(seed) + k)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if tensordict is not None and "_reset" in tensordict.keys() and self._state is not None:
+            if not bool(tensordict.get("_reset").all()):
+                raise NotImplementedError(
+                    "AgentStackEnv resets all rows at once (waves of full episodes, as keys_rl.train collects "
+                    "them); for partial resets (e.g. a Collector) use one SemanticMapEnv per agent.")
+        for m in self.members:
+            m._reset()
+        self._state = torch.cat(_pad_to_common_width([m._state for m in self.members]))
+        return self._observation(self._state, torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device))
+
+    def rng_state(self) -> list:
+        """The members' generator states and episode counters (for training snapshots)."""
+        return [(m._rng.get_state(), m._episodes.cpu()) for m in self.members]
+
+    def set_rng_state(self, state: list) -> None:
+        """Restores :meth:`rng_state`."""
+        for m, (rng, episodes) in zip(self.members, state, strict=True):
+            m._rng.set_state(rng)
+            m._episodes = episodes.to(m._episodes.device)
+
+
+def _pad_to_common_width(states: list[TensorDictBase]) -> list[TensorDictBase]:
+    """Zero-pads entries whose last dimension differs between members (per-map landmark-edge lists)."""
+    out = [s.clone(False) for s in states]
+    for key in states[0].keys(True, True):
+        widths = {s.get(key).shape for s in states}
+        if len(widths) > 1:
+            width = max(s.get(key).shape[-1] for s in states)
+            for s in out:
+                v = s.get(key)
+                s.set(key, torch.nn.functional.pad(v, (0, width - v.shape[-1])), inplace=False)
+    return out
+
+
+class StackedPolicyNet(nn.Module):
+    """``K`` policy networks side by side: network ``k`` computes the logits of rows ``[kB, (k+1)B)``.
+
+    Takes the inputs of :class:`~keys_rl.models.GCNPolicyNet` with a leading batch
+    dimension of exactly ``K * rows`` and returns their logits; each network sees its own
+    rows only, so its outputs and gradients are those of a single run of it.
+
+    Args:
+        nets: the ``K`` networks (e.g. each built under its own seed).
+        rows: rows per agent ``B``.
+    """
+
+    def __init__(self, nets: Sequence[GCNPolicyNet], rows: int):
+        super().__init__()
+        self.nets = nn.ModuleList(nets)
+        self.rows = int(rows)
+
+    def forward(self, *inputs: Tensor | None) -> Tensor:
+        K, B = len(self.nets), self.rows
+        n = inputs[0].shape[0]
+        if n != K * B:
+            raise ValueError(f"StackedPolicyNet of {K} agents x {B} rows got {n} rows; it runs on whole stacked "
+                             "batches only (evaluate an agent with its own network, stack.nets[k]).")
+        outs = [net(*(x if x is None else x[k * B:(k + 1) * B] for x in inputs)) for k, net in enumerate(self.nets)]
+        return torch.cat(outs)
+
+
+class AgentStreams:
+    """Per-agent uniform numbers for :class:`~keys_rl.models.InverseCDFMaskedCategorical`.
+
+    ``streams(K * rows, dtype, device)`` returns ``[K * rows, 1]``: agent ``k``'s rows from
+    ``generators[k]`` — the numbers ``torch.rand(rows, 1)`` would give in a single run
+    whose global RNG is in that generator's state.
+
+    A single run's rollout stops (``break_when_all_done``) as soon as all its episodes
+    are done and draws no more numbers; in a stack the rollout goes on while any agent
+    plays. :class:`SkipFinishedAgents` therefore tells the streams before every step
+    which agents are finished: those get zeros (their rows are done, the actions are
+    padding) and their generators are not advanced.
+
+    Args:
+        generators: one ``torch.Generator`` per agent.
+        rows: rows per agent.
+    """
+
+    def __init__(self, generators: Sequence[torch.Generator], rows: int):
+        self.generators, self.rows = list(generators), int(rows)
+        self.active: list[bool] = [True] * len(self.generators)
+
+    def __call__(self, n: int, dtype: torch.dtype, device) -> Tensor:
+        if n != len(self.generators) * self.rows:
+            raise ValueError(f"AgentStreams of {len(self.generators)} agents x {self.rows} rows asked for {n} numbers.")
+        return torch.cat([torch.rand(self.rows, 1, generator=g, dtype=dtype, device=device) if on else
+                          torch.zeros(self.rows, 1, dtype=dtype, device=device)
+                          for g, on in zip(self.generators, self.active)])
+
+
+class SkipFinishedAgents(TensorDictModuleBase):
+    """Runs ``policy`` after telling ``streams`` which agents still have an unfinished episode.
+
+    Args:
+        policy: the stacked acting module (e.g. ``EpisodeParamsCache(actor)``).
+        streams: the :class:`AgentStreams` its sampler draws from.
+        running_key: the entry in which :meth:`~torchrl.envs.EnvBase.rollout` marks the
+            rows that have not been done yet (``"_step"``, written from the second step on).
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, streams: AgentStreams, running_key="_step"):
+        super().__init__()
+        self.policy, self.streams, self.running_key = policy, streams, running_key
+        self.in_keys = list(policy.in_keys)
+        self.out_keys = list(policy.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # EnvBase.rollout(break_when_all_done=True) marks the rows still playing in "_step" (absent: all are)
+        running = tensordict.get(self.running_key, None)
+        if running is None:
+            self.streams.active = [True] * len(self.streams.generators)
+        else:
+            self.streams.active = running.reshape(len(self.streams.generators), -1).any(1).tolist()
+        return self.policy(tensordict)
