@@ -17,6 +17,9 @@ Parts:
           and the ratio framework / bare (time per episode)
   eval    ``keys_rl.evaluate.evaluate`` for random, oracle and an (untrained) learned policy
   memory  peak resident memory of a default training run (its own subprocess)
+  agents  ``train(cfg)`` with ``agents=K`` (``--agents``, default 10: seeds 0..K-1 on env 0)
+          against one agent: episodes/s of all agents together, and the ratio to K
+          sequential single runs (= stack episodes/s / single-run episodes/s)
 """
 
 from __future__ import annotations
@@ -65,13 +68,16 @@ def compose(overrides):
         return hcompose("config", overrides=overrides)
 
 
-def bench_train(episodes: int, threads: int) -> dict:
+def bench_train(episodes: int, threads: int, agents: int = 1) -> dict:
     from keys_rl.train import train
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"threads={threads}", "eval.env_sets=[]",
-                       "eval.baselines=[]", "log.plot=false", "log.logger=none", "train.progress=false"])
+                       "eval.baselines=[]", "log.plot=false", "log.logger=none", "train.progress=false",
+                       f"agents={agents}", "train.snapshot_every=0"])
         m = train(cfg)
+    if agents > 1:
+        return {"episodes_per_s": m["agents"][0]["training"]["stack_episodes_per_second"]}
     return {"episodes_per_s": m["training"]["episodes_per_second"]}
 
 
@@ -108,6 +114,7 @@ def main():
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--train-episodes", type=int, default=3200)
     ap.add_argument("--eval-episodes", type=int, default=5000)
+    ap.add_argument("--agents", type=int, default=10)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -126,6 +133,12 @@ def main():
         learned = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))
         for name, pol in (("random", "random"), ("oracle", "oracle"), ("learned", learned)):
             res[f"eval_{name}"] = median_of(lambda: bench_eval(pol, args.eval_episodes), args.repeats)
+    if "agents" in args.parts:
+        res["agents_single"] = median_of(lambda: bench_train(args.train_episodes, args.threads), args.repeats)
+        res[f"agents_stack{args.agents}"] = median_of(
+            lambda: bench_train(args.train_episodes, args.threads, args.agents), args.repeats)
+        res["stack_over_sequential"] = (res[f"agents_stack{args.agents}"]["episodes_per_s"]
+                                        / res["agents_single"]["episodes_per_s"])
     if "memory" in args.parts:
         res["train_memory"] = bench_memory(args.train_episodes, args.threads)
     print(f"{'measure':<28}{'value':>14}")

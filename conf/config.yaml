@@ -30,7 +30,7 @@ train:
   lr_schedule: cosine   # constant | cosine (anneals from train.lr to train.lr_min over the run)
   lr_min: 1.0e-4
   max_grad_norm: null   # clip the gradient norm (null: no clipping)
-  reuse_logits: true    # run the network once per episode while collecting (exact for the GCN policy)
+  reuse_logits: true    # run the network once per episode, and once per update: the loss reuses those logits (exact)
   progress: true        # tqdm bar: episodes, success rate, steps
   snapshot_every: 5000  # episodes between resume snapshots (model, optimiser, RNG states, counters); 0: none
 

@@ -560,6 +560,12 @@ class EpisodeParamsCache(TensorDictModuleBase):
     Args:
         actor: a probabilistic actor from :func:`make_actor`.
         step_key: the per-row step counter written by the env.
+        keep_graph: compute the parameters of a wave of fresh episodes (every row at step
+            0) with gradients, even under ``torch.no_grad()``, and keep them in
+            :attr:`graph_params`; the rows still sample from detached copies. Handing them
+            to :class:`~keys_rl.objectives.ReinforceLoss` (as the rollout's ``logits``)
+            saves the loss its own forward pass: the same network on the same inputs, so
+            the same values and gradients.
 
     Example:
         >>> import torch
@@ -571,16 +577,19 @@ class EpisodeParamsCache(TensorDictModuleBase):
         4
     """
 
-    def __init__(self, actor: ProbabilisticTensorDictSequential, step_key=K.STEP_COUNT):
+    def __init__(self, actor: ProbabilisticTensorDictSequential, step_key=K.STEP_COUNT, keep_graph: bool = False):
         super().__init__()
-        self.actor, self.step_key = actor, step_key
+        self.actor, self.step_key, self.keep_graph = actor, step_key, bool(keep_graph)
         self.in_keys = list(dict.fromkeys([*actor.in_keys, step_key]))
         self.out_keys = list(actor.out_keys)
         self._params: TensorDictBase | None = None
+        #: with ``keep_graph``: the last wave's parameters, attached to the autograd graph
+        self.graph_params: TensorDictBase | None = None
 
     def reset_cache(self) -> None:
         """Forgets the cached parameters (the next call must see only fresh episodes)."""
         self._params = None
+        self.graph_params = None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         fresh = tensordict.get(self.step_key).reshape(tensordict.shape) == 0
@@ -589,9 +598,14 @@ class EpisodeParamsCache(TensorDictModuleBase):
             if not fresh.all():
                 raise RuntimeError("EpisodeParamsCache was called mid-episode without cached parameters; "
                                    "start from env.reset() (or call reset_cache() and reset the env).")
-            cache = self.actor.get_dist_params(tensordict.select(*self.actor.in_keys, strict=False).copy())
+            with torch.set_grad_enabled(self.keep_graph or torch.is_grad_enabled()):
+                cache = self.actor.get_dist_params(tensordict.select(*self.actor.in_keys, strict=False).copy())
             cache = cache.exclude(*tensordict.keys(True, True))
+            if self.keep_graph:
+                self.graph_params = cache
+                cache = cache.detach()
         elif fresh.any():
+            self.graph_params = None  # only whole waves of fresh episodes are kept
             rows = fresh.nonzero().squeeze(-1)
             part = self.actor.get_dist_params(tensordict[rows].select(*self.actor.in_keys, strict=False))
             cache = cache.clone(False)

@@ -102,7 +102,10 @@ class ReinforceLoss(LossModule):
             its first observation and combined with every step's stored mask. Exact for
             :class:`~keys_rl.models.GCNPolicyNet` (it reads the map and the target, which
             do not change within an episode) and ``T`` times cheaper; leave it False for
-            actors that read step-dependent inputs.
+            actors that read step-dependent inputs. If the rollout's first step already
+            holds those parameters *with gradients* (collected by
+            :class:`~keys_rl.models.EpisodeParamsCache` with ``keep_graph=True`` and the
+            current weights), they are used as they are and the loss runs no forward pass.
         groups: the rollout's rows are ``groups`` independent agents of ``B / groups``
             rows each, agent after agent (a stack, :mod:`keys_rl.agents`). Baselines are
             computed within each agent's rows, each agent's objective is normalised by its
@@ -241,8 +244,12 @@ class ReinforceLoss(LossModule):
         if not self.episode_static:
             return actor.get_dist(tensordict.select(*actor.in_keys, strict=False)[valid])
         first = tensordict[:, 0].select(*actor.in_keys, strict=False)
-        params = actor.get_dist_params(first.copy())
         static = [k for k in actor.dist_params_keys if k not in first.keys(True)]
+        stored = tensordict[:, 0].select(*static, strict=False)
+        if len(stored.keys(True, True)) == len(static) and all(v.requires_grad for v in stored.values(True, True)):
+            params = stored  # computed with gradients while collecting (EpisodeParamsCache(keep_graph=True))
+        else:
+            params = actor.get_dist_params(first.copy())
         steps = tensordict.select(*(k for k in actor.dist_params_keys if k not in static), strict=False)[valid]
         episode = valid.nonzero()[:, 0]
         for key in static:

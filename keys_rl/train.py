@@ -13,10 +13,16 @@ scripts call :func:`train` directly with a composed config. One iteration is:
    actor is wrapped in :class:`~keys_rl.models.EpisodeParamsCache`: the network runs once
    per episode and every step samples from those logits with its current mask — the
    same distribution as running the network at every step, several times cheaper.
-   :func:`~keys_rl.rollout.rollout_episodes` runs that rollout without copying the map
-   into every stored step (same entries, the map as a broadcast view).
+   Those logits are computed with gradients (``keep_graph``) and handed to the loss, so
+   the network runs once per update. :func:`~keys_rl.rollout.rollout_episodes` runs that
+   rollout without copying the map into every stored step (same entries, the map as a
+   broadcast view).
 2. **update**: :class:`~keys_rl.objectives.ReinforceLoss` on the ``[B, T]`` rollout,
    Adam step.
+
+With ``agents=K`` the same loop trains ``K`` independent agents at once
+(:mod:`keys_rl.agents`): rows ``[kB, (k+1)B)`` of every batch are agent ``k``'s, and
+agent ``k`` ends with the weights of its single run (see :func:`agent_configs`).
 3. **log**: success rate, steps to target (successful episodes) and return, averaged over
    ``log.every`` episodes, to a TorchRL logger (CSV by default) and the progress bar.
 
@@ -356,11 +362,14 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
     updates = -(-episodes // B)
     schedule = _make_schedule(tc, optim, updates)
     loggers = [_make_logger(cfg.log, members[k][1]) for k in todo]
-    policy = EpisodeParamsCache(actor) if tc.get("reuse_logits", True) else actor
+    reuse = tc.get("reuse_logits", True)
+    # with reuse_logits the network runs once per update: the logits of the wave, with gradients, serve the loss too
+    policy = EpisodeParamsCache(actor, keep_graph=True) if reuse else actor
+    cache = policy
     if stacked:
-        policy = SkipFinishedAgents(policy, streams)
+        policy = SkipFinishedAgents(cache, streams)
     # the map, the target and (with the cache: computed once per episode) the logits are stored once per rollout
-    static = (*EPISODE_STATIC_KEYS, K.LOGITS) if tc.get("reuse_logits", True) else EPISODE_STATIC_KEYS
+    static = (*EPISODE_STATIC_KEYS, K.LOGITS) if reuse else EPISODE_STATIC_KEYS
 
     # ---------------------------------------------------------------- loop
     from tqdm.auto import tqdm
@@ -373,8 +382,14 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
     snap_every = max(1, int(tc.get("snapshot_every", 0) or 0) // B) if tc.get("snapshot_every") else 0
     snap_config = resolved[0] if not stacked else {"agents": [resolved[k] for k in todo]}
     if cfg.get("resume"):
+        def same_config(old: dict) -> bool:  # a stack's snapshot: the same agents with the same configs
+            if not stacked:
+                return not config_diff(old, snap_config)
+            mine, theirs = snap_config["agents"], old.get("agents") or []
+            return len(mine) == len(theirs) and not any(config_diff(a, b) for a, b in zip(theirs, mine))
+
         state = load_snapshot(stack_dir, actor=actor, optim=optim, loss_fn=loss_fn, schedule=schedule, env=env,
-                              generators=generators, accept=lambda old: not config_diff(old, snap_config))
+                              generators=generators, accept=same_config)
         if state is not None:
             first, done_eps = state["update"], state["done_eps"]
             curves, windows = (state["curve"], state["window"]) if stacked else ([state["curve"]], [state["window"]])
@@ -390,6 +405,10 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
         # collect: one full episode per row, sampled by the current weights
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             rollout = rollout_episodes(env, env.budget, policy, static_keys=static)  # = env.rollout(...)
+        if reuse and cache.graph_params is not None:
+            logits = cache.graph_params.get(K.LOGITS)
+            rollout.set(K.LOGITS, logits.unsqueeze(1).expand(logits.shape[0], rollout.shape[1], *logits.shape[1:]))
+            cache.graph_params = None
         # update
         out = loss_fn(rollout)
         loss = sum(v for k, v in out.items() if k.startswith("loss_") and k != "loss_per_group")

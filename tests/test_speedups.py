@@ -202,3 +202,40 @@ def test_reinforce_log_prob_and_entropy_shortcut_equal_the_distribution_methods(
     for x, y in zip(ga, gb):
         torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6)
     assert a["entropy"] > 0
+
+
+def test_logits_kept_from_collection_give_the_recomputed_loss_and_gradients_exactly(tiny_world, vectors):
+    """train() runs the network once per update: the wave's logits (with gradients) serve the loss."""
+    from keys_rl.models import EpisodeParamsCache, make_actor
+    from keys_rl.objectives import ReinforceLoss
+    from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
+
+    env = SemanticMapEnv(batch_size=8, seed=5, world=tiny_world)
+    actor = make_actor(GCNPolicyNet(vectors))
+    loss_fn = ReinforceLoss(actor, gamma=0.5, baseline="batch_mean", entropy_coeff=0.01, episode_static=True)
+    torch.manual_seed(5)
+    cache = EpisodeParamsCache(actor, keep_graph=True)
+    with torch.no_grad():
+        ro = rollout_episodes(env, env.budget, cache, static_keys=(*EPISODE_STATIC_KEYS, K.LOGITS))
+    kept = cache.graph_params.get(K.LOGITS)
+    assert kept.requires_grad and not ro.get(K.LOGITS).requires_grad  # the rows sampled from a detached copy
+    calls = []
+    handle = actor.module[0].module.register_forward_hook(lambda *a: calls.append(1))
+    res = []
+    for reuse in (True, False):
+        actor.zero_grad()
+        td = ro.clone(False)
+        if reuse:
+            td.set(K.LOGITS, kept.unsqueeze(1).expand(-1, td.shape[1], -1))
+        n = len(calls)
+        out = loss_fn(td)
+        res.append((out, len(calls) - n))
+        (out["loss_objective"] + out["loss_entropy"]).backward(retain_graph=True)
+        res[-1] += ([p.grad.clone() for p in actor.parameters()],)
+    handle.remove()
+    (a, calls_a, ga), (b, calls_b, gb) = res
+    assert (calls_a, calls_b) == (0, 1)  # no forward pass in the loss when the logits are kept
+    for key in a.keys():
+        assert torch.equal(a[key], b[key]), key
+    for x, y in zip(ga, gb):
+        assert torch.equal(x, y)

@@ -1,0 +1,125 @@
+"""agents=K: a stack of independent agents gives every agent exactly its single run."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from test_train import tiny_cfg
+
+from keys_rl import SemanticMapEnv
+from keys_rl.agents import AgentStackEnv, AgentStreams, StackedPolicyNet
+from keys_rl.errors import ConfigError
+from keys_rl.models import GCNPolicyNet, make_actor
+from keys_rl.objectives import ReinforceLoss
+from keys_rl.report import find_runs
+from keys_rl.rollout import rollout_episodes
+from keys_rl.train import config_diff, train
+from keys_rl.vocab import class_vectors
+
+FAST = ["train.episodes=640", "eval.episodes=100", "eval.batch_size=100", "eval.baselines=[oracle]",
+        "log.plot=false", "log.logger=none"]
+AGENTS = [(3, 0), (4, 1)]  # (seed, env id): different seeds and different environments
+
+
+def weights(path):
+    return torch.load(Path(path), weights_only=True)["state_dict"]
+
+
+@pytest.fixture(scope="module")
+def stack_and_singles(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("agents")
+    stack = train(tiny_cfg(tmp / "stack", "agents=2", "agent_seeds=[3,4]", "agent_env_ids=[0,1]",
+                           "train.snapshot_every=320", *FAST))
+    singles = [train(tiny_cfg(tmp / f"single{k}", f"seed={s}", f"env.id={e}", *FAST)) for k, (s, e) in enumerate(AGENTS)]
+    return tmp, stack, singles
+
+
+def test_agent_k_of_a_stack_is_its_single_run_bit_for_bit(stack_and_singles):
+    _, stack, singles = stack_and_singles
+    assert len(stack["agents"]) == 2
+    for got, want in zip(stack["agents"], singles):
+        a, b = weights(got["checkpoint"]), weights(want["checkpoint"])
+        assert a.keys() == b.keys()
+        assert all(torch.equal(a[n], b[n]) for n in a)
+        assert got["curve"] == want["curve"]  # success, steps, return, loss and entropy of every window
+        drop = lambda m: {k: v for k, v in m.items() if k != "policy"}  # noqa: E731 - the checkpoint path
+        assert drop(got["train"]) == drop(want["train"])
+        assert got["baselines"] == want["baselines"]
+        assert not config_diff(got["config"], want["config"])  # the agent records its single run's config
+    # the agents really differ (different seeds and environments), so the equality above is not trivial
+    a0, a1 = weights(stack["agents"][0]["checkpoint"]), weights(stack["agents"][1]["checkpoint"])
+    assert not all(torch.equal(a0[n], a1[n]) for n in a0)
+
+
+def test_stack_directories_have_the_form_of_single_runs(stack_and_singles):
+    tmp, stack, _ = stack_and_singles
+    for k, (seed, env_id) in enumerate(AGENTS):
+        d = tmp / "stack" / f"agent{k}_env{env_id}_seed{seed}"
+        assert (d / "policy.pt").is_file() and (d / "metrics.json").is_file()
+        assert (d / ".hydra" / "config.yaml").is_file()
+        assert json.loads((d / "metrics.json").read_text())["config"]["seed"] == seed
+    runs = find_runs(tmp / "stack")  # the report sees the agents as two complete runs
+    assert sorted(r.name for r in runs) == ["agent0_env0_seed3", "agent1_env1_seed4"]
+    assert all(r.status == "complete" for r in runs)
+
+
+def test_finished_agents_are_skipped_and_a_snapshot_resumes_to_the_same_weights(stack_and_singles, capsys):
+    tmp, stack, _ = stack_and_singles
+    again = train(tiny_cfg(tmp / "stack", "agents=2", "agent_seeds=[3,4]", "agent_env_ids=[0,1]",
+                           "train.snapshot_every=320", *FAST))
+    assert "skipping" in capsys.readouterr().out
+    assert [a["curve"] for a in again["agents"]] == [a["curve"] for a in stack["agents"]]
+    # the stack's snapshot (written at episode 320) continues to the uninterrupted weights
+    assert (tmp / "stack" / "resume.pt").is_file()
+    for k in range(2):
+        (Path(stack["agents"][k]["run_dir"]) / "metrics.json").unlink()
+    resumed = train(tiny_cfg(tmp / "stack", "agents=2", "agent_seeds=[3,4]", "agent_env_ids=[0,1]",
+                             "train.snapshot_every=320", "resume=true", *FAST))
+    assert "resumed" in capsys.readouterr().out
+    for got, want in zip(resumed["agents"], stack["agents"]):
+        assert got["curve"] == want["curve"]
+
+
+def test_grouped_loss_is_the_sum_of_per_agent_losses():
+    world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
+    envs = [SemanticMapEnv(batch_size=6, env_id=i, seed=i, world=world) for i in (0, 1)]
+    net = GCNPolicyNet(class_vectors(envs[0].ontology.classes))
+    actor = make_actor(net)
+    parts = [rollout_episodes(e, e.budget, actor) for e in envs]
+    T = max(p.shape[1] for p in parts)
+    parts = [torch.cat([p, p[:, -1:].expand(6, T - p.shape[1])], 1) if p.shape[1] < T else p for p in parts]
+    both = torch.cat([p.exclude(*[k for k in p.keys() if k.startswith("lm_")]) for p in parts])
+    kw = dict(gamma=0.5, baseline="batch_mean", entropy_coeff=0.01, episode_static=True)
+    grouped = ReinforceLoss(actor, groups=2, **kw)(both)
+    single = [ReinforceLoss(actor, **kw)(p) for p in parts]
+    total = sum(s["loss_objective"] for s in single)
+    torch.testing.assert_close(grouped["loss_objective"], total)
+    for key in ("return", "entropy", "baseline"):
+        torch.testing.assert_close(grouped[key], torch.stack([s[key] for s in single]))
+    torch.testing.assert_close(grouped["loss_per_group"],
+                               torch.stack([s["loss_objective"] + s["loss_entropy"] for s in single]))
+
+
+def test_stack_parts_refuse_what_they_cannot_do(tmp_path):
+    world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
+    env = AgentStackEnv([SemanticMapEnv(batch_size=3, env_id=i, seed=i, world=world) for i in (0, 1)])
+    td = env.reset()
+    assert td.batch_size == torch.Size([6])
+    with pytest.raises(NotImplementedError, match="resets all rows at once"):
+        env.reset(TensorDict({"_reset": torch.tensor([True, False] * 3)[:, None]}, batch_size=[6]))
+    with pytest.raises(ConfigError, match="the same batch size"):
+        AgentStackEnv([SemanticMapEnv(batch_size=3, world=world), SemanticMapEnv(batch_size=4, world=world)])
+    with pytest.raises(ConfigError, match="plain training env"):
+        AgentStackEnv([SemanticMapEnv(batch_size=3, world=world, track_path=True)])
+    net = StackedPolicyNet([GCNPolicyNet(class_vectors(env.ontology.classes)) for _ in range(2)], rows=3)
+    with pytest.raises(ValueError, match="whole stacked batches"):
+        net(td["node_class"][:4], td["edge_index"][:4], td["edge_mask"][:4], td["target"][:4], td["action_mask"][:4])
+    streams = AgentStreams([torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)], rows=3)
+    first = streams(6, torch.float32, "cpu")
+    assert first.shape == (6, 1) and not torch.equal(first[:3], first[3:])
+    with pytest.raises(ConfigError, match="agent_seeds"):
+        train(tiny_cfg(tmp_path, "agents=2", "agent_seeds=[1,2,3]"))
+    with pytest.raises(ConfigError, match="different"):
+        train(tiny_cfg(tmp_path, "agents=2", "agent_seeds=[1,1]"))
