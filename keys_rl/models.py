@@ -289,22 +289,39 @@ class GCNPolicyNet(nn.Module):
             ``[len(rows), F]`` (or ``[B, N, F]`` when ``rows`` is None).
         """
         B, N = node_class.shape
+        if rows is None:
+            groups = layout_groups(node_class, edge_index, edge_mask) if (
+                self.dedup_layouts if dedup is None else dedup) else None
+            if groups is None:
+                return self._embed(node_class, edge_index, edge_mask, None, None)
+            first, inverse = groups
+            maps = (node_class[first], edge_index[first], edge_mask[first])
+            return self._embed(*maps, None, None).view(first.numel(), N, -1)[inverse]
+        x, index = self.embed_unique(node_class, edge_index, edge_mask, rows, used, dedup)
+        return x[index]
+
+    def embed_unique(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor,
+                     used: Tensor | None = None, dedup: bool | None = None) -> tuple[Tensor, Tensor]:
+        """:meth:`embed` of ``rows`` as ``(x [R, F], index [len(rows)])`` with ``embed(...) == x[index]``.
+
+        ``x`` holds each distinct (map, node) once, so per-node work after the GCN (the
+        node half of the first MLP layer) can run on ``x`` before the gather.
+        """
+        B, N = node_class.shape
         groups = layout_groups(node_class, edge_index, edge_mask) if (
             self.dedup_layouts if dedup is None else dedup) else None
         if groups is None:
-            return self._embed(node_class, edge_index, edge_mask, rows, used)
+            return self._embed(node_class, edge_index, edge_mask, rows, used), torch.arange(rows.numel(), device=rows.device)
         first, inverse = groups
         U = first.numel()
         maps = (node_class[first], edge_index[first], edge_mask[first])
-        if rows is None:
-            return self._embed(*maps, None, None).view(U, N, -1)[inverse]
         shared = inverse[rows // N] * N + rows % N  # the same node in its map's representative
         need = torch.zeros(U * N, dtype=torch.bool, device=rows.device)
         need[shared if used is None else shared[used]] = True
         ids = need.nonzero().squeeze(-1)
         pos = torch.zeros(U * N, dtype=torch.long, device=rows.device).index_put_(
             (ids,), torch.arange(ids.numel(), device=rows.device))
-        return self._embed(*maps, ids, None)[pos[shared]]
+        return self._embed(*maps, ids, None), pos[shared]
 
     def _embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None,
                used: Tensor | None) -> Tensor:
@@ -407,13 +424,14 @@ class GCNPolicyNet(nn.Module):
         idx = idx[:, :width]  # unused slots point at node 0; their values are dropped
         used = torch.arange(width, device=idx.device) < (rank[:, -1:] + 1)
         rows = (idx + (torch.arange(B, device=idx.device) * N)[:, None]).reshape(-1)
-        z = self.embed(node_class, edge_index, edge_mask, rows, used.reshape(-1)).view(B, width, -1)
+        x, index = self.embed_unique(node_class, edge_index, edge_mask, rows, used.reshape(-1))
         zt = self.embed_target(target)  # [B, F]
         if self.target_blind:
             zt = torch.zeros_like(zt)
-        first, F = self.mlp[0], z.shape[-1]
-        # f1([z_i || z_t]) = W_node z_i + (W_target z_t + b): the target half once per row
-        hid = torch.baddbmm((zt @ first.weight[:, F:].T + first.bias)[:, None], z, first.weight[:, :F].T.expand(B, F, -1))
+        first, F = self.mlp[0], x.shape[-1]
+        # f1([z_i || z_t]) = W_node z_i + (W_target z_t + b): the node half once per distinct (map, node),
+        # shared by the rows (targets) that need it, the target half once per row
+        hid = (x @ first.weight[:, :F].T)[index].view(B, width, -1) + (zt @ first.weight[:, F:].T + first.bias)[:, None]
         for layer in self.mlp[1:]:
             hid = layer(torch.relu(hid))
         logits = torch.zeros(B, N + 1, dtype=hid.dtype, device=hid.device)  # column N collects unused slots
@@ -468,16 +486,48 @@ class InverseCDFMaskedCategorical(MaskedCategorical):
             return super().sample(sample_shape)
         shape = torch.Size(sample_shape or ()) + self._batch_shape
         probs = self.probs.detach()
-        flat = probs.reshape(-1, probs.shape[-1])
-        cdf = flat.cumsum(-1)
-        if self._uniform is None:
-            u = torch.rand(flat.shape[0], 1, dtype=cdf.dtype, device=cdf.device)
-        else:
-            u = self._uniform(flat.shape[0], cdf.dtype, cdf.device)
-        u = u * cdf[:, -1:]
-        idx = torch.searchsorted(cdf, u, right=True).squeeze(-1)
-        last = torch.where(flat > 0, torch.arange(flat.shape[-1], device=flat.device), -1).amax(-1)
-        return torch.minimum(idx, last).reshape(shape)
+        return inverse_cdf_sample(probs.reshape(-1, probs.shape[-1]), self._uniform).reshape(shape)
+
+
+def inverse_cdf_sample(probs: Tensor, uniform: Callable | None = None) -> Tensor:
+    """One draw per row of ``probs [R, N]`` (rows need not be normalised) by inverse-CDF lookup.
+
+    ``uniform(R, dtype, device)`` supplies the ``[R, 1]`` uniform numbers (default: the
+    global RNG's ``torch.rand``). See :class:`InverseCDFMaskedCategorical`.
+    """
+    cdf = probs.cumsum(-1)
+    if uniform is None:
+        u = torch.rand(probs.shape[0], 1, dtype=cdf.dtype, device=cdf.device)
+    else:
+        u = uniform(probs.shape[0], cdf.dtype, cdf.device)
+    idx = torch.searchsorted(cdf, u * cdf[:, -1:], right=True).squeeze(-1)
+    last = torch.where(probs > 0, torch.arange(probs.shape[-1], device=probs.device), -1).amax(-1)
+    return torch.minimum(idx, last)
+
+
+def masked_categorical_keys(actor, cls: type = MaskedCategorical) -> tuple | None:
+    """``(logits_key, mask_key)`` if ``actor``'s last module samples a ``cls`` (sub)class from exactly those, else None."""
+    try:
+        mod = actor[-1]
+    except (TypeError, IndexError, KeyError):
+        return None
+    dist_cls = getattr(mod, "distribution_class", None)
+    if not (isinstance(dist_cls, type) and issubclass(dist_cls, cls)):
+        return None
+    keys = dict(zip(getattr(mod, "dist_keys", ()), getattr(mod, "in_keys", ())))
+    return (keys["logits"], keys["mask"]) if set(keys) == {"logits", "mask"} else None
+
+
+def masked_probs(logits: Tensor, mask: Tensor, log: bool = True) -> tuple[Tensor, Tensor | None]:
+    """``(probs, log_probs)`` of ``MaskedCategorical(logits, mask=mask)`` (0 and ``-inf`` outside ``mask``).
+
+    The distribution's own values up to float rounding, from fused ``softmax`` /
+    ``log_softmax`` kernels: on CPU ``logsumexp`` (the distribution's normalisation) and
+    ``exp`` of ``-inf`` entries are each several times slower. ``log=False`` skips the
+    log-probabilities (``None``).
+    """
+    masked = logits.masked_fill(~mask, float("-inf"))
+    return torch.softmax(masked, -1), (torch.log_softmax(masked, -1) if log else None)
 
 
 def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K.ACTION_MASK,
@@ -577,9 +627,11 @@ class EpisodeParamsCache(TensorDictModuleBase):
         4
     """
 
-    def __init__(self, actor: ProbabilisticTensorDictSequential, step_key=K.STEP_COUNT, keep_graph: bool = False):
+    def __init__(self, actor: ProbabilisticTensorDictSequential, step_key=K.STEP_COUNT, keep_graph: bool = False,
+                 fast_sample: bool = True):
         super().__init__()
         self.actor, self.step_key, self.keep_graph = actor, step_key, bool(keep_graph)
+        self.fast_sample = bool(fast_sample)
         self.in_keys = list(dict.fromkeys([*actor.in_keys, step_key]))
         self.out_keys = list(actor.out_keys)
         self._params: TensorDictBase | None = None
@@ -613,4 +665,33 @@ class EpisodeParamsCache(TensorDictModuleBase):
                 cache.set(key, cache.get(key).index_put((rows,), part.get(key)))
         self._params = cache
         tensordict.update(cache)
+        if self.fast_sample and self._sample(tensordict):
+            return tensordict
         return self.actor[-1](tensordict)
+
+    def _sample(self, tensordict: TensorDictBase) -> bool:
+        """The actor's sampling step for :class:`InverseCDFMaskedCategorical`, without building the distribution.
+
+        Writes what the actor's last module writes (``action`` and its log-probability),
+        drawn from the same law with the same uniform numbers: probabilities from
+        :func:`masked_probs`, the draw from :func:`inverse_cdf_sample`. Returns False
+        (nothing done) for other distributions, sparse masks or non-random exploration.
+        """
+        from tensordict.nn import interaction_type
+
+        mod = self.actor[-1]
+        keys = masked_categorical_keys(self.actor, InverseCDFMaskedCategorical)
+        if keys is None or len(mod.out_keys) > 2:
+            return False
+        if (interaction_type() or mod.default_interaction_type) != InteractionType.RANDOM:
+            return False
+        logits, mask = tensordict.get(keys[0]), tensordict.get(keys[1])
+        if mask.dtype != torch.bool or mask.shape != logits.shape:
+            return False
+        probs, _ = masked_probs(logits.detach(), mask, log=False)
+        flat = probs.reshape(-1, probs.shape[-1])
+        action = inverse_cdf_sample(flat, (mod.distribution_kwargs or {}).get("uniform"))
+        tensordict.set(mod.out_keys[0], action.reshape(probs.shape[:-1]))
+        if mod.return_log_prob:
+            tensordict.set(mod.log_prob_key, flat.gather(-1, action[:, None]).log().reshape(probs.shape[:-1]))
+        return True

@@ -238,11 +238,11 @@ class ReinforceLoss(LossModule):
                            f"Rename it with loss.set_keys({name}=...) if it is stored under another key.")
         return value
 
-    def _distribution(self, tensordict: TensorDictBase, valid: torch.Tensor):
-        """The actor's distribution at the ``M`` valid steps, rebuilt from stored observations and masks."""
+    def _step_params(self, tensordict: TensorDictBase, valid: torch.Tensor) -> TensorDictBase | None:
+        """The actor's distribution parameters at the ``M`` valid steps (``None``: not episode-static)."""
         actor = self.actor_network
         if not self.episode_static:
-            return actor.get_dist(tensordict.select(*actor.in_keys, strict=False)[valid])
+            return None
         first = tensordict[:, 0].select(*actor.in_keys, strict=False)
         static = [k for k in actor.dist_params_keys if k not in first.keys(True)]
         stored = tensordict[:, 0].select(*static, strict=False)
@@ -254,24 +254,36 @@ class ReinforceLoss(LossModule):
         episode = valid.nonzero()[:, 0]
         for key in static:
             steps.set(key, params.get(key)[episode])
-        return actor.build_dist_from_params(steps)
+        return steps
 
-    def _log_prob_entropy(self, dist, action: torch.Tensor):
-        """``(log_prob, entropy)`` of ``dist``; for a dense-mask ``MaskedCategorical`` from its normalised logits.
+    def _log_prob_entropy(self, tensordict: TensorDictBase, valid: torch.Tensor, action: torch.Tensor):
+        """``(log_prob, entropy)`` ``[M]`` of the stored actions under the actor's distribution at the valid steps.
 
-        ``MaskedCategorical.log_prob`` and ``.entropy`` each normalise the logits again (a
-        ``log_softmax`` over all nodes per step); the distribution already holds them
-        normalised, so a gather and one ``exp`` give the same values. The entropy is
-        only differentiated when ``entropy_coeff > 0`` (it is a logged statistic otherwise).
+        For :class:`~torchrl.modules.MaskedCategorical` with a dense mask (the GCN actor)
+        both come from :func:`~keys_rl.models.masked_probs` of the parameters —
+        the distribution's own normalised logits up to float rounding — without building
+        the distribution (its ``logsumexp`` normalisation is the slow part on CPU); other
+        distributions use their ``log_prob`` and ``entropy``. The entropy is only
+        differentiated when ``entropy_coeff > 0`` (a logged statistic otherwise).
         """
-        if isinstance(dist, MaskedCategorical) and not dist._sparse_mask and action.shape == dist.logits.shape[:-1]:
-            logits = dist.logits  # log-probabilities, -inf outside the mask
-            log_prob = logits.gather(-1, action[..., None].long()).squeeze(-1)
-            with torch.set_grad_enabled(torch.is_grad_enabled() and self.entropy_coeff > 0):
-                p = logits.exp()
-                entropy = -(p * logits.masked_fill(p == 0, 0.0)).sum(-1)  # 0 log 0 = 0, no NaN gradient
-            return log_prob, entropy
-        return dist.log_prob(action), dist.entropy()
+        from keys_rl.models import masked_categorical_keys, masked_probs
+
+        actor = self.actor_network
+        steps = self._step_params(tensordict, valid)
+        keys = masked_categorical_keys(actor) if steps is not None else None
+        logits, mask = (steps.get(keys[0], None), steps.get(keys[1], None)) if keys else (None, None)
+        if logits is not None and mask is not None and mask.dtype == torch.bool and mask.shape == logits.shape:
+            p, log_p = masked_probs(logits, mask)  # 0 and -inf outside the mask
+        else:
+            dist = actor.get_dist(tensordict.select(*actor.in_keys, strict=False)[valid]) if steps is None \
+                else actor.build_dist_from_params(steps)
+            if not (isinstance(dist, MaskedCategorical) and not dist._sparse_mask and action.shape == dist.logits.shape[:-1]):
+                return dist.log_prob(action), dist.entropy()
+            log_p, p = dist.logits, dist.probs
+        log_prob = log_p.gather(-1, action[..., None].long()).squeeze(-1)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and self.entropy_coeff > 0):
+            entropy = -(p * torch.where(p > 0, log_p, 0.0)).sum(-1)  # 0 log 0 = 0, no NaN gradient
+        return log_prob, entropy
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if tensordict.ndim != 2:
@@ -287,8 +299,7 @@ class ReinforceLoss(LossModule):
         baseline = self._baseline(grouped(returns), grouped(valid)).reshape(returns.shape)
         advantage = (returns - baseline)[valid]
 
-        dist = self._distribution(tensordict, valid)
-        log_prob, entropy = self._log_prob_entropy(dist, self._get(tensordict, keys.action, "action")[valid])
+        log_prob, entropy = self._log_prob_entropy(tensordict, valid, self._get(tensordict, keys.action, "action")[valid])
         terms = -(advantage.detach() * log_prob)
         out = {"loss_objective": terms.sum() / B}
         if self.entropy_coeff > 0:

@@ -44,9 +44,10 @@ def test_agent_k_of_a_stack_is_its_single_run_bit_for_bit(stack_and_singles):
         assert a.keys() == b.keys()
         assert all(torch.equal(a[n], b[n]) for n in a)
         assert got["curve"] == want["curve"]  # success, steps, return, loss and entropy of every window
+        same = lambda a, b: json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)  # noqa: E731 - NaN == NaN
         drop = lambda m: {k: v for k, v in m.items() if k != "policy"}  # noqa: E731 - the checkpoint path
-        assert drop(got["train"]) == drop(want["train"])
-        assert got["baselines"] == want["baselines"]
+        assert same(drop(got["train"]), drop(want["train"]))
+        assert same(got["baselines"], want["baselines"])
         assert not config_diff(got["config"], want["config"])  # the agent records its single run's config
     # the agents really differ (different seeds and environments), so the equality above is not trivial
     a0, a1 = weights(stack["agents"][0]["checkpoint"]), weights(stack["agents"][1]["checkpoint"])

@@ -189,7 +189,11 @@ def test_reinforce_log_prob_and_entropy_shortcut_equal_the_distribution_methods(
     res = []
     for shortcut in (True, False):
         if not shortcut:
-            monkeypatch.setattr(ReinforceLoss, "_log_prob_entropy", lambda self, d, a: (d.log_prob(a), d.entropy()))
+            def plain(self, td, valid, action):  # the network at every step, MaskedCategorical's own methods
+                dist = self.actor_network.get_dist(td.select(*self.actor_network.in_keys, strict=False)[valid])
+                return dist.log_prob(action), dist.entropy()
+
+            monkeypatch.setattr(ReinforceLoss, "_log_prob_entropy", plain)
         actor.zero_grad()
         out = ReinforceLoss(actor, gamma=0.9, baseline="batch_mean", entropy_coeff=entropy_coeff,
                             episode_static=True)(ro)
@@ -239,3 +243,22 @@ def test_logits_kept_from_collection_give_the_recomputed_loss_and_gradients_exac
         assert torch.equal(a[key], b[key]), key
     for x, y in zip(ga, gb):
         assert torch.equal(x, y)
+
+
+def test_cached_fast_sampler_draws_what_the_actor_draws(tiny_world, vectors):
+    """EpisodeParamsCache samples without building MaskedCategorical: same actions, same log-probs."""
+    from keys_rl.models import EpisodeParamsCache, make_actor
+
+    env = SemanticMapEnv(batch_size=32, seed=2, world=tiny_world)
+    actor = make_actor(GCNPolicyNet(vectors))
+    outs = []
+    for fast in (True, False):
+        env.set_seed(2)
+        torch.manual_seed(2)
+        with torch.no_grad():
+            outs.append(env.rollout(env.budget, EpisodeParamsCache(actor, fast_sample=fast), break_when_all_done=True))
+    fast, plain = outs
+    assert fast.shape == plain.shape
+    assert torch.equal(fast["action"], plain["action"])  # the same uniform numbers give the same nodes
+    torch.testing.assert_close(fast[K.SAMPLE_LOG_PROB], plain[K.SAMPLE_LOG_PROB], rtol=1e-5, atol=1e-5)
+    assert bool(fast["action_mask"].gather(-1, fast["action"][..., None]).all())  # only allowed nodes
