@@ -46,7 +46,7 @@ from tensordict.nn import TensorDictModuleBase
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
 
-__all__ = ["BASELINES", "OraclePaperPolicy", "OraclePolicy", "RandomPolicy", "make_baseline"]
+__all__ = ["BASELINES", "OraclePaperPolicy", "OraclePolicy", "RandomPolicy", "make_baseline", "uniform_choice"]
 
 
 class _GreedyMaskedPolicy(TensorDictModuleBase):
@@ -101,15 +101,33 @@ class _GreedyMaskedPolicy(TensorDictModuleBase):
         return mask & (score >= best - self.atol)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        cand = self.candidates(tensordict)
-        # uniform choice among candidates: the argmax of i.i.d. uniform keys
-        keys = torch.rand(cand.shape, generator=self._generator(cand.device), device=cand.device)
-        action = torch.where(cand, keys, -1.0).argmax(-1)
-        tensordict.set(K.ACTION, action)
+        tensordict.set(K.ACTION, uniform_choice(self.candidates(tensordict), self._generator(tensordict.device)))
         return tensordict
 
     def extra_repr(self) -> str:
         return f"score_key={self.score_key!r}, seed={self.seed}"
+
+
+def uniform_choice(cand: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Index of a uniformly chosen ``True`` entry of every row of ``cand [*B, N]`` (rows must have one).
+
+    One uniform number per row picks the rank ``k`` among the row's candidates, and a
+    search in their running count finds the ``k``-th: the law of the argmax of i.i.d.
+    uniform keys over the candidates, without drawing ``N`` numbers per row.
+
+    Example:
+        >>> import torch
+        >>> c = torch.tensor([[False, True, False, True], [True, False, False, False]])
+        >>> a = uniform_choice(c, torch.Generator().manual_seed(0))
+        >>> bool(c.gather(1, a[:, None]).all())
+        True
+    """
+    flat = cand.reshape(-1, cand.shape[-1])
+    count = flat.cumsum(-1, dtype=torch.int32)
+    total = count[:, -1:]
+    u = torch.rand(total.shape, generator=generator, device=cand.device, dtype=torch.float64)
+    k = torch.minimum((u * total).to(torch.int32), total - 1)  # rank of the chosen candidate, 0-based
+    return torch.searchsorted(count, k, right=True).squeeze(-1).reshape(cand.shape[:-1])
 
 
 class RandomPolicy(_GreedyMaskedPolicy):

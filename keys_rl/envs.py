@@ -66,6 +66,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from keys_rl import keys as K
+from keys_rl.baselines import uniform_choice
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.ontology import Ontology
 from keys_rl.world import WorldConfig, environment, generate_layouts
@@ -172,7 +173,8 @@ class SemanticMapEnv(EnvBase):
         fresh_layouts: draw a new layout every episode instead of the id's fixed one.
         budget: goals per episode (paper: 10).
         mask_visited: mask already visited poses in ``action_mask``.
-        privileged: also write ``oracle_prob`` / ``oracle_paper`` (for the oracles).
+        privileged: also write ``oracle_prob`` / ``oracle_paper`` (for the oracles): True
+            for both, or a sequence of the ones wanted (each costs compute every step).
         world: a :class:`~keys_rl.world.WorldConfig` or mapping of its fields.
         ontology: an :class:`~keys_rl.ontology.Ontology`, or a name/path for
             :meth:`Ontology.load` (default ``"paper"``).
@@ -211,7 +213,7 @@ class SemanticMapEnv(EnvBase):
         fresh_layouts: bool = False,
         budget: int = 10,
         mask_visited: bool = True,
-        privileged: bool = False,
+        privileged: bool | Sequence[str] = False,
         world: WorldConfig | dict | None = None,
         ontology: Ontology | str | None = None,
         seed: int = 0,
@@ -232,7 +234,15 @@ class SemanticMapEnv(EnvBase):
         self.env_ids = [env_id] if isinstance(env_id, int) and not isinstance(env_id, bool) else list(env_id)
         self.target_set = targets
         self.fresh_layouts, self.budget = bool(fresh_layouts), budget
-        self.mask_visited, self.privileged, self.validate_actions = mask_visited, privileged, validate_actions
+        self.mask_visited, self.validate_actions = mask_visited, validate_actions
+        if isinstance(privileged, bool):
+            self.privileged_keys = tuple(K.PRIVILEGED_KEYS) if privileged else ()
+        else:
+            self.privileged_keys = tuple(privileged)
+            unknown = [k for k in self.privileged_keys if k not in K.PRIVILEGED_KEYS]
+            if unknown:
+                raise ConfigError("privileged", list(privileged), f"True, False or a subset of {list(K.PRIVILEGED_KEYS)}")
+        self.privileged = bool(self.privileged_keys)
         generated, models = environment(self.env_ids, self.world, self.ontology)
         layouts = generated if layouts is None else self._check_layouts(layouts)
         edge_length = layouts.get(K.EDGE_LENGTH) if K.EDGE_LENGTH in layouts.keys() else None
@@ -261,18 +271,20 @@ class SemanticMapEnv(EnvBase):
     def _make_spec(self):
         B, N, E, C = self.batch_size[0], self._num_nodes, self._num_edges, len(self.ontology.classes)
         mask = lambda: Binary(n=N, shape=(B, N), dtype=torch.bool, device=self.device)  # noqa: E731
+        # ids are Categorical specs (values 0..n-1): Bounded [B, N] specs would also be right, but TorchRL
+        # compares their full low/high tensors when it sets the batch size (tens of ms per env at B=1000)
         obs = {
-            K.NODE_CLASS: Bounded(0, C - 1, shape=(B, N), dtype=torch.long, device=self.device),
+            K.NODE_CLASS: Categorical(C, shape=(B, N), dtype=torch.long, device=self.device),
             K.NODE_MASK: mask(),
             K.POSE_MASK: mask(),
-            K.EDGE_INDEX: Bounded(0, N - 1, shape=(B, 2, E), dtype=torch.long, device=self.device),
+            K.EDGE_INDEX: Categorical(N, shape=(B, 2, E), dtype=torch.long, device=self.device),
             K.EDGE_MASK: Binary(n=E, shape=(B, E), dtype=torch.bool, device=self.device),
-            K.TARGET: Bounded(0, C - 1, shape=(B,), dtype=torch.long, device=self.device),
+            K.TARGET: Categorical(C, shape=(B,), dtype=torch.long, device=self.device),
             K.ACTION_MASK: mask(),
-            K.STEP_COUNT: Bounded(0, self.budget, shape=(B, 1), dtype=torch.long, device=self.device),
+            K.STEP_COUNT: Categorical(self.budget + 1, shape=(B, 1), dtype=torch.long, device=self.device),
         }
         if self.privileged:
-            for key in K.PRIVILEGED_KEYS:
+            for key in self.privileged_keys:
                 obs[key] = Bounded(0.0, 1.0, shape=(B, N), dtype=torch.float32, device=self.device)
         if self.track_path:
             obs[K.CURRENT_POSE] = Bounded(-1, N - 1, shape=(B,), dtype=torch.long, device=self.device)
@@ -460,7 +472,7 @@ class SemanticMapEnv(EnvBase):
         episode = self._spawn(layouts, self._models[bank], None if self.fresh_layouts else bank)
         if self._paths:
             episode.update(self._path_state(layouts, None if self.fresh_layouts else bank, episode["found"]))
-        if self._state is None:
+        if self._state is None or len(idx) == B:  # every row: the new episodes are the state
             self._state = episode
         else:  # out of place: tensors handed out in earlier observations stay intact
             self._state = self._state.clone(False)
@@ -585,11 +597,15 @@ class SemanticMapEnv(EnvBase):
         """Exact posterior per pose (landmarks seen from visited poses are known empty) and the paper's max."""
         src, dst = s["lm_src"], s["lm_dst"]
         p = s["landmark_prob"].gather(1, src) * s["lm_edge_mask"]
-        open_ = ~s["checked"].gather(1, src)
-        log_miss = torch.zeros_like(s["landmark_prob"]).scatter_add(1, dst, torch.log1p(-p * open_))
-        best = torch.zeros_like(s["landmark_prob"]).scatter_reduce(1, dst, p, "amax")
-        pose = s[K.POSE_MASK]
-        return {K.ORACLE_PROB: torch.where(pose, -torch.expm1(log_miss), 0.0), K.ORACLE_PAPER: torch.where(pose, best, 0.0)}
+        pose, out = s[K.POSE_MASK], {}
+        if K.ORACLE_PROB in self.privileged_keys:
+            open_ = ~s["checked"].gather(1, src)
+            log_miss = torch.zeros_like(s["landmark_prob"]).scatter_add(1, dst, torch.log1p(-p * open_))
+            out[K.ORACLE_PROB] = torch.where(pose, -torch.expm1(log_miss), 0.0)
+        if K.ORACLE_PAPER in self.privileged_keys:
+            best = torch.zeros_like(s["landmark_prob"]).scatter_reduce(1, dst, p, "amax")
+            out[K.ORACLE_PAPER] = torch.where(pose, best, 0.0)
+        return out
 
     # ------------------------------------------------------------- utilities
     def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
@@ -600,7 +616,7 @@ class SemanticMapEnv(EnvBase):
             mask = tensordict.get(K.ACTION_MASK)
         if mask is None:
             return super().rand_action(tensordict)
-        action = torch.rand(mask.shape, device=mask.device).masked_fill_(~mask, -1.0).argmax(-1)
+        action = uniform_choice(mask)
         if tensordict is None:
             return TensorDict({K.ACTION: action}, batch_size=self.batch_size, device=self.device)
         tensordict.set(K.ACTION, action)
@@ -662,7 +678,7 @@ _UNSET = object()
 
 
 def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, seed: int = 0,
-             device="cpu", privileged: bool = False, fresh_layouts: bool | None = None,
+             device="cpu", privileged: bool | Sequence[str] = False, fresh_layouts: bool | None = None,
              layouts: TensorDictBase | None = None, start_pose=_UNSET, travel_cost: float | None = None,
              track_path: bool = False) -> SemanticMapEnv:
     """Builds the env of an ``env`` config node (``conf/env/*.yaml``) for one evaluation set.

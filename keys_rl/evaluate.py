@@ -358,15 +358,15 @@ def episode_cached(policy):
     return EpisodeParamsCache(policy)
 
 
-def needs_privileged(policy) -> bool:
-    """Whether ``policy`` reads ``oracle_prob`` / ``oracle_paper`` (True when it does not declare
-    ``in_keys``). The privileged scores cost compute but no randomness, so episodes are the same
-    either way."""
+def needs_privileged(policy) -> tuple[str, ...] | bool:
+    """The privileged keys ``policy`` reads (``oracle_prob`` / ``oracle_paper``; True, all of them,
+    when it does not declare ``in_keys``), for ``SemanticMapEnv(privileged=...)``. The privileged
+    scores cost compute but no randomness, so episodes are the same either way."""
     in_keys = getattr(policy, "in_keys", None)
     if in_keys is None:
         return True
     flat = {k if isinstance(k, str) else k[-1] for k in in_keys}
-    return bool(flat & set(K.PRIVILEGED_KEYS))
+    return tuple(k for k in K.PRIVILEGED_KEYS if k in flat)
 
 
 def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, seed: int = 0,
