@@ -191,3 +191,16 @@ def test_custom_layouts_hook(tiny_world):
     bad[K.NODE_CLASS][0, -1] = len(onto.classes) + 3
     with pytest.raises(KeysRLError, match="does not define"):
         SemanticMapEnv(layouts=bad, world=tiny_world)
+
+
+def test_privileged_subset_writes_only_the_requested_scores_with_the_same_values(tiny_world):
+    full = SemanticMapEnv(batch_size=4, seed=1, world=tiny_world, privileged=True)
+    part = SemanticMapEnv(batch_size=4, seed=1, world=tiny_world, privileged=[K.ORACLE_PROB])
+    torch.manual_seed(0)
+    a = full.rollout(5, break_when_all_done=False)
+    torch.manual_seed(0)
+    b = part.rollout(5, break_when_all_done=False)
+    assert K.ORACLE_PAPER not in b.keys() and K.ORACLE_PAPER in a.keys()
+    assert torch.equal(a[K.ORACLE_PROB], b[K.ORACLE_PROB])
+    with pytest.raises(ConfigError, match="subset"):
+        SemanticMapEnv(batch_size=1, world=tiny_world, privileged=["oracle_probs"])
