@@ -511,6 +511,7 @@ class SemanticMapEnv(EnvBase):
                 K.TARGET: self._target_ids[choice],
                 "found": poses_seeing(layouts, spawned),
                 "visited": torch.zeros(n, N, dtype=torch.bool, device=self.device),
+                "unvisited": layouts[K.POSE_MASK].sum(-1, keepdim=True),  # poses not visited yet (a count)
                 K.STEP_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
             }
         )
@@ -555,6 +556,8 @@ class SemanticMapEnv(EnvBase):
                 )
         s = s.clone(False)
         hit = s["found"].gather(1, action)
+        first_visit = s[K.POSE_MASK].gather(1, action) & ~s["visited"].gather(1, action)
+        s["unvisited"] = s["unvisited"] - first_visit.long()
         s["visited"] = s["visited"].scatter(1, action, True)
         s[K.STEP_COUNT] = s[K.STEP_COUNT] + 1
         if self._paths:  # travel from the current pose (none yet: the first goal is free)
@@ -567,7 +570,7 @@ class SemanticMapEnv(EnvBase):
             seen = (s["lm_dst"] == action) & s["lm_edge_mask"]
             s["checked"] = s["checked"].scatter_reduce(1, s["lm_src"], seen, "amax")
         self._state = s
-        exhausted = ~(s[K.POSE_MASK] & ~s["visited"]).any(-1, keepdim=True)
+        exhausted = s["unvisited"] == 0
         truncated = ~hit & ((s[K.STEP_COUNT] >= self.budget) | exhausted)
         out = self._observation(s, hit | truncated, hit, truncated)
         reward = hit.float()
@@ -578,8 +581,10 @@ class SemanticMapEnv(EnvBase):
 
     # ------------------------------------------------------------ observation
     def _action_mask(self, s: TensorDict) -> torch.Tensor:
-        mask = s[K.POSE_MASK] & ~s["visited"] if self.mask_visited else s[K.POSE_MASK]
-        return torch.where(mask.any(-1, keepdim=True), mask, s[K.POSE_MASK])
+        if not self.mask_visited:
+            return s[K.POSE_MASK]
+        # every pose visited (the episode is over): all poses, so the mask is never empty
+        return torch.where(s["unvisited"] > 0, s[K.POSE_MASK] & ~s["visited"], s[K.POSE_MASK])
 
     def _observation(self, s, done, terminated=None, truncated=None) -> TensorDict:
         terminated = done if terminated is None else terminated

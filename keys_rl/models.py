@@ -500,9 +500,11 @@ def inverse_cdf_sample(probs: Tensor, uniform: Callable | None = None) -> Tensor
         u = torch.rand(probs.shape[0], 1, dtype=cdf.dtype, device=cdf.device)
     else:
         u = uniform(probs.shape[0], cdf.dtype, cdf.device)
-    idx = torch.searchsorted(cdf, u * cdf[:, -1:], right=True).squeeze(-1)
-    last = torch.where(probs > 0, torch.arange(probs.shape[-1], device=probs.device), -1).amax(-1)
-    return torch.minimum(idx, last)
+    total = cdf[:, -1:]
+    # below the total, so the search ends in a positive-width interval (past the last allowed outcome the
+    # cdf equals the total): a product that rounds up to the total becomes the last allowed outcome
+    v = torch.minimum(u * total, torch.nextafter(total, torch.zeros_like(total)))
+    return torch.searchsorted(cdf, v, right=True).squeeze(-1)
 
 
 def masked_categorical_keys(actor, cls: type = MaskedCategorical) -> tuple | None:

@@ -274,6 +274,12 @@ class ReinforceLoss(LossModule):
         logits, mask = (steps.get(keys[0], None), steps.get(keys[1], None)) if keys else (None, None)
         if logits is not None and mask is not None and mask.dtype == torch.bool and mask.shape == logits.shape:
             p, log_p = masked_probs(logits, mask)  # 0 and -inf outside the mask
+            a = action[..., None].long()
+            log_prob = log_p.gather(-1, a).squeeze(-1)
+            with torch.set_grad_enabled(torch.is_grad_enabled() and self.entropy_coeff > 0):
+                # H = log Z - E_p[x] with log Z = x_a - log p_a: no product with the -inf entries of log p
+                entropy = logits.gather(-1, a).squeeze(-1) - log_prob - (p * logits).sum(-1)
+            return log_prob, entropy
         else:
             dist = actor.get_dist(tensordict.select(*actor.in_keys, strict=False)[valid]) if steps is None \
                 else actor.build_dist_from_params(steps)

@@ -204,3 +204,28 @@ def test_privileged_subset_writes_only_the_requested_scores_with_the_same_values
     assert torch.equal(a[K.ORACLE_PROB], b[K.ORACLE_PROB])
     with pytest.raises(ConfigError, match="subset"):
         SemanticMapEnv(batch_size=1, world=tiny_world, privileged=["oracle_probs"])
+
+
+@pytest.mark.parametrize("mask_visited", [True, False])
+def test_a_map_with_fewer_poses_than_the_budget_truncates_when_every_pose_is_visited(mask_visited):
+    world = dict(num_poses=4, landmarks_min=2, landmarks_max=3, max_visibility=2, edges_per_landmark=2)
+    env = SemanticMapEnv(batch_size=16, seed=0, world=world, budget=10, mask_visited=mask_visited)
+    obs, steps = env.reset(), []
+    for _ in range(10):  # step on after the episodes end (as a wave does): no reset
+        step = env.step(env.rand_action(obs))
+        steps.append(step.clone())
+        obs = step["next"].exclude("reward")
+    td = torch.stack(steps, 1)
+    done, term = td["next", "done"].squeeze(-1), td["next", "terminated"].squeeze(-1)
+    first = done.long().argmax(1)  # the step each episode ends
+    assert bool(done.any(1).all())
+    mask = td["action_mask"]
+    assert bool(mask.any(-1).all())  # the mask is never empty, not even after every pose is visited
+    assert bool(mask.gather(-1, td["action"][..., None]).all())
+    if mask_visited:  # without a success, an episode ends exactly when its 4 poses are visited
+        failed = ~term.any(1)
+        assert bool((first[failed] == 3).all())
+        # until then every goal is a new pose
+        for b in range(16):
+            actions = td["action"][b, : first[b] + 1]
+            assert actions.unique().numel() == actions.numel()
