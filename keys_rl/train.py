@@ -329,6 +329,9 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
         if stacked:  # what Hydra writes for a single run: keys_rl.report finds the agent's directory
             (members[k][1] / ".hydra").mkdir(exist_ok=True)
             OmegaConf.save(OmegaConf.create(resolved[k]), members[k][1] / ".hydra" / "config.yaml")
+            job_overrides = stack_dir / ".hydra" / "overrides.yaml"  # the sweep job's grid point, for the report
+            if job_overrides.is_file():
+                (members[k][1] / ".hydra" / "overrides.yaml").write_text(job_overrides.read_text())
     stack_dir.mkdir(parents=True, exist_ok=True)
 
     # ---------------------------------------------------------------- build

@@ -111,3 +111,20 @@ def test_submitit_local_grid_then_failure_isolation_and_skipping(tmp_path):
     assert info["user_error"] is True and "env.id=1000" in info["overrides"] and info["error_type"] == "ConfigError"
     text = write_report(sweep, figures=False).read_text()
     assert "| fixed/scratch/env1000_seed0 | failed |" in text and "target-blind" in text
+
+
+def test_stacked_grid_trains_agents_per_job_and_the_report_sees_every_agent(tmp_path):
+    """+experiment=paper_stacked: one joblib job per grid point trains its seeds as a stack."""
+    cfg = compose_cfg("+experiment=paper_stacked")
+    assert cfg.agents == 10 and cfg.hydra.sweeper.params["seed"] == "0"
+    assert cfg.hydra.sweep.subdir == "fixed/scratch/env0_agents10"
+    sweep = tmp_path / "sweep"
+    proc = _train(["hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}",
+                   "+experiment=paper_stacked", "agents=2", "env.id=0,1", "variant=scratch", *FAST])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = collect(sweep)
+    assert s.expected == 2 and not s.missing and not s.extra, [(r.name, r.reason) for r in s.runs]
+    assert sorted(r.name for r in s.complete) == [
+        "fixed/scratch/env0_agents2/agent0_env0_seed0", "fixed/scratch/env0_agents2/agent1_env0_seed1",
+        "fixed/scratch/env1_agents2/agent0_env1_seed0", "fixed/scratch/env1_agents2/agent1_env1_seed1"]
+    assert {r.metrics["config"]["seed"] for r in s.complete} == {0, 1}
