@@ -37,7 +37,10 @@ from pathlib import Path
 
 from keys_rl.errors import KeysRLError
 
-__all__ = ["FAILED_FILE", "SweepJobError", "USER_ERROR_EXIT", "format_user_error", "run_cli", "write_failure"]
+__all__ = ["FAILED_FILE", "SweepJobError", "USER_ERROR_EXIT", "check_overrides", "format_user_error", "run_cli",
+           "write_failure"]
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 #: exit status of a run stopped by a user error
 USER_ERROR_EXIT = 2
@@ -135,3 +138,66 @@ def run_cli(main_fn):
         return result
 
     return wrapper
+
+
+def _flat_keys(node, prefix: str = "") -> list[str]:
+    out = []
+    for k, v in (node or {}).items():
+        key = f"{prefix}{k}"
+        out.append(key)
+        if isinstance(v, dict):
+            out.extend(_flat_keys(v, key + "."))
+    return out
+
+
+def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: Path = CONF_DIR) -> None:
+    """Exits 2 with a did-you-mean message when a command-line override names a config key that does not exist.
+
+    Hydra refuses such an override too (``Key 'episods' is not in struct``) but names no
+    close key. This check composes the config with the command line's group choices (the
+    first value of a sweep), looks up every plain ``key=value`` override, and for an
+    unknown one prints ``error: unknown config key train.episods. Fix: did you mean
+    train.episodes? ...`` and exits :data:`USER_ERROR_EXIT`. Anything it cannot judge
+    (a parse error, an unknown group option, ``+key=`` additions) is left to Hydra.
+    """
+    import difflib
+
+    argv = sys.argv[1:] if argv is None else argv
+    args = [a for a in argv if not a.startswith("-") and "=" in a]
+    if not args:
+        return
+    try:
+        from hydra import compose, initialize_config_dir
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+        from hydra.core.override_parser.types import OverrideType
+        from omegaconf import OmegaConf
+
+        parsed = OverridesParser.create().parse_overrides(args)
+        choices, values = [], []
+        for o in parsed:
+            key = o.key_or_group
+            if key.startswith("hydra") or o.package:
+                continue
+            is_group = o.is_add() or o.is_delete() or (conf_dir / key).is_dir()
+            first = next(iter(o.sweep_string_iterator())) if o.is_sweep_override() else o.get_value_element_as_str()
+            if is_group:
+                choices.append(f"{'+' if o.is_add() else '~' if o.is_delete() else ''}{key}" + (
+                    "" if o.is_delete() and o.value() is None else f"={first}"))
+            elif o.type == OverrideType.CHANGE:
+                values.append(key)
+        with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+            cfg = compose(config_name, overrides=choices)
+        known = _flat_keys(OmegaConf.to_container(cfg, resolve=False))
+    except Exception:  # noqa: BLE001 - not ours to judge: Hydra reports it
+        return
+    for key in values:
+        if key in known:
+            continue
+        close = difflib.get_close_matches(key, known, n=2, cutoff=0.8)
+        parent = key.rsplit(".", 1)[0] if "." in key else ""
+        siblings = [k for k in known if k.rsplit(".", 1)[0] == parent and k.count(".") == key.count(".")]
+        fix = f"did you mean {' or '.join(close)}?" if close else f"keys at this level: {', '.join(siblings[:12])}"
+        print(format_user_error(KeysRLError(
+            f"unknown config key {key!r} (in the {config_name}.yaml config with this command line). Fix: {fix} "
+            f"(a new key would be added with +{key}=...)")), file=sys.stderr, flush=True)
+        sys.exit(USER_ERROR_EXIT)

@@ -507,8 +507,9 @@ def _main(cfg) -> dict:
 def _hydra_entry():
     import hydra
 
-    from keys_rl.cli import run_cli
+    from keys_rl.cli import check_overrides, run_cli
 
+    check_overrides("evaluate")  # a typo in a key: did-you-mean, exit 2
     main = hydra.main(version_base=None, config_path="../conf", config_name="evaluate")(run_cli(_main))
     return main()
 

@@ -202,8 +202,9 @@ def _main(cfg) -> None:
 def main() -> None:
     import hydra
 
-    from keys_rl.cli import run_cli
+    from keys_rl.cli import check_overrides, run_cli
 
+    check_overrides("pretrain")  # a typo in a key: did-you-mean, exit 2
     hydra.main(version_base="1.3", config_path="../conf", config_name="pretrain")(run_cli(_main))()
 
 

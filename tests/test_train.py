@@ -145,3 +145,21 @@ def test_cli_user_error_exits_2_with_one_paragraph(tmp_path):
                            f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "train.episodes=0 is invalid" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_typo_in_an_override_key_names_the_close_key_and_exits_2(capsys):
+    from keys_rl.cli import check_overrides
+
+    for argv, want in ((["train.episods=10"], "train.episodes"), (["seed=1", "loss.gama=0.9"], "loss.gamma"),
+                       (["-m", "+experiment=paper_small", "seed=0,1", "env.world.num_pose=5"], "env.world.num_poses")):
+        with pytest.raises(SystemExit) as exc:
+            check_overrides("config", argv)
+        assert exc.value.code == 2
+        err = " ".join(capsys.readouterr().err.split())
+        assert err.startswith("error: unknown config key") and f"did you mean {want}" in err
+    # valid command lines pass untouched: group choices, sweeps, additions, hydra settings
+    for argv in (["train.episodes=10", "vocab=bundled", "+experiment=pretrained", "proxy.steps=5"],
+                 ["-m", "+experiment=paper", "variant=scratch,pretrained", "seed=range(0,3)", "hydra/launcher=joblib",
+                  "hydra.launcher.n_jobs=2", "+new_key=1", "agents=2"]):
+        assert check_overrides("config", argv) is None
+    assert check_overrides("evaluate", ["policy=random", "eval.episodes=3"]) is None
