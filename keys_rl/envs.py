@@ -468,7 +468,8 @@ class SemanticMapEnv(EnvBase):
             layouts = generate_layouts(len(idx), self.world, self.ontology, self._rng).select(*_LAYOUT_KEYS)
             layouts.update(landmark_edges(layouts, self._lm_capacity))
         else:
-            layouts = self._layouts[bank]
+            # one layout (a single id): every row shows it, as broadcast views instead of copies
+            layouts = self._layouts.expand(len(idx)) if self._layouts.batch_size[0] == 1 else self._layouts[bank]
         episode = self._spawn(layouts, self._models[bank], None if self.fresh_layouts else bank)
         if self._paths:
             episode.update(self._path_state(layouts, None if self.fresh_layouts else bank, episode["found"]))
