@@ -7,7 +7,13 @@ config, ``+experiment=pretrained`` for the pre-trained variant, which pre-trains
 ``<out>/pretrained``), then prints per variant the episodes needed to first reach a
 smoothed success rate of ``--threshold`` (moving mean over 3 curve points) and the final
 evaluation, and writes ``<out>/pretraining_speedup.png`` (mean and 5-95 % band over seeds)
-and ``<out>/summary.json``. Runs that already have a ``metrics.json`` are reused.
+and ``<out>/summary.json``. Runs that already have a ``metrics.json`` are reused, whatever
+their settings: use a new ``--out`` when you change a setting.
+
+``--pretrained-override`` adds Hydra overrides to the pre-trained variant only (after
+``+experiment=pretrained``; repeatable), e.g. ``--pretrained-override train.lr=1e-3
+--pretrained-override proxy.steps=3000``; ``--variants`` restricts the run to some variants.
+The checkpoint in ``<out>/pretrained`` is reused as it is, so proxy overrides need a new ``--out``.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ def run(variant: str, seed: int, args) -> dict:
           "log.logger=none", f"seed={seed}", f"env.id={args.env_id}", f"run_dir={run_dir}",
           f"+pretrained_dir={args.out / 'pretrained'}"]
     if variant == "pretrained":
-        ov.append("+experiment=pretrained")
+        ov += ["+experiment=pretrained", *args.pretrained_override]
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=ov)
     return train(cfg)
@@ -57,6 +63,9 @@ def main():
     ap.add_argument("--threshold", type=float, default=0.9)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("outputs/pretraining_speedup"))
+    ap.add_argument("--pretrained-override", action="append", default=[], metavar="KEY=VALUE",
+                    help="Hydra override for the pre-trained variant only (repeatable)")
+    ap.add_argument("--variants", nargs="+", choices=[v for v, _, _ in VARIANTS], default=[v for v, _, _ in VARIANTS])
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     import matplotlib
@@ -67,6 +76,8 @@ def main():
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     summary = {}
     for variant, label, color in VARIANTS:
+        if variant not in args.variants:
+            continue
         ms = [run(variant, s, args) for s in range(args.seeds)]
         x = np.array([p["episodes"] for p in ms[0]["curve"]])
         for ax, key, title in zip(axes, ("return", "success_rate", "steps_to_target"),
@@ -87,11 +98,20 @@ def main():
         }
         print(f"{label:<18} episodes to {args.threshold:.2f} success: {reach}   "
               f"train {summary[variant]['train']}   unseen_env {summary[variant]['unseen_env']}")
+    for f in sorted((args.out / "pretrained").glob("*/pretrain_metrics.json")):
+        pm = json.loads(f.read_text())
+        summary.setdefault("proxy_pretraining", {})[f.parent.name] = {
+            "steps": pm["steps"], "seconds": pm["seconds"], "after": pm["after"]}
+        print(f"proxy pre-training {f.parent.name}: {pm['steps']} steps in {pm['seconds']:.0f} s, held-out AUC "
+              f"{pm['after']['auc']:.4f}, R-precision {pm['after']['r_precision']:.3f}, precision "
+              f"{pm['after']['precision']:.3f} / recall {pm['after']['recall']:.3f}")
+    summary["pretrained_overrides"] = args.pretrained_override
     axes[1].axhline(args.threshold, ls=":", color="k", lw=1)
     axes[1].set_ylim(0, 1.02)
     axes[1].legend(fontsize=8)
+    extra = f"; pre-trained variant: {' '.join(args.pretrained_override)}" if args.pretrained_override else ""
     fig.suptitle(f"env {args.env_id}, {args.episodes:,} episodes per agent, {args.seeds} seeds; "
-                 "band: 5th-95th percentile over seeds", fontsize=10)
+                 f"band: 5th-95th percentile over seeds{extra}", fontsize=10)
     fig.tight_layout()
     args.out.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out / "pretraining_speedup.png", dpi=110)
