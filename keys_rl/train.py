@@ -532,7 +532,14 @@ def _finish(cfg, run_dir: Path, resolved: dict, actor, ontology, curve: list, in
 
 def _summary(m: dict) -> str:
     if "agents" in m:
-        return "\n\n".join(_summary(a) for a in m["agents"])
+        t = m["agents"][0]["training"]
+        head = (f"trained {len(m['agents'])} agents x {t['episodes']} episodes in {t['seconds']:.0f} s "
+                f"({t.get('stack_episodes_per_second', t['episodes_per_second']):.0f} episodes/s together)"
+                if "stacked_agents" in t else f"{len(m['agents'])} agents, all finished before")
+        body = "\n".join(f"{Path(a['run_dir']).name:<26}" + "".join(
+            f"  {s} {r['success_rate']:.3f} / {r['steps_to_target']:.2f}" for s, r in a.items()
+            if isinstance(r, dict) and "success_rate" in r) for a in m["agents"])
+        return f"{head}\n{body}\nrun dir: {m['run_dir']}"
     lines = [f"trained {m['training']['episodes']} episodes in {m['training']['seconds']:.0f} s "
              f"({m['training']['episodes_per_second']:.0f} episodes/s)"]
     for env_set, r in m.items():
