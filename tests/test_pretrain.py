@@ -100,3 +100,22 @@ def test_train_with_auto_pretraining(tmp_path):
     cfg.run_dir = str(tmp_path / "run2")
     train(cfg)  # reuses the checkpoint, no second pre-training
     assert path.stat().st_mtime == mtime
+
+
+def test_pretrained_preset_fine_tunes_with_entropy_bonus_scratch_does_not():
+    """`+experiment=pretrained` (and variant=pretrained) adds the entropy bonus and the proxy settings
+    measured in the README; the scratch defaults keep entropy_coeff 0 and no proxy section."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(Path("conf").resolve()), version_base="1.3"):
+        scratch = compose("config")
+        pre = compose("config", overrides=["+experiment=pretrained"])
+        grid = compose("config", overrides=["+experiment=paper", "variant=pretrained"])
+        standalone = compose("pretrain")
+    assert scratch.loss.entropy_coeff == 0.0 and "proxy" not in scratch and not scratch.pretrained
+    for cfg in (pre, grid):
+        assert cfg.pretrained == "auto" and cfg.loss.entropy_coeff == 0.01 and cfg.proxy.steps == 3000
+    # python -m keys_rl.pretrain writes the same default checkpoint the preset reads: same proxy settings
+    assert standalone.proxy == pre.proxy
