@@ -9,9 +9,9 @@ defaults:
   - /proxy: paper
 pretrained: auto
 pretrain_seed: 0
-# Fine-tuning from the pre-trained network: an entropy bonus (scratch runs: 0). Without it the
-# pre-trained agents fit the one training environment and do worse on unseen_env after 50k
-# episodes (5 seeds, env 0: 0.951 / 2.02 vs 0.963 / 1.95 with it and proxy.steps=3000;
-# README "Pre-training with the proxy task").
+# Fine-tuning from the pre-trained network: an entropy bonus (scratch runs: 0). unseen_env after
+# 50k episodes, env 0, with it and proxy.steps=3000 vs without (1500 steps): 0.963 / 1.95 vs
+# 0.951 / 2.03 on seeds 0-4 (the seeds it was chosen on), 0.954 / 1.99 vs 0.951 / 1.98 on
+# seeds 5-9 (README "Pre-training with the proxy task").
 loss:
   entropy_coeff: 0.01

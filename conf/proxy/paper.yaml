@@ -1,5 +1,5 @@
 # Proxy pre-training task (paper: "A Proxy Task for Pre-Training the Policy Network").
-steps: 3000            # minibatches (one query class each); 1500 gave a slightly worse unseen_env after fine-tuning
+steps: 3000            # minibatches (one query class each); chosen with experiment/pretrained's entropy bonus (README), alone within noise of 1500
 batch_size: 16         # proxy maps per minibatch, drawn fresh every step
 lr: 3.0e-3             # Adam
 pos_weight: 1.0        # BCE weight of positive poses (the paper: plain BCE)
