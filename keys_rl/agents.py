@@ -106,7 +106,7 @@ class AgentStackEnv(SemanticMapEnv):
                     "AgentStackEnv resets all rows at once (waves of full episodes, as keys_rl.train collects "
                     "them); for partial resets (e.g. a Collector) use one SemanticMapEnv per agent.")
         for m in self.members:
-            m._reset()
+            m._reset_state()  # its rows' new episodes; the observation is built once, for the stack
         self._state = torch.cat(_pad_to_common_width([m._state for m in self.members]))
         return self._observation(self._state, torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device))
 

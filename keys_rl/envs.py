@@ -454,6 +454,11 @@ class SemanticMapEnv(EnvBase):
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._reset_state(tensordict)
+        return self._observation(self._state, torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device))
+
+    def _reset_state(self, tensordict: TensorDictBase | None = None) -> None:
+        """Starts new episodes in the rows ``tensordict["_reset"]`` marks (all rows without it): updates the state."""
         B = self.batch_size[0]
         rows = None
         if tensordict is not None and "_reset" in tensordict.keys():
@@ -479,7 +484,6 @@ class SemanticMapEnv(EnvBase):
             self._state = self._state.clone(False)
             for key, value in episode.items():
                 self._state.set(key, self._state.get(key).index_put((idx,), value))
-        return self._observation(self._state, torch.zeros(B, 1, dtype=torch.bool, device=self.device))
 
     def _spawn(self, layouts: TensorDict, models: torch.Tensor, bank: torch.Tensor | None = None) -> TensorDict:
         """Spawns the episode's target objects on ``layouts`` by the hidden ``models``.

@@ -111,7 +111,8 @@ class ReinforceLoss(LossModule):
             computed within each agent's rows, each agent's objective is normalised by its
             own row count, ``loss_objective`` is the sum of the agents' objectives (so each
             agent's parameters get exactly its own gradient), and the logged statistics
-            become ``[groups]`` vectors, with ``loss_per_group`` beside them.
+            become ``[groups]`` vectors, with ``group_loss`` (each agent's own loss, logged only)
+            beside them.
 
     Input keys (rename with :meth:`set_keys`): ``action``, ``("next", "reward")``,
     ``("next", "done")`` and the actor's ``in_keys`` (observations and ``action_mask``).
@@ -198,7 +199,7 @@ class ReinforceLoss(LossModule):
     @property
     def out_keys(self):
         keys = ["loss_objective"] + (["loss_entropy"] if self.entropy_coeff > 0 else [])
-        return keys + ["entropy", "return", "baseline"] + (["loss_per_group"] if self.groups > 1 else [])
+        return keys + ["entropy", "return", "baseline"] + (["group_loss"] if self.groups > 1 else [])
 
     # ------------------------------------------------------------- baseline
     def _baseline(self, returns: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -238,11 +239,11 @@ class ReinforceLoss(LossModule):
                            f"Rename it with loss.set_keys({name}=...) if it is stored under another key.")
         return value
 
-    def _step_params(self, tensordict: TensorDictBase, valid: torch.Tensor) -> TensorDictBase | None:
-        """The actor's distribution parameters at the ``M`` valid steps (``None``: not episode-static)."""
+    def _step_params(self, tensordict: TensorDictBase, valid: torch.Tensor) -> TensorDictBase:
+        """The actor's distribution parameters at the ``M`` valid steps."""
         actor = self.actor_network
-        if not self.episode_static:
-            return None
+        if not self.episode_static:  # the network at every valid step
+            return actor.get_dist_params(tensordict.select(*actor.in_keys, strict=False)[valid])
         first = tensordict[:, 0].select(*actor.in_keys, strict=False)
         static = [k for k in actor.dist_params_keys if k not in first.keys(True)]
         stored = tensordict[:, 0].select(*static, strict=False)
@@ -270,25 +271,20 @@ class ReinforceLoss(LossModule):
 
         actor = self.actor_network
         steps = self._step_params(tensordict, valid)
-        keys = masked_categorical_keys(actor) if steps is not None else None
+        keys = masked_categorical_keys(actor)
         logits, mask = (steps.get(keys[0], None), steps.get(keys[1], None)) if keys else (None, None)
-        if logits is not None and mask is not None and mask.dtype == torch.bool and mask.shape == logits.shape:
-            p, log_p = masked_probs(logits, mask)  # 0 and -inf outside the mask
-            a = action[..., None].long()
-            log_prob = log_p.gather(-1, a).squeeze(-1)
-            with torch.set_grad_enabled(torch.is_grad_enabled() and self.entropy_coeff > 0):
-                # H = log Z - E_p[x] with log Z = x_a - log p_a: no product with the -inf entries of log p
-                entropy = logits.gather(-1, a).squeeze(-1) - log_prob - (p * logits).sum(-1)
-            return log_prob, entropy
-        else:
-            dist = actor.get_dist(tensordict.select(*actor.in_keys, strict=False)[valid]) if steps is None \
-                else actor.build_dist_from_params(steps)
-            if not (isinstance(dist, MaskedCategorical) and not dist._sparse_mask and action.shape == dist.logits.shape[:-1]):
-                return dist.log_prob(action), dist.entropy()
-            log_p, p = dist.logits, dist.probs
-        log_prob = log_p.gather(-1, action[..., None].long()).squeeze(-1)
-        with torch.set_grad_enabled(torch.is_grad_enabled() and self.entropy_coeff > 0):
-            entropy = -(p * torch.where(p > 0, log_p, 0.0)).sum(-1)  # 0 log 0 = 0, no NaN gradient
+        entropy_grad = torch.is_grad_enabled() and self.entropy_coeff > 0
+        if logits is None or mask is None or mask.dtype != torch.bool or mask.shape != logits.shape:
+            dist = actor.build_dist_from_params(steps)
+            log_prob = dist.log_prob(action)
+            with torch.set_grad_enabled(entropy_grad):
+                return log_prob, dist.entropy()
+        p, log_p = masked_probs(logits, mask)  # 0 and -inf outside the mask
+        a = action[..., None].long()
+        log_prob = log_p.gather(-1, a).squeeze(-1)
+        with torch.set_grad_enabled(entropy_grad):
+            # H = log Z - E_p[x] with log Z = x_a - log p_a: no product with the -inf entries of log p
+            entropy = logits.gather(-1, a).squeeze(-1) - log_prob - (p * logits).sum(-1)
         return log_prob, entropy
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -323,7 +319,7 @@ class ReinforceLoss(LossModule):
             out["entropy"] = per(entropy, torch.mean)
             out["return"] = torch.stack([r.mean() for r in returns[:, 0].detach().split(B)])
             out["baseline"] = per(baseline[valid], torch.mean)
-            out["loss_per_group"] = loss
+            out["group_loss"] = loss
         if self.baseline == "running_mean" and self.training:
             self._update_running(grouped(returns), grouped(valid))
         return TensorDict(out, batch_size=[])

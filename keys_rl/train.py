@@ -414,7 +414,7 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
             cache.graph_params = None
         # update
         out = loss_fn(rollout)
-        loss = sum(v for k, v in out.items() if k.startswith("loss_") and k != "loss_per_group")
+        loss = sum(v for k, v in out.items() if k.startswith("loss_"))
         if not torch.isfinite(loss):
             raise KeysRLError(
                 f"the training loss became {loss.item()} at episode {done_eps} of {stack_dir}; stopped before the "
@@ -432,7 +432,7 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
         # log
         stats = episode_stats(rollout)
         ok, steps = stats["success"].view(A, B), stats["steps"].view(A, B)
-        agent_loss = out["loss_per_group"] if stacked else loss.detach().reshape(1)
+        agent_loss = out["group_loss"] if stacked else loss.detach().reshape(1)
         ret, ent = out["return"].reshape(-1).tolist(), out["entropy"].reshape(-1).tolist()
         successes, step_sums, losses = ok.sum(1).tolist(), (steps * ok).sum(1).tolist(), agent_loss.tolist()
         done_eps += B

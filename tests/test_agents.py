@@ -99,7 +99,7 @@ def test_grouped_loss_is_the_sum_of_per_agent_losses():
     torch.testing.assert_close(grouped["loss_objective"], total)
     for key in ("return", "entropy", "baseline"):
         torch.testing.assert_close(grouped[key], torch.stack([s[key] for s in single]))
-    torch.testing.assert_close(grouped["loss_per_group"],
+    torch.testing.assert_close(grouped["group_loss"],
                                torch.stack([s["loss_objective"] + s["loss_entropy"] for s in single]))
 
 
