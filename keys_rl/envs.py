@@ -588,8 +588,9 @@ class SemanticMapEnv(EnvBase):
     def _action_mask(self, s: TensorDict) -> torch.Tensor:
         if not self.mask_visited:
             return s[K.POSE_MASK]
-        # every pose visited (the episode is over): all poses, so the mask is never empty
-        return torch.where(s["unvisited"] > 0, s[K.POSE_MASK] & ~s["visited"], s[K.POSE_MASK])
+        # every pose visited (the episode is over): all poses, so the mask is never empty (bitwise ops: on CPU
+        # torch.where over [B, N] booleans is ~15x slower)
+        return s[K.POSE_MASK] & (~s["visited"] | (s["unvisited"] == 0))
 
     def _observation(self, s, done, terminated=None, truncated=None) -> TensorDict:
         terminated = done if terminated is None else terminated

@@ -637,12 +637,14 @@ class EpisodeParamsCache(TensorDictModuleBase):
         self.in_keys = list(dict.fromkeys([*actor.in_keys, step_key]))
         self.out_keys = list(actor.out_keys)
         self._params: TensorDictBase | None = None
+        self._weights: tuple[Tensor, Tensor] | None = None  # the fast sampler's (weights, support), see _sample
         #: with ``keep_graph``: the last wave's parameters, attached to the autograd graph
         self.graph_params: TensorDictBase | None = None
 
     def reset_cache(self) -> None:
         """Forgets the cached parameters (the next call must see only fresh episodes)."""
         self._params = None
+        self._weights = None
         self.graph_params = None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -665,6 +667,8 @@ class EpisodeParamsCache(TensorDictModuleBase):
             cache = cache.clone(False)
             for key in cache.keys(True, True):
                 cache.set(key, cache.get(key).index_put((rows,), part.get(key)))
+        if cache is not self._params:
+            self._weights = None
         self._params = cache
         tensordict.update(cache)
         if self.fast_sample and self._sample(tensordict):
@@ -690,10 +694,25 @@ class EpisodeParamsCache(TensorDictModuleBase):
         logits, mask = tensordict.get(keys[0]), tensordict.get(keys[1])
         if mask.dtype != torch.bool or mask.shape != logits.shape:
             return False
-        probs, _ = masked_probs(logits.detach(), mask, log=False)
-        flat = probs.reshape(-1, probs.shape[-1])
-        action = inverse_cdf_sample(flat, (mod.distribution_kwargs or {}).get("uniform"))
-        tensordict.set(mod.out_keys[0], action.reshape(probs.shape[:-1]))
+        shape, N = logits.shape[:-1], logits.shape[-1]
+        logits, mask = logits.detach().reshape(-1, N), mask.reshape(-1, N)
+        if self._weights is None or self._weights[0].shape != logits.shape:
+            # once per episode: unnormalised probabilities exp(logits - max) on the first mask (its support)
+            masked = logits.masked_fill(~mask, float("-inf"))
+            top = masked.amax(-1, keepdim=True)
+            self._weights = ((masked - torch.where(torch.isfinite(top), top, 0.0)).exp(), mask)
+        weights, support = self._weights
+        # each step: the weights on the current mask (float x uint8: on CPU masked_fill + softmax over bool masks
+        # cost ~6x more); the same law as the softmax up to float rounding
+        probs = weights * mask.view(torch.uint8)
+        total = probs.sum(-1, keepdim=True)
+        redo = (total < 1e-30).squeeze(-1) | (mask & ~support).any(-1)
+        if bool(redo.any()):  # a mask outside the first one, or all its weights underflow: the exact softmax
+            probs = torch.where(redo[:, None], masked_probs(logits, mask, log=False)[0], probs)
+            total = torch.where(redo[:, None], 1.0, total)
+        action = inverse_cdf_sample(probs, (mod.distribution_kwargs or {}).get("uniform"))
+        tensordict.set(mod.out_keys[0], action.reshape(shape))
         if mod.return_log_prob:
-            tensordict.set(mod.log_prob_key, flat.gather(-1, action[:, None]).log().reshape(probs.shape[:-1]))
+            log_prob = probs.gather(-1, action[:, None]).log() - total.log()
+            tensordict.set(mod.log_prob_key, log_prob.reshape(shape))
         return True

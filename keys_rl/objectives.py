@@ -105,7 +105,8 @@ class ReinforceLoss(LossModule):
             actors that read step-dependent inputs. If the rollout's first step already
             holds those parameters *with gradients* (collected by
             :class:`~keys_rl.models.EpisodeParamsCache` with ``keep_graph=True`` and the
-            current weights), they are used as they are and the loss runs no forward pass.
+            current weights), they are used as they are and the loss runs no forward pass;
+            so are the ``episode_params`` handed to :meth:`forward`.
         groups: the rollout's rows are ``groups`` independent agents of ``B / groups``
             rows each, agent after agent (a stack, :mod:`keys_rl.agents`). Baselines are
             computed within each agent's rows, each agent's objective is normalised by its
@@ -239,25 +240,37 @@ class ReinforceLoss(LossModule):
                            f"Rename it with loss.set_keys({name}=...) if it is stored under another key.")
         return value
 
-    def _step_params(self, tensordict: TensorDictBase, valid: torch.Tensor) -> TensorDictBase:
+    def _episode_params(self, tensordict: TensorDictBase, given: TensorDictBase | None) -> tuple[TensorDictBase, list]:
+        """``(params, static)``: the ``[B]`` parameters of each episode's first step, and which keys they are."""
+        actor = self.actor_network
+        first = tensordict[:, 0].select(*actor.in_keys, strict=False)
+        static = [k for k in actor.dist_params_keys if k not in first.keys(True)]
+        if given is not None:
+            missing = [k for k in static if k not in given.keys(True)]
+            if missing or given.batch_size != tensordict.batch_size[:1]:
+                raise ValueError(f"ReinforceLoss: episode_params must hold {static} with batch size "
+                                 f"{list(tensordict.batch_size[:1])}; got {list(given.keys(True))} of "
+                                 f"{list(given.batch_size)}.")
+            return given, static
+        stored = tensordict[:, 0].select(*static, strict=False)
+        if len(stored.keys(True, True)) == len(static) and all(v.requires_grad for v in stored.values(True, True)):
+            return stored, static  # computed with gradients while collecting (EpisodeParamsCache(keep_graph=True))
+        return actor.get_dist_params(first.copy()), static
+
+    def _step_params(self, tensordict: TensorDictBase, valid: torch.Tensor, given: TensorDictBase | None) -> TensorDictBase:
         """The actor's distribution parameters at the ``M`` valid steps."""
         actor = self.actor_network
         if not self.episode_static:  # the network at every valid step
             return actor.get_dist_params(tensordict.select(*actor.in_keys, strict=False)[valid])
-        first = tensordict[:, 0].select(*actor.in_keys, strict=False)
-        static = [k for k in actor.dist_params_keys if k not in first.keys(True)]
-        stored = tensordict[:, 0].select(*static, strict=False)
-        if len(stored.keys(True, True)) == len(static) and all(v.requires_grad for v in stored.values(True, True)):
-            params = stored  # computed with gradients while collecting (EpisodeParamsCache(keep_graph=True))
-        else:
-            params = actor.get_dist_params(first.copy())
+        params, static = self._episode_params(tensordict, given)
         steps = tensordict.select(*(k for k in actor.dist_params_keys if k not in static), strict=False)[valid]
         episode = valid.nonzero()[:, 0]
         for key in static:
             steps.set(key, params.get(key)[episode])
         return steps
 
-    def _log_prob_entropy(self, tensordict: TensorDictBase, valid: torch.Tensor, action: torch.Tensor):
+    def _log_prob_entropy(self, tensordict: TensorDictBase, valid: torch.Tensor, action: torch.Tensor,
+                          given: TensorDictBase | None = None):
         """``(log_prob, entropy)`` ``[M]`` of the stored actions under the actor's distribution at the valid steps.
 
         For :class:`~torchrl.modules.MaskedCategorical` with a dense mask (the GCN actor)
@@ -270,10 +283,14 @@ class ReinforceLoss(LossModule):
         from keys_rl.models import masked_categorical_keys, masked_probs
 
         actor = self.actor_network
-        steps = self._step_params(tensordict, valid)
         keys = masked_categorical_keys(actor)
-        logits, mask = (steps.get(keys[0], None), steps.get(keys[1], None)) if keys else (None, None)
         entropy_grad = torch.is_grad_enabled() and self.entropy_coeff > 0
+        if keys is not None and self.episode_static:
+            out = self._episode_log_prob_entropy(tensordict, valid, keys, entropy_grad, given)
+            if out is not None:
+                return out
+        steps = self._step_params(tensordict, valid, given)
+        logits, mask = (steps.get(keys[0], None), steps.get(keys[1], None)) if keys else (None, None)
         if logits is None or mask is None or mask.dtype != torch.bool or mask.shape != logits.shape:
             dist = actor.build_dist_from_params(steps)
             log_prob = dist.log_prob(action)
@@ -287,7 +304,54 @@ class ReinforceLoss(LossModule):
             entropy = logits.gather(-1, a).squeeze(-1) - log_prob - (p * logits).sum(-1)
         return log_prob, entropy
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def _episode_log_prob_entropy(self, tensordict: TensorDictBase, valid: torch.Tensor, keys: tuple,
+                                  entropy_grad: bool, given: TensorDictBase | None
+                                  ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        r"""The masked softmax's ``(log_prob, entropy)`` from each episode's logits and every step's mask, or None.
+
+        With episode-static logits :math:`x` (``[B, N]``) the step normaliser is
+        :math:`Z_t = \sum_n m_{tn} w_n` with :math:`w = e^{x - \max x}` on the first mask,
+        and :math:`\sum_n p_{tn} x_n = \sum_n m_{tn} w_n x_n / Z_t`: two ``[B, T, N] @ [B, N]``
+        products instead of a masked ``log_softmax`` over every valid step's ``[N]`` row,
+        the same values up to float rounding. None (use the per-step path) when the
+        shapes do not fit, a mask leaves the first mask's support, or a normaliser underflows.
+        """
+        logits_key, mask_key = keys
+        params, static = self._episode_params(tensordict, given)
+        logits, mask = params.get(logits_key, None), tensordict.get(mask_key, None)
+        action = tensordict.get(self.tensor_keys.action, None)
+        if (logits is None or mask is None or action is None or mask.dtype != torch.bool or mask.ndim != 3
+                or logits.shape != mask[:, 0].shape or logits_key not in static):
+            return None
+        first = mask[:, 0]
+        if bool((mask & ~first[:, None]).any()):
+            return None
+        top = logits.detach().masked_fill(~first, float("-inf")).amax(-1, keepdim=True)
+        x = logits - torch.where(torch.isfinite(top), top, 0.0)  # [B, N], finite
+        w = x.masked_fill(~first, float("-inf")).exp()  # 0 outside the first mask
+        m = mask.view(torch.uint8).to(x.dtype)  # [B, T, N] (the bool -> float kernel is slow on CPU)
+        Z = torch.bmm(m, w[..., None]).squeeze(-1)[valid]  # [M]
+        if bool((Z < 1e-30).any()):
+            return None
+        log_z = Z.log()
+        log_prob = x.gather(-1, action.long())[valid] - log_z
+        with torch.set_grad_enabled(entropy_grad):
+            entropy = log_z - torch.bmm(m, (w * x)[..., None]).squeeze(-1)[valid] / Z
+        return log_prob, entropy
+
+    def forward(self, tensordict: TensorDictBase, episode_params: TensorDictBase | None = None) -> TensorDictBase:
+        """The losses of a ``[B, T]`` rollout.
+
+        Args:
+            tensordict: the rollout.
+            episode_params: with ``episode_static``, the ``[B]`` distribution parameters of
+                every episode computed *with gradients* by the current weights (e.g.
+                :attr:`keys_rl.models.EpisodeParamsCache.graph_params`): used instead of the
+                network's forward pass, and cheaper in the backward pass than the same
+                parameters stored as ``[B, T]`` broadcast entries of the rollout.
+        """
+        if episode_params is not None and not self.episode_static:
+            raise ValueError("ReinforceLoss: episode_params need episode_static=True.")
         if tensordict.ndim != 2:
             raise ValueError(f"ReinforceLoss expects a rollout of batch size [B, T], got {list(tensordict.batch_size)}.")
         keys = self.tensor_keys
@@ -301,7 +365,8 @@ class ReinforceLoss(LossModule):
         baseline = self._baseline(grouped(returns), grouped(valid)).reshape(returns.shape)
         advantage = (returns - baseline)[valid]
 
-        log_prob, entropy = self._log_prob_entropy(tensordict, valid, self._get(tensordict, keys.action, "action")[valid])
+        log_prob, entropy = self._log_prob_entropy(tensordict, valid, self._get(tensordict, keys.action, "action")[valid],
+                                                   episode_params)
         terms = -(advantage.detach() * log_prob)
         out = {"loss_objective": terms.sum() / B}
         if self.entropy_coeff > 0:

@@ -13,6 +13,15 @@ trim the data a rollout stacks), and puts them back afterwards as ``[B, T, ...]`
 of the first step (stride 0 along ``T``). The result equals ``env.rollout(...)`` entry
 by entry; only the static entries are read-only broadcast views instead of copies.
 
+The per-step entries as wide as the map (``action_mask`` in the root and under
+``"next"``, ``[B, N]`` booleans) are taken out of TorchRL's stacking too: once some rows
+are done, :meth:`~torchrl.envs.EnvBase.rollout` passes every stored step through
+``torch.where`` to repeat the done rows' last values, and on CPU ``where`` over a
+``[64, 1500]`` mask costs about 0.5 ms (bitwise ops on the same mask: 0.03 ms). The hook
+keeps each step's mask and the rows that played it (``"_step"``); afterwards one
+``gather`` along ``T`` gives every row the value of its last step played, which is what
+the ``where`` chain gives.
+
 Example:
     >>> import torch
     >>> from keys_rl import SemanticMapEnv
@@ -31,37 +40,66 @@ from tensordict import TensorDictBase
 
 from keys_rl import keys as K
 
-__all__ = ["EPISODE_STATIC_KEYS", "rollout_episodes"]
+__all__ = ["EPISODE_STATIC_KEYS", "EPISODE_STEP_KEYS", "rollout_episodes"]
 
 #: observation entries :class:`~keys_rl.envs.SemanticMapEnv` never changes within an episode
 EPISODE_STATIC_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ROOM,
                        K.EDGE_LENGTH)
+#: per-step entries as wide as the map, stacked by :func:`rollout_episodes` itself (root and ``"next"``)
+EPISODE_STEP_KEYS = (K.ACTION_MASK,)
 
 
 class _Trim:
-    """The hook: remembers the static entries of the first step, removes them from every stacked step."""
+    """The hook: keeps static entries of the first step and wide entries of every step out of the stacking."""
 
-    def __init__(self, keys: Sequence, previous):
-        self.keys, self.previous, self.first = tuple(keys), previous, None
+    def __init__(self, static_keys: Sequence, step_keys: Sequence, previous):
+        self.keys, self.step_keys, self.previous = tuple(static_keys), tuple(step_keys), previous
+        self.first: dict | None = None
+        self.names: list = []  # the static entries present (root and "next"), fixed at the first step
+        self.steps: dict = {}  # wide entry -> its value at every step
+        self.played: list = []  # per step: the rows that played it ("_step"; None: all)
 
     def __call__(self, td: TensorDictBase, td_next: TensorDictBase):
         if self.previous is not None:
             td, td_next = self.previous(td, td_next)
-        present = [k for k in self.keys if k in td.keys()]
-        names = [*present, *(("next", k) for k in present if ("next", k) in td.keys(True))]
         if self.first is None:
-            self.first = {k: td.get(k) for k in names}
+            keys = set(td.keys(True, True))
+            self.names = [n for k in self.keys for n in (k, ("next", k)) if n in keys]
+            self.first = {k: td.get(k) for k in self.names}
+            self.steps = {n: [] for k in self.step_keys for n in (k, ("next", k)) if n in keys and n not in self.names}
         else:
-            for k in names:  # guard: a static entry that changed would be silently wrong
-                v, ref = td.get(k), self.first.get(k)
-                if ref is None or (v is not ref and not torch.equal(v, ref)):
+            for k in self.names:  # guard: a static entry that changed would be silently wrong
+                v, ref = td.get(k, None), self.first[k]
+                if v is None or (v is not ref and not torch.equal(v, ref)):
                     raise RuntimeError(f"rollout_episodes: entry {k!r} changed within an episode; "
                                        "it cannot be treated as episode-static (pass static_keys=()).")
-        return td.exclude(*names), td_next
+        for k, values in self.steps.items():
+            values.append(td.get(k))
+        self.played.append(td.get("_step", None))
+        return td.exclude(*self.names, *self.steps), td_next
+
+    def restore(self, out: TensorDictBase) -> None:
+        """Puts the trimmed entries back into the stacked ``[B, T]`` rollout ``out``."""
+        B, T = out.shape[0], out.shape[1]
+        for key, value in (self.first or {}).items():
+            out.set(key, value.unsqueeze(1).expand(B, T, *value.shape[1:]))
+        if not self.steps:
+            return
+        played = [torch.ones(B, dtype=torch.bool, device=out.device) if p is None else p.reshape(B)
+                  for p in self.played[:T]]
+        # the step whose values a row shows at t: t while it plays, then its last step played
+        # (rows stop for good: TorchRL's partial steps only ever shrink)
+        last = torch.stack(played, 1).sum(1, keepdim=True) - 1  # [B, 1]
+        when = torch.minimum(torch.arange(T, device=out.device).expand(B, T), last)
+        for key, values in self.steps.items():
+            stacked = torch.stack(values[:T], 1)
+            if bool((last < T - 1).any()):
+                stacked = stacked.gather(1, when.view(B, T, *[1] * (stacked.dim() - 2)).expand_as(stacked))
+            out.set(key, stacked)
 
 
 def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence = EPISODE_STATIC_KEYS,
-                     **rollout_kwargs) -> TensorDictBase:
+                     step_keys: Sequence = EPISODE_STEP_KEYS, **rollout_kwargs) -> TensorDictBase:
     """``env.rollout(max_steps, policy, break_when_all_done=True, auto_reset=True)`` without per-step map copies.
 
     Every row plays one episode from a fresh reset (as in :func:`keys_rl.train.train`);
@@ -73,6 +111,7 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
         max_steps: the longest episode (the env's budget).
         policy: the acting module (``None``: random actions).
         static_keys: entries that stay fixed within an episode.
+        step_keys: per-step entries stacked by the hook instead of by TorchRL (same values).
         **rollout_kwargs: further arguments of :meth:`~torchrl.envs.EnvBase.rollout`.
 
     Returns:
@@ -81,7 +120,7 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
     rollout_kwargs.setdefault("break_when_all_done", True)
     rollout_kwargs.setdefault("auto_reset", True)
     had = "_post_step_mdp_hooks" in vars(env)
-    hook = _Trim(static_keys, env._post_step_mdp_hooks)
+    hook = _Trim(static_keys, step_keys, env._post_step_mdp_hooks)
     env._post_step_mdp_hooks = hook
     try:
         out = env.rollout(max_steps, policy, **rollout_kwargs)
@@ -90,7 +129,5 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
             env._post_step_mdp_hooks = hook.previous
         else:
             del env._post_step_mdp_hooks
-    B, T = out.shape[0], out.shape[1]
-    for key, value in (hook.first or {}).items():
-        out.set(key, value.unsqueeze(1).expand(B, T, *value.shape[1:]))
+    hook.restore(out)
     return out

@@ -408,12 +408,11 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
         # collect: one full episode per row, sampled by the current weights
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             rollout = rollout_episodes(env, env.budget, policy, static_keys=static)  # = env.rollout(...)
-        if reuse and cache.graph_params is not None:
-            logits = cache.graph_params.get(K.LOGITS)
-            rollout.set(K.LOGITS, logits.unsqueeze(1).expand(logits.shape[0], rollout.shape[1], *logits.shape[1:]))
-            cache.graph_params = None
+        kept = None
+        if reuse and cache.graph_params is not None:  # the wave's logits with gradients: the loss's forward pass
+            kept, cache.graph_params = cache.graph_params, None
         # update
-        out = loss_fn(rollout)
+        out = loss_fn(rollout, episode_params=kept)
         loss = sum(v for k, v in out.items() if k.startswith("loss_"))
         if not torch.isfinite(loss):
             raise KeysRLError(

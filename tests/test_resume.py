@@ -64,8 +64,8 @@ def test_non_finite_loss_stops_before_the_update(tmp_path, monkeypatch):
 
     real = ReinforceLoss.forward
 
-    def poisoned(self, td):
-        out = real(self, td)
+    def poisoned(self, td, **kwargs):
+        out = real(self, td, **kwargs)
         out["loss_objective"] = out["loss_objective"] * float("nan")
         return out
 

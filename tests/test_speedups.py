@@ -119,6 +119,8 @@ def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged):
                         env.rollout(env.budget, policy, break_when_all_done=True, auto_reset=True))
     fast, plain = outs
     assert fast.shape == plain.shape and fast.shape[1] > 1
+    steps = plain[("next", "done")].squeeze(-1).long().cumsum(1).eq(0).sum(1)
+    assert steps.min() < steps.max()  # rows ended at different steps: the masks of done rows are repeated
     assert set(fast.keys(True, True)) == set(plain.keys(True, True))
     for key in plain.keys(True, True):
         assert torch.equal(fast.get(key), plain.get(key)), key
@@ -175,9 +177,11 @@ def test_inverse_cdf_sampler_never_draws_a_trailing_masked_outcome(monkeypatch):
     assert dist.sample().tolist() == [1, 2]
 
 
+@pytest.mark.parametrize("path", ["episode", "per_step"])
 @pytest.mark.parametrize("entropy_coeff", [0.0, 0.05])
 def test_reinforce_log_prob_and_entropy_shortcut_equal_the_distribution_methods(tiny_world, vectors, entropy_coeff,
-                                                                                monkeypatch):
+                                                                                path, monkeypatch):
+    """Both shortcuts (per-episode normalisers by bmm; fused softmax per valid step) against MaskedCategorical."""
     from keys_rl.models import make_actor
     from keys_rl.objectives import ReinforceLoss
 
@@ -186,10 +190,12 @@ def test_reinforce_log_prob_and_entropy_shortcut_equal_the_distribution_methods(
     actor = make_actor(GCNPolicyNet(vectors))
     with torch.no_grad():
         ro = env.rollout(env.budget, actor, break_when_all_done=True)
+    if path == "per_step":
+        monkeypatch.setattr(ReinforceLoss, "_episode_log_prob_entropy", lambda *a: None)
     res = []
     for shortcut in (True, False):
         if not shortcut:
-            def plain(self, td, valid, action):  # the network at every step, MaskedCategorical's own methods
+            def plain(self, td, valid, action, given=None):  # the network at every step, MaskedCategorical's methods
                 dist = self.actor_network.get_dist(td.select(*self.actor_network.in_keys, strict=False)[valid])
                 return dist.log_prob(action), dist.entropy()
 
@@ -243,6 +249,18 @@ def test_logits_kept_from_collection_give_the_recomputed_loss_and_gradients_exac
         assert torch.equal(a[key], b[key]), key
     for x, y in zip(ga, gb):
         assert torch.equal(x, y)
+    # handed over as [B] episode parameters (as train() does): the same loss and gradients, no forward pass
+    actor.zero_grad()
+    n = len(calls)
+    out = loss_fn(ro, episode_params=cache.graph_params)
+    (out["loss_objective"] + out["loss_entropy"]).backward()
+    assert len(calls) == n
+    for key in a.keys():
+        torch.testing.assert_close(out[key], a[key], rtol=1e-6, atol=1e-7)
+    for x, y in zip(ga, (p.grad for p in actor.parameters())):
+        torch.testing.assert_close(x, y, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="episode_params must hold"):
+        loss_fn(ro, episode_params=cache.graph_params[:4])
 
 
 def test_cached_fast_sampler_draws_what_the_actor_draws(tiny_world, vectors):
@@ -262,3 +280,34 @@ def test_cached_fast_sampler_draws_what_the_actor_draws(tiny_world, vectors):
     assert torch.equal(fast["action"], plain["action"])  # the same uniform numbers give the same nodes
     torch.testing.assert_close(fast[K.SAMPLE_LOG_PROB], plain[K.SAMPLE_LOG_PROB], rtol=1e-5, atol=1e-5)
     assert bool(fast["action_mask"].gather(-1, fast["action"][..., None]).all())  # only allowed nodes
+
+
+def test_fast_sampler_falls_back_to_the_exact_softmax_where_its_weights_cannot_serve():
+    """Weights exp(logits - max) on the first mask: rows whose later mask leaves that support, or whose
+    remaining weights underflow to 0, are drawn from the exact masked softmax (same law, same uniforms)."""
+    from tensordict import TensorDict
+
+    from keys_rl.models import EpisodeParamsCache, make_actor
+
+    logits = torch.tensor([[0.0, -200.0, -201.0, 5.0], [1.0, 2.0, 3.0, 4.0], [0.5, 0.1, -0.3, 0.2]])
+
+    class Fixed(torch.nn.Module):
+        def forward(self, x):
+            return logits.clone()
+
+    cache = EpisodeParamsCache(make_actor(Fixed(), in_keys=["x"]))
+    first = torch.tensor([[True, True, True, False], [True, True, False, False], [True, True, True, True]])
+    later = torch.tensor([[False, True, True, False],  # only the underflowing nodes left: weights sum to 0
+                          [True, False, True, False],  # node 2 was not in the first mask
+                          [True, False, True, True]])  # an ordinary step
+    td = lambda mask, step: TensorDict({"x": torch.zeros(3), K.ACTION_MASK: mask,  # noqa: E731
+                                        K.STEP_COUNT: torch.full((3, 1), step)}, [3])
+    cache(td(first, 0))
+    torch.manual_seed(0)
+    draws = torch.stack([cache(td(later, 1))[K.ACTION] for _ in range(4000)])
+    assert bool(later.gather(1, draws.T).all())  # never a masked node
+    exact = torch.softmax(logits.masked_fill(~later, float("-inf")), -1)
+    freq = torch.stack([torch.bincount(draws[:, r], minlength=4) for r in range(3)]).float() / len(draws)
+    torch.testing.assert_close(freq, exact, atol=0.03, rtol=0)
+    out = cache(td(later, 1))
+    torch.testing.assert_close(out[K.SAMPLE_LOG_PROB], exact.gather(1, out[K.ACTION][:, None]).log().squeeze(1))
