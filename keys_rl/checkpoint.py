@@ -27,7 +27,8 @@ Example:
     >>> onto, model = Ontology.load("paper"), {"gcn_channels": [64], "mlp_channels": [64, 32]}
     >>> actor = build_actor(model, None, onto)
     >>> path = os.path.join(tempfile.mkdtemp(), "policy.pt")
-    >>> save_checkpoint(path, actor, model_cfg=model, vocab_cfg=None, ontology=onto)
+    >>> save_checkpoint(path, actor, model_cfg=model, vocab_cfg=None, ontology=onto).name
+    'policy.pt'
     >>> load_policy(path, ontology=onto)(SemanticMapEnv(batch_size=2).reset())["action"].shape
     torch.Size([2])
 """

@@ -588,9 +588,12 @@ class SemanticMapEnv(EnvBase):
     def _action_mask(self, s: TensorDict) -> torch.Tensor:
         if not self.mask_visited:
             return s[K.POSE_MASK]
-        # every pose visited (the episode is over): all poses, so the mask is never empty (bitwise ops: on CPU
-        # torch.where over [B, N] booleans is ~15x slower)
-        return s[K.POSE_MASK] & (~s["visited"] | (s["unvisited"] == 0))
+        mask = s[K.POSE_MASK] & ~s["visited"]  # bitwise ops (see keys_rl.masks)
+        exhausted = s["unvisited"] == 0  # [B, 1]
+        if mask.device.type != "cpu" or bool(exhausted.any()):  # (a broadcast op over [B, N] costs ~15x more)
+            # every pose visited (the episode is over): all poses, so the mask is never empty
+            mask = mask | (s[K.POSE_MASK] & exhausted)
+        return mask
 
     def _observation(self, s, done, terminated=None, truncated=None) -> TensorDict:
         terminated = done if terminated is None else terminated

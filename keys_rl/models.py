@@ -71,6 +71,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
+from keys_rl.masks import masked_exp, rows_any
 
 __all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
            "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
@@ -431,9 +432,14 @@ class GCNPolicyNet(nn.Module):
         first, F = self.mlp[0], x.shape[-1]
         # f1([z_i || z_t]) = W_node z_i + (W_target z_t + b): the node half once per distinct (map, node),
         # shared by the rows (targets) that need it, the target half once per row
-        hid = (x @ first.weight[:, :F].T)[index].view(B, width, -1) + (zt @ first.weight[:, F:].T + first.bias)[:, None]
+        node_part, target_part = x @ first.weight[:, :F].T, (zt @ first.weight[:, F:].T + first.bias)[:, None]
+        index = index.view(B, width)
+        if B > 1 and bool((index == index[:1]).all()):  # every row needs the same nodes (one map): broadcast
+            hid = node_part[index[0]][None] + target_part
+        else:
+            hid = node_part[index] + target_part
         for layer in self.mlp[1:]:
-            hid = layer(torch.relu(hid))
+            hid = layer(torch.relu_(hid))  # in place: hid is a fresh sum or a layer's output, read by nothing else
         logits = torch.zeros(B, N + 1, dtype=hid.dtype, device=hid.device)  # column N collects unused slots
         logits = logits.scatter(1, torch.where(used, idx, N), hid.squeeze(-1))[:, :N]
         return logits.reshape(*batch_shape, N)
@@ -698,15 +704,13 @@ class EpisodeParamsCache(TensorDictModuleBase):
         logits, mask = logits.detach().reshape(-1, N), mask.reshape(-1, N)
         if self._weights is None or self._weights[0].shape != logits.shape:
             # once per episode: unnormalised probabilities exp(logits - max) on the first mask (its support)
-            masked = logits.masked_fill(~mask, float("-inf"))
-            top = masked.amax(-1, keepdim=True)
-            self._weights = ((masked - torch.where(torch.isfinite(top), top, 0.0)).exp(), mask)
+            self._weights = (masked_exp(logits, mask)[0], mask)
         weights, support = self._weights
-        # each step: the weights on the current mask (float x uint8: on CPU masked_fill + softmax over bool masks
-        # cost ~6x more); the same law as the softmax up to float rounding
+        # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
+        # float rounding
         probs = weights * mask.view(torch.uint8)
         total = probs.sum(-1, keepdim=True)
-        redo = (total < 1e-30).squeeze(-1) | (mask & ~support).any(-1)
+        redo = (total < 1e-30).squeeze(-1) | rows_any(mask & ~support)
         if bool(redo.any()):  # a mask outside the first one, or all its weights underflow: the exact softmax
             probs = torch.where(redo[:, None], masked_probs(logits, mask, log=False)[0], probs)
             total = torch.where(redo[:, None], 1.0, total)

@@ -43,6 +43,7 @@ from torchrl.objectives import LossModule
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
+from keys_rl.masks import any_true, as_float, masked_exp
 
 __all__ = ["BASELINES", "ReinforceLoss", "episode_stats", "reward_to_go", "valid_steps"]
 
@@ -324,12 +325,11 @@ class ReinforceLoss(LossModule):
                 or logits.shape != mask[:, 0].shape or logits_key not in static):
             return None
         first = mask[:, 0]
-        if bool((mask & ~first[:, None]).any()):
+        if bool(any_true(mask & ~first[:, None])):
             return None
-        top = logits.detach().masked_fill(~first, float("-inf")).amax(-1, keepdim=True)
-        x = logits - torch.where(torch.isfinite(top), top, 0.0)  # [B, N], finite
-        w = x.masked_fill(~first, float("-inf")).exp()  # 0 outside the first mask
-        m = mask.view(torch.uint8).to(x.dtype)  # [B, T, N] (the bool -> float kernel is slow on CPU)
+        w, top = masked_exp(logits, first)  # [B, N]: exp(x) on the first mask, 0 elsewhere
+        x = logits - top
+        m = as_float(mask, x.dtype)  # [B, T, N]
         Z = torch.bmm(m, w[..., None]).squeeze(-1)[valid]  # [M]
         if bool((Z < 1e-30).any()):
             return None

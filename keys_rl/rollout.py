@@ -90,11 +90,11 @@ class _Trim:
         # the step whose values a row shows at t: t while it plays, then its last step played
         # (rows stop for good: TorchRL's partial steps only ever shrink)
         last = torch.stack(played, 1).sum(1, keepdim=True) - 1  # [B, 1]
-        when = torch.minimum(torch.arange(T, device=out.device).expand(B, T), last)
+        rows, steps = (torch.arange(T, device=out.device) > last).nonzero(as_tuple=True)  # (row, t) after its end
         for key, values in self.steps.items():
             stacked = torch.stack(values[:T], 1)
-            if bool((last < T - 1).any()):
-                stacked = stacked.gather(1, when.view(B, T, *[1] * (stacked.dim() - 2)).expand_as(stacked))
+            if rows.numel():  # copy whole rows of N (a gather over [B, T, N] booleans is ~10x slower on CPU)
+                stacked[rows, steps] = stacked[rows, last[rows, 0]]
             out.set(key, stacked)
 
 

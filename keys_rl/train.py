@@ -41,7 +41,7 @@ per update, no baseline).
 
 Example:
     >>> from hydra import compose, initialize_config_dir
-    >>> with initialize_config_dir(config_dir="/path/to/keys_rl/conf", version_base="1.3"):
+    >>> with initialize_config_dir(config_dir="/path/to/keys_rl/conf", version_base="1.3"):  # doctest: +SKIP
     ...     cfg = compose("config", overrides=["train.episodes=640", "run_dir=/tmp/run"])
     >>> metrics = train(cfg)  # doctest: +SKIP
     >>> metrics["train"]["success_rate"]  # doctest: +SKIP

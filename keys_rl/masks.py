@@ -1,0 +1,59 @@
+"""Boolean-mask arithmetic that stays fast on CPU.
+
+On the CPU builds of torch used here, kernels that read or write ``bool`` tensors
+element-wise — ``any``, ``where``, ``masked_fill``, ``bool -> float`` — run 10-30x slower
+than the same work on ``uint8`` (measured on ``[64, 1500]`` masks: ``any`` 0.24 ms vs a
+``uint8`` ``amax`` 0.01 ms; ``masked_fill(-inf)`` + ``exp`` 2.5 ms vs clamp + ``exp`` +
+multiply 0.2 ms). A ``bool`` tensor can be reinterpreted as ``uint8`` without a copy, so
+the hot paths (the env's masks, the sampler, the loss) go through these helpers; the
+values are exactly those of the plain ``bool`` expressions.
+
+Example:
+    >>> import torch
+    >>> mask = torch.tensor([[True, False, True], [False, False, False]])
+    >>> rows_any(mask).tolist(), bool(any_true(mask))
+    ([True, False], True)
+    >>> w, top = masked_exp(torch.tensor([[1.0, 9.0, 3.0], [0.0, 0.0, 0.0]]), mask)
+    >>> w[0].tolist(), top.squeeze(-1).tolist()
+    ([0.1353352814912796, 0.0, 1.0], [3.0, 0.0])
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["any_true", "rows_any", "as_float", "masked_exp"]
+
+_FAR = 1e30  # pushes masked-out logits below every allowed one (finite: no inf - inf)
+
+
+def any_true(mask: Tensor) -> Tensor:
+    """``mask.any()`` (a 0-d bool tensor)."""
+    return mask.view(torch.uint8).max() > 0 if mask.numel() else torch.zeros((), dtype=torch.bool, device=mask.device)
+
+
+def rows_any(mask: Tensor) -> Tensor:
+    """``mask.any(-1)``."""
+    return mask.view(torch.uint8).amax(-1) > 0
+
+
+def as_float(mask: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:
+    """``mask.to(dtype)`` (0. / 1.)."""
+    return mask.view(torch.uint8).to(dtype)
+
+
+def masked_exp(logits: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+    """``(weights, top)``: ``exp(logits - top)`` on ``mask`` and 0 elsewhere, ``top`` the row max over ``mask``.
+
+    ``weights / weights.sum(-1)`` is the softmax of the masked logits (``MaskedCategorical``'s
+    probabilities) up to float rounding. ``top`` is ``[..., 1]``, detached, and 0 for rows
+    with an empty mask (their weights are all 0). Allowed entries far below ``top`` (about
+    87 in float32) underflow to 0: callers that renormalise on a smaller mask must check
+    for a zero total.
+    """
+    u = mask.view(torch.uint8)
+    logits_d = logits.detach()
+    top = (logits_d - (1 - u) * _FAR).amax(-1, keepdim=True)
+    top = torch.where(top > -_FAR / 2, top, 0.0)
+    return (logits - top).clamp_max(0.0).exp() * u, top
