@@ -5,7 +5,10 @@ the same spawn law, the same :class:`keys_rl.models.GCNPolicyNet`, REINFORCE wit
 reward-to-go, discount ``gamma`` and the leave-one-out batch-mean baseline per step, Adam —
 written as plain tensor code. The logits of an episode are computed once with gradients
 and reused for sampling (detached) and for the loss, so this is the cheapest honest way to
-run the math; the framework path recomputes them from the stored rollout.
+run the math (as the framework path does with ``EpisodeParamsCache(keep_graph=True)``). It
+uses the same CPU-fast mask arithmetic as the framework (:mod:`keys_rl.masks`: weights
+``exp(logits - max)`` times the mask instead of a masked softmax per step, the loss's
+normalisers by ``bmm``), so the ratio measures TorchRL/TensorDict overhead, not kernels.
 
 Run ``python benchmarks/bare_reinforce.py --episodes 6400`` to train on its own.
 """
@@ -17,7 +20,8 @@ import time
 
 import torch
 
-from keys_rl.models import GCNPolicyNet
+from keys_rl.masks import as_float, masked_exp
+from keys_rl.models import GCNPolicyNet, inverse_cdf_sample
 from keys_rl.ontology import Ontology
 from keys_rl.vocab import class_vectors
 from keys_rl.world import WorldConfig, environment
@@ -64,12 +68,10 @@ def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: flo
         alive = torch.ones(B, dtype=torch.bool)
         masks, actions, rewards, valid = [], [], [], []
         with torch.no_grad():
-            base = logits.detach()
+            weights = masked_exp(logits.detach(), mask)[0]  # exp(logits - max) on the poses
             for _t in range(T):
                 # inverse-CDF draw (as keys_rl.models.InverseCDFMaskedCategorical; multinomial is ~25x slower)
-                cdf = torch.softmax(base.masked_fill(~mask, float("-inf")), -1).cumsum(-1)
-                a = torch.searchsorted(cdf, torch.rand(B, 1) * cdf[:, -1:], right=True).squeeze(-1)
-                a = torch.minimum(a, torch.where(mask, torch.arange(N), -1).amax(-1))
+                a = inverse_cdf_sample(weights * mask.view(torch.uint8))
                 hit = found[rows, a]
                 masks.append(mask.clone()), actions.append(a), rewards.append((hit & alive).float()), valid.append(alive)
                 mask[rows, a] = False
@@ -87,9 +89,9 @@ def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: flo
         n, total = valid.sum(0, keepdim=True), G.sum(0, keepdim=True)
         others, count = torch.where(valid, total - G, total), torch.where(valid, n - 1, n)
         adv = G - torch.where(count > 0, others / count.clamp_min(1), 0.0)
-        m = torch.stack(masks, 1)
-        logp = torch.log_softmax(logits[:, None].masked_fill(~m, float("-inf")), -1)
-        logp = logp.gather(-1, torch.stack(actions, 1)[..., None]).squeeze(-1)
+        m = as_float(torch.stack(masks, 1))  # [B, T, N]
+        w, top = masked_exp(logits, pose.expand(B, N))
+        logp = (logits - top).gather(-1, torch.stack(actions, 1)) - torch.bmm(m, w[..., None]).squeeze(-1).log()
         loss = -(adv[valid] * logp[valid]).sum() / B
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -45,6 +45,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
+from keys_rl.masks import masked_max
 
 __all__ = ["BASELINES", "OraclePaperPolicy", "OraclePolicy", "RandomPolicy", "make_baseline", "uniform_choice"]
 
@@ -97,7 +98,7 @@ class _GreedyMaskedPolicy(TensorDictModuleBase):
                 f"{type(self).__name__} reads {self.score_key!r}, which the tensordict lacks: build the env "
                 "with privileged=True (make_env(..., privileged=True) or SemanticMapEnv(privileged=True))."
             )
-        best = torch.where(mask, score, float("-inf")).amax(-1, keepdim=True)
+        best = masked_max(score, mask)
         return mask & (score >= best - self.atol)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

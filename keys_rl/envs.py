@@ -520,9 +520,13 @@ class SemanticMapEnv(EnvBase):
                 K.STEP_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
             }
         )
-        if self.privileged:
-            state["landmark_prob"] = prob
+        if self.privileged:  # per landmark -> pose edge: P(target at its landmark), and log(1 - P)
+            edge_prob = prob.gather(1, layouts["lm_src"]) * layouts["lm_edge_mask"]
+            state["edge_prob"], state["edge_log_miss"] = edge_prob, torch.log1p(-edge_prob)
             state["checked"] = torch.zeros(n, N, dtype=torch.bool, device=self.device)
+            if K.ORACLE_PAPER in self.privileged_keys:  # fixed within the episode (no posterior update)
+                state["paper_score"] = torch.zeros(n, N, device=self.device).scatter_reduce(
+                    1, layouts["lm_dst"], edge_prob, "amax")
         return state
 
     def _landmark_probs(self, node_class: torch.Tensor, pose_mask: torch.Tensor, models: torch.Tensor) -> torch.Tensor:
@@ -609,16 +613,14 @@ class SemanticMapEnv(EnvBase):
 
     def _oracle_scores(self, s: TensorDict) -> dict:
         """Exact posterior per pose (landmarks seen from visited poses are known empty) and the paper's max."""
-        src, dst = s["lm_src"], s["lm_dst"]
-        p = s["landmark_prob"].gather(1, src) * s["lm_edge_mask"]
-        pose, out = s[K.POSE_MASK], {}
-        if K.ORACLE_PROB in self.privileged_keys:
-            open_ = ~s["checked"].gather(1, src)
-            log_miss = torch.zeros_like(s["landmark_prob"]).scatter_add(1, dst, torch.log1p(-p * open_))
-            out[K.ORACLE_PROB] = torch.where(pose, -torch.expm1(log_miss), 0.0)
+        out = {}
+        if K.ORACLE_PROB in self.privileged_keys:  # (every edge ends at a pose: landmarks get 0)
+            open_ = (~s["checked"]).gather(1, s["lm_src"]).view(torch.uint8)
+            log_miss = torch.zeros_like(s["checked"], dtype=s["edge_log_miss"].dtype).scatter_add(
+                1, s["lm_dst"], s["edge_log_miss"] * open_)
+            out[K.ORACLE_PROB] = -torch.expm1(log_miss)
         if K.ORACLE_PAPER in self.privileged_keys:
-            best = torch.zeros_like(s["landmark_prob"]).scatter_reduce(1, dst, p, "amax")
-            out[K.ORACLE_PAPER] = torch.where(pose, best, 0.0)
+            out[K.ORACLE_PAPER] = s["paper_score"]
         return out
 
     # ------------------------------------------------------------- utilities

@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["any_true", "rows_any", "as_float", "masked_exp"]
+__all__ = ["any_true", "rows_any", "as_float", "masked_max", "masked_exp"]
 
 _FAR = 1e30  # pushes masked-out logits below every allowed one (finite: no inf - inf)
 
@@ -43,6 +43,12 @@ def as_float(mask: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:
     return mask.view(torch.uint8).to(dtype)
 
 
+def masked_max(x: Tensor, mask: Tensor) -> Tensor:
+    """``torch.where(mask, x, -inf).amax(-1, keepdim=True)`` for finite ``x`` (``-inf`` for empty rows); not differentiable."""
+    top = (x.detach() - (1 - mask.view(torch.uint8)) * _FAR).amax(-1, keepdim=True)
+    return torch.where(top > -_FAR / 2, top, float("-inf"))
+
+
 def masked_exp(logits: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     """``(weights, top)``: ``exp(logits - top)`` on ``mask`` and 0 elsewhere, ``top`` the row max over ``mask``.
 
@@ -52,8 +58,6 @@ def masked_exp(logits: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     87 in float32) underflow to 0: callers that renormalise on a smaller mask must check
     for a zero total.
     """
-    u = mask.view(torch.uint8)
-    logits_d = logits.detach()
-    top = (logits_d - (1 - u) * _FAR).amax(-1, keepdim=True)
-    top = torch.where(top > -_FAR / 2, top, 0.0)
-    return (logits - top).clamp_max(0.0).exp() * u, top
+    top = masked_max(logits, mask)
+    top = torch.where(torch.isfinite(top), top, 0.0)
+    return (logits - top).clamp_max(0.0).exp() * mask.view(torch.uint8), top
