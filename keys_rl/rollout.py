@@ -13,14 +13,13 @@ trim the data a rollout stacks), and puts them back afterwards as ``[B, T, ...]`
 of the first step (stride 0 along ``T``). The result equals ``env.rollout(...)`` entry
 by entry; only the static entries are read-only broadcast views instead of copies.
 
-The per-step entries as wide as the map (``action_mask`` in the root and under
-``"next"``, ``[B, N]`` booleans) are taken out of TorchRL's stacking too: once some rows
-are done, :meth:`~torchrl.envs.EnvBase.rollout` passes every stored step through
-``torch.where`` to repeat the done rows' last values, and on CPU ``where`` over a
-``[64, 1500]`` mask costs about 0.5 ms (bitwise ops on the same mask: 0.03 ms). The hook
-keeps each step's mask and the rows that played it (``"_step"``); afterwards one
-``gather`` along ``T`` gives every row the value of its last step played, which is what
-the ``where`` chain gives.
+The other per-step entries are taken out of TorchRL's stacking too: once some rows are
+done, :meth:`~torchrl.envs.EnvBase.rollout` passes every stored step through
+``torch.where`` (a TensorDict op over every entry) to repeat the done rows' last values,
+and on CPU ``where`` over a ``[64, 1500]`` mask alone costs about 0.5 ms (bitwise ops on
+the same mask: 0.03 ms). The hook keeps each step's entries and the rows that played it
+(``"_step"``); afterwards each entry is stacked once and the rows past their end get
+their last step's values, which is what the ``where`` chain gives.
 
 Example:
     >>> import torch
@@ -40,23 +39,22 @@ from tensordict import TensorDictBase
 
 from keys_rl import keys as K
 
-__all__ = ["EPISODE_STATIC_KEYS", "EPISODE_STEP_KEYS", "rollout_episodes"]
+__all__ = ["EPISODE_STATIC_KEYS", "rollout_episodes"]
 
 #: observation entries :class:`~keys_rl.envs.SemanticMapEnv` never changes within an episode
 EPISODE_STATIC_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ROOM,
                        K.EDGE_LENGTH)
-#: per-step entries as wide as the map, stacked by :func:`rollout_episodes` itself (root and ``"next"``)
-EPISODE_STEP_KEYS = (K.ACTION_MASK,)
 
 
 class _Trim:
-    """The hook: keeps static entries of the first step and wide entries of every step out of the stacking."""
+    """The hook: keeps static entries of the first step and the other entries of every step out of the stacking."""
 
-    def __init__(self, static_keys: Sequence, step_keys: Sequence, previous):
-        self.keys, self.step_keys, self.previous = tuple(static_keys), tuple(step_keys), previous
+    def __init__(self, static_keys: Sequence, step_keys: Sequence | None, previous):
+        self.keys, self.previous = tuple(static_keys), previous
+        self.step_keys = None if step_keys is None else tuple(step_keys)
         self.first: dict | None = None
         self.names: list = []  # the static entries present (root and "next"), fixed at the first step
-        self.steps: dict = {}  # wide entry -> its value at every step
+        self.steps: dict = {}  # per-step entry -> its value at every step
         self.played: list = []  # per step: the rows that played it ("_step"; None: all)
 
     def __call__(self, td: TensorDictBase, td_next: TensorDictBase):
@@ -66,7 +64,11 @@ class _Trim:
             keys = set(td.keys(True, True))
             self.names = [n for k in self.keys for n in (k, ("next", k)) if n in keys]
             self.first = {k: td.get(k) for k in self.names}
-            self.steps = {n: [] for k in self.step_keys for n in (k, ("next", k)) if n in keys and n not in self.names}
+            if self.step_keys is None:  # every other entry ("_step" is TorchRL's own and is popped from the copy)
+                names = [n for n in td.keys(True, True) if n != "_step" and n not in self.names]
+            else:
+                names = [n for k in self.step_keys for n in (k, ("next", k)) if n in keys and n not in self.names]
+            self.steps = {n: [] for n in names}
         else:
             for k in self.names:  # guard: a static entry that changed would be silently wrong
                 v, ref = td.get(k, None), self.first[k]
@@ -74,7 +76,11 @@ class _Trim:
                     raise RuntimeError(f"rollout_episodes: entry {k!r} changed within an episode; "
                                        "it cannot be treated as episode-static (pass static_keys=()).")
         for k, values in self.steps.items():
-            values.append(td.get(k))
+            v = td.get(k, None)
+            if v is None:
+                raise RuntimeError(f"rollout_episodes: entry {k!r} of the first step is missing at step "
+                                   f"{len(values)}; the env must write the same entries at every step.")
+            values.append(v)
         self.played.append(td.get("_step", None))
         return td.exclude(*self.names, *self.steps), td_next
 
@@ -93,13 +99,13 @@ class _Trim:
         rows, steps = (torch.arange(T, device=out.device) > last).nonzero(as_tuple=True)  # (row, t) after its end
         for key, values in self.steps.items():
             stacked = torch.stack(values[:T], 1)
-            if rows.numel():  # copy whole rows of N (a gather over [B, T, N] booleans is ~10x slower on CPU)
+            if rows.numel():  # copy whole rows (a gather over [B, T, N] booleans is ~10x slower on CPU)
                 stacked[rows, steps] = stacked[rows, last[rows, 0]]
             out.set(key, stacked)
 
 
 def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence = EPISODE_STATIC_KEYS,
-                     step_keys: Sequence = EPISODE_STEP_KEYS, **rollout_kwargs) -> TensorDictBase:
+                     step_keys: Sequence | None = None, **rollout_kwargs) -> TensorDictBase:
     """``env.rollout(max_steps, policy, break_when_all_done=True, auto_reset=True)`` without per-step map copies.
 
     Every row plays one episode from a fresh reset (as in :func:`keys_rl.train.train`);
@@ -111,7 +117,8 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
         max_steps: the longest episode (the env's budget).
         policy: the acting module (``None``: random actions).
         static_keys: entries that stay fixed within an episode.
-        step_keys: per-step entries stacked by the hook instead of by TorchRL (same values).
+        step_keys: per-step entries stacked by the hook instead of by TorchRL (same values);
+            None: every entry that is not static.
         **rollout_kwargs: further arguments of :meth:`~torchrl.envs.EnvBase.rollout`.
 
     Returns:
