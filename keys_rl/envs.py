@@ -68,10 +68,16 @@ from torchrl.envs import EnvBase
 from keys_rl import keys as K
 from keys_rl.baselines import uniform_choice
 from keys_rl.errors import ConfigError, KeysRLError
+from keys_rl.masks import masked_max, rows_any
 from keys_rl.ontology import Ontology
 from keys_rl.world import WorldConfig, environment, generate_layouts
 
 _LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
+_PARTIAL_STEP_MIN_ROWS = 256
+# state entries no step changes (the layout, the episode's draw): a partial step leaves them as they are
+_EPISODE_STATIC_STATE = frozenset((*_LAYOUT_KEYS, K.TARGET, K.ROOM, K.EDGE_LENGTH, "found", "lm_src", "lm_dst",
+                                   "lm_edge_mask", "edge_prob", "edge_log_miss", "paper_score", "pose_coord",
+                                   "optimal"))
 _START_SEED_MIX = 0x9E3779B97F4A7C15  # seed of the start-pose generator: a mix of the env seed
 
 
@@ -255,6 +261,8 @@ class SemanticMapEnv(EnvBase):
         if not self.fresh_layouts:
             lm_prob = self._landmark_probs(self._layouts[K.NODE_CLASS], self._layouts[K.POSE_MASK], self._models)
             self._bank_probs = (lm_prob, -torch.expm1(torch.log1p(-lm_prob).sum(-1)))
+            # the nodes that can hold an object in some map of the bank: the only ones a spawn draws for
+            self._spawn_cols = rows_any((lm_prob > 0).flatten(0, 1).T).nonzero().squeeze(-1)
         self._episodes = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self._id_table = torch.tensor(self.env_ids, dtype=torch.long, device=self.device)
         self._row_bank = torch.zeros(batch_size, dtype=torch.long, device=self.device)
@@ -435,13 +443,12 @@ class SemanticMapEnv(EnvBase):
             start = torch.full((n,), -1, dtype=torch.long, device=self.device)
             optimal = torch.zeros(n, device=self.device)
         else:
-            if self.start_pose == "random":
-                keys = torch.rand(pose.shape, generator=self._start_rng, device=self.device)
-                start = keys.masked_fill_(~pose, -1.0).argmax(-1)
+            if self.start_pose == "random":  # one uniform number per row
+                start = uniform_choice(pose, self._start_rng)
             else:
                 start = torch.full((n,), self.start_pose, dtype=torch.long, device=self.device)
             dist = self._distances(coord, bank, start)
-            optimal = torch.where(found, dist, math.inf).amin(-1)
+            optimal = -masked_max(-dist, found).squeeze(-1)  # the nearest pose that sees the target
         return {"pose_coord": coord, "position": start, "optimal": optimal,
                 "moved": torch.zeros(n, 1, device=self.device)}
 
@@ -505,11 +512,14 @@ class SemanticMapEnv(EnvBase):
             p_present = p_present[bank]
         present = self._draw_until_any(p_present, "target class")
         choice = torch.rand(present.shape, generator=self._rng, device=self.device).masked_fill_(~present, -1).argmax(-1)
-        if bank is None:
+        if bank is None:  # the objects' draws: landmark slots only (poses never hold one)
+            spawned = self._draw_until_any(lm_prob[ar, choice], "target object")
             prob = torch.nn.functional.pad(lm_prob[ar, choice], (P, 0))  # [n, N]
+            spawned = torch.nn.functional.pad(spawned, (P, 0))
         else:
-            prob = lm_prob[bank, choice]
-        spawned = self._draw_until_any(prob, "target object")
+            prob, cols = lm_prob[bank, choice], self._spawn_cols
+            spawned = torch.zeros(n, N, dtype=torch.bool, device=self.device)
+            spawned[:, cols] = self._draw_until_any(prob[:, cols], "target object")
         state = layouts.clone(False)
         state.update(
             {
@@ -543,19 +553,66 @@ class SemanticMapEnv(EnvBase):
                 "ontology's spawn rules. Use more landmarks (env.world.landmarks_min) or another ontology."
             )
         out = torch.rand(prob.shape, generator=self._rng, device=self.device) < prob
-        redo = ~out.any(-1)
+        redo = ~rows_any(out)
         while redo.any():  # rejection sampling on the rows with no success
             rows = redo.nonzero().squeeze(-1)
             out[rows] = torch.rand((len(rows), prob.shape[1]), generator=self._rng, device=self.device) < prob[rows]
-            redo = ~out.any(-1)
+            redo = ~rows_any(out)
         return out
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        played = tensordict.get("_step", None)  # TorchRL's partial steps: the rows that play this step
+        if played is not None:
+            played = played.reshape(-1)
+            # mostly finished: step only the playing rows (below a few hundred rows the bookkeeping of a
+            # partial step costs more than stepping every row: training batches of 64 step fully)
+            if played.numel() >= _PARTIAL_STEP_MIN_ROWS and 2 * int(played.sum()) <= played.numel():
+                return self._partial_step(tensordict, played)
+        return self._full_step(tensordict, played)
+
+    def _partial_step(self, tensordict: TensorDictBase, played: torch.Tensor) -> TensorDictBase:
+        """:meth:`_full_step` of the rows ``played`` marks; the other rows keep their state and show their last
+        observation (zero reward).
+
+        The rows a batched rollout no longer plays (``"_step"``: their episodes are over)
+        cost nothing: late in an evaluation wave of 1000 episodes a few rows still play.
+        The played rows get exactly what a full step gives them.
+        """
+        idx = played.nonzero().squeeze(-1)
+        full = self._state
+        self._state = full[idx]
+        try:
+            sub = self._full_step(tensordict.select(*self.full_action_spec.keys(True, True))[idx])
+            stepped = self._state
+        finally:
+            self._state = full
+        state = full.clone(False)
+        for key in stepped.keys():  # entries a step changes: the episode-static ones are left as they are
+            if key not in _EPISODE_STATIC_STATE:
+                state.set(key, full.get(key).index_put((idx,), stepped.get(key)))
+        self._state = state
+        out = tensordict.select(*sub.keys(True, True), strict=False).exclude(K.REWARD).clone(False)
+        for key in sub.keys(True, True):
+            if key in _EPISODE_STATIC_STATE:
+                continue
+            value = sub.get(key)
+            base = out.get(key, None)
+            if base is None:  # first seen this step (reward): zeros for the rows that do not play
+                base = torch.zeros((played.numel(), *value.shape[1:]), dtype=value.dtype, device=value.device)
+            out.set(key, base.index_put((idx,), value))
+        for key in _EPISODE_STATIC_STATE:
+            if key in sub.keys():
+                out.set(key, state.get(key))
+        return out
+
+    def _full_step(self, tensordict: TensorDictBase, played: torch.Tensor | None = None) -> TensorDictBase:
         s = self._state
         action = tensordict.get(K.ACTION).reshape(-1, 1)
         if self.validate_actions:
             allowed = s[K.ACTION_MASK].gather(1, action)  # the mask the last observation showed
+            if played is not None:  # rows that do not play this step may hold any action
+                allowed = allowed | ~played[:, None]
             if not allowed.all():
                 bad = (~allowed.squeeze(1)).nonzero().squeeze(-1)[:5].tolist()
                 raise KeysRLError(

@@ -82,7 +82,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
+from keys_rl.envs import SemanticMapEnv
 from keys_rl.errors import ConfigError, KeysRLError
+from keys_rl.models import EpisodeParamsCache
 
 __all__ = [
     "evaluate", "format_summary", "load_policy_checkpoint", "needs_privileged", "resolve_policy", "run_episodes",
@@ -95,7 +97,8 @@ RESULT_FIELDS = ("success", "steps", "target", "env_id")
 PATH_FIELDS = ("path_length", "shortest_path_length")
 
 
-def run_episodes(env, policy, episodes: int, progress: bool = True, *, deterministic: bool = False) -> dict:
+def run_episodes(env, policy, episodes: int, progress: bool = True, *, deterministic: bool = False,
+                 sub_batch: bool | None = None) -> dict:
     """Plays ``episodes`` episodes of ``policy`` in waves of full resets.
 
     Args:
@@ -107,6 +110,10 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
         progress: show a tqdm progress bar over episodes.
         deterministic: act with the mode of a learned policy's distribution instead of
             sampling (no effect on the baselines).
+        sub_batch: once at most half the rows still play, only those rows act and step
+            (TorchRL's ``"_step"``; the results do not change, the time does). Default:
+            True for a :class:`~keys_rl.envs.SemanticMapEnv` and a policy without
+            per-episode state of its own (not an :class:`~keys_rl.models.EpisodeParamsCache`).
 
     Returns:
         A dict of CPU tensors: ``success [n]`` bool, ``steps [n]`` int64 (goals used until
@@ -131,6 +138,8 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
     out = {f: [] for f in fields}
     from tqdm.auto import tqdm
 
+    if sub_batch is None:  # a policy with per-episode state of its own (EpisodeParamsCache) acts on every row
+        sub_batch = not isinstance(policy, EpisodeParamsCache) and isinstance(env, SemanticMapEnv)
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     bar = tqdm(total=episodes, disable=not progress, desc="episodes", unit="ep", leave=False)
     done_eps = 0
@@ -147,7 +156,16 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
                 shortest = (env.optimal_path_length.clone() if has_start
                             else torch.full((B,), float("nan"), device=td.device))
             for _ in range(limit):
-                td = env.step(policy(td))
+                rows = (~finished).nonzero().squeeze(-1) if sub_batch and finished.any() else None
+                if rows is not None and 2 * rows.numel() <= B:  # few rows still play: only they act and step
+                    keys = getattr(policy, "in_keys", None)
+                    action = policy((td if keys is None else td.select(*keys, strict=False))[rows]).get(K.ACTION)
+                    td.set(K.ACTION, torch.zeros(B, *action.shape[1:], dtype=action.dtype,
+                                                 device=action.device).index_put((rows,), action))
+                    td.set("_step", ~finished)
+                    td = env.step(td)
+                else:
+                    td = env.step(policy(td))
                 nxt: TensorDictBase = td.get("next")
                 done = nxt.get(K.DONE).reshape(B)
                 if track:

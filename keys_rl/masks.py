@@ -44,7 +44,10 @@ def as_float(mask: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:
 
 
 def masked_max(x: Tensor, mask: Tensor) -> Tensor:
-    """``torch.where(mask, x, -inf).amax(-1, keepdim=True)`` for finite ``x`` (``-inf`` for empty rows); not differentiable."""
+    """``torch.where(mask, x, -inf).amax(-1, keepdim=True)`` for ``x`` without ``+inf`` (``-inf`` for empty rows).
+
+    Not differentiable (the result is detached).
+    """
     top = (x.detach() - (1 - mask.view(torch.uint8)) * _FAR).amax(-1, keepdim=True)
     return torch.where(top > -_FAR / 2, top, float("-inf"))
 

@@ -311,3 +311,53 @@ def test_fast_sampler_falls_back_to_the_exact_softmax_where_its_weights_cannot_s
     torch.testing.assert_close(freq, exact, atol=0.03, rtol=0)
     out = cache(td(later, 1))
     torch.testing.assert_close(out[K.SAMPLE_LOG_PROB], exact.gather(1, out[K.ACTION][:, None]).log().squeeze(1))
+
+
+@pytest.mark.parametrize("privileged", [False, True])
+def test_partial_step_gives_the_playing_rows_a_full_step_and_freezes_the_others(tiny_world, privileged):
+    """SemanticMapEnv steps only the rows in TorchRL's "_step" when at most half of a large batch plays."""
+    from keys_rl.baselines import uniform_choice
+
+    B = 300  # partial steps start at 256 rows
+    envs = [SemanticMapEnv(batch_size=B, seed=7, world=tiny_world, privileged=privileged, start_pose="random",
+                           track_path=True) for _ in range(2)]
+    tds = [e.reset() for e in envs]
+    assert torch.equal(tds[0][K.ACTION_MASK], tds[1][K.ACTION_MASK])
+    action = uniform_choice(tds[0][K.ACTION_MASK], torch.Generator().manual_seed(0))
+    played = torch.zeros(B, dtype=torch.bool)
+    played[torch.randperm(B, generator=torch.Generator().manual_seed(1))[:100]] = True
+    before = envs[1]._state.clone()
+    full = envs[0].step(tds[0].set(K.ACTION, action))["next"]
+    part = envs[1].step(tds[1].set(K.ACTION, torch.where(played, action, 0)).set("_step", played))["next"]
+    same = lambda a, b: torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)  # noqa: E731  (NaN: not a pose)
+    assert set(part.keys(True, True)) == set(full.keys(True, True))
+    for key in full.keys(True, True):
+        same(part.get(key)[played], full.get(key)[played])
+    after = envs[1]._state
+    assert set(after.keys()) == set(before.keys())
+    for key in before.keys():
+        same(after.get(key)[~played], before.get(key)[~played])  # frozen
+        same(after.get(key)[played], envs[0]._state.get(key)[played])
+    assert bool(part.get(K.REWARD)[~played].eq(0).all())
+
+
+def test_run_episodes_sub_batch_gives_the_same_episodes(tiny_world, monkeypatch):
+    """Only the rows still playing act and step: a deterministic policy plays the very same episodes."""
+    from tensordict.nn import TensorDictModule
+
+    from keys_rl.evaluate import run_episodes
+
+    calls, real = [], SemanticMapEnv._partial_step
+    monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(1) or real(self, *a))
+
+    greedy = TensorDictModule(lambda m, p: torch.where(m, p, -1.0).argmax(-1),  # the first best pose: no ties drawn
+                              in_keys=[K.ACTION_MASK, K.ORACLE_PROB], out_keys=[K.ACTION])
+    res = []
+    for sub in (True, False):
+        env = SemanticMapEnv(batch_size=400, seed=3, world=tiny_world, start_pose="random", track_path=True,
+                             privileged=[K.ORACLE_PROB])
+        res.append(run_episodes(env, greedy, 800, progress=False, sub_batch=sub))
+    assert res[0]["steps"].min() < res[0]["steps"].max()  # episodes end at different steps
+    assert calls  # the partial steps ran
+    for key in res[1]:
+        assert torch.equal(res[0][key], res[1][key]), key
