@@ -127,13 +127,29 @@ def proxy_metrics(net, batches: list[TensorDict]) -> dict:
 def default_checkpoint(cfg) -> Path:
     """Where ``+experiment=pretrained`` looks for (and writes) the pre-trained network.
 
-    One file per vector source, preprocessing, architecture, ontology and proxy world,
-    under ``outputs/pretrained/``.
+    One file per vector source, preprocessing, architecture, ontology, proxy world and
+    proxy-task settings (``proxy``: its length and a short hash of the settings that change
+    the result, so a changed setting never reuses an old checkpoint), under
+    ``outputs/pretrained/``.
     """
     m, v, e = cfg.model, cfg.vocab, cfg.env
     name = (f"{v.source}-{v.preprocess}_{Path(str(e.ontology)).stem}_gcn{'x'.join(map(str, m.gcn_channels))}"
             f"_mlp{'x'.join(map(str, m.mlp_channels))}_P{e.world.num_poses}_seed{cfg.get('pretrain_seed', 0)}")
+    if cfg.get("proxy") is not None:
+        name += f"_proxy{_proxy_tag(cfg.proxy)}"
     return Path(cfg.get("pretrained_dir") or "outputs/pretrained") / name / "policy.pt"
+
+
+def _proxy_tag(proxy) -> str:
+    """``<steps>-<hash>`` of the proxy settings that change the pre-trained weights."""
+    import hashlib
+
+    from omegaconf import OmegaConf
+
+    p = OmegaConf.to_container(proxy, resolve=True) if OmegaConf.is_config(proxy) else dict(proxy)
+    keys = ("steps", "batch_size", "lr", "pos_weight", "classes")
+    blob = json.dumps({k: p.get(k) for k in keys}, sort_keys=True)
+    return f"{p.get('steps')}-{hashlib.sha1(blob.encode()).hexdigest()[:6]}"
 
 
 def pretrain(cfg) -> dict:

@@ -119,3 +119,23 @@ def test_pretrained_preset_fine_tunes_with_entropy_bonus_scratch_does_not():
         assert cfg.pretrained == "auto" and cfg.loss.entropy_coeff == 0.01 and cfg.proxy.steps == 3000
     # python -m keys_rl.pretrain writes the same default checkpoint the preset reads: same proxy settings
     assert standalone.proxy == pre.proxy
+
+
+def test_default_checkpoint_changes_with_the_proxy_settings():
+    """A changed proxy setting never silently reuses a checkpoint pre-trained with other settings."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from keys_rl.pretrain import default_checkpoint
+
+    with initialize_config_dir(config_dir=str(Path("conf").resolve()), version_base="1.3"):
+        base = compose("config", overrides=["+experiment=pretrained"])
+        paths = {default_checkpoint(base)}
+        for ov in ("proxy.steps=100", "proxy.lr=1e-3", "proxy.classes=[furniture]", "proxy.pos_weight=2.0",
+                   "proxy.batch_size=8"):
+            paths.add(default_checkpoint(compose("config", overrides=["+experiment=pretrained", ov])))
+        same = default_checkpoint(compose("config", overrides=["+experiment=pretrained", "proxy.progress=false"]))
+    assert len(paths) == 6  # every setting that changes the weights changes the file
+    assert same == default_checkpoint(base)  # the progress bar does not
+    assert "_proxy3000-" in str(default_checkpoint(base))
