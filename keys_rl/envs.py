@@ -73,7 +73,7 @@ from keys_rl.ontology import Ontology
 from keys_rl.world import WorldConfig, environment, generate_layouts
 
 _LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
-_PARTIAL_STEP_MIN_ROWS = 256
+_PARTIAL_STEP_MIN_ROWS, _PARTIAL_STEP_MAX_SHARE = 256, 0.5  # partial steps: batches this large, at most this share playing
 # state entries no step changes (the layout, the episode's draw): a partial step leaves them as they are
 _EPISODE_STATIC_STATE = frozenset((*_LAYOUT_KEYS, K.TARGET, K.ROOM, K.EDGE_LENGTH, "found", "lm_src", "lm_dst",
                                    "lm_edge_mask", "edge_prob", "edge_log_miss", "paper_score", "pose_coord",
@@ -567,7 +567,8 @@ class SemanticMapEnv(EnvBase):
             played = played.reshape(-1)
             # mostly finished: step only the playing rows (below a few hundred rows the bookkeeping of a
             # partial step costs more than stepping every row: training batches of 64 step fully)
-            if played.numel() >= _PARTIAL_STEP_MIN_ROWS and 2 * int(played.sum()) <= played.numel():
+            B = played.numel()
+            if B >= _PARTIAL_STEP_MIN_ROWS and int(played.sum()) <= _PARTIAL_STEP_MAX_SHARE * B:
                 return self._partial_step(tensordict, played)
         return self._full_step(tensordict, played)
 

@@ -124,3 +124,25 @@ def test_stack_parts_refuse_what_they_cannot_do(tmp_path):
         train(tiny_cfg(tmp_path, "agents=2", "agent_seeds=[1,2,3]"))
     with pytest.raises(ConfigError, match="different"):
         train(tiny_cfg(tmp_path, "agents=2", "agent_seeds=[1,1]"))
+
+
+def test_a_stack_large_enough_for_partial_steps_still_matches_its_single_runs(tmp_path, monkeypatch):
+    """2 x 128 rows: the stacked env steps only the rows still playing (partial steps), each single run
+    (128 rows) steps all of them; the agents still end bit for bit as their single runs."""
+    from keys_rl.envs import SemanticMapEnv
+
+    monkeypatch.setattr("keys_rl.envs._PARTIAL_STEP_MAX_SHARE", 1.0)  # partial as soon as one row is done
+    calls, real = [], SemanticMapEnv._partial_step
+    monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(len(self.batch_size)) or
+                        real(self, *a))
+    fast = ["train.episodes=512", "train.batch_size=128", "eval.env_sets=[]", "eval.baselines=[]",
+            "log.plot=false", "log.logger=none"]
+    stack = train(tiny_cfg(tmp_path / "stack", "agents=2", "agent_seeds=[3,4]", "agent_env_ids=[0,1]", *fast))
+    assert calls  # the stack (256 rows) took partial steps
+    n = len(calls)
+    for got, (s, e) in zip(stack["agents"], AGENTS):
+        want = train(tiny_cfg(tmp_path / f"single_s{s}", f"seed={s}", f"env.id={e}", *fast))
+        a, b = weights(got["checkpoint"]), weights(want["checkpoint"])
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        assert got["curve"] == want["curve"]
+    assert len(calls) == n  # the single runs (128 rows) never did
