@@ -73,11 +73,14 @@ from keys_rl.ontology import Ontology
 from keys_rl.world import WorldConfig, environment, generate_layouts
 
 _LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
-_PARTIAL_STEP_MIN_ROWS, _PARTIAL_STEP_MAX_SHARE = 256, 0.5  # partial steps: batches this large, at most this share playing
+#: observation entries the env never changes within an episode (the map and the target)
+EPISODE_STATIC_KEYS = (*_LAYOUT_KEYS, K.TARGET, K.ROOM, K.EDGE_LENGTH)
 # state entries no step changes (the layout, the episode's draw): a partial step leaves them as they are
-_EPISODE_STATIC_STATE = frozenset((*_LAYOUT_KEYS, K.TARGET, K.ROOM, K.EDGE_LENGTH, "found", "lm_src", "lm_dst",
-                                   "lm_edge_mask", "edge_prob", "edge_log_miss", "paper_score", "pose_coord",
-                                   "optimal"))
+_EPISODE_STATIC_STATE = frozenset((*EPISODE_STATIC_KEYS, "found", "lm_src", "lm_dst", "lm_edge_mask", "edge_prob",
+                                   "edge_log_miss", "paper_score", "pose_coord", "optimal"))
+# partial steps: only in batches of at least this many rows, with at most this share of them playing (below a few
+# hundred rows the bookkeeping costs more than stepping every row: training batches of 64 step fully)
+_PARTIAL_STEP_MIN_ROWS, _PARTIAL_STEP_MAX_SHARE = 256, 0.5
 _START_SEED_MIX = 0x9E3779B97F4A7C15  # seed of the start-pose generator: a mix of the env seed
 
 
@@ -513,9 +516,9 @@ class SemanticMapEnv(EnvBase):
         present = self._draw_until_any(p_present, "target class")
         choice = torch.rand(present.shape, generator=self._rng, device=self.device).masked_fill_(~present, -1).argmax(-1)
         if bank is None:  # the objects' draws: landmark slots only (poses never hold one)
-            spawned = self._draw_until_any(lm_prob[ar, choice], "target object")
-            prob = torch.nn.functional.pad(lm_prob[ar, choice], (P, 0))  # [n, N]
-            spawned = torch.nn.functional.pad(spawned, (P, 0))
+            prob = lm_prob[ar, choice]  # [n, N - P]
+            spawned = torch.nn.functional.pad(self._draw_until_any(prob, "target object"), (P, 0))
+            prob = torch.nn.functional.pad(prob, (P, 0))  # [n, N]
         else:
             prob, cols = lm_prob[bank, choice], self._spawn_cols
             spawned = torch.zeros(n, N, dtype=torch.bool, device=self.device)
@@ -565,12 +568,14 @@ class SemanticMapEnv(EnvBase):
         played = tensordict.get("_step", None)  # TorchRL's partial steps: the rows that play this step
         if played is not None:
             played = played.reshape(-1)
-            # mostly finished: step only the playing rows (below a few hundred rows the bookkeeping of a
-            # partial step costs more than stepping every row: training batches of 64 step fully)
-            B = played.numel()
-            if B >= _PARTIAL_STEP_MIN_ROWS and int(played.sum()) <= _PARTIAL_STEP_MAX_SHARE * B:
+            if self.steps_partially(int(played.sum())):  # mostly finished: step only the playing rows
                 return self._partial_step(tensordict, played)
         return self._full_step(tensordict, played)
+
+    def steps_partially(self, playing: int) -> bool:
+        """Whether a step with ``playing`` of the batch's rows in ``"_step"`` computes only those rows."""
+        B = self.batch_size[0]
+        return B >= _PARTIAL_STEP_MIN_ROWS and playing <= _PARTIAL_STEP_MAX_SHARE * B
 
     def _partial_step(self, tensordict: TensorDictBase, played: torch.Tensor) -> TensorDictBase:
         """:meth:`_full_step` of the rows ``played`` marks; the other rows keep their state and show their last
@@ -595,16 +600,14 @@ class SemanticMapEnv(EnvBase):
         self._state = state
         out = tensordict.select(*sub.keys(True, True), strict=False).exclude(K.REWARD).clone(False)
         for key in sub.keys(True, True):
-            if key in _EPISODE_STATIC_STATE:
+            if key in _EPISODE_STATIC_STATE:  # the map and the target: the state's own (unindexed) entries
+                out.set(key, state.get(key))
                 continue
             value = sub.get(key)
             base = out.get(key, None)
             if base is None:  # first seen this step (reward): zeros for the rows that do not play
                 base = torch.zeros((played.numel(), *value.shape[1:]), dtype=value.dtype, device=value.device)
             out.set(key, base.index_put((idx,), value))
-        for key in _EPISODE_STATIC_STATE:
-            if key in sub.keys():
-                out.set(key, state.get(key))
         return out
 
     def _full_step(self, tensordict: TensorDictBase, played: torch.Tensor | None = None) -> TensorDictBase:

@@ -110,7 +110,8 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
         progress: show a tqdm progress bar over episodes.
         deterministic: act with the mode of a learned policy's distribution instead of
             sampling (no effect on the baselines).
-        sub_batch: once at most half the rows still play, only those rows act and step
+        sub_batch: once the env would step only the rows still playing
+            (:meth:`~keys_rl.envs.SemanticMapEnv.steps_partially`), only those rows act
             (TorchRL's ``"_step"``; the results do not change, the time does). Default:
             True for a :class:`~keys_rl.envs.SemanticMapEnv` and a policy without
             per-episode state of its own (not an :class:`~keys_rl.models.EpisodeParamsCache`).
@@ -139,7 +140,8 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
     from tqdm.auto import tqdm
 
     if sub_batch is None:  # a policy with per-episode state of its own (EpisodeParamsCache) acts on every row
-        sub_batch = not isinstance(policy, EpisodeParamsCache) and isinstance(env, SemanticMapEnv)
+        sub_batch = not isinstance(policy, EpisodeParamsCache)
+    sub_batch = sub_batch and isinstance(env, SemanticMapEnv)
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     bar = tqdm(total=episodes, disable=not progress, desc="episodes", unit="ep", leave=False)
     done_eps = 0
@@ -157,7 +159,7 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
                             else torch.full((B,), float("nan"), device=td.device))
             for _ in range(limit):
                 rows = (~finished).nonzero().squeeze(-1) if sub_batch and finished.any() else None
-                if rows is not None and 2 * rows.numel() <= B:  # few rows still play: only they act and step
+                if rows is not None and env.steps_partially(rows.numel()):  # few rows still play: only they act
                     keys = getattr(policy, "in_keys", None)
                     action = policy((td if keys is None else td.select(*keys, strict=False))[rows]).get(K.ACTION)
                     td.set(K.ACTION, torch.zeros(B, *action.shape[1:], dtype=action.dtype,
@@ -369,7 +371,7 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None):
 def episode_cached(policy):
     """A GCN policy actor wrapped in :class:`~keys_rl.models.EpisodeParamsCache` (logits once per
     episode: same actions, about ``steps`` times less network work); other policies as they are."""
-    from keys_rl.models import EpisodeParamsCache, GCNPolicyNet
+    from keys_rl.models import GCNPolicyNet
 
     if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, GCNPolicyNet) for m in policy.modules()):
         return policy

@@ -23,9 +23,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["any_true", "rows_any", "as_float", "masked_max", "masked_exp"]
+__all__ = ["UNDERFLOW", "any_true", "rows_any", "as_float", "masked_max", "masked_exp"]
 
 _FAR = 1e30  # pushes masked-out logits below every allowed one (finite: no inf - inf)
+#: a sum of :func:`masked_exp` weights below this has lost its precision: recompute it exactly
+UNDERFLOW = 1e-30
 
 
 def any_true(mask: Tensor) -> Tensor:
@@ -59,7 +61,7 @@ def masked_exp(logits: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     probabilities) up to float rounding. ``top`` is ``[..., 1]``, detached, and 0 for rows
     with an empty mask (their weights are all 0). Allowed entries far below ``top`` (about
     87 in float32) underflow to 0: callers that renormalise on a smaller mask must check
-    for a zero total.
+    the total against :data:`UNDERFLOW`.
     """
     top = masked_max(logits, mask)
     top = torch.where(torch.isfinite(top), top, 0.0)

@@ -71,7 +71,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.masks import masked_exp, rows_any
+from keys_rl.masks import UNDERFLOW, masked_exp, rows_any
 
 __all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
            "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
@@ -710,7 +710,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
         # float rounding
         probs = weights * mask.view(torch.uint8)
         total = probs.sum(-1, keepdim=True)
-        redo = (total < 1e-30).squeeze(-1) | rows_any(mask & ~support)
+        redo = (total < UNDERFLOW).squeeze(-1) | rows_any(mask & ~support)
         if bool(redo.any()):  # a mask outside the first one, or all its weights underflow: the exact softmax
             probs = torch.where(redo[:, None], masked_probs(logits, mask, log=False)[0], probs)
             total = torch.where(redo[:, None], 1.0, total)

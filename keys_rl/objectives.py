@@ -43,7 +43,7 @@ from torchrl.objectives import LossModule
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.masks import any_true, as_float, masked_exp
+from keys_rl.masks import UNDERFLOW, any_true, as_float, masked_exp
 
 __all__ = ["BASELINES", "ReinforceLoss", "episode_stats", "reward_to_go", "valid_steps"]
 
@@ -258,12 +258,13 @@ class ReinforceLoss(LossModule):
             return stored, static  # computed with gradients while collecting (EpisodeParamsCache(keep_graph=True))
         return actor.get_dist_params(first.copy()), static
 
-    def _step_params(self, tensordict: TensorDictBase, valid: torch.Tensor, given: TensorDictBase | None) -> TensorDictBase:
-        """The actor's distribution parameters at the ``M`` valid steps."""
+    def _step_params(self, tensordict: TensorDictBase, valid: torch.Tensor,
+                     episode: tuple[TensorDictBase, list] | None) -> TensorDictBase:
+        """The actor's distribution parameters at the ``M`` valid steps (``episode``: :meth:`_episode_params`)."""
         actor = self.actor_network
-        if not self.episode_static:  # the network at every valid step
+        if episode is None:  # not episode-static: the network at every valid step
             return actor.get_dist_params(tensordict.select(*actor.in_keys, strict=False)[valid])
-        params, static = self._episode_params(tensordict, given)
+        params, static = episode
         steps = tensordict.select(*(k for k in actor.dist_params_keys if k not in static), strict=False)[valid]
         episode = valid.nonzero()[:, 0]
         for key in static:
@@ -286,11 +287,12 @@ class ReinforceLoss(LossModule):
         actor = self.actor_network
         keys = masked_categorical_keys(actor)
         entropy_grad = torch.is_grad_enabled() and self.entropy_coeff > 0
-        if keys is not None and self.episode_static:
-            out = self._episode_log_prob_entropy(tensordict, valid, keys, entropy_grad, given)
+        episode = self._episode_params(tensordict, given) if self.episode_static else None
+        if keys is not None and episode is not None:
+            out = self._episode_log_prob_entropy(tensordict, valid, keys, entropy_grad, episode)
             if out is not None:
                 return out
-        steps = self._step_params(tensordict, valid, given)
+        steps = self._step_params(tensordict, valid, episode)
         logits, mask = (steps.get(keys[0], None), steps.get(keys[1], None)) if keys else (None, None)
         if logits is None or mask is None or mask.dtype != torch.bool or mask.shape != logits.shape:
             dist = actor.build_dist_from_params(steps)
@@ -306,7 +308,7 @@ class ReinforceLoss(LossModule):
         return log_prob, entropy
 
     def _episode_log_prob_entropy(self, tensordict: TensorDictBase, valid: torch.Tensor, keys: tuple,
-                                  entropy_grad: bool, given: TensorDictBase | None
+                                  entropy_grad: bool, episode: tuple[TensorDictBase, list]
                                   ) -> tuple[torch.Tensor, torch.Tensor] | None:
         r"""The masked softmax's ``(log_prob, entropy)`` from each episode's logits and every step's mask, or None.
 
@@ -318,7 +320,7 @@ class ReinforceLoss(LossModule):
         shapes do not fit, a mask leaves the first mask's support, or a normaliser underflows.
         """
         logits_key, mask_key = keys
-        params, static = self._episode_params(tensordict, given)
+        params, static = episode
         logits, mask = params.get(logits_key, None), tensordict.get(mask_key, None)
         action = tensordict.get(self.tensor_keys.action, None)
         if (logits is None or mask is None or action is None or mask.dtype != torch.bool or mask.ndim != 3
@@ -331,7 +333,7 @@ class ReinforceLoss(LossModule):
         x = logits - top
         m = as_float(mask, x.dtype)  # [B, T, N]
         Z = torch.bmm(m, w[..., None]).squeeze(-1)[valid]  # [M]
-        if bool((Z < 1e-30).any()):
+        if bool((Z < UNDERFLOW).any()):
             return None
         log_z = Z.log()
         log_prob = x.gather(-1, action.long())[valid] - log_z

@@ -37,21 +37,16 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDictBase
 
-from keys_rl import keys as K
+from keys_rl.envs import EPISODE_STATIC_KEYS
 
 __all__ = ["EPISODE_STATIC_KEYS", "rollout_episodes"]
-
-#: observation entries :class:`~keys_rl.envs.SemanticMapEnv` never changes within an episode
-EPISODE_STATIC_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ROOM,
-                       K.EDGE_LENGTH)
 
 
 class _Trim:
     """The hook: keeps static entries of the first step and the other entries of every step out of the stacking."""
 
-    def __init__(self, static_keys: Sequence, step_keys: Sequence | None, previous):
+    def __init__(self, static_keys: Sequence, previous):
         self.keys, self.previous = tuple(static_keys), previous
-        self.step_keys = None if step_keys is None else tuple(step_keys)
         self.first: dict | None = None
         self.names: list = []  # the static entries present (root and "next"), fixed at the first step
         self.steps: dict = {}  # per-step entry -> its value at every step
@@ -61,14 +56,11 @@ class _Trim:
         if self.previous is not None:
             td, td_next = self.previous(td, td_next)
         if self.first is None:
-            keys = set(td.keys(True, True))
+            keys = list(td.keys(True, True))
             self.names = [n for k in self.keys for n in (k, ("next", k)) if n in keys]
             self.first = {k: td.get(k) for k in self.names}
-            if self.step_keys is None:  # every other entry ("_step" is TorchRL's own and is popped from the copy)
-                names = [n for n in td.keys(True, True) if n != "_step" and n not in self.names]
-            else:
-                names = [n for k in self.step_keys for n in (k, ("next", k)) if n in keys and n not in self.names]
-            self.steps = {n: [] for n in names}
+            # every other entry is stacked here ("_step" is TorchRL's own and is popped from the copy)
+            self.steps = {n: [] for n in keys if n != "_step" and n not in self.names}
         else:
             for k in self.names:  # guard: a static entry that changed would be silently wrong
                 v, ref = td.get(k, None), self.first[k]
@@ -105,7 +97,7 @@ class _Trim:
 
 
 def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence = EPISODE_STATIC_KEYS,
-                     step_keys: Sequence | None = None, **rollout_kwargs) -> TensorDictBase:
+                     **rollout_kwargs) -> TensorDictBase:
     """``env.rollout(max_steps, policy, break_when_all_done=True, auto_reset=True)`` without per-step map copies.
 
     Every row plays one episode from a fresh reset (as in :func:`keys_rl.train.train`);
@@ -117,8 +109,6 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
         max_steps: the longest episode (the env's budget).
         policy: the acting module (``None``: random actions).
         static_keys: entries that stay fixed within an episode.
-        step_keys: per-step entries stacked by the hook instead of by TorchRL (same values);
-            None: every entry that is not static.
         **rollout_kwargs: further arguments of :meth:`~torchrl.envs.EnvBase.rollout`.
 
     Returns:
@@ -127,7 +117,7 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
     rollout_kwargs.setdefault("break_when_all_done", True)
     rollout_kwargs.setdefault("auto_reset", True)
     had = "_post_step_mdp_hooks" in vars(env)
-    hook = _Trim(static_keys, step_keys, env._post_step_mdp_hooks)
+    hook = _Trim(static_keys, env._post_step_mdp_hooks)
     env._post_step_mdp_hooks = hook
     try:
         out = env.rollout(max_steps, policy, **rollout_kwargs)
