@@ -23,6 +23,7 @@ import torch
 from keys_rl.masks import as_float, masked_exp
 from keys_rl.models import GCNPolicyNet, inverse_cdf_sample
 from keys_rl.ontology import Ontology
+from keys_rl.runtime import keep_freed_memory
 from keys_rl.vocab import class_vectors
 from keys_rl.world import WorldConfig, environment
 
@@ -112,4 +113,5 @@ if __name__ == "__main__":
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    keep_freed_memory()  # as keys_rl.train does by default
     print(bare_train(args.episodes, args.batch_size))

@@ -5,6 +5,7 @@ Run by hand (not part of the tests; the machine must be otherwise idle for stabl
     python benchmarks/throughput.py                    # all parts, 3 repeats, 1 thread
     python benchmarks/throughput.py --parts env eval --repeats 5 --threads 2
     python benchmarks/throughput.py --json out.json
+    python benchmarks/throughput.py --parts train --no-malloc-reuse   # glibc's allocator defaults
 
 Every part runs on the same maps and seeds in one process; each figure is the median of
 ``--repeats`` runs. Printed: a table and, with ``--json``, the raw numbers.
@@ -41,6 +42,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
+_MALLOC_REUSE = "true"  # what train(cfg) is told (main() sets it from --no-malloc-reuse)
+
+
 def median_of(fn, repeats):
     runs = [fn() for _ in range(repeats)]
     return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
@@ -74,7 +78,7 @@ def bench_train(episodes: int, threads: int, agents: int = 1) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"threads={threads}", "eval.env_sets=[]",
                        "eval.baselines=[]", "log.plot=false", "log.logger=none", "train.progress=false",
-                       f"agents={agents}", "train.snapshot_every=0"])
+                       f"agents={agents}", "train.snapshot_every=0", f"malloc_reuse={_MALLOC_REUSE}"])
         m = train(cfg)
     if agents > 1:
         return {"episodes_per_s": m["agents"][0]["training"]["stack_episodes_per_second"]}
@@ -100,9 +104,9 @@ def bench_eval(policy, episodes: int) -> dict:
 
 def bench_memory(episodes: int, threads: int) -> dict:
     code = (
-        "import resource, sys, tempfile; sys.path.insert(0, %r); from throughput import bench_train; "
-        "bench_train(%d, %d); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
-    ) % (str(ROOT / "benchmarks"), episodes, threads)
+        "import resource, sys, tempfile; sys.path.insert(0, %r); import throughput; throughput._MALLOC_REUSE = %r; "
+        "throughput.bench_train(%d, %d); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+    ) % (str(ROOT / "benchmarks"), _MALLOC_REUSE, episodes, threads)
     out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, check=True)
     return {"peak_rss_mb": int(out.stdout.strip().splitlines()[-1]) / 1024}
 
@@ -116,9 +120,17 @@ def main():
     ap.add_argument("--eval-episodes", type=int, default=5000)
     ap.add_argument("--agents", type=int, default=10)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--no-malloc-reuse", action="store_true",
+                    help="keep glibc's allocator defaults (every part, the bare loop included; see keys_rl/runtime.py)")
     args = ap.parse_args()
+    from keys_rl.runtime import keep_freed_memory
+
     torch.set_num_threads(args.threads)
-    res: dict = {"threads": args.threads, "cpu": os.cpu_count(), "torch": torch.__version__}
+    # one allocator setting for every part of the run, the bare loop included (train(cfg) would set it anyway)
+    reuse = keep_freed_memory(not args.no_malloc_reuse)
+    global _MALLOC_REUSE
+    _MALLOC_REUSE = "false" if args.no_malloc_reuse else "true"
+    res: dict = {"threads": args.threads, "cpu": os.cpu_count(), "torch": torch.__version__, "malloc_reuse": reuse}
     if "env" in args.parts:
         res["env_fixed"] = median_of(lambda: bench_env(1000, args.eval_episodes, False), args.repeats)
         res["env_fresh"] = median_of(lambda: bench_env(1000, args.eval_episodes, True), args.repeats)

@@ -14,6 +14,8 @@ defaults:
 seed: 0                 # weights init, action sampling (torch.manual_seed) and the training env's generator
 device: cpu
 threads: null           # torch.set_num_threads; null: all cores available to the process
+malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse instead of unmapping it (keys_rl/runtime.py;
+                        # about 15 % faster training here, same numbers); false: glibc's defaults
 run_dir: null           # null: Hydra's run directory (outputs/train/<date>/<time>)
 pretrained: null        # path of a policy checkpoint to initialise the network from (must match model/vocab/ontology)
 resume: false           # continue from <run_dir>/resume.pt (written every train.snapshot_every episodes)

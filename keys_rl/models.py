@@ -71,7 +71,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.masks import UNDERFLOW, masked_exp, rows_any
+from keys_rl.masks import UNDERFLOW, masked_exp
 
 __all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
            "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
@@ -643,7 +643,8 @@ class EpisodeParamsCache(TensorDictModuleBase):
         self.in_keys = list(dict.fromkeys([*actor.in_keys, step_key]))
         self.out_keys = list(actor.out_keys)
         self._params: TensorDictBase | None = None
-        self._weights: tuple[Tensor, Tensor] | None = None  # the fast sampler's (weights, support), see _sample
+        self._weights: tuple[Tensor, Tensor] | None = None  # the fast sampler's (weights, outside support), see _sample
+        self._sampler: tuple | bool | None = None  # (sampling module, (logits key, mask key)), or False: not ours
         #: with ``keep_graph``: the last wave's parameters, attached to the autograd graph
         self.graph_params: TensorDictBase | None = None
 
@@ -691,10 +692,13 @@ class EpisodeParamsCache(TensorDictModuleBase):
         """
         from tensordict.nn import interaction_type
 
-        mod = self.actor[-1]
-        keys = masked_categorical_keys(self.actor, InverseCDFMaskedCategorical)
-        if keys is None or len(mod.out_keys) > 2:
+        if self._sampler is None:  # the actor's sampling module and its keys, looked up once
+            mod = self.actor[-1]
+            keys = masked_categorical_keys(self.actor, InverseCDFMaskedCategorical)
+            self._sampler = (mod, keys) if keys is not None and len(mod.out_keys) <= 2 else False
+        if self._sampler is False:
             return False
+        mod, keys = self._sampler
         if (interaction_type() or mod.default_interaction_type) != InteractionType.RANDOM:
             return False
         logits, mask = tensordict.get(keys[0]), tensordict.get(keys[1])
@@ -703,15 +707,20 @@ class EpisodeParamsCache(TensorDictModuleBase):
         shape, N = logits.shape[:-1], logits.shape[-1]
         logits, mask = logits.detach().reshape(-1, N), mask.reshape(-1, N)
         if self._weights is None or self._weights[0].shape != logits.shape:
-            # once per episode: unnormalised probabilities exp(logits - max) on the first mask (its support)
-            self._weights = (masked_exp(logits, mask)[0], mask)
-        weights, support = self._weights
+            # once per episode: unnormalised probabilities exp(logits - max) on the first mask (its support),
+            # and the nodes outside that support (uint8)
+            self._weights = (masked_exp(logits, mask)[0], (~mask).view(torch.uint8))
+        weights, outside = self._weights
         # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
         # float rounding
-        probs = weights * mask.view(torch.uint8)
+        allowed = mask.view(torch.uint8)
+        probs = weights * allowed
         total = probs.sum(-1, keepdim=True)
-        redo = (total < UNDERFLOW).squeeze(-1) | rows_any(mask & ~support)
-        if bool(redo.any()):  # a mask outside the first one, or all its weights underflow: the exact softmax
+        # on CPU one check for the whole batch (uint8 ops, a host sync), the rows only when it fails; on an
+        # accelerator every step takes the (sync-free) row-wise path
+        if logits.device.type != "cpu" or bool(total.amin() < UNDERFLOW) or bool((allowed & outside).amax()):
+            # a mask outside the first one, or all its weights underflow: those rows get the exact softmax
+            redo = (total < UNDERFLOW).squeeze(-1) | ((allowed & outside).amax(-1) > 0)
             probs = torch.where(redo[:, None], masked_probs(logits, mask, log=False)[0], probs)
             total = torch.where(redo[:, None], 1.0, total)
         action = inverse_cdf_sample(probs, (mod.distribution_kwargs or {}).get("uniform"))

@@ -43,6 +43,7 @@ from keys_rl import keys as K
 from keys_rl.envs import landmark_edges, poses_seeing
 from keys_rl.errors import ConfigError
 from keys_rl.ontology import Ontology
+from keys_rl.runtime import keep_freed_memory, set_threads
 from keys_rl.world import WorldConfig, generate_layouts
 
 __all__ = ["default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels", "proxy_batch",
@@ -171,7 +172,8 @@ def pretrain(cfg) -> dict:
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ConfigError(f"proxy.{field}", v, "a positive integer")
     if cfg.get("threads"):
-        torch.set_num_threads(int(cfg.threads))
+        set_threads(cfg.threads)
+    keep_freed_memory(bool(cfg.get("malloc_reuse", True)))
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
     ontology = Ontology.load(cfg.env.ontology)
@@ -255,6 +257,7 @@ def resolve_pretrained(cfg) -> Path | None:
                                   "use +experiment=pretrained, which adds it, or pretrained=<checkpoint path>")
             pcfg = OmegaConf.create({
                 "seed": int(cfg.get("pretrain_seed", 0)), "device": cfg.device, "threads": cfg.get("threads"),
+                "malloc_reuse": cfg.get("malloc_reuse", True),
                 "output": str(path), "env": cfg.env, "vocab": cfg.vocab, "model": cfg.model, "proxy": cfg.proxy,
             })
             print(f"pre-training the policy network first (no checkpoint at {path}) ...", flush=True)

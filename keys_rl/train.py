@@ -67,6 +67,7 @@ from keys_rl.objectives import ReinforceLoss, episode_stats
 from keys_rl.pretrain import resolve_pretrained
 from keys_rl.resume import load_snapshot, save_snapshot
 from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
+from keys_rl.runtime import keep_freed_memory, set_threads
 
 __all__ = ["agent_configs", "build_loss", "train", "plot_curves"]
 
@@ -183,15 +184,8 @@ def _make_schedule(tc, optim, updates: int):
     return torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(updates, 1), eta_min=lr_min)
 
 
-def _set_threads(threads):
-    if threads is None:
-        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    torch.set_num_threads(_positive_int(threads, "threads", "threads=1, or threads=null for all cores"))
-    return threads
-
-
 #: config fields that do not change a run's results (ignored when deciding to skip it)
-_VOLATILE = ("threads", "device", "run_dir", "skip_existing", "resume", "train.snapshot_every", "train.progress", "eval.progress", "proxy.progress",
+_VOLATILE = ("threads", "malloc_reuse", "device", "run_dir", "skip_existing", "resume", "train.snapshot_every", "train.progress", "eval.progress", "proxy.progress",
              "log.logger", "log.plot")
 
 
@@ -317,7 +311,8 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
     todo = [k for k, r in enumerate(results) if r is None]
     if not todo:
         return results
-    threads = _set_threads(cfg.get("threads"))
+    threads = set_threads(cfg.get("threads"))
+    keep_freed_memory(bool(cfg.get("malloc_reuse", True)))
     tc, device = cfg.train, torch.device(cfg.device)
     episodes = _positive_int(tc.episodes, "train.episodes", "e.g. train.episodes=50000")
     B = _positive_int(tc.batch_size, "train.batch_size", "e.g. train.batch_size=64")

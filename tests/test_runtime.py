@@ -1,0 +1,57 @@
+"""Process-wide settings: glibc keeps freed tensor memory for reuse, torch's thread count."""
+
+import subprocess
+import sys
+
+import pytest
+
+from keys_rl.errors import ConfigError
+from keys_rl.runtime import set_threads
+
+# In a fresh interpreter: how many blocks glibc serves by mmap (mallinfo2().hblks) while a 4 MB tensor is alive.
+_PROBE = """
+import ctypes, sys, torch
+from keys_rl.runtime import keep_freed_memory
+
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = MallInfo2
+applied = keep_freed_memory(sys.argv[1] == "on")
+before = libc.mallinfo2().hblks
+x = torch.empty(1024 * 1024)  # 4 MB: above glibc's default mmap threshold, below keys_rl's
+during = libc.mallinfo2().hblks
+print(applied, during - before)
+"""
+
+
+def _probe(mode: str) -> tuple[str, int]:
+    out = subprocess.run([sys.executable, "-c", _PROBE, mode], capture_output=True, text=True, check=True)
+    applied, extra = out.stdout.split()
+    return applied, int(extra)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+def test_keep_freed_memory_serves_large_tensors_from_the_heap():
+    try:
+        default = _probe("off")
+    except (subprocess.CalledProcessError, ValueError):
+        pytest.skip("not glibc (no mallinfo2)")
+    assert default == ("False", 1)  # glibc's default: a fresh mapping for the tensor (unmapped when freed)
+    assert _probe("on") == ("True", 0)  # from the heap, where freed blocks are kept for the next tensor
+
+
+def test_set_threads_sets_torch_and_rejects_bad_values():
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        assert set_threads(1) == 1 and torch.get_num_threads() == 1
+        assert set_threads(None) >= 1
+    finally:
+        torch.set_num_threads(before)
+    for bad in (0, -2, 1.5, True, "2"):
+        with pytest.raises(ConfigError, match="threads"):
+            set_threads(bad)
