@@ -2,8 +2,9 @@
 
 Reference for ``benchmarks/throughput.py``: the same world (environment id, fixed layout),
 the same spawn law, the same :class:`keys_rl.models.GCNPolicyNet`, REINFORCE with
-reward-to-go, discount ``gamma`` and the leave-one-out batch-mean baseline per step, Adam —
-written as plain tensor code. The logits of an episode are computed once with gradients
+reward-to-go, discount ``gamma`` and the leave-one-out batch-mean baseline per step, Adam
+with the cosine learning-rate schedule — the defaults of ``conf/config.yaml`` — written as
+plain tensor code. The logits of an episode are computed once with gradients
 and reused for sampling (detached) and for the loss, so this is the cheapest honest way to
 run the math (as the framework path does with ``EpisodeParamsCache(keep_graph=True)``). It
 uses the same CPU-fast mask arithmetic as the framework (:mod:`keys_rl.masks`: weights
@@ -28,8 +29,12 @@ from keys_rl.vocab import class_vectors
 from keys_rl.world import WorldConfig, environment
 
 
-def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: float = 0.9, env_id: int = 0,
-               seed: int = 0, budget: int = 10, world: WorldConfig | None = None) -> dict:
+def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: float = 0.5, env_id: int = 0,
+               seed: int = 0, budget: int = 10, world: WorldConfig | None = None, lr_min: float | None = 1e-4) -> dict:
+    """Trains one agent; ``lr_min``: cosine annealing from ``lr`` to it over the run (None: constant ``lr``).
+
+    The defaults are those of ``conf/config.yaml`` (``benchmarks/throughput.py`` passes them from there).
+    """
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
     onto = Ontology.load("paper")
@@ -47,9 +52,11 @@ def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: flo
     p_present = -torch.expm1(torch.log1p(-prob).sum(-1))
     net = GCNPolicyNet(class_vectors(list(onto.classes)))
     opt = torch.optim.Adam(net.parameters(), lr=lr)
+    updates = -(-episodes // batch_size)
+    schedule = None if lr_min is None else torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=updates, eta_min=lr_min)
     rows = torch.arange(B)
     successes, steps_sum, t0 = 0, 0, time.perf_counter()
-    for _ in range(-(-episodes // B)):
+    for _ in range(updates):
         # reset: which targets are present, the target, its objects (>= 1 instance), found poses
         present = torch.rand(B, len(targets), generator=gen) < p_present
         while not present.any(1).all():
@@ -97,6 +104,8 @@ def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: flo
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if schedule is not None:
+            schedule.step()
         ok = (reward > 0).any(1)
         successes += int(ok.sum())
         steps_sum += int(valid.sum(1)[ok].sum())

@@ -8,14 +8,18 @@ Run by hand (not part of the tests; the machine must be otherwise idle for stabl
     python benchmarks/throughput.py --parts train --no-malloc-reuse   # glibc's allocator defaults
 
 Every part runs on the same maps and seeds in one process; each figure is the median of
-``--repeats`` runs. Printed: a table and, with ``--json``, the raw numbers.
+``--repeats`` runs. The two sides of a ratio (framework and bare loop, one agent and the
+stack) run in turn, a, b, a, b, ..., and the ratio is the median of the per-repeat ratios,
+so a slow drift of a shared machine hits both sides alike. Printed: a table and, with
+``--json``, the raw numbers.
 
 Parts:
   env     random policy through ``SemanticMapEnv`` (waves of full resets): env steps/s and
           episodes/s, fixed layout (env 0) and fresh layouts (incl. map generation)
   train   the real ``keys_rl.train.train(cfg)`` path (default config, no final evaluation)
           and ``benchmarks/bare_reinforce.py`` (same math, no TorchRL/TensorDict): episodes/s
-          and the ratio framework / bare (time per episode)
+          and the ratio framework / bare (time per episode); the bare loop gets the default
+          config's batch size, learning rate and schedule, discount, env id and seed
   eval    ``keys_rl.evaluate.evaluate`` for random, oracle and an (untrained) learned policy
   memory  peak resident memory of a default training run (its own subprocess)
   agents  ``train(cfg)`` with ``agents=K`` (``--agents``, default 10: seeds 0..K-1 on env 0)
@@ -88,7 +92,29 @@ def bench_train(episodes: int, threads: int, agents: int = 1) -> dict:
 def bench_bare(episodes: int) -> dict:
     from bare_reinforce import bare_train
 
-    return {"episodes_per_s": bare_train(episodes)["episodes_per_second"]}
+    cfg = compose([])  # the default config's math: batch, learning rate and its schedule, discount, env, seed
+    tc = cfg.train
+    lr_min = float(tc.lr_min) if tc.lr_schedule == "cosine" else None
+    m = bare_train(episodes, int(tc.batch_size), lr=float(tc.lr), gamma=float(cfg.loss.gamma), env_id=int(cfg.env.id),
+                   seed=int(cfg.seed), budget=int(cfg.env.budget), lr_min=lr_min)
+    return {"episodes_per_s": m["episodes_per_second"]}
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Runs ``fns`` in turn ``repeats`` times (a, b, a, b, ...): a slow drift of a shared machine hits every one alike.
+
+    Returns each one's median and, per repeat, the ratio of the first one's time to every other one's.
+    """
+    runs = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            runs[name].append(fn())
+    out = {name: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for name, rs in runs.items()}
+    first = next(iter(fns))
+    for name in list(fns)[1:]:  # per-repeat ratio of episodes/s: name / first
+        out[f"{name}_over_{first}_per_repeat"] = [b["episodes_per_s"] / a["episodes_per_s"]
+                                                   for a, b in zip(runs[first], runs[name])]
+    return out
 
 
 def bench_eval(policy, episodes: int) -> dict:
@@ -134,10 +160,12 @@ def main():
     if "env" in args.parts:
         res["env_fixed"] = median_of(lambda: bench_env(1000, args.eval_episodes, False), args.repeats)
         res["env_fresh"] = median_of(lambda: bench_env(1000, args.eval_episodes, True), args.repeats)
-    if "train" in args.parts:
-        res["train_framework"] = median_of(lambda: bench_train(args.train_episodes, args.threads), args.repeats)
-        res["train_bare"] = median_of(lambda: bench_bare(args.train_episodes), args.repeats)
-        res["framework_over_bare"] = res["train_bare"]["episodes_per_s"] / res["train_framework"]["episodes_per_s"]
+    if "train" in args.parts:  # interleaved: framework, bare, framework, ...
+        runs = interleaved({"train_framework": lambda: bench_train(args.train_episodes, args.threads),
+                            "train_bare": lambda: bench_bare(args.train_episodes)}, args.repeats)
+        res["train_framework"], res["train_bare"] = runs["train_framework"], runs["train_bare"]
+        res["framework_over_bare_per_repeat"] = runs["train_bare_over_train_framework_per_repeat"]
+        res["framework_over_bare"] = statistics.median(res["framework_over_bare_per_repeat"])
     if "eval" in args.parts:
         from keys_rl.models import build_actor
         from keys_rl.ontology import Ontology
@@ -145,12 +173,13 @@ def main():
         learned = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))
         for name, pol in (("random", "random"), ("oracle", "oracle"), ("learned", learned)):
             res[f"eval_{name}"] = median_of(lambda: bench_eval(pol, args.eval_episodes), args.repeats)
-    if "agents" in args.parts:
-        res["agents_single"] = median_of(lambda: bench_train(args.train_episodes, args.threads), args.repeats)
-        res[f"agents_stack{args.agents}"] = median_of(
-            lambda: bench_train(args.train_episodes, args.threads, args.agents), args.repeats)
-        res["stack_over_sequential"] = (res[f"agents_stack{args.agents}"]["episodes_per_s"]
-                                        / res["agents_single"]["episodes_per_s"])
+    if "agents" in args.parts:  # interleaved: one agent, the stack, one agent, ...
+        stack = f"agents_stack{args.agents}"
+        runs = interleaved({"agents_single": lambda: bench_train(args.train_episodes, args.threads),
+                            stack: lambda: bench_train(args.train_episodes, args.threads, args.agents)}, args.repeats)
+        res["agents_single"], res[stack] = runs["agents_single"], runs[stack]
+        res["stack_over_sequential_per_repeat"] = runs[f"{stack}_over_agents_single_per_repeat"]
+        res["stack_over_sequential"] = statistics.median(res["stack_over_sequential_per_repeat"])
     if "memory" in args.parts:
         res["train_memory"] = bench_memory(args.train_episodes, args.threads)
     print(f"{'measure':<28}{'value':>14}")
@@ -160,6 +189,8 @@ def main():
                 print(f"{k + '.' + kk:<28}{vv:>14.1f}")
         elif isinstance(v, float):
             print(f"{k:<28}{v:>14.3f}")
+        elif isinstance(v, list):
+            print(f"{k:<28}{' '.join(f'{x:.2f}' for x in v):>14}")
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))
 
