@@ -190,7 +190,7 @@ def main():
         elif isinstance(v, float):
             print(f"{k:<28}{v:>14.3f}")
         elif isinstance(v, list):
-            print(f"{k:<28}{' '.join(f'{x:.2f}' for x in v):>14}")
+            print(f"{k:<34}{' '.join(f'{x:.3f}' for x in v)}")
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))
 

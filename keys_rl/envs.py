@@ -568,7 +568,8 @@ class SemanticMapEnv(EnvBase):
         played = tensordict.get("_step", None)  # TorchRL's partial steps: the rows that play this step
         if played is not None:
             played = played.reshape(-1)
-            if self.steps_partially(int(played.sum())):  # mostly finished: step only the playing rows
+            # mostly finished: step only the playing rows (on CPU: counting them is a host round-trip elsewhere)
+            if played.device.type == "cpu" and self.steps_partially(int(played.sum())):
                 return self._partial_step(tensordict, played)
         return self._full_step(tensordict, played)
 
@@ -617,7 +618,9 @@ class SemanticMapEnv(EnvBase):
             allowed = s[K.ACTION_MASK].gather(1, action)  # the mask the last observation showed
             if played is not None:  # rows that do not play this step may hold any action
                 allowed = allowed | ~played[:, None]
-            if not allowed.all():
+            if allowed.device.type != "cpu":  # checked on the device, without waiting for it (no message)
+                torch._assert_async(allowed.all())
+            elif not allowed.all():
                 bad = (~allowed.squeeze(1)).nonzero().squeeze(-1)[:5].tolist()
                 raise KeysRLError(
                     f"actions {action.squeeze(1)[bad].tolist()} in batch rows {bad} are masked out by "
