@@ -15,7 +15,7 @@ seed: 0                 # weights init, action sampling (torch.manual_seed) and 
 device: cpu
 threads: null           # torch.set_num_threads; null: all cores available to the process
 malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse instead of unmapping it (keys_rl/runtime.py;
-                        # about 15 % faster training here, same numbers); false: glibc's defaults
+                        # same numbers, 4x fewer page faults; faster short runs, within noise over 50k episodes)
 run_dir: null           # null: Hydra's run directory (outputs/train/<date>/<time>)
 pretrained: null        # path of a policy checkpoint to initialise the network from (must match model/vocab/ontology)
 resume: false           # continue from <run_dir>/resume.pt (written every train.snapshot_every episodes)
