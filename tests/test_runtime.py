@@ -39,7 +39,8 @@ def test_keep_freed_memory_serves_large_tensors_from_the_heap():
         default = _probe("off")
     except (subprocess.CalledProcessError, ValueError):
         pytest.skip("not glibc (no mallinfo2)")
-    assert default == ("False", 1)  # glibc's default: a fresh mapping for the tensor (unmapped when freed)
+    if default != ("False", 1):  # glibc's default: a fresh mapping for the tensor (unmapped when freed)
+        pytest.skip(f"without the setting this interpreter already serves 4 MB from the heap ({default}): nothing to show")
     assert _probe("on") == ("True", 0)  # from the heap, where freed blocks are kept for the next tensor
 
 
