@@ -568,7 +568,7 @@ class SemanticMapEnv(EnvBase):
         played = tensordict.get("_step", None)  # TorchRL's partial steps: the rows that play this step
         if played is not None:
             played = played.reshape(-1)
-            # mostly finished: step only the playing rows (on CPU: counting them is a host round-trip elsewhere)
+            # mostly finished: step only the playing rows (CPU only: elsewhere counting them would wait for the device)
             if played.device.type == "cpu" and self.steps_partially(int(played.sum())):
                 return self._partial_step(tensordict, played)
         return self._full_step(tensordict, played)

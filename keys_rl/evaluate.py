@@ -85,7 +85,7 @@ from keys_rl.baselines import BASELINES, make_baseline
 from keys_rl.envs import SemanticMapEnv
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.models import EpisodeParamsCache
-from keys_rl.runtime import keep_freed_memory
+from keys_rl.runtime import configure_process
 
 __all__ = [
     "evaluate", "format_summary", "load_policy_checkpoint", "needs_privileged", "resolve_policy", "run_episodes",
@@ -509,7 +509,7 @@ def _main(cfg) -> dict:
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import OmegaConf
 
-    keep_freed_memory(bool(cfg.get("malloc_reuse", True)))
+    configure_process(cfg)
     torch.manual_seed(cfg.seed)
     e = cfg.eval
     metrics = evaluate(

@@ -71,7 +71,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.masks import UNDERFLOW, masked_exp
+from keys_rl.masks import UNDERFLOW, any_true, masked_exp, rows_any
 
 __all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
            "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
@@ -643,7 +643,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
         self.in_keys = list(dict.fromkeys([*actor.in_keys, step_key]))
         self.out_keys = list(actor.out_keys)
         self._params: TensorDictBase | None = None
-        self._weights: tuple[Tensor, Tensor] | None = None  # the fast sampler's (weights, outside support), see _sample
+        self._weights: tuple[Tensor, Tensor] | None = None  # the fast sampler's (weights, their support), see _sample
         self._sampler: tuple | bool | None = None  # (sampling module, (logits key, mask key)), or False: not ours
         #: with ``keep_graph``: the last wave's parameters, attached to the autograd graph
         self.graph_params: TensorDictBase | None = None
@@ -686,9 +686,11 @@ class EpisodeParamsCache(TensorDictModuleBase):
         """The actor's sampling step for :class:`InverseCDFMaskedCategorical`, without building the distribution.
 
         Writes what the actor's last module writes (``action`` and its log-probability),
-        drawn from the same law with the same uniform numbers: probabilities from
-        :func:`masked_probs`, the draw from :func:`inverse_cdf_sample`. Returns False
-        (nothing done) for other distributions, sparse masks or non-random exploration.
+        drawn from the same law: ``exp(logits - max)`` cached per episode times the current
+        mask (the masked softmax up to float rounding; :func:`masked_probs` exactly for rows
+        whose mask leaves the first one or whose weights underflow), the draw from
+        :func:`inverse_cdf_sample`. Returns False (nothing done) for other distributions,
+        sparse masks or non-random exploration.
         """
         from tensordict.nn import interaction_type
 
@@ -707,20 +709,18 @@ class EpisodeParamsCache(TensorDictModuleBase):
         shape, N = logits.shape[:-1], logits.shape[-1]
         logits, mask = logits.detach().reshape(-1, N), mask.reshape(-1, N)
         if self._weights is None or self._weights[0].shape != logits.shape:
-            # once per episode: unnormalised probabilities exp(logits - max) on the first mask (its support),
-            # and the nodes outside that support (uint8)
-            self._weights = (masked_exp(logits, mask)[0], (~mask).view(torch.uint8))
-        weights, outside = self._weights
+            # once per episode: unnormalised probabilities exp(logits - max) on the first mask (their support)
+            self._weights = (masked_exp(logits, mask)[0], mask)
+        weights, support = self._weights
         # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
         # float rounding
-        allowed = mask.view(torch.uint8)
-        probs = weights * allowed
+        probs = weights * mask.view(torch.uint8)
         total = probs.sum(-1, keepdim=True)
-        # on CPU one check for the whole batch (uint8 ops, a host sync), the rows only when it fails; on an
-        # accelerator every step takes the (sync-free) row-wise path
-        if logits.device.type != "cpu" or bool(total.amin() < UNDERFLOW) or bool((allowed & outside).amax()):
+        # on CPU one check for the whole batch (a host sync), the rows only when it fails; on an accelerator every
+        # step takes the (sync-free) row-wise path
+        if logits.device.type != "cpu" or bool(total.amin() < UNDERFLOW) or bool(any_true(mask & ~support)):
             # a mask outside the first one, or all its weights underflow: those rows get the exact softmax
-            redo = (total < UNDERFLOW).squeeze(-1) | ((allowed & outside).amax(-1) > 0)
+            redo = (total < UNDERFLOW).squeeze(-1) | rows_any(mask & ~support)
             probs = torch.where(redo[:, None], masked_probs(logits, mask, log=False)[0], probs)
             total = torch.where(redo[:, None], 1.0, total)
         action = inverse_cdf_sample(probs, (mod.distribution_kwargs or {}).get("uniform"))

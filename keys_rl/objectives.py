@@ -38,7 +38,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential
 from tensordict.utils import NestedKey
-from torchrl.modules import MaskedCategorical
 from torchrl.objectives import LossModule
 
 from keys_rl import keys as K

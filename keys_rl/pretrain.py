@@ -43,7 +43,7 @@ from keys_rl import keys as K
 from keys_rl.envs import landmark_edges, poses_seeing
 from keys_rl.errors import ConfigError
 from keys_rl.ontology import Ontology
-from keys_rl.runtime import keep_freed_memory, set_threads
+from keys_rl.runtime import configure_process
 from keys_rl.world import WorldConfig, generate_layouts
 
 __all__ = ["default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels", "proxy_batch",
@@ -171,9 +171,7 @@ def pretrain(cfg) -> dict:
         v = p[field]
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ConfigError(f"proxy.{field}", v, "a positive integer")
-    if cfg.get("threads"):
-        set_threads(cfg.threads)
-    keep_freed_memory(bool(cfg.get("malloc_reuse", True)))
+    configure_process(cfg)
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
     ontology = Ontology.load(cfg.env.ontology)

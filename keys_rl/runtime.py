@@ -32,7 +32,7 @@ import torch
 
 from keys_rl.errors import ConfigError
 
-__all__ = ["MMAP_THRESHOLD", "keep_freed_memory", "set_threads"]
+__all__ = ["MMAP_THRESHOLD", "configure_process", "keep_freed_memory", "set_threads"]
 
 #: blocks up to this size come from the heap and are reused after they are freed (glibc's upper limit)
 MMAP_THRESHOLD = 32 * 1024 * 1024
@@ -72,3 +72,14 @@ def set_threads(threads) -> int:
         raise ConfigError("threads", threads, "a positive integer or null", "threads=1, or threads=null for all cores")
     torch.set_num_threads(threads)
     return threads
+
+
+def configure_process(cfg) -> int | None:
+    """What the entry points (``train``, ``evaluate``, ``pretrain``) set from their config.
+
+    ``malloc_reuse`` (default true): :func:`keep_freed_memory`; ``threads``, where the
+    config has that field: :func:`set_threads`. Returns the thread count set (None:
+    the config has no ``threads`` field, torch's setting is left as it is).
+    """
+    keep_freed_memory(bool(cfg.get("malloc_reuse", True)))
+    return set_threads(cfg.get("threads")) if "threads" in cfg else None

@@ -67,7 +67,7 @@ from keys_rl.objectives import ReinforceLoss, episode_stats
 from keys_rl.pretrain import resolve_pretrained
 from keys_rl.resume import load_snapshot, save_snapshot
 from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
-from keys_rl.runtime import keep_freed_memory, set_threads
+from keys_rl.runtime import configure_process
 
 __all__ = ["agent_configs", "build_loss", "train", "plot_curves"]
 
@@ -311,8 +311,7 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
     todo = [k for k, r in enumerate(results) if r is None]
     if not todo:
         return results
-    threads = set_threads(cfg.get("threads"))
-    keep_freed_memory(bool(cfg.get("malloc_reuse", True)))
+    threads = configure_process(cfg)
     tc, device = cfg.train, torch.device(cfg.device)
     episodes = _positive_int(tc.episodes, "train.episodes", "e.g. train.episodes=50000")
     B = _positive_int(tc.batch_size, "train.batch_size", "e.g. train.batch_size=64")

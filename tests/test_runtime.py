@@ -56,3 +56,19 @@ def test_set_threads_sets_torch_and_rejects_bad_values():
     for bad in (0, -2, 1.5, True, "2"):
         with pytest.raises(ConfigError, match="threads"):
             set_threads(bad)
+
+
+def test_configure_process_sets_threads_only_where_the_config_has_the_field():
+    import torch
+
+    from keys_rl.runtime import configure_process
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        assert configure_process({"malloc_reuse": False}) is None and torch.get_num_threads() == 1  # evaluate's config
+        assert configure_process({"threads": 2, "malloc_reuse": False}) == 2 and torch.get_num_threads() == 2
+        with pytest.raises(ConfigError, match="threads=0"):  # e.g. pretrain threads=0: an error, not ignored
+            configure_process({"threads": 0, "malloc_reuse": False})
+    finally:
+        torch.set_num_threads(before)

@@ -1,0 +1,101 @@
+"""Where an update's time goes: the parts of the real ``keys_rl.train.train(cfg)`` loop, timed.
+
+Run by hand (the machine must be otherwise idle):
+
+    python benchmarks/update_breakdown.py                        # 12,800 episodes, 2 threads
+    python benchmarks/update_breakdown.py --episodes 3200 --threads 1
+
+Wraps the methods that make up an update (the rollout, the policy's calls and its sampler,
+the network's forward pass, the env's ``step``/``_step``/``reset``, the rollout hook and its
+restacking, the loss, the backward pass, Adam) with wall-clock timers, trains with the
+default config (no final evaluation) and prints milliseconds per update and calls per
+update. Parts nest (the policy's calls hold the network and the sampler; the rollout holds
+the policy, the env and the hook), so the column does not add up to the total. A nested
+call of the same method (the network calls itself once per distinct map and target) is
+counted once, from its outermost call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def timed_parts():
+    """The ``(owner, method name, label)`` triples that are timed."""
+    from torchrl.envs import EnvBase
+
+    import keys_rl.envs as E
+    import keys_rl.models as M
+    import keys_rl.objectives as O
+    import keys_rl.rollout as R
+
+    return [(R, "rollout_episodes", "rollout"), (M.EpisodeParamsCache, "forward", "policy calls"),
+            (M.EpisodeParamsCache, "_sample", "  sampler"), (M.GCNPolicyNet, "forward", "  network forward"),
+            (EnvBase, "step", "env.step"), (E.SemanticMapEnv, "_step", "  env._step"),
+            (EnvBase, "reset", "env.reset"), (R._Trim, "__call__", "rollout hook"),
+            (R._Trim, "restore", "restacking"), (O.ReinforceLoss, "forward", "loss forward"),
+            (torch.Tensor, "backward", "backward"), (torch.optim.Adam, "step", "Adam")]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=12800)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    import keys_rl.train as T
+    from throughput import compose
+
+    total, calls = collections.defaultdict(float), collections.Counter()
+    depth = collections.Counter()
+    originals = []
+
+    def wrap(owner, name, label):
+        f = getattr(owner, name)
+        originals.append((owner, name, f))
+
+        def timed(*a, **k):
+            depth[label] += 1
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                depth[label] -= 1
+                if not depth[label]:  # the outermost call only
+                    total[label] += time.perf_counter() - t0
+                    calls[label] += 1
+
+        setattr(owner, name, timed)
+
+    for owner, name, label in timed_parts():
+        wrap(owner, name, label)
+    rollout = T.rollout_episodes
+    T.rollout_episodes = sys.modules["keys_rl.rollout"].rollout_episodes  # train's own reference, timed
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg = compose([f"train.episodes={args.episodes}", f"run_dir={tmp}", f"threads={args.threads}",
+                           "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none",
+                           "train.progress=false", "train.snapshot_every=0"])
+            m = T.train(cfg)
+    finally:
+        T.rollout_episodes = rollout
+        for owner, name, f in originals:
+            setattr(owner, name, f)
+    t, updates = m["training"], calls["rollout"]
+    print(f"{t['episodes']} episodes, {updates} updates, {calls['  env._step'] / updates:.1f} env steps per update, "
+          f"{t['episodes_per_second']:.0f} episodes/s, {t['seconds'] / updates * 1e3:.1f} ms per update")
+    print(f"{'part':<20}{'ms/update':>10}{'calls/update':>14}")
+    for _, _, label in timed_parts():
+        print(f"{label:<20}{total[label] / updates * 1e3:>10.2f}{calls[label] / updates:>14.1f}")
+
+
+if __name__ == "__main__":
+    main()
