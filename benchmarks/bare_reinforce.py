@@ -21,7 +21,7 @@ import time
 
 import torch
 
-from keys_rl.masks import as_float, masked_exp
+from keys_rl.masks import masked_exp, masked_sums
 from keys_rl.models import GCNPolicyNet, inverse_cdf_sample
 from keys_rl.ontology import Ontology
 from keys_rl.runtime import keep_freed_memory
@@ -97,9 +97,8 @@ def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: flo
         n, total = valid.sum(0, keepdim=True), G.sum(0, keepdim=True)
         others, count = torch.where(valid, total - G, total), torch.where(valid, n - 1, n)
         adv = G - torch.where(count > 0, others / count.clamp_min(1), 0.0)
-        m = as_float(torch.stack(masks, 1))  # [B, T, N]
         w, top = masked_exp(logits, pose.expand(B, N))
-        logp = (logits - top).gather(-1, torch.stack(actions, 1)) - torch.bmm(m, w[..., None]).squeeze(-1).log()
+        logp = (logits - top).gather(-1, torch.stack(actions, 1)) - masked_sums(torch.stack(masks, 1), w[..., None]).squeeze(-1).log()
         loss = -(adv[valid] * logp[valid]).sum() / B
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -50,6 +50,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=12800)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--agents", type=int, default=1, help="train a stack of this many agents (agents=K)")
     args = ap.parse_args()
     import keys_rl.train as T
     from throughput import compose
@@ -83,15 +84,15 @@ def main():
         with tempfile.TemporaryDirectory() as tmp:
             cfg = compose([f"train.episodes={args.episodes}", f"run_dir={tmp}", f"threads={args.threads}",
                            "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none",
-                           "train.progress=false", "train.snapshot_every=0"])
+                           "train.progress=false", "train.snapshot_every=0", f"agents={args.agents}"])
             m = T.train(cfg)
     finally:
         T.rollout_episodes = rollout
         for owner, name, f in originals:
             setattr(owner, name, f)
-    t, updates = m["training"], calls["rollout"]
+    t, updates = (m["training"] if args.agents == 1 else m["agents"][0]["training"]), calls["rollout"]
     print(f"{t['episodes']} episodes, {updates} updates, {calls['  env._step'] / updates:.1f} env steps per update, "
-          f"{t['episodes_per_second']:.0f} episodes/s, {t['seconds'] / updates * 1e3:.1f} ms per update")
+          f"{t.get('stack_episodes_per_second', t['episodes_per_second']):.0f} episodes/s, {t['seconds'] / updates * 1e3:.1f} ms per update")
     print(f"{'part':<20}{'ms/update':>10}{'calls/update':>14}")
     for _, _, label in timed_parts():
         print(f"{label:<20}{total[label] / updates * 1e3:>10.2f}{calls[label] / updates:>14.1f}")

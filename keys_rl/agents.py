@@ -107,7 +107,7 @@ class AgentStackEnv(SemanticMapEnv):
                     "them); for partial resets (e.g. a Collector) use one SemanticMapEnv per agent.")
         for m in self.members:
             m._reset_state()  # its rows' new episodes; the observation is built once, for the stack
-        self._state = torch.cat(_pad_to_common_width([m._state for m in self.members]))
+        self._state = _stack_states([m._state for m in self.members])
         return self._observation(self._state, torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device))
 
     def rng_state(self) -> list:
@@ -119,6 +119,27 @@ class AgentStackEnv(SemanticMapEnv):
         for m, (rng, episodes) in zip(self.members, state, strict=True):
             m._rng.set_state(rng)
             m._episodes = episodes.to(m._episodes.device)
+
+
+def _stack_states(states: list[TensorDictBase]) -> TensorDictBase:
+    """The members' states one after the other (``torch.cat``), with a map all members share kept as one view.
+
+    Members on the same environment id hold their fixed layout as broadcast views of one
+    map (stride 0 along the batch); concatenating them would copy that map ``K B`` times
+    (``edge_index`` alone: 30 MB for 10 agents of 64 rows) and hand the network copies it
+    must compare again to find that they are one map. Such entries stay a broadcast view
+    of the first member's map; every other entry is concatenated.
+    """
+    states = _pad_to_common_width(states)
+    rows = sum(s.batch_size[0] for s in states)
+    out = states[0].empty()
+    out.batch_size = torch.Size([rows])
+    for key in states[0].keys(True, True):
+        values = [s.get(key) for s in states]
+        v0 = values[0]
+        shared = v0.ndim > 1 and all(v.stride(0) == 0 and torch.equal(v[:1], v0[:1]) for v in values)
+        out.set(key, v0[:1].expand(rows, *v0.shape[1:]) if shared else torch.cat(values))
+    return out
 
 
 def _pad_to_common_width(states: list[TensorDictBase]) -> list[TensorDictBase]:

@@ -13,6 +13,8 @@ Example:
     >>> mask = torch.tensor([[True, False, True], [False, False, False]])
     >>> rows_any(mask).tolist(), bool(any_true(mask))
     ([True, False], True)
+    >>> rows_any(outside(mask, torch.tensor([[True, False, False], [True, True, True]]))).tolist()
+    [True, False]
     >>> w, top = masked_exp(torch.tensor([[1.0, 9.0, 3.0], [0.0, 0.0, 0.0]]), mask)
     >>> w[0].tolist(), top.squeeze(-1).tolist()
     ([0.1353352814912796, 0.0, 1.0], [3.0, 0.0])
@@ -23,8 +25,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["UNDERFLOW", "any_true", "rows_any", "as_float", "masked_max", "masked_exp"]
+__all__ = ["UNDERFLOW", "any_true", "rows_any", "outside", "as_float", "masked_sums", "masked_max", "masked_exp"]
 
+_CHUNK_BYTES = 4 * 1024 * 1024  # masked_sums: the largest float copy of a mask block (cache-sized, heap-served)
 _FAR = 1e30  # pushes masked-out logits below every allowed one (finite: no inf - inf)
 #: a sum of :func:`masked_exp` weights below this has lost its precision: recompute it exactly
 UNDERFLOW = 1e-30
@@ -40,9 +43,30 @@ def rows_any(mask: Tensor) -> Tensor:
     return mask.view(torch.uint8).amax(-1) > 0
 
 
+def outside(mask: Tensor, support: Tensor) -> Tensor:
+    """``mask & ~support`` (broadcasting): the entries of ``mask`` that ``support`` does not hold."""
+    return mask.view(torch.uint8) > support.view(torch.uint8)
+
+
 def as_float(mask: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:
     """``mask.to(dtype)`` (0. / 1.)."""
     return mask.view(torch.uint8).to(dtype)
+
+
+def masked_sums(mask: Tensor, values: Tensor) -> Tensor:
+    """``torch.bmm(as_float(mask), values)``: ``[B, T, N]`` masks times ``[B, N, C]`` values, ``[B, T, C]``.
+
+    Computed in blocks of rows whose float copy of the mask stays within 4 MiB: a whole
+    ``[640, 10, 1500]`` float mask (a stack of 10 agents) is 38 MB, above glibc's mmap
+    threshold (:data:`keys_rl.runtime.MMAP_THRESHOLD`), so it was a fresh, page-faulted
+    mapping at every update and cost 3x the blocked products. Differentiable in ``values``.
+    """
+    B, T, N = mask.shape
+    rows = max(1, _CHUNK_BYTES // max(T * N * values.element_size(), 1))
+    if rows >= B:
+        return torch.bmm(as_float(mask, values.dtype), values)
+    # split, not sliced: the backward of a split is one cat (slices would each add into a zero-filled full gradient)
+    return torch.cat([torch.bmm(as_float(m, values.dtype), v) for m, v in zip(mask.split(rows), values.split(rows))])
 
 
 def masked_max(x: Tensor, mask: Tensor) -> Tensor:

@@ -71,7 +71,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.masks import UNDERFLOW, any_true, masked_exp, rows_any
+from keys_rl.masks import UNDERFLOW, any_true, masked_exp, outside, rows_any
 
 __all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
            "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
@@ -180,10 +180,8 @@ def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> 
     if B < 2:
         return None
     parts = (node_class.reshape(B, -1), edge_index.reshape(B, -1), edge_mask.reshape(B, -1))
-    same = parts[0].eq(parts[0][:1]).all(1)
-    for t in parts[1:]:
-        same &= t.eq(t[:1]).all(1)
-    if bool(same.all()):
+    # every row equal to row 0: one fused comparison per tensor (free for the broadcast views of a fixed layout)
+    if all(torch.equal(t, t[:1].expand_as(t)) for t in parts):
         return torch.zeros(1, dtype=torch.long, device=node_class.device), torch.zeros(
             B, dtype=torch.long, device=node_class.device)
     h = sum(t.to(torch.float64) @ _hash_weights(t.shape[1], t.device) for t in parts)
@@ -415,7 +413,13 @@ class GCNPolicyNet(nn.Module):
                     0, inverse, torch.arange(B, device=target.device), "amin")
                 union = torch.zeros(pair.numel(), N, dtype=torch.int32, device=target.device).index_add_(
                     0, inverse, action_mask.to(torch.int32)) > 0
-                part = self.forward(node_class[rep], edge_index[rep], edge_mask[rep], target[rep], union)
+                if groups[0].numel() == 1:  # one map: its representatives as broadcast views (no copies to compare)
+                    P = pair.numel()
+                    maps = (node_class[:1].expand(P, N), edge_index[:1].expand(P, *edge_index.shape[1:]),
+                            edge_mask[:1].expand(P, edge_mask.shape[1]))
+                else:
+                    maps = (node_class[rep], edge_index[rep], edge_mask[rep])
+                part = self.forward(*maps, target[rep], union)
                 return torch.where(action_mask, part[inverse], 0.0).reshape(*batch_shape, N)
         # the nodes that need a logit, packed per row: slot k of row b is node idx[b, k]
         rank = action_mask.cumsum(1) - 1
@@ -434,7 +438,7 @@ class GCNPolicyNet(nn.Module):
         # shared by the rows (targets) that need it, the target half once per row
         node_part, target_part = x @ first.weight[:, :F].T, (zt @ first.weight[:, F:].T + first.bias)[:, None]
         index = index.view(B, width)
-        if B > 1 and bool((index == index[:1]).all()):  # every row needs the same nodes (one map): broadcast
+        if B > 1 and torch.equal(index, index[:1].expand_as(index)):  # every row needs the same nodes: broadcast
             hid = node_part[index[0]][None] + target_part
         else:
             hid = node_part[index] + target_part
@@ -718,9 +722,9 @@ class EpisodeParamsCache(TensorDictModuleBase):
         total = probs.sum(-1, keepdim=True)
         # on CPU one check for the whole batch (a host sync), the rows only when it fails; on an accelerator every
         # step takes the (sync-free) row-wise path
-        if logits.device.type != "cpu" or bool(total.amin() < UNDERFLOW) or bool(any_true(mask & ~support)):
+        if logits.device.type != "cpu" or bool(total.amin() < UNDERFLOW) or bool(any_true(outside(mask, support))):
             # a mask outside the first one, or all its weights underflow: those rows get the exact softmax
-            redo = (total < UNDERFLOW).squeeze(-1) | rows_any(mask & ~support)
+            redo = (total < UNDERFLOW).squeeze(-1) | rows_any(outside(mask, support))
             probs = torch.where(redo[:, None], masked_probs(logits, mask, log=False)[0], probs)
             total = torch.where(redo[:, None], 1.0, total)
         action = inverse_cdf_sample(probs, (mod.distribution_kwargs or {}).get("uniform"))

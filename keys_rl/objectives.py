@@ -42,7 +42,7 @@ from torchrl.objectives import LossModule
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.masks import UNDERFLOW, any_true, as_float, masked_exp
+from keys_rl.masks import UNDERFLOW, any_true, masked_exp, masked_sums, outside
 
 __all__ = ["BASELINES", "ReinforceLoss", "episode_stats", "reward_to_go", "valid_steps"]
 
@@ -326,18 +326,19 @@ class ReinforceLoss(LossModule):
                 or logits.shape != mask[:, 0].shape or logits_key not in static):
             return None
         first = mask[:, 0]
-        if bool(any_true(mask & ~first[:, None])):
+        if bool(any_true(outside(mask, first[:, None]))):
             return None
         w, top = masked_exp(logits, first)  # [B, N]: exp(x) on the first mask, 0 elsewhere
         x = logits - top
-        m = as_float(mask, x.dtype)  # [B, T, N]
-        Z = torch.bmm(m, w[..., None]).squeeze(-1)[valid]  # [M]
+        # both products in one pass over the masks: Z_t and sum_n m_tn w_n x_n
+        sums = masked_sums(mask, torch.stack([w, w * x], -1))[valid]  # [M, 2]
+        Z = sums[:, 0]
         if bool((Z < UNDERFLOW).any()):
             return None
         log_z = Z.log()
         log_prob = x.gather(-1, action.long())[valid] - log_z
         with torch.set_grad_enabled(entropy_grad):
-            entropy = log_z - torch.bmm(m, (w * x)[..., None]).squeeze(-1)[valid] / Z
+            entropy = log_z - sums[:, 1] / Z
         return log_prob, entropy
 
     def forward(self, tensordict: TensorDictBase, episode_params: TensorDictBase | None = None) -> TensorDictBase:

@@ -101,6 +101,34 @@ def test_rows_sharing_map_and_target_get_the_plain_logits_and_gradients(tiny_wor
         torch.testing.assert_close(res[0][1][k], res[1][1][k], rtol=1e-5, atol=1e-6)
 
 
+def test_one_map_as_broadcast_views_gets_the_plain_logits_and_gradients(tiny_world, vectors):
+    # a fixed-layout env hands out its map as stride-0 views; the network's one-map shortcuts must give what
+    # the same batch gives as contiguous copies, and what propagating every row on its own gives
+    torch.manual_seed(2)
+    env = SemanticMapEnv(batch_size=8, seed=0, world=tiny_world)
+    td = env.reset()
+    assert td[K.NODE_CLASS].stride(0) == 0 and td[K.EDGE_INDEX].stride(0) == 0  # the premise: broadcast views
+    first, inverse = layout_groups(*obs(td))
+    assert first.tolist() == [0] and inverse.tolist() == [0] * 8
+    changed = [t.clone() for t in obs(td)]
+    changed[1][5, 0, 0] = (changed[1][5, 0, 0] + 1) % td[K.NODE_CLASS].shape[1]  # one edge of row 5 differs
+    assert layout_groups(*changed)[0].numel() == 2
+    net = GCNPolicyNet(vectors)
+    weight = torch.randn(td[K.ACTION_MASK].shape)
+    res = []
+    for maps, dedup in ((obs(td), True), ([t.contiguous() for t in obs(td)], True), (obs(td), False)):
+        net.zero_grad()
+        net.dedup_layouts = dedup
+        out = net(*maps, td[K.TARGET], td[K.ACTION_MASK])
+        (out * weight).sum().backward()
+        res.append((out.detach(), {k: p.grad.clone() for k, p in net.named_parameters()}))
+    net.dedup_layouts = True
+    for other in res[1:]:
+        torch.testing.assert_close(res[0][0], other[0], rtol=1e-6, atol=1e-6)
+        for k in res[0][1]:
+            torch.testing.assert_close(res[0][1][k], other[1][k], rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.parametrize("privileged", [False, True])
 def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged):
     from keys_rl.models import EpisodeParamsCache, make_actor
@@ -177,13 +205,42 @@ def test_inverse_cdf_sampler_never_draws_a_trailing_masked_outcome(monkeypatch):
     assert dist.sample().tolist() == [1, 2]
 
 
-@pytest.mark.parametrize("path", ["episode", "per_step"])
+def test_masked_sums_in_blocks_and_outside_equal_the_plain_expressions(monkeypatch):
+    import keys_rl.masks as M
+
+    g = torch.Generator().manual_seed(0)
+    mask = torch.rand(7, 3, 11, generator=g) > 0.4
+    values = torch.randn(7, 11, 2, generator=g, requires_grad=True)
+    weight = torch.randn(7, 3, 2, generator=g)
+    res = []
+    for chunk in (M._CHUNK_BYTES, 3 * 11 * 4 * 2):  # one product; blocks of 2 rows (the last block: 1 row)
+        monkeypatch.setattr(M, "_CHUNK_BYTES", chunk)
+        values.grad = None
+        out = M.masked_sums(mask, values)
+        (out * weight).sum().backward()
+        res.append((out.detach(), values.grad.clone()))
+    values.grad = None
+    plain = torch.bmm(mask.float(), values)
+    (plain * weight).sum().backward()
+    for out, grad in res:
+        torch.testing.assert_close(out, plain.detach(), rtol=1e-6, atol=1e-6)
+        torch.testing.assert_close(grad, values.grad, rtol=1e-6, atol=1e-6)
+    support = torch.rand(7, 1, 11, generator=g) > 0.5
+    assert torch.equal(M.outside(mask, support), mask & ~support)
+
+
+@pytest.mark.parametrize("path", ["episode", "episode_blocks", "per_step"])
 @pytest.mark.parametrize("entropy_coeff", [0.0, 0.05])
 def test_reinforce_log_prob_and_entropy_shortcut_equal_the_distribution_methods(tiny_world, vectors, entropy_coeff,
                                                                                 path, monkeypatch):
-    """Both shortcuts (per-episode normalisers by bmm; fused softmax per valid step) against MaskedCategorical."""
+    """Both shortcuts (per-episode normalisers by bmm, also in row blocks; fused softmax per valid step)
+    against MaskedCategorical."""
+    import keys_rl.masks as M
     from keys_rl.models import make_actor
     from keys_rl.objectives import ReinforceLoss
+
+    if path == "episode_blocks":  # masked_sums one row at a time (blocks, as for a large stack of agents)
+        monkeypatch.setattr(M, "_CHUNK_BYTES", 1)
 
     torch.manual_seed(4)
     env = SemanticMapEnv(batch_size=8, seed=4, world=tiny_world, fresh_layouts=True)
