@@ -93,6 +93,11 @@ class AgentStackEnv(SemanticMapEnv):
                          validate_actions=m0.validate_actions)
         self.members = members
         self.rows_per_agent = B
+        # members on one fixed map (the same environment id): the stacked state keeps that map as one broadcast view
+        one = not m0.fresh_layouts and all(m._layouts.batch_size[0] == 1 for m in members)
+        self._shared_map_keys = tuple(m0._layouts.keys(True, True)) if one and all(
+            torch.equal(m._layouts.get(k), m0._layouts.get(k)) for m in members[1:] for k in m0._layouts.keys(True, True)
+        ) else ()
 
     def _set_seed(self, seed: int | None):
         super()._set_seed(seed)  # the stack's own generator is never drawn from
@@ -107,7 +112,7 @@ class AgentStackEnv(SemanticMapEnv):
                     "them); for partial resets (e.g. a Collector) use one SemanticMapEnv per agent.")
         for m in self.members:
             m._reset_state()  # its rows' new episodes; the observation is built once, for the stack
-        self._state = _stack_states([m._state for m in self.members])
+        self._state = _stack_states([m._state for m in self.members], self._shared_map_keys)
         return self._observation(self._state, torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device))
 
     def rng_state(self) -> list:
@@ -121,24 +126,26 @@ class AgentStackEnv(SemanticMapEnv):
             m._episodes = episodes.to(m._episodes.device)
 
 
-def _stack_states(states: list[TensorDictBase]) -> TensorDictBase:
-    """The members' states one after the other (``torch.cat``), with a map all members share kept as one view.
+def _stack_states(states: list[TensorDictBase], shared: Sequence = ()) -> TensorDictBase:
+    """The members' states one after the other (``torch.cat``); the entries in ``shared`` as one broadcast view.
 
-    Members on the same environment id hold their fixed layout as broadcast views of one
-    map (stride 0 along the batch); concatenating them would copy that map ``K B`` times
-    (``edge_index`` alone: 30 MB for 10 agents of 64 rows) and hand the network copies it
-    must compare again to find that they are one map. Such entries stay a broadcast view
-    of the first member's map; every other entry is concatenated.
+    Members on the same environment id hold the same fixed layout, each as broadcast views
+    of its map (stride 0 along the batch). Concatenating them would copy that map ``K B``
+    times (``edge_index`` alone: 30 MB for 10 agents of 64 rows) and hand the network
+    copies it must compare again to find that they are one map, so the entries in
+    ``shared`` (the map, found equal in every member when the stack was built) become a
+    broadcast view of the first member's; every other entry is concatenated.
     """
     states = _pad_to_common_width(states)
     rows = sum(s.batch_size[0] for s in states)
     out = states[0].empty()
     out.batch_size = torch.Size([rows])
     for key in states[0].keys(True, True):
-        values = [s.get(key) for s in states]
-        v0 = values[0]
-        shared = v0.ndim > 1 and all(v.stride(0) == 0 and torch.equal(v[:1], v0[:1]) for v in values)
-        out.set(key, v0[:1].expand(rows, *v0.shape[1:]) if shared else torch.cat(values))
+        if key in shared:
+            v0 = states[0].get(key)
+            out.set(key, v0[:1].expand(rows, *v0.shape[1:]))
+        else:
+            out.set(key, torch.cat([s.get(key) for s in states]))
     return out
 
 

@@ -146,3 +146,23 @@ def test_a_stack_large_enough_for_partial_steps_still_matches_its_single_runs(tm
         assert all(torch.equal(a[k], b[k]) for k in a)
         assert got["curve"] == want["curve"]
     assert len(calls) == n  # the single runs (128 rows) never did
+
+
+def test_agents_on_one_environment_share_its_map_and_still_match_their_single_runs(tmp_path):
+    """The paper_stacked case: every agent on the same env id. The stacked state holds the map once (broadcast
+    views, not K copies) and each agent still ends bit for bit as its single run."""
+    world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
+    same = AgentStackEnv([SemanticMapEnv(batch_size=3, env_id=0, seed=s, world=world) for s in (0, 1)])
+    same.reset()
+    assert same._state["edge_index"].stride(0) == 0 and same._state["node_class"].stride(0) == 0
+    assert same._state["visited"].stride(0) != 0  # per-row entries are concatenated
+    other = AgentStackEnv([SemanticMapEnv(batch_size=3, env_id=i, seed=0, world=world) for i in (0, 1)])
+    other.reset()
+    assert other._shared_map_keys == () and other._state["node_class"].stride(0) != 0
+    fast = ["train.episodes=384", "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none"]
+    stack = train(tiny_cfg(tmp_path / "stack", "agents=2", "agent_seeds=[3,4]", "env.id=0", *fast))
+    for got, s in zip(stack["agents"], (3, 4)):
+        want = train(tiny_cfg(tmp_path / f"single_s{s}", f"seed={s}", "env.id=0", *fast))
+        a, b = weights(got["checkpoint"]), weights(want["checkpoint"])
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        assert got["curve"] == want["curve"]
