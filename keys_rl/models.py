@@ -442,10 +442,15 @@ class GCNPolicyNet(nn.Module):
             hid = node_part[index[0]][None] + target_part
         else:
             hid = node_part[index] + target_part
-        for layer in self.mlp[1:]:
-            hid = layer(torch.relu_(hid))  # in place: hid is a fresh sum or a layer's output, read by nothing else
+        rows_shape = hid.shape[:-1]
+        hid = hid.reshape(-1, hid.shape[-1])
+        # the layers on 2-d inputs, so each output is a fresh tensor and its ReLU runs in place (on the 3-d output
+        # of a Linear, a view, the in-place ReLU costs the backward pass copies); the first ReLU is out of place
+        # (hid is a view of the sum); the same logits bit for bit, gradients up to float rounding
+        for k, layer in enumerate(self.mlp[1:]):
+            hid = layer(torch.relu(hid) if k == 0 else torch.relu_(hid))
         logits = torch.zeros(B, N + 1, dtype=hid.dtype, device=hid.device)  # column N collects unused slots
-        logits = logits.scatter(1, torch.where(used, idx, N), hid.squeeze(-1))[:, :N]
+        logits = logits.scatter(1, torch.where(used, idx, N), hid.view(rows_shape))[:, :N]
         return logits.reshape(*batch_shape, N)
 
     def extra_repr(self) -> str:

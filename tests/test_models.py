@@ -83,6 +83,16 @@ def test_logits_match_dense_reference_on_allowed_nodes(tiny_world, vectors, targ
     ref = reference_logits(net, td)
     mask = td[K.ACTION_MASK]
     torch.testing.assert_close(logits[mask], ref[mask], atol=1e-5, rtol=1e-5)
+    # and the gradients of every parameter (the shortcuts of forward: shared node half, 2-d MLP, in-place ReLUs)
+    weight = torch.randn(mask.shape)
+    grads = []
+    for out in (logits, ref):
+        net.zero_grad()
+        (out * weight)[mask].sum().backward()
+        grads.append({k: p.grad.clone() for k, p in net.named_parameters() if p.grad is not None})
+    assert grads[0].keys() == grads[1].keys() and grads[0]
+    for k in grads[0]:
+        torch.testing.assert_close(grads[0][k], grads[1][k], atol=1e-5, rtol=1e-4)
     assert torch.isfinite(logits).all() and (logits[~mask] == 0).all()
     # the target embedding is relu(y_t Theta) (+ bias only when asked)
     conv = net.convs[0]
