@@ -4,6 +4,7 @@ Run by hand (the machine must be otherwise idle):
 
     python benchmarks/update_breakdown.py                        # 12,800 episodes, 2 threads
     python benchmarks/update_breakdown.py --episodes 3200 --threads 1
+    python benchmarks/update_breakdown.py --agents 10             # a stack of 10 agents (agents=10)
 
 Wraps the methods that make up an update (the rollout, the policy's calls and its sampler,
 the network's forward pass, the env's ``step``/``_step``/``reset``, the rollout hook and its

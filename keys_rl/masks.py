@@ -59,7 +59,7 @@ def masked_sums(mask: Tensor, values: Tensor) -> Tensor:
     Computed in blocks of rows whose float copy of the mask stays within 4 MiB: a whole
     ``[640, 10, 1500]`` float mask (a stack of 10 agents) is 38 MB, above glibc's mmap
     threshold (:data:`keys_rl.runtime.MMAP_THRESHOLD`), so it was a fresh, page-faulted
-    mapping at every update and cost 3x the blocked products. Differentiable in ``values``.
+    mapping at every update. Differentiable in ``values``.
     """
     B, T, N = mask.shape
     rows = max(1, _CHUNK_BYTES // max(T * N * values.element_size(), 1))
