@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import torch
@@ -92,11 +92,8 @@ class Ontology:
                 f"ontology file {path} does not exist. Use one of {known} "
                 f"(ontology=NAME) or the path of a YAML file."
             )
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise OntologyError(f"{path}: not valid YAML ({e}).") from None
-        return cls.from_dict(data, source=str(path))
+        stat = path.stat()  # a file read before and unchanged since: the same (frozen) ontology, not parsed again
+        return _load_file(cls, str(path), stat.st_mtime_ns, stat.st_size)
 
     @classmethod
     def from_dict(cls, data: Mapping, source: str = "<dict>") -> Ontology:
@@ -197,3 +194,13 @@ class Ontology:
             table[r, : len(fs)] = torch.tensor([self._index[f] for f in fs])
         counts = torch.tensor([len(f) for f in self.room_furniture])
         return table, counts
+
+
+@lru_cache(maxsize=32)
+def _load_file(cls, path: str, mtime_ns: int, size: int) -> Ontology:
+    """:meth:`Ontology.load` of one version of a file (a run loads the same ontology for every env it builds)."""
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as e:
+        raise OntologyError(f"{path}: not valid YAML ({e}).") from None
+    return cls.from_dict(data, source=path)

@@ -64,6 +64,7 @@ import yaml
 
 from keys_rl.cli import FAILED_FILE, run_cli
 from keys_rl.errors import KeysRLError
+from keys_rl.plotting import subplots
 
 __all__ = [
     "ENV_SET_TITLES", "POLICY_ORDER", "Run", "Sweep", "collect", "expected_jobs", "find_runs", "main", "pool",
@@ -566,15 +567,6 @@ def _run_inventory(runs: list[Run]) -> str:
 
 
 # ---------------------------------------------------------------------------- figures
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _curves_figure(runs: list[Run], path: Path, title: str) -> Path | None:
     import numpy as np
 
@@ -584,10 +576,9 @@ def _curves_figure(runs: list[Run], path: Path, title: str) -> Path | None:
             by_variant[r.variant].append(r.metrics["curve"])
     if not by_variant:
         return None
-    plt = _plt()
     panels = (("return", "reward (mean discounted return)"), ("success_rate", "success rate"),
               ("steps_to_target", "steps to target (successful episodes)"))
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    fig, axes = subplots(1, 3, figsize=(14, 3.8))
     for variant in _order(by_variant):
         curves = by_variant[variant]
         grid = np.array([p["episodes"] for p in min(curves, key=len)], dtype=float)
@@ -611,7 +602,6 @@ def _curves_figure(runs: list[Run], path: Path, title: str) -> Path | None:
     fig.suptitle(f"{title}: mean over runs, shaded 5th-95th percentile (90% band)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -643,8 +633,7 @@ def _box_stats(hist: list[int]) -> dict | None:
 
 
 def _success_steps_figure(pooled: dict, env_sets: list[str], path: Path, title: str) -> tuple[Path, bool]:
-    plt = _plt()
-    fig, axes = plt.subplots(2, len(env_sets), figsize=(4.8 * len(env_sets), 7), squeeze=False)
+    fig, axes = subplots(2, len(env_sets), figsize=(4.8 * len(env_sets), 7), squeeze=False)
     exact = True
     for j, s in enumerate(env_sets):
         cols = pooled[s]
@@ -692,16 +681,14 @@ def _success_steps_figure(pooled: dict, env_sets: list[str], path: Path, title: 
     fig.suptitle(f"{title}\n{note}; success error bars: std over agents", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path, exact
 
 
 def _classwise_figure(pooled: dict, classes: list[str], labels: list[str], path: Path, title: str) -> Path:
     import numpy as np
 
-    plt = _plt()
     policies = _order(pooled)
-    fig, axes = plt.subplots(2, 1, figsize=(min(max(10.0, 0.13 * len(classes) * len(policies) + 2), 22), 7.5),
+    fig, axes = subplots(2, 1, figsize=(min(max(10.0, 0.13 * len(classes) * len(policies) + 2), 22), 7.5),
                              sharex=True)
     width = 0.8 / len(policies)
     x = np.arange(len(classes))
@@ -722,13 +709,11 @@ def _classwise_figure(pooled: dict, classes: list[str], labels: list[str], path:
     fig.suptitle(title, fontsize=10, y=0.995)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def _similarity_figure(pooled: dict, sim: dict, path: Path, title: str) -> Path:
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fig, ax = subplots(figsize=(6.5, 4.5))
     for p in _order(pooled):
         if p in ("oracle", "oracle_paper"):
             continue
@@ -751,7 +736,6 @@ def _similarity_figure(pooled: dict, sim: dict, path: Path, title: str) -> Path:
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

@@ -133,13 +133,10 @@ def plot_curves(curve: list[dict], path: Path, title: str = "", references: dict
         references: ``{label: metrics}`` drawn as horizontal dashed lines on the success and
             steps panels (e.g. the final evaluation and the oracle on the same episodes).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from keys_rl.plotting import subplots
 
     x = [p["episodes"] for p in curve]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig, axes = subplots(1, 3, figsize=(13, 3.6))
     panels = (("return", "mean discounted return (training)"), ("success_rate", "success rate"),
               ("steps_to_target", "steps to target (successful episodes)"))
     for ax, (key, label) in zip(axes, panels):
@@ -158,7 +155,6 @@ def plot_curves(curve: list[dict], path: Path, title: str = "", references: dict
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

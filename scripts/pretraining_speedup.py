@@ -68,12 +68,9 @@ def main():
     ap.add_argument("--variants", nargs="+", choices=[v for v, _, _ in VARIANTS], default=[v for v, _, _ in VARIANTS])
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    import matplotlib
+    from keys_rl.plotting import subplots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    fig, axes = subplots(1, 3, figsize=(14, 3.8))
     summary = {}
     for variant, label, color in VARIANTS:
         if variant not in args.variants:

@@ -59,3 +59,18 @@ def test_missing_and_invalid_files(tmp_path):
     bad.write_text("rooms: [unclosed")
     with pytest.raises(OntologyError, match="not valid YAML"):
         Ontology.load(bad)
+
+
+def test_a_file_is_parsed_once_until_it_changes(tmp_path):
+    import os
+
+    assert Ontology.load("paper") is Ontology.load("paper")  # every env of a run loads it: parsed once
+    path = tmp_path / "mine.yaml"
+    path.write_text("name: mine\nrooms:\n  kitchen: [table, fridge]\ntargets:\n  milk: [fridge]\n")
+    first = Ontology.load(path)
+    assert Ontology.load(path) is first
+    path.write_text("name: mine\nrooms:\n  kitchen: [table, fridge]\ntargets:\n  milk: [fridge, table]\n")
+    os.utime(path, ns=(first_ns := path.stat().st_mtime_ns + 10**9, first_ns))  # a later mtime, as an edit gives
+    second = Ontology.load(path)
+    assert second is not first and second.targets["milk"] == ("fridge", "table")
+    assert first.targets["milk"] == ("fridge",)
