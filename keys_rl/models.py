@@ -192,7 +192,7 @@ def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> 
     first = torch.full((U,), B, dtype=torch.long, device=h.device).scatter_reduce(
         0, inverse, torch.arange(B, device=h.device), "amin")
     rep = first[inverse]
-    if not all(bool(t.eq(t[rep]).all()) for t in parts):
+    if not all(torch.equal(t, t[rep]) for t in parts):
         return None  # a hash collision: do not share anything
     return first, inverse
 
@@ -306,14 +306,25 @@ class GCNPolicyNet(nn.Module):
         ``x`` holds each distinct (map, node) once, so per-node work after the GCN (the
         node half of the first MLP layer) can run on ``x`` before the gather.
         """
-        B, N = node_class.shape
         groups = layout_groups(node_class, edge_index, edge_mask) if (
             self.dedup_layouts if dedup is None else dedup) else None
+        return self._embed_grouped((node_class, edge_index, edge_mask), groups, rows, used)
+
+    def _embed_grouped(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None, rows: Tensor,
+                       used: Tensor | None) -> tuple[Tensor, Tensor]:
+        """:meth:`embed_unique` with the groups already known.
+
+        ``groups``: ``(first, inverse)`` with ``maps[k][first]`` the distinct maps and
+        ``inverse[b]`` the one of row ``b`` (``rows`` are ``b * N + i``); ``maps`` may hold
+        more rows than the batch (only ``first`` is read). None: ``maps`` row ``b`` is row
+        ``b``'s map, propagated on its own.
+        """
         if groups is None:
-            return self._embed(node_class, edge_index, edge_mask, rows, used), torch.arange(rows.numel(), device=rows.device)
+            return self._embed(*maps, rows, used), torch.arange(rows.numel(), device=rows.device)
+        N = maps[0].shape[1]
         first, inverse = groups
         U = first.numel()
-        maps = (node_class[first], edge_index[first], edge_mask[first])
+        maps = tuple(t[first] for t in maps)
         shared = inverse[rows // N] * N + rows % N  # the same node in its map's representative
         need = torch.zeros(U * N, dtype=torch.bool, device=rows.device)
         need[shared if used is None else shared[used]] = True
@@ -402,8 +413,14 @@ class GCNPolicyNet(nn.Module):
                     part = self.forward(node_class[idx], edge_index[idx], edge_mask[idx], target[idx], action_mask[idx])
                     logits = logits.index_put((idx,), part)
                 return logits.view(*batch_shape, N)
-        B = action_mask.shape[0]
         groups = layout_groups(node_class, edge_index, edge_mask) if self.dedup_layouts else None
+        return self._logits((node_class, edge_index, edge_mask), groups, target, action_mask).reshape(*batch_shape, N)
+
+    def _logits(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None, target: Tensor,
+                action_mask: Tensor) -> Tensor:
+        """Logits ``[B, N]`` of the rows of ``target [B]`` and ``action_mask [B, N]``; ``maps`` and ``groups`` as
+        in :meth:`_embed_grouped` (found once per :meth:`forward`, handed down instead of searched again)."""
+        B, N = action_mask.shape
         if groups is not None:
             # rows with the same map and target have the same logits: run each pair once, on the
             # union of its rows' masks, and give every row its pair's logits on its own mask
@@ -413,23 +430,17 @@ class GCNPolicyNet(nn.Module):
                     0, inverse, torch.arange(B, device=target.device), "amin")
                 union = torch.zeros(pair.numel(), N, dtype=torch.int32, device=target.device).index_add_(
                     0, inverse, action_mask.to(torch.int32)) > 0
-                if groups[0].numel() == 1:  # one map: its representatives as broadcast views (no copies to compare)
-                    P = pair.numel()
-                    maps = (node_class[:1].expand(P, N), edge_index[:1].expand(P, *edge_index.shape[1:]),
-                            edge_mask[:1].expand(P, edge_mask.shape[1]))
-                else:
-                    maps = (node_class[rep], edge_index[rep], edge_mask[rep])
-                part = self.forward(*maps, target[rep], union)
-                return torch.where(action_mask, part[inverse], 0.0).reshape(*batch_shape, N)
+                part = self._logits(maps, (groups[0], groups[1][rep]), target[rep], union)
+                return torch.where(action_mask, part[inverse], 0.0)
         # the nodes that need a logit, packed per row: slot k of row b is node idx[b, k]
         rank = action_mask.cumsum(1) - 1
         width = max(int(rank[:, -1].max()) + 1, 1)
-        idx = torch.zeros(B, width + 1, dtype=torch.long, device=node_class.device)
+        idx = torch.zeros(B, width + 1, dtype=torch.long, device=action_mask.device)
         idx.scatter_(1, torch.where(action_mask, rank, width), torch.arange(N, device=idx.device).expand(B, N))
         idx = idx[:, :width]  # unused slots point at node 0; their values are dropped
         used = torch.arange(width, device=idx.device) < (rank[:, -1:] + 1)
         rows = (idx + (torch.arange(B, device=idx.device) * N)[:, None]).reshape(-1)
-        x, index = self.embed_unique(node_class, edge_index, edge_mask, rows, used.reshape(-1))
+        x, index = self._embed_grouped(maps, groups, rows, used.reshape(-1))
         zt = self.embed_target(target)  # [B, F]
         if self.target_blind:
             zt = torch.zeros_like(zt)
@@ -446,12 +457,11 @@ class GCNPolicyNet(nn.Module):
         hid = hid.reshape(-1, hid.shape[-1])
         # the layers on 2-d inputs, so each output is a fresh tensor and its ReLU runs in place (on the 3-d output
         # of a Linear, a view, the in-place ReLU costs the backward pass copies); the first ReLU is out of place
-        # (hid is a view of the sum); the same logits bit for bit, gradients up to float rounding
+        # (hid is a view of the sum); the same logits and gradients bit for bit (checked with threads=1)
         for k, layer in enumerate(self.mlp[1:]):
             hid = layer(torch.relu(hid) if k == 0 else torch.relu_(hid))
         logits = torch.zeros(B, N + 1, dtype=hid.dtype, device=hid.device)  # column N collects unused slots
-        logits = logits.scatter(1, torch.where(used, idx, N), hid.view(rows_shape))[:, :N]
-        return logits.reshape(*batch_shape, N)
+        return logits.scatter(1, torch.where(used, idx, N), hid.view(rows_shape))[:, :N]
 
     def extra_repr(self) -> str:
         blind = ", target_blind=True" if self.target_blind else ""

@@ -129,6 +129,20 @@ def test_one_map_as_broadcast_views_gets_the_plain_logits_and_gradients(tiny_wor
             torch.testing.assert_close(res[0][1][k], other[1][k], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("fixed", [True, False])
+def test_the_network_looks_for_shared_maps_once_per_forward_pass(tiny_world, vectors, fixed, monkeypatch):
+    import keys_rl.models as M
+
+    td = SemanticMapEnv(batch_size=6, seed=0, world=tiny_world).reset() if fixed else mixed_batch(tiny_world)
+    calls = []
+    monkeypatch.setattr(M, "layout_groups", lambda *a: calls.append(1) or layout_groups(*a))
+    net = GCNPolicyNet(vectors)
+    out = net(*obs(td), td[K.TARGET], td[K.ACTION_MASK])
+    assert len(calls) == 1  # the pairs' representatives and their embedding reuse the groups found
+    net.dedup_layouts = False
+    torch.testing.assert_close(out, net(*obs(td), td[K.TARGET], td[K.ACTION_MASK]), rtol=1e-6, atol=1e-6)
+
+
 @pytest.mark.parametrize("privileged", [False, True])
 def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged):
     from keys_rl.models import EpisodeParamsCache, make_actor
