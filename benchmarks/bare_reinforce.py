@@ -11,7 +11,7 @@ uses the same CPU-fast mask arithmetic as the framework (:mod:`keys_rl.masks`: w
 ``exp(logits - max)`` times the mask instead of a masked softmax per step, the loss's
 normalisers by ``bmm``), so the ratio measures TorchRL/TensorDict overhead, not kernels.
 
-Run ``python benchmarks/bare_reinforce.py --episodes 6400`` to train on its own.
+Run ``python benchmarks/bare_reinforce.py --episodes 6400`` to train on its own (the default config's settings).
 """
 
 from __future__ import annotations
@@ -29,11 +29,19 @@ from keys_rl.vocab import class_vectors
 from keys_rl.world import WorldConfig, environment
 
 
-def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: float = 0.5, env_id: int = 0,
-               seed: int = 0, budget: int = 10, world: WorldConfig | None = None, lr_min: float | None = 1e-4) -> dict:
+def config_settings(cfg) -> dict:
+    """The keyword arguments of :func:`bare_train` that a composed ``conf/config.yaml`` sets (one place: the config)."""
+    tc = cfg.train
+    return {"batch_size": int(tc.batch_size), "lr": float(tc.lr), "gamma": float(cfg.loss.gamma),
+            "env_id": int(cfg.env.id), "seed": int(cfg.seed), "budget": int(cfg.env.budget),
+            "lr_min": float(tc.lr_min) if tc.lr_schedule == "cosine" else None}
+
+
+def bare_train(episodes: int, *, batch_size: int, lr: float, gamma: float, env_id: int, seed: int, budget: int,
+               lr_min: float | None, world: WorldConfig | None = None) -> dict:
     """Trains one agent; ``lr_min``: cosine annealing from ``lr`` to it over the run (None: constant ``lr``).
 
-    The defaults are those of ``conf/config.yaml`` (``benchmarks/throughput.py`` passes them from there).
+    Pass the default config's settings with ``**config_settings(cfg)``.
     """
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
@@ -109,7 +117,7 @@ def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: flo
         successes += int(ok.sum())
         steps_sum += int(valid.sum(1)[ok].sum())
     seconds = time.perf_counter() - t0
-    done = -(-episodes // B) * B
+    done = updates * B
     return {"episodes": done, "seconds": seconds, "episodes_per_second": done / seconds,
             "train_success": successes / done, "train_steps": steps_sum / max(successes, 1)}
 
@@ -117,9 +125,12 @@ def bare_train(episodes: int, batch_size: int = 64, lr: float = 3e-3, gamma: flo
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=6400)
-    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--batch-size", type=int, default=None, help="default: the config's train.batch_size")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
+    from throughput import compose
+
     torch.set_num_threads(args.threads)
     keep_freed_memory()  # as keys_rl.train does by default
-    print(bare_train(args.episodes, args.batch_size))
+    overrides = [] if args.batch_size is None else [f"train.batch_size={args.batch_size}"]
+    print(bare_train(args.episodes, **config_settings(compose(overrides))))

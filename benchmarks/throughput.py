@@ -49,8 +49,8 @@ _MALLOC_REUSE = "true"  # what train(cfg) is told (main() sets it from --no-mall
 
 
 def median_of(fn, repeats):
-    runs = [fn() for _ in range(repeats)]
-    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    """Every measure of ``fn()``, median over ``repeats`` runs."""
+    return interleaved({"runs": fn}, repeats)["runs"]
 
 
 def bench_env(batch: int, episodes: int, fresh: bool) -> dict:
@@ -89,14 +89,10 @@ def bench_train(episodes: int, threads: int, agents: int = 1) -> dict:
 
 
 def bench_bare(episodes: int) -> dict:
-    from bare_reinforce import bare_train
+    from bare_reinforce import bare_train, config_settings
 
-    cfg = compose([])  # the default config's math: batch, learning rate and its schedule, discount, env, seed
-    tc = cfg.train
-    lr_min = float(tc.lr_min) if tc.lr_schedule == "cosine" else None
-    m = bare_train(episodes, int(tc.batch_size), lr=float(tc.lr), gamma=float(cfg.loss.gamma), env_id=int(cfg.env.id),
-                   seed=int(cfg.seed), budget=int(cfg.env.budget), lr_min=lr_min)
-    return {"episodes_per_s": m["episodes_per_second"]}
+    # the default config's math: batch, learning rate and its schedule, discount, env, seed
+    return {"episodes_per_s": bare_train(episodes, **config_settings(compose([])))["episodes_per_second"]}
 
 
 def interleaved(fns: dict, repeats: int) -> dict:
@@ -189,7 +185,7 @@ def main():
         elif isinstance(v, float):
             print(f"{k:<28}{v:>14.3f}")
         elif isinstance(v, list):
-            print(f"{k:<34}{' '.join(f'{x:.3f}' for x in v)}")
+            print(f"{k:<28}{' '.join(f'{x:.3f}' for x in v):>14}")
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))
 
