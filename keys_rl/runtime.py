@@ -4,9 +4,8 @@
 *mmap threshold*, 128 KiB at start) with a fresh ``mmap`` and gives it back to the kernel
 with ``munmap`` when it is freed. A training update allocates and frees the same
 multi-megabyte tensors (a ``[20, 1000, 64]`` hidden layer is 5 MB) dozens of times, and
-every fresh mapping is zero-filled page by page on first touch: on the 2-core machine
-of the README the network's forward and backward spent about a third of their time in
-those page faults (35 ms per update; 21-25 ms once freed blocks are kept for reuse).
+every fresh mapping is zero-filled page by page on first touch (the README gives the
+command that measured it: 367k → 88k minor page faults over 12,800 training episodes).
 :func:`keep_freed_memory` raises the mmap threshold to 32 MiB and stops the heap from
 being trimmed, so freed blocks are reused; the numbers computed are the same (only
 where the memory comes from changes), and the process's resident memory stays at its
