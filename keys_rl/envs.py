@@ -627,7 +627,8 @@ class SemanticMapEnv(EnvBase):
                     "'action_mask' (landmark or already visited pose). Sample actions with the mask, "
                     "e.g. MaskedCategorical(logits, mask=td['action_mask'])."
                 )
-        s = s.clone(False)
+        # the state's container is updated in place, its tensors are replaced (never written to): tensors handed out
+        # in earlier observations stay intact (a partial step works on an indexed copy of the state)
         hit = s["found"].gather(1, action)
         first_visit = s[K.POSE_MASK].gather(1, action) & ~s["visited"].gather(1, action)
         s["unvisited"] = s["unvisited"] - first_visit.long()
@@ -642,7 +643,6 @@ class SemanticMapEnv(EnvBase):
         if self.privileged:  # landmarks seen from the chosen pose are now known to be empty
             seen = (s["lm_dst"] == action) & s["lm_edge_mask"]
             s["checked"] = s["checked"].scatter_reduce(1, s["lm_src"], seen, "amax")
-        self._state = s
         exhausted = s["unvisited"] == 0
         truncated = ~hit & ((s[K.STEP_COUNT] >= self.budget) | exhausted)
         out = self._observation(s, hit | truncated, hit, truncated)

@@ -61,20 +61,29 @@ class _Trim:
             self.first = {k: td.get(k) for k in self.names}
             # every other entry is stacked here ("_step" is TorchRL's own and is popped from the copy)
             self.steps = {n: [] for n in keys if n != "_step" and n not in self.names}
-        else:
-            for k in self.names:  # guard: a static entry that changed would be silently wrong
-                v, ref = td.get(k, None), self.first[k]
-                if v is None or (v is not ref and not torch.equal(v, ref)):
+        seen = 0
+        for k, v in td.items(True, True):  # one pass over the step's entries
+            values = self.steps.get(k)
+            if values is not None:
+                values.append(v)
+            elif k in self.first:  # guard: a static entry that changed would be silently wrong
+                ref = self.first[k]
+                if v is not ref and not torch.equal(v, ref):
                     raise RuntimeError(f"rollout_episodes: entry {k!r} changed within an episode; "
                                        "it cannot be treated as episode-static (pass static_keys=()).")
-        for k, values in self.steps.items():
-            v = td.get(k, None)
-            if v is None:
-                raise RuntimeError(f"rollout_episodes: entry {k!r} of the first step is missing at step "
-                                   f"{len(values)}; the env must write the same entries at every step.")
-            values.append(v)
+            elif k != "_step":
+                raise RuntimeError(f"rollout_episodes: entry {k!r} is not in the first step; the env must write "
+                                   "the same entries at every step.")
+            else:
+                continue
+            seen += 1
+        if seen != len(self.steps) + len(self.names):
+            missing = [k for k in (*self.names, *self.steps) if td.get(k, None) is None]
+            raise RuntimeError(f"rollout_episodes: entries {missing} of the first step are missing at step "
+                               f"{len(self.played)}; the env must write the same entries at every step.")
         self.played.append(td.get("_step", None))
-        return td.exclude(*self.names, *self.steps), td_next
+        # nothing is left for TorchRL to copy, mask (torch.where over every entry) and stack: restore() puts it back
+        return td.empty(), td_next
 
     def restore(self, out: TensorDictBase) -> None:
         """Puts the trimmed entries back into the stacked ``[B, T]`` rollout ``out``."""

@@ -178,6 +178,22 @@ def test_rollout_episodes_refuses_a_static_key_that_changes(tiny_world):
         rollout_episodes(env, env.budget, static_keys=(K.ACTION_MASK,))
 
 
+@pytest.mark.parametrize("change", ["extra", "missing"])
+def test_rollout_episodes_refuses_steps_whose_entries_differ_from_the_first(tiny_world, change):
+    from keys_rl.rollout import rollout_episodes
+
+    class Drifting(SemanticMapEnv):  # from the second step on, the observation gains or loses an entry
+        def _step(self, tensordict):
+            out = super()._step(tensordict)
+            if int(self._state[K.STEP_COUNT].max()) >= 2:
+                out = out.exclude(K.STEP_COUNT) if change == "missing" else out.set("debug", out.get(K.DONE).clone())
+            return out
+
+    env = Drifting(batch_size=4, seed=0, world=tiny_world, mask_visited=True)
+    with pytest.raises(RuntimeError, match="missing at step 1" if change == "missing" else "'debug'.* not in the first"):
+        rollout_episodes(env, env.budget)
+
+
 def test_inverse_cdf_sampler_draws_from_the_masked_categorical():
     from keys_rl.models import InverseCDFMaskedCategorical
 
