@@ -6,20 +6,22 @@ and under ``"next"``) is copied ``T`` times, passed through ``torch.where`` for 
 are already done (``break_when_all_done``) and stacked — most of a rollout's memory
 traffic, for tensors that never change within an episode.
 
-:func:`rollout_episodes` runs the very same loop (it *is* ``env.rollout``: same policy
-calls, same env steps, same random numbers) but drops those episode-static entries from
-what is stacked, through the env's ``_post_step_mdp_hooks`` (the TorchRL hook meant to
-trim the data a rollout stacks), and puts them back afterwards as ``[B, T, ...]`` views
-of the first step (stride 0 along ``T``). The result equals ``env.rollout(...)`` entry
-by entry; only the static entries are read-only broadcast views instead of copies.
+:func:`rollout_episodes` gives ``env.rollout(max_steps, policy, break_when_all_done=True)``'s
+result (entry by entry; tested) from TorchRL's manual loop — :meth:`~torchrl.envs.EnvBase.reset`,
+the policy, :meth:`~torchrl.envs.EnvBase.step`, :meth:`~torchrl.envs.EnvBase.step_mdp`,
+with ``"_step"`` marking the rows still playing from the second step on, exactly as
+``rollout`` does — and keeps the stored data lean:
 
-The other per-step entries are taken out of TorchRL's stacking too: once some rows are
-done, :meth:`~torchrl.envs.EnvBase.rollout` passes every stored step through
-``torch.where`` (a TensorDict op over every entry) to repeat the done rows' last values,
-and on CPU ``where`` over a ``[64, 1500]`` mask alone costs about 0.5 ms (bitwise ops on
-the same mask: 0.03 ms). The hook keeps each step's entries and the rows that played it
-(``"_step"``); afterwards each entry is stacked once and the rows past their end get
-their last step's values, which is what the ``where`` chain gives.
+- episode-static entries (``static_keys``) are kept once, from the first step, and come
+  back as ``[B, T, ...]`` views of it (stride 0 along ``T``), read-only;
+- every other entry is kept per step and stacked once at the end, where the rows past
+  their episode's end get their last step's values: what ``rollout``'s per-step
+  ``torch.where`` over the whole TensorDict gives (on CPU ``where`` over one ``[64, 1500]``
+  mask alone costs about 0.5 ms; bitwise ops on it 0.03 ms);
+- nothing else: ``rollout``'s generic per-step work (a copy and a ``where`` of the stored
+  step, the done check over the done spec, the final stack of TensorDicts) is the part of
+  a training update the loop leaves out (0.7 ms of a 14 ms rollout of 64 rows, see the
+  README).
 
 Example:
     >>> import torch
@@ -35,32 +37,30 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 
 from keys_rl.envs import EPISODE_STATIC_KEYS
 
 __all__ = ["EPISODE_STATIC_KEYS", "rollout_episodes"]
 
 
-class _Trim:
-    """The hook: keeps static entries of the first step and the other entries of every step out of the stacking."""
+class _Steps:
+    """The stored data of a rollout: static entries of the first step, the other entries of every step."""
 
-    def __init__(self, static_keys: Sequence, previous):
-        self.keys, self.previous = tuple(static_keys), previous
+    def __init__(self, static_keys: Sequence):
+        self.keys = tuple(static_keys)
         self.first: dict | None = None
         self.names: list = []  # the static entries present (root and "next"), fixed at the first step
         self.steps: dict = {}  # per-step entry -> its value at every step
         self.played: list = []  # per step: the rows that played it ("_step"; None: all)
 
-    def __call__(self, td: TensorDictBase, td_next: TensorDictBase):
-        if self.previous is not None:
-            td, td_next = self.previous(td, td_next)
+    def record(self, td: TensorDictBase) -> None:
+        """Keeps step ``td`` (after ``env.step``: its root and ``"next"`` entries)."""
         if self.first is None:
             keys = list(td.keys(True, True))
             self.names = [n for k in self.keys for n in (k, ("next", k)) if n in keys]
             self.first = {k: td.get(k) for k in self.names}
-            # every other entry is stacked here ("_step" is TorchRL's own and is popped from the copy)
-            self.steps = {n: [] for n in keys if n != "_step" and n not in self.names}
+            self.steps = {n: [] for n in keys if n != "_step" and n not in self.names}  # "_step": the loop's own
         seen = 0
         for k, v in td.items(True, True):  # one pass over the step's entries
             values = self.steps.get(k)
@@ -82,11 +82,9 @@ class _Trim:
             raise RuntimeError(f"rollout_episodes: entries {missing} of the first step are missing at step "
                                f"{len(self.played)}; the env must write the same entries at every step.")
         self.played.append(td.get("_step", None))
-        # nothing is left for TorchRL to copy, mask (torch.where over every entry) and stack: restore() puts it back
-        return td.empty(), td_next
 
     def restore(self, out: TensorDictBase) -> None:
-        """Puts the trimmed entries back into the stacked ``[B, T]`` rollout ``out``."""
+        """Writes the kept entries into the empty ``[B, T]`` rollout ``out``."""
         B, T = out.shape[0], out.shape[1]
         for key, value in (self.first or {}).items():
             out.set(key, value.unsqueeze(1).expand(B, T, *value.shape[1:]))
@@ -105,35 +103,53 @@ class _Trim:
             out.set(key, stacked)
 
 
-def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence = EPISODE_STATIC_KEYS,
-                     **rollout_kwargs) -> TensorDictBase:
-    """``env.rollout(max_steps, policy, break_when_all_done=True, auto_reset=True)`` without per-step map copies.
+def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence = EPISODE_STATIC_KEYS
+                     ) -> TensorDictBase:
+    """``env.rollout(max_steps, policy, break_when_all_done=True, auto_reset=True)``, stored without per-step map copies.
 
     Every row plays one episode from a fresh reset (as in :func:`keys_rl.train.train`);
-    entries named in ``static_keys`` (root and ``"next"``) must not change during it
-    (checked) and come back as broadcast views of the first step.
+    the rollout stops when every row is done or after ``max_steps`` steps. Entries named
+    in ``static_keys`` (root and ``"next"``) must not change during an episode (checked)
+    and come back as broadcast views of the first step.
 
     Args:
-        env: a batched env (its ``_post_step_mdp_hooks`` is borrowed for the call).
+        env: a batched TorchRL env (its ``_post_step_mdp_hooks``, if any, run at every
+            step, as in ``rollout``).
         max_steps: the longest episode (the env's budget).
-        policy: the acting module (``None``: random actions).
+        policy: the acting module (``None``: ``env.rand_action``).
         static_keys: entries that stay fixed within an episode.
-        **rollout_kwargs: further arguments of :meth:`~torchrl.envs.EnvBase.rollout`.
 
     Returns:
-        the ``[B, T]`` rollout, equal to ``env.rollout``'s.
+        the ``[B, T]`` rollout (dims named ``[None, "time"]``), equal to ``env.rollout``'s.
     """
-    rollout_kwargs.setdefault("break_when_all_done", True)
-    rollout_kwargs.setdefault("auto_reset", True)
-    had = "_post_step_mdp_hooks" in vars(env)
-    hook = _Trim(static_keys, env._post_step_mdp_hooks)
-    env._post_step_mdp_hooks = hook
-    try:
-        out = env.rollout(max_steps, policy, **rollout_kwargs)
-    finally:
-        if had:
-            env._post_step_mdp_hooks = hook.previous
-        else:
-            del env._post_step_mdp_hooks
-    hook.restore(out)
-    return out
+    policy = env.rand_action if policy is None else policy
+    hook = getattr(env, "_post_step_mdp_hooks", None)
+    kept = _Steps(static_keys)
+    B = env.batch_size[0]
+    td, playing, T = env.reset(), None, 0
+    for t in range(max_steps):
+        out = policy(td)
+        if out is not td:
+            td.update(out)
+        td = env.step(td)
+        next_td = env.step_mdp(td)
+        if hook is not None:
+            td, next_td = hook(td, next_td)
+        kept.record(td)
+        T += 1
+        if t == max_steps - 1:
+            break
+        td = next_td
+        ended = None  # done in any done entry (done, terminated, truncated, ...): the row stops playing
+        for key in env.done_keys:
+            value = td.get(key)
+            ended = value if ended is None else ended | value
+        still = ~ended.reshape(B)
+        playing = still if playing is None else playing & still
+        if not bool(playing.any()):
+            break
+        td.set("_step", playing)  # the rows still playing (env.step pops it again)
+    rollout = TensorDict(batch_size=[B, T], device=env.device)
+    kept.restore(rollout)
+    rollout.refine_names(..., "time")
+    return rollout

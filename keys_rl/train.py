@@ -14,9 +14,9 @@ scripts call :func:`train` directly with a composed config. One iteration is:
    per episode and every step samples from those logits with its current mask — the
    same distribution as running the network at every step, several times cheaper.
    Those logits are computed with gradients (``keep_graph``) and handed to the loss, so
-   the network runs once per update. :func:`~keys_rl.rollout.rollout_episodes` runs that
-   rollout without copying the map into every stored step (same entries, the map as a
-   broadcast view).
+   the network runs once per update. :func:`~keys_rl.rollout.rollout_episodes` gives that
+   rollout's result from TorchRL's manual loop (``env.step`` and ``env.step_mdp``) without
+   copying the map into every stored step (same entries, the map as a broadcast view).
 2. **update**: :class:`~keys_rl.objectives.ReinforceLoss` on the ``[B, T]`` rollout,
    Adam step.
 

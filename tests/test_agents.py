@@ -166,3 +166,25 @@ def test_agents_on_one_environment_share_its_map_and_still_match_their_single_ru
         a, b = weights(got["checkpoint"]), weights(want["checkpoint"])
         assert all(torch.equal(a[k], b[k]) for k in a)
         assert got["curve"] == want["curve"]
+
+
+def test_the_stack_rollout_equals_env_rollout():
+    """rollout_episodes (TorchRL's manual loop) on a stack, agents skipped once finished, is env.rollout's result."""
+    from keys_rl.agents import SkipFinishedAgents
+    from keys_rl.models import EpisodeParamsCache
+
+    world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
+    outs = []
+    for fast in (True, False):
+        env = AgentStackEnv([SemanticMapEnv(batch_size=4, env_id=i, seed=i, world=world) for i in (0, 1)])
+        torch.manual_seed(0)
+        nets = [GCNPolicyNet(class_vectors(env.ontology.classes)) for _ in range(2)]
+        streams = AgentStreams([torch.Generator().manual_seed(k) for k in range(2)], 4)
+        policy = SkipFinishedAgents(EpisodeParamsCache(make_actor(StackedPolicyNet(nets, 4), uniform=streams)), streams)
+        with torch.no_grad():
+            outs.append(rollout_episodes(env, env.budget, policy) if fast else
+                        env.rollout(env.budget, policy, break_when_all_done=True, auto_reset=True))
+    fast, plain = outs
+    assert fast.shape == plain.shape and set(fast.keys(True, True)) == set(plain.keys(True, True))
+    for key in plain.keys(True, True):
+        assert torch.equal(fast.get(key), plain.get(key)), key

@@ -143,31 +143,38 @@ def test_the_network_looks_for_shared_maps_once_per_forward_pass(tiny_world, vec
     torch.testing.assert_close(out, net(*obs(td), td[K.TARGET], td[K.ACTION_MASK]), rtol=1e-6, atol=1e-6)
 
 
-@pytest.mark.parametrize("privileged", [False, True])
-def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged):
+@pytest.mark.parametrize("privileged,policy_kind", [(False, "cache"), (True, "cache"), (False, "random"),
+                                                    (True, "short")])
+def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged, policy_kind):
     from keys_rl.models import EpisodeParamsCache, make_actor
     from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
     env = SemanticMapEnv(batch_size=6, seed=0, world=tiny_world, fresh_layouts=True, privileged=privileged)
     static = (*EPISODE_STATIC_KEYS, K.LOGITS)  # the cache's logits are fixed within an episode, as in train()
     actor = make_actor(GCNPolicyNet(vectors))
+    steps = 3 if policy_kind == "short" else env.budget  # "short": the rollout ends at max_steps, rows still playing
     outs = []
     for fast in (True, False):
         env.set_seed(3)
         torch.manual_seed(3)
         with torch.no_grad():
-            policy = EpisodeParamsCache(actor)
-            outs.append(rollout_episodes(env, env.budget, policy, static_keys=static) if fast else
-                        env.rollout(env.budget, policy, break_when_all_done=True, auto_reset=True))
+            policy = None if policy_kind == "random" else EpisodeParamsCache(actor)
+            keys = static if policy is not None else EPISODE_STATIC_KEYS
+            outs.append(rollout_episodes(env, steps, policy, static_keys=keys) if fast else
+                        env.rollout(steps, policy, break_when_all_done=True, auto_reset=True))
     fast, plain = outs
-    assert fast.shape == plain.shape and fast.shape[1] > 1
-    steps = plain[("next", "done")].squeeze(-1).long().cumsum(1).eq(0).sum(1)
-    assert steps.min() < steps.max()  # rows ended at different steps: the masks of done rows are repeated
+    assert fast.shape == plain.shape and fast.shape[1] > 1 and fast.names == plain.names
+    if policy_kind == "short":
+        assert fast.shape[1] == steps and not plain[("next", "done")][:, -1].all()
+    else:
+        played = plain[("next", "done")].squeeze(-1).long().cumsum(1).eq(0).sum(1)
+        assert played.min() < played.max()  # rows ended at different steps: the masks of done rows are repeated
     assert set(fast.keys(True, True)) == set(plain.keys(True, True))
     for key in plain.keys(True, True):
         assert torch.equal(fast.get(key), plain.get(key)), key
-    assert fast.get(K.NODE_CLASS).stride(1) == 0 and fast.get(K.LOGITS).stride(1) == 0  # stored once
-    assert "_post_step_mdp_hooks" not in vars(env)  # the hook is removed again
+    assert fast.get(K.NODE_CLASS).stride(1) == 0  # stored once
+    if policy_kind != "random":
+        assert fast.get(K.LOGITS).stride(1) == 0
 
 
 def test_rollout_episodes_refuses_a_static_key_that_changes(tiny_world):
