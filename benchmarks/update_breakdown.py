@@ -7,8 +7,8 @@ Run by hand (the machine must be otherwise idle):
     python benchmarks/update_breakdown.py --agents 10             # a stack of 10 agents (agents=10)
 
 Wraps the methods that make up an update (the rollout, the policy's calls and its sampler,
-the network's forward pass, the env's ``step``/``_step``/``reset``, the rollout hook and its
-restacking, the loss, the backward pass, Adam) with wall-clock timers, trains with the
+the network's forward pass, the env's ``step``/``_step``/``reset``/``step_mdp``, the rollout's
+recording of each step and its restacking, the loss, the backward pass, Adam) with wall-clock timers, trains with the
 default config (no final evaluation) and prints milliseconds per update and calls per
 update. Parts nest (the policy's calls hold the network and the sampler; the rollout holds
 the policy, the env and the hook), so the column does not add up to the total. A nested
@@ -42,8 +42,8 @@ def timed_parts():
     return [(R, "rollout_episodes", "rollout"), (M.EpisodeParamsCache, "forward", "policy calls"),
             (M.EpisodeParamsCache, "_sample", "  sampler"), (M.GCNPolicyNet, "forward", "  network forward"),
             (EnvBase, "step", "env.step"), (E.SemanticMapEnv, "_step", "  env._step"),
-            (EnvBase, "reset", "env.reset"), (R._Trim, "__call__", "rollout hook"),
-            (R._Trim, "restore", "restacking"), (O.ReinforceLoss, "forward", "loss forward"),
+            (EnvBase, "reset", "env.reset"), (EnvBase, "step_mdp", "env.step_mdp"), (R._Steps, "record", "recording"),
+            (R._Steps, "restore", "restacking"), (O.ReinforceLoss, "forward", "loss forward"),
             (torch.Tensor, "backward", "backward"), (torch.optim.Adam, "step", "Adam")]
 
 

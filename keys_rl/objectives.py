@@ -243,7 +243,8 @@ class ReinforceLoss(LossModule):
     def _episode_params(self, tensordict: TensorDictBase, given: TensorDictBase | None) -> tuple[TensorDictBase, list]:
         """``(params, static)``: the ``[B]`` parameters of each episode's first step, and which keys they are."""
         actor = self.actor_network
-        first = tensordict[:, 0].select(*actor.in_keys, strict=False)
+        # select, then index: indexing the whole rollout would copy every entry's first step
+        first = tensordict.select(*actor.in_keys, strict=False)[:, 0]
         static = [k for k in actor.dist_params_keys if k not in first.keys(True)]
         if given is not None:
             missing = [k for k in static if k not in given.keys(True)]
@@ -252,7 +253,7 @@ class ReinforceLoss(LossModule):
                                  f"{list(tensordict.batch_size[:1])}; got {list(given.keys(True))} of "
                                  f"{list(given.batch_size)}.")
             return given, static
-        stored = tensordict[:, 0].select(*static, strict=False)
+        stored = tensordict.select(*static, strict=False)[:, 0]
         if len(stored.keys(True, True)) == len(static) and all(v.requires_grad for v in stored.values(True, True)):
             return stored, static  # computed with gradients while collecting (EpisodeParamsCache(keep_graph=True))
         return actor.get_dist_params(first.copy()), static
