@@ -21,7 +21,8 @@ Parts:
           and the ratio framework / bare (time per episode); the bare loop gets the default
           config's batch size, learning rate and schedule, discount, env id and seed
   eval    ``keys_rl.evaluate.evaluate`` for random, oracle and an (untrained) learned policy
-  memory  peak resident memory of a default training run (its own subprocess)
+  memory  peak resident memory of a default training run with its final evaluation (its own
+          subprocess; ``/proc/self/status``'s VmHWM, see :func:`peak_rss_mib`)
   agents  ``train(cfg)`` with ``agents=K`` (``--agents``, default 10: seeds 0..K-1 on env 0)
           against one agent: episodes/s of all agents together, and the ratio to K
           sequential single runs (= stack episodes/s / single-run episodes/s)
@@ -123,13 +124,43 @@ def bench_eval(policy, episodes: int) -> dict:
     return {"episodes_per_s": episodes / (time.perf_counter() - t0)}
 
 
+def bench_train_evaluated(episodes: int, threads: int) -> None:
+    """``train(cfg)`` of the default config as the Quick start runs it (final evaluation and baselines included)."""
+    from keys_rl.train import train
+
+    with tempfile.TemporaryDirectory() as tmp:
+        train(compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"threads={threads}", "log.plot=false",
+                       "train.progress=false", f"malloc_reuse={_MALLOC_REUSE}"]))
+
+
+def peak_rss_mib() -> float:
+    """This process's peak resident memory in MiB.
+
+    ``VmHWM`` of ``/proc/self/status`` where there is one: on Linux ``getrusage``'s
+    ``ru_maxrss`` of a process started by ``fork`` + ``exec`` also counts the parent's
+    resident memory at the fork, so a subprocess of a big benchmark process would report
+    the parent's size.
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    import resource
+
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 1024 / (1024 if sys.platform == "darwin" else 1)  # macOS: bytes, Linux: KiB
+
+
 def bench_memory(episodes: int, threads: int) -> dict:
+    """Peak resident memory of a default training run with its final evaluation, in a subprocess of its own."""
     code = (
-        "import resource, sys, tempfile; sys.path.insert(0, %r); import throughput; throughput._MALLOC_REUSE = %r; "
-        "throughput.bench_train(%d, %d); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+        "import sys; sys.path.insert(0, %r); import throughput; throughput._MALLOC_REUSE = %r; "
+        "throughput.bench_train_evaluated(%d, %d); print(throughput.peak_rss_mib())"
     ) % (str(ROOT / "benchmarks"), _MALLOC_REUSE, episodes, threads)
     out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, check=True)
-    return {"peak_rss_mb": int(out.stdout.strip().splitlines()[-1]) / 1024}
+    return {"peak_rss_mb": float(out.stdout.strip().splitlines()[-1])}
 
 
 def main():
