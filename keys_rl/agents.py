@@ -236,7 +236,7 @@ class SkipFinishedAgents(TensorDictModuleBase):
         self.out_keys = list(policy.out_keys)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        # EnvBase.rollout(break_when_all_done=True) marks the rows still playing in "_step" (absent: all are)
+        # env.rollout(break_when_all_done=True) and rollout_episodes mark the rows still playing in "_step" (absent: all)
         running = tensordict.get(self.running_key, None)
         if running is None:
             self.streams.active = [True] * len(self.streams.generators)
