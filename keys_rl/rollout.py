@@ -19,9 +19,8 @@ with ``"_step"`` marking the rows still playing from the second step on, exactly
   ``torch.where`` over the whole TensorDict gives (on CPU ``where`` over one ``[64, 1500]``
   mask alone costs about 0.5 ms; bitwise ops on it 0.03 ms);
 - nothing else: ``rollout``'s generic per-step work (a copy and a ``where`` of the stored
-  step, the done check over the done spec, the final stack of TensorDicts) is the part of
-  a training update the loop leaves out (0.7 ms of a 14 ms rollout of 64 rows, see the
-  README).
+  step, the done check over the done spec) and its final stack of TensorDicts are what the
+  loop leaves out (the README's Performance section has the measured difference).
 
 Example:
     >>> import torch
@@ -113,8 +112,8 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
     and come back as broadcast views of the first step.
 
     Args:
-        env: a batched TorchRL env (its ``_post_step_mdp_hooks``, if any, run at every
-            step, as in ``rollout``).
+        env: a TorchRL env with batch size ``[B]`` and done entries of shape ``[B, 1]``
+            (its ``_post_step_mdp_hooks``, if any, run at every step, as in ``rollout``).
         max_steps: the longest episode (the env's budget).
         policy: the acting module (``None``: ``env.rand_action``).
         static_keys: entries that stay fixed within an episode.
