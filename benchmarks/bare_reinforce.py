@@ -52,6 +52,7 @@ def bare_train(episodes: int, *, batch_size: int, lr: float, gamma: float, env_i
     edges, emask = layouts["edge_index"][0], layouts["edge_mask"][0]
     targets = onto.target_ids("seen")
     N, B, T = cls.numel(), batch_size, budget
+    width = int(pose.nonzero().max()) + 1  # the sampler's columns: poses come first
     # landmark -> pose visibility pairs and per-(target, landmark) spawn probabilities
     src, dst = edges
     vis = emask & (pose[src] != pose[dst])
@@ -84,10 +85,11 @@ def bare_train(episodes: int, *, batch_size: int, lr: float, gamma: float, env_i
         alive = torch.ones(B, dtype=torch.bool)
         masks, actions, rewards, valid = [], [], [], []
         with torch.no_grad():
-            weights = masked_exp(logits.detach(), mask)[0]  # exp(logits - max) on the poses
+            # exp(logits - max) on the poses, up to the last pose column (as the framework's sampler)
+            weights = masked_exp(logits.detach(), mask)[0][:, :width].contiguous()
             for _t in range(T):
                 # inverse-CDF draw (as keys_rl.models.InverseCDFMaskedCategorical; multinomial is ~25x slower)
-                a = inverse_cdf_sample(weights * mask.view(torch.uint8))
+                a = inverse_cdf_sample(weights * mask[:, :width].view(torch.uint8))
                 hit = found[rows, a]
                 masks.append(mask.clone()), actions.append(a), rewards.append((hit & alive).float()), valid.append(alive)
                 mask[rows, a] = False

@@ -662,7 +662,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
         self.in_keys = list(dict.fromkeys([*actor.in_keys, step_key]))
         self.out_keys = list(actor.out_keys)
         self._params: TensorDictBase | None = None
-        self._weights: tuple[Tensor, Tensor] | None = None  # the fast sampler's (weights, their support), see _sample
+        self._weights: tuple | None = None  # the fast sampler's (weights, their support, their width), see _sample
         self._sampler: tuple | bool | None = None  # (sampling module, (logits key, mask key)), or False: not ours
         #: with ``keep_graph``: the last wave's parameters, attached to the autograd graph
         self.graph_params: TensorDictBase | None = None
@@ -710,6 +710,11 @@ class EpisodeParamsCache(TensorDictModuleBase):
         whose mask leaves the first one or whose weights underflow), the draw from
         :func:`inverse_cdf_sample`. Returns False (nothing done) for other distributions,
         sparse masks or non-random exploration.
+
+        On CPU the per-step work covers only the columns up to the last one the episode's
+        first mask allows in any row (the pose nodes, which come first: 1000 of the paper
+        maps' 1500 slots): the cumulative sum of a prefix is that of the whole row there,
+        so the draws are the same, for a third less work per step.
         """
         from tensordict.nn import interaction_type
 
@@ -727,18 +732,26 @@ class EpisodeParamsCache(TensorDictModuleBase):
             return False
         shape, N = logits.shape[:-1], logits.shape[-1]
         logits, mask = logits.detach().reshape(-1, N), mask.reshape(-1, N)
-        if self._weights is None or self._weights[0].shape != logits.shape:
-            # once per episode: unnormalised probabilities exp(logits - max) on the first mask (their support)
-            self._weights = (masked_exp(logits, mask)[0], mask)
-        weights, support = self._weights
+        if self._weights is None or self._weights[1].shape != mask.shape:
+            # once per episode: unnormalised probabilities exp(logits - max) on the first mask (their support),
+            # kept up to the support's last column (on CPU: one host sync per episode)
+            weights, width = masked_exp(logits, mask)[0], N
+            if logits.device.type == "cpu":
+                used = mask.view(torch.uint8).amax(0).nonzero()  # the columns some row may pick
+                width = int(used[-1]) + 1 if used.numel() else N
+            self._weights = (weights[:, :width].contiguous() if width < N else weights, mask, width)
+        weights, support, width = self._weights
         # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
         # float rounding
-        probs = weights * mask.view(torch.uint8)
+        probs = weights * (mask[:, :width] if width < N else mask).view(torch.uint8)
         total = probs.sum(-1, keepdim=True)
         # on CPU one check for the whole batch (a host sync), the rows only when it fails; on an accelerator every
         # step takes the (sync-free) row-wise path
         if logits.device.type != "cpu" or bool(total.amin() < UNDERFLOW) or bool(any_true(outside(mask, support))):
-            # a mask outside the first one, or all its weights underflow: those rows get the exact softmax
+            # a mask outside the first one, or all its weights underflow: those rows get the exact softmax (every
+            # column: a mask outside the support may allow columns past its width; the other rows have 0 there)
+            if width < N:
+                probs = torch.nn.functional.pad(probs, (0, N - width))
             redo = (total < UNDERFLOW).squeeze(-1) | rows_any(outside(mask, support))
             probs = torch.where(redo[:, None], masked_probs(logits, mask, log=False)[0], probs)
             total = torch.where(redo[:, None], 1.0, total)

@@ -407,6 +407,42 @@ def test_fast_sampler_falls_back_to_the_exact_softmax_where_its_weights_cannot_s
     torch.testing.assert_close(out[K.SAMPLE_LOG_PROB], exact.gather(1, out[K.ACTION][:, None]).log().squeeze(1))
 
 
+def test_fast_sampler_on_the_support_prefix_draws_the_full_rows_nodes_and_widens_for_masks_past_it():
+    """Per step the sampler covers the columns up to the first mask's last allowed one (poses come first): the
+    same draws as over every column; a later mask that allows a column past that width gets the exact softmax."""
+    from tensordict import TensorDict
+
+    from keys_rl.models import EpisodeParamsCache, inverse_cdf_sample, make_actor
+    from keys_rl.masks import masked_exp
+
+    torch.manual_seed(1)
+    logits = torch.randn(64, 12)
+
+    class Fixed(torch.nn.Module):
+        def forward(self, x):
+            return logits.clone()
+
+    cache = EpisodeParamsCache(make_actor(Fixed(), in_keys=["x"]))
+    first = torch.zeros(64, 12, dtype=torch.bool)
+    first[:, :7] = torch.rand(64, 7) < 0.7
+    first[:, 0] = True  # every row has a node; no row allows a column past 6
+    td = lambda mask, step: TensorDict({"x": torch.zeros(64), K.ACTION_MASK: mask,  # noqa: E731
+                                        K.STEP_COUNT: torch.full((64, 1), step)}, [64])
+    torch.manual_seed(5)
+    got = cache(td(first, 0))[K.ACTION]
+    assert cache._weights[2] == first.nonzero()[:, 1].max() + 1 < 12  # the narrowed path ran
+    torch.manual_seed(5)
+    assert torch.equal(got, inverse_cdf_sample(masked_exp(logits, first)[0]))  # all 12 columns, same uniforms
+    later = first.clone()
+    later[3, 11] = True  # past the width, outside the support
+    torch.manual_seed(0)
+    draws = torch.stack([cache(td(later, 1))[K.ACTION][3] for _ in range(3000)])
+    exact = torch.softmax(logits[3].masked_fill(~later[3], float("-inf")), -1)
+    freq = torch.bincount(draws, minlength=12).float() / len(draws)
+    torch.testing.assert_close(freq, exact, atol=0.03, rtol=0)
+    assert freq[11] > 0 or exact[11] < 1e-3
+
+
 @pytest.mark.parametrize("privileged", [False, True])
 def test_partial_step_gives_the_playing_rows_a_full_step_and_freezes_the_others(tiny_world, privileged):
     """SemanticMapEnv steps only the rows in TorchRL's "_step" when at most half of a large batch plays."""
