@@ -520,11 +520,15 @@ def inverse_cdf_sample(probs: Tensor, uniform: Callable | None = None) -> Tensor
     ``uniform(R, dtype, device)`` supplies the ``[R, 1]`` uniform numbers (default: the
     global RNG's ``torch.rand``). See :class:`InverseCDFMaskedCategorical`.
     """
-    cdf = probs.cumsum(-1)
+    return _draw_from_cdf(probs.cumsum(-1), uniform)
+
+
+def _draw_from_cdf(cdf: Tensor, uniform: Callable | None = None) -> Tensor:
+    """:func:`inverse_cdf_sample` from the rows' cumulative sums ``cdf [R, N]``."""
     if uniform is None:
-        u = torch.rand(probs.shape[0], 1, dtype=cdf.dtype, device=cdf.device)
+        u = torch.rand(cdf.shape[0], 1, dtype=cdf.dtype, device=cdf.device)
     else:
-        u = uniform(probs.shape[0], cdf.dtype, cdf.device)
+        u = uniform(cdf.shape[0], cdf.dtype, cdf.device)
     total = cdf[:, -1:]
     # below the total, so the search ends in a positive-width interval (past the last allowed outcome the
     # cdf equals the total): a product that rounds up to the total becomes the last allowed outcome
@@ -744,18 +748,22 @@ class EpisodeParamsCache(TensorDictModuleBase):
         # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
         # float rounding
         probs = weights * (mask[:, :width] if width < N else mask).view(torch.uint8)
-        total = probs.sum(-1, keepdim=True)
+        # the row totals are the cumulative sums' last column: the same for any width past the row's last node, so
+        # a row's log-probability does not depend on the other rows (an agent of a stack = its single run)
+        cdf = probs.cumsum(-1) if logits.device.type == "cpu" else None
         # on CPU one check for the whole batch (a host sync), the rows only when it fails; on an accelerator every
         # step takes the (sync-free) row-wise path
-        if logits.device.type != "cpu" or bool(total.amin() < UNDERFLOW) or bool(any_true(outside(mask, support))):
+        if cdf is None or bool(cdf[:, -1].amin() < UNDERFLOW) or bool(any_true(outside(mask, support))):
             # a mask outside the first one, or all its weights underflow: those rows get the exact softmax (every
             # column: a mask outside the support may allow columns past its width; the other rows have 0 there)
+            total = probs.sum(-1, keepdim=True) if cdf is None else cdf[:, -1:]
             if width < N:
                 probs = torch.nn.functional.pad(probs, (0, N - width))
             redo = (total < UNDERFLOW).squeeze(-1) | rows_any(outside(mask, support))
             probs = torch.where(redo[:, None], masked_probs(logits, mask, log=False)[0], probs)
-            total = torch.where(redo[:, None], 1.0, total)
-        action = inverse_cdf_sample(probs, (mod.distribution_kwargs or {}).get("uniform"))
+            cdf = probs.cumsum(-1)
+        total = cdf[:, -1:]
+        action = _draw_from_cdf(cdf, (mod.distribution_kwargs or {}).get("uniform"))
         tensordict.set(mod.out_keys[0], action.reshape(shape))
         if mod.return_log_prob:
             log_prob = probs.gather(-1, action[:, None]).log() - total.log()

@@ -443,6 +443,38 @@ def test_fast_sampler_on_the_support_prefix_draws_the_full_rows_nodes_and_widens
     assert freq[11] > 0 or exact[11] < 1e-3
 
 
+def test_fast_sampler_gives_a_row_the_same_draw_and_log_prob_whatever_the_other_rows():
+    """A row's action and action_log_prob do not depend on how wide the other rows' supports are (an agent of a
+    stack, beside agents on other maps, samples exactly as its single run)."""
+    from tensordict import TensorDict
+
+    from keys_rl.models import EpisodeParamsCache, make_actor
+
+    torch.manual_seed(3)
+    logits = torch.randn(65, 300) * 3
+    mask = torch.zeros(65, 300, dtype=torch.bool)
+    mask[:64, :150] = torch.rand(64, 150) < 0.8
+    mask[:, 0] = True
+    mask[64] = True  # one more row whose support spans every column
+
+    def draw(rows):
+        class Fixed(torch.nn.Module):
+            def forward(self, x):
+                return logits[:rows].clone()
+
+        cache = EpisodeParamsCache(make_actor(Fixed(), in_keys=["x"]))
+        torch.manual_seed(11)
+        td = TensorDict({"x": torch.zeros(rows), K.ACTION_MASK: mask[:rows], K.STEP_COUNT: torch.zeros(rows, 1)},
+                        [rows])
+        out = cache(td)
+        return out[K.ACTION], out[K.SAMPLE_LOG_PROB], cache._weights[2]
+
+    narrow, wide = draw(64), draw(65)
+    assert narrow[2] == 150 and wide[2] == 300
+    assert torch.equal(narrow[0], wide[0][:64])
+    assert torch.equal(narrow[1], wide[1][:64])
+
+
 @pytest.mark.parametrize("privileged", [False, True])
 def test_partial_step_gives_the_playing_rows_a_full_step_and_freezes_the_others(tiny_world, privileged):
     """SemanticMapEnv steps only the rows in TorchRL's "_step" when at most half of a large batch plays."""
