@@ -8,12 +8,13 @@ Run by hand (the machine must be otherwise idle):
 
 Wraps the methods that make up an update (the rollout, the policy's calls and its sampler,
 the network's forward pass, the env's ``step``/``_step``/``reset``/``step_mdp``, the rollout's
-recording of each step and its restacking, the loss, the backward pass, Adam) with wall-clock timers, trains with the
-default config (no final evaluation) and prints milliseconds per update and calls per
-update. Parts nest (the policy's calls hold the network and the sampler; the rollout holds
-the policy, the env and the hook), so the column does not add up to the total. A nested
-call of the same method (the network calls itself once per distinct map and target) is
-counted once, from its outermost call.
+recording of each step and its restacking, the loss, the backward pass, Adam) with
+wall-clock timers, trains with the default config (no final evaluation) and prints
+milliseconds per update and calls per update. Parts nest (the policy's calls hold the
+network and the sampler; the rollout holds the policy, the env, the recording and the
+restacking), so the column does not add up to the total. A nested call of the same method
+(the network calls itself once per distinct map and target) is counted once, from its
+outermost call.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ def timed_parts():
             (M.EpisodeParamsCache, "_sample", "  sampler"), (M.GCNPolicyNet, "forward", "  network forward"),
             (EnvBase, "step", "env.step"), (E.SemanticMapEnv, "_step", "  env._step"),
             (EnvBase, "reset", "env.reset"), (EnvBase, "step_mdp", "env.step_mdp"), (R._Steps, "record", "recording"),
-            (R._Steps, "restore", "restacking"), (O.ReinforceLoss, "forward", "loss forward"),
+            (R._Steps, "rollout", "restacking"), (O.ReinforceLoss, "forward", "loss forward"),
             (torch.Tensor, "backward", "backward"), (torch.optim.Adam, "step", "Adam")]
 
 

@@ -51,10 +51,10 @@ class _Steps:
         self.first: dict | None = None
         self.names: list = []  # the static entries present (root and "next"), fixed at the first step
         self.steps: dict = {}  # per-step entry -> its value at every step
-        self.played: list = []  # per step: the rows that played it ("_step"; None: all)
+        self.played: list = []  # per step: the rows that played it (None: all)
 
-    def record(self, td: TensorDictBase) -> None:
-        """Keeps step ``td`` (after ``env.step``: its root and ``"next"`` entries)."""
+    def record(self, td: TensorDictBase, playing: torch.Tensor | None) -> None:
+        """Keeps step ``td`` (after ``env.step``: its root and ``"next"`` entries), which the rows ``playing`` played."""
         if self.first is None:
             keys = list(td.keys(True, True))
             self.names = [n for k in self.keys for n in (k, ("next", k)) if n in keys]
@@ -80,26 +80,27 @@ class _Steps:
             missing = [k for k in (*self.names, *self.steps) if td.get(k, None) is None]
             raise RuntimeError(f"rollout_episodes: entries {missing} of the first step are missing at step "
                                f"{len(self.played)}; the env must write the same entries at every step.")
-        self.played.append(td.get("_step", None))
+        self.played.append(playing)
 
-    def restore(self, out: TensorDictBase) -> None:
-        """Writes the kept entries into the empty ``[B, T]`` rollout ``out``."""
-        B, T = out.shape[0], out.shape[1]
+    def rollout(self, batch: int, device) -> TensorDictBase:
+        """The ``[batch, T]`` rollout of the ``T`` steps recorded (dims named ``[None, "time"]``)."""
+        B, T = batch, len(self.played)
+        out = TensorDict(batch_size=[B, T], device=device)
         for key, value in (self.first or {}).items():
             out.set(key, value.unsqueeze(1).expand(B, T, *value.shape[1:]))
-        if not self.steps:
-            return
-        played = [torch.ones(B, dtype=torch.bool, device=out.device) if p is None else p.reshape(B)
-                  for p in self.played[:T]]
-        # the step whose values a row shows at t: t while it plays, then its last step played
-        # (rows stop for good: TorchRL's partial steps only ever shrink)
-        last = torch.stack(played, 1).sum(1, keepdim=True) - 1  # [B, 1]
-        rows, steps = (torch.arange(T, device=out.device) > last).nonzero(as_tuple=True)  # (row, t) after its end
-        for key, values in self.steps.items():
-            stacked = torch.stack(values[:T], 1)
-            if rows.numel():  # copy whole rows (a gather over [B, T, N] booleans is ~10x slower on CPU)
-                stacked[rows, steps] = stacked[rows, last[rows, 0]]
-            out.set(key, stacked)
+        if self.steps:
+            played = [torch.ones(B, dtype=torch.bool, device=device) if p is None else p for p in self.played]
+            # the step whose values a row shows at t: t while it plays, then its last step played
+            # (rows stop for good: the playing rows only ever shrink)
+            last = torch.stack(played, 1).sum(1, keepdim=True) - 1  # [B, 1]
+            rows, steps = (torch.arange(T, device=device) > last).nonzero(as_tuple=True)  # (row, t) after its end
+            fill = bool(rows.numel())
+            for key, values in self.steps.items():
+                stacked = torch.stack(values, 1)
+                if fill:  # copy whole rows (a gather over [B, T, N] booleans is ~10x slower on CPU)
+                    stacked[rows, steps] = stacked[rows, last[rows, 0]]
+                out.set(key, stacked)
+        return out.refine_names(..., "time")
 
 
 def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence = EPISODE_STATIC_KEYS
@@ -125,7 +126,7 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
     hook = getattr(env, "_post_step_mdp_hooks", None)
     kept = _Steps(static_keys)
     B = env.batch_size[0]
-    td, playing, T = env.reset(), None, 0
+    td, playing = env.reset(), None
     for t in range(max_steps):
         out = policy(td)
         if out is not td:
@@ -134,8 +135,7 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
         next_td = env.step_mdp(td)
         if hook is not None:
             td, next_td = hook(td, next_td)
-        kept.record(td)
-        T += 1
+        kept.record(td, playing)
         if t == max_steps - 1:
             break
         td = next_td
@@ -148,7 +148,4 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
         if not bool(playing.any()):
             break
         td.set("_step", playing)  # the rows still playing (env.step pops it again)
-    rollout = TensorDict(batch_size=[B, T], device=env.device)
-    kept.restore(rollout)
-    rollout.refine_names(..., "time")
-    return rollout
+    return kept.rollout(B, env.device)
