@@ -21,7 +21,7 @@ import time
 
 import torch
 
-from keys_rl.masks import masked_exp, masked_sums
+from keys_rl.masks import masked_exp, masked_sums, support_width
 from keys_rl.models import GCNPolicyNet, inverse_cdf_sample
 from keys_rl.ontology import Ontology
 from keys_rl.runtime import keep_freed_memory
@@ -52,7 +52,7 @@ def bare_train(episodes: int, *, batch_size: int, lr: float, gamma: float, env_i
     edges, emask = layouts["edge_index"][0], layouts["edge_mask"][0]
     targets = onto.target_ids("seen")
     N, B, T = cls.numel(), batch_size, budget
-    width = int(pose.nonzero().max()) + 1  # the sampler's columns: poses come first
+    width = support_width(pose[None])  # the sampler's columns (poses come first), as the framework's
     # landmark -> pose visibility pairs and per-(target, landmark) spawn probabilities
     src, dst = edges
     vis = emask & (pose[src] != pose[dst])

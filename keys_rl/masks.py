@@ -15,6 +15,8 @@ Example:
     ([True, False], True)
     >>> rows_any(outside(mask, torch.tensor([[True, False, False], [True, True, True]]))).tolist()
     [True, False]
+    >>> support_width(torch.tensor([[True, False, False, False], [False, True, False, False]]))
+    2
     >>> w, top = masked_exp(torch.tensor([[1.0, 9.0, 3.0], [0.0, 0.0, 0.0]]), mask)
     >>> w[0].tolist(), top.squeeze(-1).tolist()
     ([0.1353352814912796, 0.0, 1.0], [3.0, 0.0])
@@ -25,7 +27,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["UNDERFLOW", "any_true", "rows_any", "outside", "as_float", "masked_sums", "masked_max", "masked_exp"]
+__all__ = ["UNDERFLOW", "any_true", "rows_any", "outside", "support_width", "as_float", "masked_sums", "masked_max",
+           "masked_exp"]
 
 _CHUNK_BYTES = 4 * 1024 * 1024  # masked_sums: the largest float copy of a mask block (cache-sized, heap-served)
 _FAR = 1e30  # pushes masked-out logits below every allowed one (finite: no inf - inf)
@@ -46,6 +49,16 @@ def rows_any(mask: Tensor) -> Tensor:
 def outside(mask: Tensor, support: Tensor) -> Tensor:
     """``mask & ~support`` (broadcasting): the entries of ``mask`` that ``support`` does not hold."""
     return mask.view(torch.uint8) > support.view(torch.uint8)
+
+
+def support_width(mask: Tensor) -> int:
+    """One past the last column that some row of ``mask [R, N]`` allows (``N`` for an empty mask); a host sync.
+
+    Columns from there on are False in every row, so per-row work (a cumulative sum, a
+    draw) can stop there: pose nodes come first in every map (``keys_rl.keys``).
+    """
+    used = mask.view(torch.uint8).amax(0).nonzero()
+    return int(used[-1]) + 1 if used.numel() else mask.shape[-1]
 
 
 def as_float(mask: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:

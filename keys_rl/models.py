@@ -71,7 +71,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.masks import UNDERFLOW, any_true, masked_exp, outside, rows_any
+from keys_rl.masks import UNDERFLOW, any_true, masked_exp, outside, rows_any, support_width
 
 __all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
            "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
@@ -739,10 +739,8 @@ class EpisodeParamsCache(TensorDictModuleBase):
         if self._weights is None or self._weights[1].shape != mask.shape:
             # once per episode: unnormalised probabilities exp(logits - max) on the first mask (their support),
             # kept up to the support's last column (on CPU: one host sync per episode)
-            weights, width = masked_exp(logits, mask)[0], N
-            if logits.device.type == "cpu":
-                used = mask.view(torch.uint8).amax(0).nonzero()  # the columns some row may pick
-                width = int(used[-1]) + 1 if used.numel() else N
+            weights = masked_exp(logits, mask)[0]
+            width = support_width(mask) if logits.device.type == "cpu" else N
             self._weights = (weights[:, :width].contiguous() if width < N else weights, mask, width)
         weights, support, width = self._weights
         # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
