@@ -376,26 +376,32 @@ def test_cached_fast_sampler_draws_what_the_actor_draws(tiny_world, vectors):
     assert bool(fast["action_mask"].gather(-1, fast["action"][..., None]).all())  # only allowed nodes
 
 
-def test_fast_sampler_falls_back_to_the_exact_softmax_where_its_weights_cannot_serve():
-    """Weights exp(logits - max) on the first mask: rows whose later mask leaves that support, or whose
-    remaining weights underflow to 0, are drawn from the exact masked softmax (same law, same uniforms)."""
+def fixed_logits_sampler(logits):
+    """``(cache, step)``: an EpisodeParamsCache whose network always returns ``logits [R, N]``, and
+    ``step(mask, t)``, the TensorDict of step ``t`` with ``mask`` as its action mask."""
     from tensordict import TensorDict
 
     from keys_rl.models import EpisodeParamsCache, make_actor
-
-    logits = torch.tensor([[0.0, -200.0, -201.0, 5.0], [1.0, 2.0, 3.0, 4.0], [0.5, 0.1, -0.3, 0.2]])
 
     class Fixed(torch.nn.Module):
         def forward(self, x):
             return logits.clone()
 
-    cache = EpisodeParamsCache(make_actor(Fixed(), in_keys=["x"]))
+    R = logits.shape[0]
+    step = lambda mask, t: TensorDict({"x": torch.zeros(R), K.ACTION_MASK: mask,  # noqa: E731
+                                       K.STEP_COUNT: torch.full((R, 1), t)}, [R])
+    return EpisodeParamsCache(make_actor(Fixed(), in_keys=["x"])), step
+
+
+def test_fast_sampler_falls_back_to_the_exact_softmax_where_its_weights_cannot_serve():
+    """Weights exp(logits - max) on the first mask: rows whose later mask leaves that support, or whose
+    remaining weights underflow to 0, are drawn from the exact masked softmax (same law, same uniforms)."""
+    logits = torch.tensor([[0.0, -200.0, -201.0, 5.0], [1.0, 2.0, 3.0, 4.0], [0.5, 0.1, -0.3, 0.2]])
+    cache, td = fixed_logits_sampler(logits)
     first = torch.tensor([[True, True, True, False], [True, True, False, False], [True, True, True, True]])
     later = torch.tensor([[False, True, True, False],  # only the underflowing nodes left: weights sum to 0
                           [True, False, True, False],  # node 2 was not in the first mask
                           [True, False, True, True]])  # an ordinary step
-    td = lambda mask, step: TensorDict({"x": torch.zeros(3), K.ACTION_MASK: mask,  # noqa: E731
-                                        K.STEP_COUNT: torch.full((3, 1), step)}, [3])
     cache(td(first, 0))
     torch.manual_seed(0)
     draws = torch.stack([cache(td(later, 1))[K.ACTION] for _ in range(4000)])
@@ -410,24 +416,15 @@ def test_fast_sampler_falls_back_to_the_exact_softmax_where_its_weights_cannot_s
 def test_fast_sampler_on_the_support_prefix_draws_the_full_rows_nodes_and_widens_for_masks_past_it():
     """Per step the sampler covers the columns up to the first mask's last allowed one (poses come first): the
     same draws as over every column; a later mask that allows a column past that width gets the exact softmax."""
-    from tensordict import TensorDict
-
-    from keys_rl.models import EpisodeParamsCache, inverse_cdf_sample, make_actor
     from keys_rl.masks import masked_exp
+    from keys_rl.models import inverse_cdf_sample
 
     torch.manual_seed(1)
     logits = torch.randn(64, 12)
-
-    class Fixed(torch.nn.Module):
-        def forward(self, x):
-            return logits.clone()
-
-    cache = EpisodeParamsCache(make_actor(Fixed(), in_keys=["x"]))
+    cache, td = fixed_logits_sampler(logits)
     first = torch.zeros(64, 12, dtype=torch.bool)
     first[:, :7] = torch.rand(64, 7) < 0.7
     first[:, 0] = True  # every row has a node; no row allows a column past 6
-    td = lambda mask, step: TensorDict({"x": torch.zeros(64), K.ACTION_MASK: mask,  # noqa: E731
-                                        K.STEP_COUNT: torch.full((64, 1), step)}, [64])
     torch.manual_seed(5)
     got = cache(td(first, 0))[K.ACTION]
     assert cache._weights[2] == first.nonzero()[:, 1].max() + 1 < 12  # the narrowed path ran
@@ -446,10 +443,6 @@ def test_fast_sampler_on_the_support_prefix_draws_the_full_rows_nodes_and_widens
 def test_fast_sampler_gives_a_row_the_same_draw_and_log_prob_whatever_the_other_rows():
     """A row's action and action_log_prob do not depend on how wide the other rows' supports are (an agent of a
     stack, beside agents on other maps, samples exactly as its single run)."""
-    from tensordict import TensorDict
-
-    from keys_rl.models import EpisodeParamsCache, make_actor
-
     torch.manual_seed(3)
     logits = torch.randn(65, 300) * 3
     mask = torch.zeros(65, 300, dtype=torch.bool)
@@ -458,15 +451,9 @@ def test_fast_sampler_gives_a_row_the_same_draw_and_log_prob_whatever_the_other_
     mask[64] = True  # one more row whose support spans every column
 
     def draw(rows):
-        class Fixed(torch.nn.Module):
-            def forward(self, x):
-                return logits[:rows].clone()
-
-        cache = EpisodeParamsCache(make_actor(Fixed(), in_keys=["x"]))
+        cache, td = fixed_logits_sampler(logits[:rows])
         torch.manual_seed(11)
-        td = TensorDict({"x": torch.zeros(rows), K.ACTION_MASK: mask[:rows], K.STEP_COUNT: torch.zeros(rows, 1)},
-                        [rows])
-        out = cache(td)
+        out = cache(td(mask[:rows], 0))
         return out[K.ACTION], out[K.SAMPLE_LOG_PROB], cache._weights[2]
 
     narrow, wide = draw(64), draw(65)
