@@ -5,8 +5,9 @@ rows ``[k B, (k+1) B)`` of every batch and has everything a single run of it wou
 
 * **its episodes**: :class:`AgentStackEnv` resets each agent's rows with that agent's own
   :class:`~keys_rl.envs.SemanticMapEnv` (its environment id, its seed, its generator), so
-  the maps, targets and spawns are the ones a single run with that seed draws; the steps,
-  which draw no random numbers, run once for all ``K B`` rows;
+  the maps, targets and spawns are the ones a single run with that seed draws; building
+  the episodes' states from those draws and every step, which draw no random numbers,
+  run once for all ``K B`` rows;
 * **its weights**: :class:`StackedPolicyNet` runs agent ``k``'s own
   :class:`~keys_rl.models.GCNPolicyNet` on its rows (initialised from its own seed), so a
   row's logits and the gradients of agent ``k``'s weights are computed exactly as in the
@@ -18,7 +19,7 @@ rows ``[k B, (k+1) B)`` of every batch and has everything a single run of it wou
 * **its loss**: :class:`~keys_rl.objectives.ReinforceLoss` with ``groups=K`` computes the
   baseline within each agent's rows and normalises each agent's objective by its own rows.
 
-What the stack shares is the Python and TensorDict work of every env step, rollout,
+What the stack shares is the Python and TensorDict work of every reset (all but its random draws), step,
 sampling call, loss and optimiser step: those run once per update instead of ``K`` times.
 The result is that agent ``k`` of a stack ends with the weights of the single run
 ``seed = agent_seeds[k], env.id = agent_env_ids[k]`` (tested bit for bit on CPU in
@@ -59,8 +60,9 @@ class AgentStackEnv(SemanticMapEnv):
     """``K`` training envs as one batched env of ``K * B`` rows (agent ``k``: rows ``[kB, (k+1)B)``).
 
     Every reset is a full reset of all rows (a wave of fresh episodes, as
-    :func:`keys_rl.train.train` collects them): each member env resets its own rows
-    with its own generator, exactly as it would alone; then all rows step together.
+    :func:`keys_rl.train.train` collects them): each member env draws its rows' new
+    episodes with its own generator, exactly as it would alone; the stack builds all
+    rows' states from those draws at once, and then all rows step together.
 
     Args:
         members: ``K`` :class:`~keys_rl.envs.SemanticMapEnv` with the same batch size,
@@ -98,6 +100,7 @@ class AgentStackEnv(SemanticMapEnv):
         self._shared_map_keys = tuple(m0._layouts.keys(True, True)) if one and all(
             torch.equal(m._layouts.get(k), m0._layouts.get(k)) for m in members[1:] for k in m0._layouts.keys(True, True)
         ) else ()
+        self._fixed_layouts: TensorDictBase | None = None  # see _stacked_layouts
 
     def _set_seed(self, seed: int | None):
         super()._set_seed(seed)  # the stack's own generator is never drawn from
@@ -110,10 +113,25 @@ class AgentStackEnv(SemanticMapEnv):
                 raise NotImplementedError(
                     "AgentStackEnv resets all rows at once (waves of full episodes, as keys_rl.train collects "
                     "them); for partial resets (e.g. a Collector) use one SemanticMapEnv per agent.")
-        for m in self.members:
-            m._reset_state()  # its rows' new episodes; the observation is built once, for the stack
-        self._state = _stack_states([m._state for m in self.members], self._shared_map_keys)
+        # each member draws its rows' episodes with its own generator, exactly as alone; their states and the
+        # observation are built once, for the stack
+        parts = [m._new_episodes() for m in self.members]
+        draws = [torch.cat(d) for d in zip(*(p[2] for p in parts))]
+        self._state = self._episode_state(self._stacked_layouts([p[1] for p in parts]), *draws)
         return self._observation(self._state, torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device))
+
+    def _stacked_layouts(self, layouts: list[TensorDictBase]) -> TensorDictBase:
+        """The members' layouts of a reset, one after the other (see :func:`_stack_states`).
+
+        Members that each show one fixed layout show the same ones at every reset: those
+        are stacked once and reused (the env never writes into a state's tensors).
+        """
+        if self._fixed_layouts is not None:
+            return self._fixed_layouts
+        stacked = _stack_states(layouts, self._shared_map_keys)
+        if not self.fresh_layouts and all(m._layouts.batch_size[0] == 1 for m in self.members):
+            self._fixed_layouts = stacked
+        return stacked
 
     def rng_state(self) -> list:
         """The members' generator states and episode counters (for training snapshots)."""
@@ -127,7 +145,7 @@ class AgentStackEnv(SemanticMapEnv):
 
 
 def _stack_states(states: list[TensorDictBase], shared: Sequence = ()) -> TensorDictBase:
-    """The members' states one after the other (``torch.cat``); the entries in ``shared`` as one broadcast view.
+    """The members' states or layouts one after the other (``torch.cat``), the entries in ``shared`` as one view.
 
     Members on the same environment id hold the same fixed layout, each as broadcast views
     of its map (stride 0 along the batch). Concatenating them would copy that map ``K B``

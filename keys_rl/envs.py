@@ -264,6 +264,8 @@ class SemanticMapEnv(EnvBase):
         if not self.fresh_layouts:
             lm_prob = self._landmark_probs(self._layouts[K.NODE_CLASS], self._layouts[K.POSE_MASK], self._models)
             self._bank_probs = (lm_prob, -torch.expm1(torch.log1p(-lm_prob).sum(-1)))
+            if not (self._bank_probs[1] > 0).any(-1).all():  # checked once here, not at every reset
+                raise self._no_target_error("target class")
             # the nodes that can hold an object in some map of the bank: the only ones a spawn draws for
             self._spawn_cols = rows_any((lm_prob > 0).flatten(0, 1).T).nonzero().squeeze(-1)
         self._episodes = torch.zeros(batch_size, dtype=torch.long, device=self.device)
@@ -470,10 +472,31 @@ class SemanticMapEnv(EnvBase):
     def _reset_state(self, tensordict: TensorDictBase | None = None) -> None:
         """Starts new episodes in the rows ``tensordict["_reset"]`` marks (all rows without it): updates the state."""
         B = self.batch_size[0]
-        rows = None
-        if tensordict is not None and "_reset" in tensordict.keys():
+        rows = None  # every row (also at the first reset: there is no state to keep yet)
+        if self._state is not None and tensordict is not None and "_reset" in tensordict.keys():
             rows = tensordict.get("_reset").reshape(B)
-        if self._state is None or rows is None:
+        idx, layouts, draws = self._new_episodes(rows)
+        episode = self._episode_state(layouts, *draws)
+        if self._paths:
+            episode.update(self._path_state(layouts, None if self.fresh_layouts else self._row_bank[idx], episode["found"]))
+        if self._state is None or len(idx) == B:  # every row: the new episodes are the state
+            self._state = episode
+        else:  # out of place: tensors handed out in earlier observations stay intact
+            self._state = self._state.clone(False)
+            for key, value in episode.items():
+                self._state.set(key, self._state.get(key).index_put((idx,), value))
+
+    def _new_episodes(self, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, TensorDict, tuple]:
+        """The random part of a reset of the rows ``rows`` marks (None: every row): ``(row ids, layouts, draws)``.
+
+        Advances the rows' episode counters and draws their layouts (a fresh map each,
+        or their environment id's) and :meth:`_spawn_draws`; :meth:`_episode_state` of
+        the layouts and draws is the rows' new state. Nothing else draws from the env's
+        generator, so a stack of envs (:class:`keys_rl.agents.AgentStackEnv`) draws each
+        member's episodes with that member's generator and builds their states once.
+        """
+        B = self.batch_size[0]
+        if rows is None:
             rows = torch.ones(B, dtype=torch.bool, device=self.device)
         idx = rows.nonzero().squeeze(-1)
         bank = (idx + self._episodes[idx] * B) % len(self.env_ids)
@@ -482,54 +505,59 @@ class SemanticMapEnv(EnvBase):
         if self.fresh_layouts:
             layouts = generate_layouts(len(idx), self.world, self.ontology, self._rng).select(*_LAYOUT_KEYS)
             layouts.update(landmark_edges(layouts, self._lm_capacity))
-        else:
-            # one layout (a single id): every row shows it, as broadcast views instead of copies
-            layouts = self._layouts.expand(len(idx)) if self._layouts.batch_size[0] == 1 else self._layouts[bank]
-        episode = self._spawn(layouts, self._models[bank], None if self.fresh_layouts else bank)
-        if self._paths:
-            episode.update(self._path_state(layouts, None if self.fresh_layouts else bank, episode["found"]))
-        if self._state is None or len(idx) == B:  # every row: the new episodes are the state
-            self._state = episode
-        else:  # out of place: tensors handed out in earlier observations stay intact
-            self._state = self._state.clone(False)
-            for key, value in episode.items():
-                self._state.set(key, self._state.get(key).index_put((idx,), value))
+            return idx, layouts, self._spawn_draws(layouts, self._models[bank])
+        # one layout (a single id): every row shows it, as broadcast views instead of copies
+        layouts = self._layouts.expand(len(idx)) if self._layouts.batch_size[0] == 1 else self._layouts[bank]
+        return idx, layouts, self._spawn_draws(layouts, None, bank)
 
-    def _spawn(self, layouts: TensorDict, models: torch.Tensor, bank: torch.Tensor | None = None) -> TensorDict:
-        """Spawns the episode's target objects on ``layouts`` by the hidden ``models``.
+    def _spawn_draws(self, layouts: TensorDict, models: torch.Tensor | None, bank: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Spawns the episodes' target objects on ``layouts`` by the hidden model: ``(choice, spawned, prob)``.
 
         Every landmark spawns every allowed target independently; the episode's target
         is uniform among the classes with at least one instance. Only the chosen
         class's objects matter, so this samples the same joint law in three cheaper
         steps: which classes are present (``P(present) = 1 - prod(1 - P)``), the
         target among them, then its objects conditioned on at least one instance.
+
+        Returns the chosen target's index in the target set ``[n]``, the nodes holding
+        one of its objects ``[n, N]`` and their probabilities ``P(target | node) [n, N]``.
+        ``models [n, C, C]`` (the rows' hidden models) serves fresh layouts; fixed
+        layouts use their environment ids ``bank [n]`` and the tables precomputed per id.
         """
         n, N = layouts.batch_size[0], self._num_nodes
-        ar = torch.arange(n, device=self.device)
         if bank is None:  # fresh generator maps: landmarks live in slots [P, N)
             P = self.world.num_poses
             lm_prob = self._landmark_probs(layouts[K.NODE_CLASS][:, P:], layouts[K.POSE_MASK][:, P:], models)  # [n, T, L]
             p_present = -torch.expm1(torch.log1p(-lm_prob).sum(-1))  # [n, T]
-        else:  # fixed layouts: both precomputed per environment id
+            present = self._draw_until_any(p_present, "target class")
+        else:  # fixed layouts: both precomputed per environment id (each id's map was checked to hold a target)
             lm_prob, p_present = self._bank_probs
-            p_present = p_present[bank]
-        present = self._draw_until_any(p_present, "target class")
+            present = self._draw_until_any(p_present[bank], "target class", checked=True)
         choice = torch.rand(present.shape, generator=self._rng, device=self.device).masked_fill_(~present, -1).argmax(-1)
+        # a present class has P(present) > 0, so some landmark holds it with P > 0: the draw below cannot fail
         if bank is None:  # the objects' draws: landmark slots only (poses never hold one)
-            prob = lm_prob[ar, choice]  # [n, N - P]
-            spawned = torch.nn.functional.pad(self._draw_until_any(prob, "target object"), (P, 0))
+            prob = lm_prob[torch.arange(n, device=self.device), choice]  # [n, N - P]
+            spawned = torch.nn.functional.pad(self._draw_until_any(prob, "target object", checked=True), (P, 0))
             prob = torch.nn.functional.pad(prob, (P, 0))  # [n, N]
         else:
             prob, cols = lm_prob[bank, choice], self._spawn_cols
             spawned = torch.zeros(n, N, dtype=torch.bool, device=self.device)
-            spawned[:, cols] = self._draw_until_any(prob[:, cols], "target object")
+            spawned[:, cols] = self._draw_until_any(prob[:, cols], "target object", checked=True)
+        return choice, spawned, prob
+
+    def _episode_state(self, layouts: TensorDict, choice: torch.Tensor, spawned: torch.Tensor, prob: torch.Tensor
+                       ) -> TensorDict:
+        """The state of new episodes on ``layouts`` from :meth:`_spawn_draws` (no random numbers drawn)."""
+        n, N = layouts.batch_size[0], self._num_nodes
         state = layouts.clone(False)
+        pose = layouts[K.POSE_MASK]
         state.update(
             {
                 K.TARGET: self._target_ids[choice],
                 "found": poses_seeing(layouts, spawned),
                 "visited": torch.zeros(n, N, dtype=torch.bool, device=self.device),
-                "unvisited": layouts[K.POSE_MASK].sum(-1, keepdim=True),  # poses not visited yet (a count)
+                "unvisited": pose.sum(-1, keepdim=True),  # poses not visited yet (a count)
                 K.STEP_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
             }
         )
@@ -548,13 +576,13 @@ class SemanticMapEnv(EnvBase):
         T = len(self._target_ids)
         return models[:, self._target_ids].gather(2, cls[:, None].expand(-1, T, -1))
 
-    def _draw_until_any(self, prob: torch.Tensor, what: str) -> torch.Tensor:
-        """Bernoulli draws of ``prob [n, K]`` conditioned on at least one success per row."""
-        if not (prob > 0).any(-1).all():
-            raise KeysRLError(
-                f"some maps cannot hold any {self.target_set} {what}: none of their furniture appears in the "
-                "ontology's spawn rules. Use more landmarks (env.world.landmarks_min) or another ontology."
-            )
+    def _draw_until_any(self, prob: torch.Tensor, what: str, checked: bool = False) -> torch.Tensor:
+        """Bernoulli draws of ``prob [n, K]`` conditioned on at least one success per row.
+
+        ``checked``: every row is known to have a positive probability (else that is checked first).
+        """
+        if not checked and not (prob > 0).any(-1).all():
+            raise self._no_target_error(what)
         out = torch.rand(prob.shape, generator=self._rng, device=self.device) < prob
         redo = ~rows_any(out)
         while redo.any():  # rejection sampling on the rows with no success
@@ -562,6 +590,12 @@ class SemanticMapEnv(EnvBase):
             out[rows] = torch.rand((len(rows), prob.shape[1]), generator=self._rng, device=self.device) < prob[rows]
             redo = ~rows_any(out)
         return out
+
+    def _no_target_error(self, what: str) -> KeysRLError:
+        return KeysRLError(
+            f"some maps cannot hold any {self.target_set} {what}: none of their furniture appears in the "
+            "ontology's spawn rules. Use more landmarks (env.world.landmarks_min) or another ontology."
+        )
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

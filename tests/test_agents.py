@@ -168,6 +168,26 @@ def test_agents_on_one_environment_share_its_map_and_still_match_their_single_ru
         assert got["curve"] == want["curve"]
 
 
+@pytest.mark.parametrize("ids, fresh", [((0, 1), False), ((0, 0), False), ((0, 1), True)],
+                         ids=["different maps", "one map", "fresh maps"])
+def test_every_reset_of_a_stack_gives_each_agent_the_episodes_of_its_own_env(ids, fresh):
+    """The members draw their episodes, the stack builds their states once: agent k's rows are, reset after reset,
+    what its env alone shows (and hides: the target's objects)."""
+    world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
+    make = lambda k: SemanticMapEnv(batch_size=3, env_id=ids[k], seed=10 + k, world=world, fresh_layouts=fresh)  # noqa: E731
+    stack, alone = AgentStackEnv([make(0), make(1)]), [make(0), make(1)]
+    for _ in range(3):
+        got, want = stack.reset(), [env.reset() for env in alone]
+        for k, (td, env) in enumerate(zip(want, alone)):
+            rows = slice(3 * k, 3 * k + 3)
+            for key in td.keys(True, True):
+                value = got.get(key)[rows]
+                if key in ("edge_index", "edge_mask") and value.shape != td.get(key).shape:  # padded to the widest map
+                    value = value[..., :td.get(key).shape[-1]]
+                assert torch.equal(value, td.get(key)), (k, key)
+            assert torch.equal(stack._state["found"][rows], env._state["found"]), k
+
+
 def test_the_stack_rollout_equals_env_rollout():
     """rollout_episodes (TorchRL's manual loop) on a stack, agents skipped once finished, is env.rollout's result."""
     from keys_rl.agents import SkipFinishedAgents

@@ -193,6 +193,20 @@ def test_custom_layouts_hook(tiny_world):
         SemanticMapEnv(layouts=bad, world=tiny_world)
 
 
+def test_a_fixed_map_that_cannot_hold_any_target_is_refused_when_the_env_is_built(tiny_world):
+    """The check runs once per environment id at construction (not at every reset), with the same message."""
+    from keys_rl.world import WorldConfig, generate_layouts
+
+    onto = SemanticMapEnv(world=tiny_world).ontology
+    lay = generate_layouts(1, WorldConfig(**tiny_world), onto, torch.Generator().manual_seed(9))
+    SemanticMapEnv(layouts=lay, world=tiny_world).reset()  # as generated: fine
+    bad = lay.clone()
+    landmarks = bad[K.NODE_MASK] & ~bad[K.POSE_MASK]
+    bad[K.NODE_CLASS] = torch.where(landmarks, onto.classes.index("microwave"), bad[K.NODE_CLASS])  # holds no seen target
+    with pytest.raises(KeysRLError, match="cannot hold any seen target class"):
+        SemanticMapEnv(layouts=bad, world=tiny_world)
+
+
 def test_privileged_subset_writes_only_the_requested_scores_with_the_same_values(tiny_world):
     full = SemanticMapEnv(batch_size=4, seed=1, world=tiny_world, privileged=True)
     part = SemanticMapEnv(batch_size=4, seed=1, world=tiny_world, privileged=[K.ORACLE_PROB])
