@@ -68,7 +68,7 @@ from torchrl.envs import EnvBase
 from keys_rl import keys as K
 from keys_rl.baselines import uniform_choice
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.masks import masked_max, rows_any
+from keys_rl.masks import host_reads_are_cheap, masked_max, rows_any
 from keys_rl.ontology import Ontology
 from keys_rl.world import WorldConfig, environment, generate_layouts
 
@@ -603,7 +603,7 @@ class SemanticMapEnv(EnvBase):
         if played is not None:
             played = played.reshape(-1)
             # mostly finished: step only the playing rows (CPU only: elsewhere counting them would wait for the device)
-            if played.device.type == "cpu" and self.steps_partially(int(played.sum())):
+            if host_reads_are_cheap(played) and self.steps_partially(int(played.sum())):
                 return self._partial_step(tensordict, played)
         return self._full_step(tensordict, played)
 
@@ -652,7 +652,7 @@ class SemanticMapEnv(EnvBase):
             allowed = s[K.ACTION_MASK].gather(1, action)  # the mask the last observation showed
             if played is not None:  # rows that do not play this step may hold any action
                 allowed = allowed | ~played[:, None]
-            if allowed.device.type != "cpu":  # checked on the device, without waiting for it (no message)
+            if not host_reads_are_cheap(allowed):  # checked on the device, without waiting for it (no message)
                 torch._assert_async(allowed.all())
             elif not allowed.all():
                 bad = (~allowed.squeeze(1)).nonzero().squeeze(-1)[:5].tolist()
@@ -692,7 +692,7 @@ class SemanticMapEnv(EnvBase):
             return s[K.POSE_MASK]
         mask = s[K.POSE_MASK] & ~s["visited"]  # bitwise ops (see keys_rl.masks)
         exhausted = s["unvisited"] == 0  # [B, 1]
-        if mask.device.type != "cpu" or bool(exhausted.any()):  # (a broadcast op over [B, N] costs ~15x more)
+        if not host_reads_are_cheap(mask) or bool(exhausted.any()):  # (a broadcast op over [B, N] costs ~15x more)
             # every pose visited (the episode is over): all poses, so the mask is never empty
             mask = mask | (s[K.POSE_MASK] & exhausted)
         return mask

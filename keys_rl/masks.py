@@ -27,13 +27,30 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["UNDERFLOW", "any_true", "rows_any", "outside", "support_width", "as_float", "masked_sums", "masked_max",
+__all__ = ["CPU_HOST_READS", "UNDERFLOW", "host_reads_are_cheap", "any_true", "rows_any", "outside", "support_width", "as_float", "masked_sums", "masked_max",
            "masked_exp"]
 
 _CHUNK_BYTES = 4 * 1024 * 1024  # masked_sums: the largest float copy of a mask block (cache-sized, heap-served)
 _FAR = 1e30  # pushes masked-out logits below every allowed one (finite: no inf - inf)
 #: a sum of :func:`masked_exp` weights below this has lost its precision: recompute it exactly
 UNDERFLOW = 1e-30
+
+
+#: False: CPU tensors take the accelerators' sync-free paths too (see :func:`host_reads_are_cheap`; for tests)
+CPU_HOST_READS = True
+
+
+def host_reads_are_cheap(t: Tensor) -> bool:
+    """Whether reading ``t``'s values on the host (``bool(...)``, ``int(...)``) costs no wait for a device: on CPU.
+
+    The CPU paths use such reads where they save work (one batch-wide check instead of a
+    row-wise fallback, the count of rows a partial step plays, the sampler's support
+    width); on an accelerator each would wait for the device, so it takes a sync-free
+    equivalent with the same results. This is the one place that chooses;
+    :data:`CPU_HOST_READS` ``= False`` runs the accelerator paths on CPU tensors
+    (``tests/test_speedups.py`` checks that both give the same numbers).
+    """
+    return CPU_HOST_READS and t.device.type == "cpu"
 
 
 def any_true(mask: Tensor) -> Tensor:

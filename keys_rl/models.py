@@ -71,7 +71,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.masks import UNDERFLOW, any_true, masked_exp, outside, rows_any, support_width
+from keys_rl.masks import UNDERFLOW, any_true, host_reads_are_cheap, masked_exp, outside, rows_any, support_width
 
 __all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
            "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
@@ -740,7 +740,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
             # once per episode: unnormalised probabilities exp(logits - max) on the first mask (their support),
             # kept up to the support's last column (on CPU: one host sync per episode)
             weights = masked_exp(logits, mask)[0]
-            width = support_width(mask) if logits.device.type == "cpu" else N
+            width = support_width(mask) if host_reads_are_cheap(mask) else N
             self._weights = (weights[:, :width].contiguous() if width < N else weights, mask, width)
         weights, support, width = self._weights
         # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
@@ -748,7 +748,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
         probs = weights * (mask[:, :width] if width < N else mask).view(torch.uint8)
         # the row totals are the cumulative sums' last column: the same for any width past the row's last node, so
         # a row's log-probability does not depend on the other rows (an agent of a stack = its single run)
-        cdf = probs.cumsum(-1) if logits.device.type == "cpu" else None
+        cdf = probs.cumsum(-1) if host_reads_are_cheap(mask) else None
         # on CPU one check for the whole batch (a host sync), the rows only when it fails; on an accelerator every
         # step takes the (sync-free) row-wise path
         if cdf is None or bool(cdf[:, -1].amin() < UNDERFLOW) or bool(any_true(outside(mask, support))):

@@ -510,3 +510,96 @@ def test_run_episodes_sub_batch_gives_the_same_episodes(tiny_world, monkeypatch)
     assert calls  # the partial steps ran
     for key in res[1]:
         assert torch.equal(res[0][key], res[1][key]), key
+
+
+@pytest.fixture
+def accelerator_paths(monkeypatch):
+    """CPU tensors take the accelerators' sync-free paths (keys_rl.masks.host_reads_are_cheap is False)."""
+    import keys_rl.masks
+
+    monkeypatch.setattr(keys_rl.masks, "CPU_HOST_READS", False)
+
+
+def test_the_samplers_accelerator_path_draws_what_its_cpu_path_draws(monkeypatch):
+    """Off the CPU the fast sampler checks row by row over every column, never narrowing or reading a flag on the
+    host: the same actions and log-probabilities, fallback rows (mask outside the support, underflow) included."""
+    import keys_rl.masks
+
+    logits = torch.tensor([[0.0, -200.0, -201.0, 5.0, 1.0], [1.0, 2.0, 3.0, 4.0, 0.0], [0.5, 0.1, -0.3, 0.2, 0.0]])
+    first = torch.tensor([[True, True, True, False, False], [True, True, False, False, False],
+                          [True, True, True, True, False]])
+    steps = [first, torch.tensor([[False, True, True, False, False], [True, False, True, False, False],
+                                  [True, False, True, True, False]]),  # underflow, outside the support, ordinary
+             torch.tensor([[True, False, False, False, False], [True, True, False, False, False],
+                           [False, False, True, True, True]])]  # ordinary, ordinary, past the support's width
+    outs = []
+    for cheap in (True, False):
+        monkeypatch.setattr(keys_rl.masks, "CPU_HOST_READS", cheap)
+        cache, td = fixed_logits_sampler(logits)
+        torch.manual_seed(4)
+        outs.append([cache(td(mask, t)).select(K.ACTION, K.SAMPLE_LOG_PROB).clone() for t, mask in enumerate(steps)
+                     for _ in range(1 if t == 0 else 200)])
+        assert cache._weights[2] == (4 if cheap else 5)  # the CPU path narrowed to the first mask's width
+    for cpu, accelerator in zip(*outs):
+        assert torch.equal(cpu[K.ACTION], accelerator[K.ACTION])
+        assert torch.equal(cpu[K.SAMPLE_LOG_PROB], accelerator[K.SAMPLE_LOG_PROB])
+
+
+def finds_two_thirds(env, seed=0):
+    """A policy that goes straight to the target in two rows of three (so most episodes end at once), else at random."""
+    from keys_rl.baselines import uniform_choice
+
+    gen = torch.Generator().manual_seed(seed)
+
+    def policy(td):
+        mask = td[K.ACTION_MASK]
+        found = env._state["found"] & mask
+        use = found.any(-1) & (torch.arange(mask.shape[0]) % 3 != 0)
+        return td.set(K.ACTION, torch.where(use, found.int().argmax(-1), uniform_choice(mask, gen)))
+
+    return policy
+
+
+def test_the_envs_accelerator_path_steps_every_row_and_gives_the_same_rollout(tiny_world, monkeypatch):
+    """Off the CPU the env never counts the rows of a partial step (a host read): it steps every row, with the
+    same observations; and an action outside the mask fails on the device (torch._assert_async)."""
+    import keys_rl.masks
+    from keys_rl.rollout import rollout_episodes
+
+    calls, real = [], SemanticMapEnv._partial_step
+    monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(1) or real(self, *a))
+    outs = {}
+    for cheap in (True, False):
+        monkeypatch.setattr(keys_rl.masks, "CPU_HOST_READS", cheap)
+        calls.clear()
+        env = SemanticMapEnv(batch_size=300, seed=2, world=tiny_world)  # partial steps from 256 rows
+        outs[cheap] = (rollout_episodes(env, env.budget, finds_two_thirds(env)), len(calls))
+    (cpu, partial), (accelerator, none) = outs[True], outs[False]
+    assert partial > 0 and none == 0
+    assert set(cpu.keys(True, True)) == set(accelerator.keys(True, True))
+    for key in cpu.keys(True, True):
+        assert torch.equal(cpu.get(key), accelerator.get(key)), key
+    env = SemanticMapEnv(batch_size=2, seed=2, world=tiny_world)
+    td = env.reset()
+    bad = (~td[K.ACTION_MASK]).int().argmax(-1)  # a landmark node in each row
+    with pytest.raises(RuntimeError):
+        env.step(td.set(K.ACTION, bad))
+
+
+@pytest.mark.parametrize("agents", [1, 2])
+def test_training_on_the_accelerator_paths_gives_the_cpu_paths_weights_bit_for_bit(tmp_path, monkeypatch, agents):
+    """What device=cuda runs differently (every sync-free branch), run on CPU: the very same trained weights."""
+    import keys_rl.masks
+    from test_train import tiny_cfg
+
+    from keys_rl.train import train
+
+    fast = ["train.episodes=256", "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none",
+            f"agents={agents}"]
+    ckpts = []
+    for cheap in (True, False):
+        monkeypatch.setattr(keys_rl.masks, "CPU_HOST_READS", cheap)
+        m = train(tiny_cfg(tmp_path / f"cheap{cheap}", *fast))
+        ckpts += [[torch.load(a["checkpoint"], weights_only=True)["state_dict"] for a in m.get("agents", [m])]]
+    for cpu, accelerator in zip(*ckpts):
+        assert cpu.keys() == accelerator.keys() and all(torch.equal(cpu[k], accelerator[k]) for k in cpu)
