@@ -12,8 +12,10 @@ rows ``[k B, (k+1) B)`` of every batch and has everything a single run of it wou
   :class:`~keys_rl.models.GCNPolicyNet` on its rows (initialised from its own seed), so a
   row's logits and the gradients of agent ``k``'s weights are computed exactly as in the
   single run, on exactly the same tensors;
-* **its actions**: :class:`AgentStreams` draws the sampler's uniform numbers of agent
-  ``k``'s rows from a generator holding the global RNG state its single run would have;
+* **its actions**: :class:`~keys_rl.models.WaveUniforms` draws the sampler's uniform numbers
+  of agent ``k``'s rows from a generator holding the global RNG state its single run would
+  have, a whole wave's at once (as the single run does), so the agents' streams do not
+  depend on how long the other agents' episodes last;
 * **its optimiser state**: Adam is element-wise, so one Adam over the stack is ``K``
   independent Adams (gradient-norm clipping, which is not, is applied per agent);
 * **its loss**: :class:`~keys_rl.objectives.ReinforceLoss` with ``groups=K`` computes the
@@ -28,14 +30,15 @@ The result is that agent ``k`` of a stack ends with the weights of the single ru
 Example:
     >>> import torch
     >>> from keys_rl import SemanticMapEnv
-    >>> from keys_rl.models import GCNPolicyNet, make_actor
+    >>> from keys_rl.models import GCNPolicyNet, WaveUniforms, make_actor
     >>> from keys_rl.vocab import class_vectors
     >>> world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
     >>> env = AgentStackEnv([SemanticMapEnv(batch_size=4, env_id=i, seed=i, world=world) for i in (0, 1)])
     >>> vectors = class_vectors(env.ontology.classes)
     >>> nets = [GCNPolicyNet(vectors) for _ in range(2)]
-    >>> streams = AgentStreams([torch.Generator().manual_seed(s) for s in (0, 1)], rows=4)
-    >>> actor = make_actor(StackedPolicyNet(nets, rows=4), uniform=streams)
+    >>> uniforms = WaveUniforms(env.budget, [torch.Generator().manual_seed(s) for s in (0, 1)], rows=4)
+    >>> actor = make_actor(StackedPolicyNet(nets, rows=4), uniform=uniforms)
+    >>> uniforms.new_wave()
     >>> env.rollout(10, actor, break_when_all_done=True)["action"].shape[0]
     8
 """
@@ -46,14 +49,13 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
 from keys_rl.envs import SemanticMapEnv
 from keys_rl.errors import ConfigError
 from keys_rl.models import GCNPolicyNet
 
-__all__ = ["AgentStackEnv", "AgentStreams", "SkipFinishedAgents", "StackedPolicyNet"]
+__all__ = ["AgentStackEnv", "StackedPolicyNet"]
 
 
 class AgentStackEnv(SemanticMapEnv):
@@ -205,59 +207,3 @@ class StackedPolicyNet(nn.Module):
                              "batches only (evaluate an agent with its own network, stack.nets[k]).")
         outs = [net(*(x if x is None else x[k * B:(k + 1) * B] for x in inputs)) for k, net in enumerate(self.nets)]
         return torch.cat(outs)
-
-
-class AgentStreams:
-    """Per-agent uniform numbers for :class:`~keys_rl.models.InverseCDFMaskedCategorical`.
-
-    ``streams(K * rows, dtype, device)`` returns ``[K * rows, 1]``: agent ``k``'s rows from
-    ``generators[k]`` — the numbers ``torch.rand(rows, 1)`` would give in a single run
-    whose global RNG is in that generator's state.
-
-    A single run's rollout stops (``break_when_all_done``) as soon as all its episodes
-    are done and draws no more numbers; in a stack the rollout goes on while any agent
-    plays. :class:`SkipFinishedAgents` therefore tells the streams before every step
-    which agents are finished: those get zeros (their rows are done, the actions are
-    padding) and their generators are not advanced.
-
-    Args:
-        generators: one ``torch.Generator`` per agent.
-        rows: rows per agent.
-    """
-
-    def __init__(self, generators: Sequence[torch.Generator], rows: int):
-        self.generators, self.rows = list(generators), int(rows)
-        self.active: list[bool] = [True] * len(self.generators)
-
-    def __call__(self, n: int, dtype: torch.dtype, device) -> Tensor:
-        if n != len(self.generators) * self.rows:
-            raise ValueError(f"AgentStreams of {len(self.generators)} agents x {self.rows} rows asked for {n} numbers.")
-        return torch.cat([torch.rand(self.rows, 1, generator=g, dtype=dtype, device=device) if on else
-                          torch.zeros(self.rows, 1, dtype=dtype, device=device)
-                          for g, on in zip(self.generators, self.active)])
-
-
-class SkipFinishedAgents(TensorDictModuleBase):
-    """Runs ``policy`` after telling ``streams`` which agents still have an unfinished episode.
-
-    Args:
-        policy: the stacked acting module (e.g. ``EpisodeParamsCache(actor)``).
-        streams: the :class:`AgentStreams` its sampler draws from.
-        running_key: the entry in which :meth:`~torchrl.envs.EnvBase.rollout` marks the
-            rows that have not been done yet (``"_step"``, written from the second step on).
-    """
-
-    def __init__(self, policy: TensorDictModuleBase, streams: AgentStreams, running_key="_step"):
-        super().__init__()
-        self.policy, self.streams, self.running_key = policy, streams, running_key
-        self.in_keys = list(policy.in_keys)
-        self.out_keys = list(policy.out_keys)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        # env.rollout(break_when_all_done=True) and rollout_episodes mark the rows still playing in "_step" (absent: all)
-        running = tensordict.get(self.running_key, None)
-        if running is None:
-            self.streams.active = [True] * len(self.streams.generators)
-        else:
-            self.streams.active = running.reshape(len(self.streams.generators), -1).any(1).tolist()
-        return self.policy(tensordict)

@@ -73,7 +73,7 @@ from keys_rl import keys as K
 from keys_rl.errors import ConfigError
 from keys_rl.masks import UNDERFLOW, any_true, host_reads_are_cheap, masked_exp, outside, rows_any, support_width
 
-__all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
+__all__ = ["EpisodeParamsCache", "WaveUniforms", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
            "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
 
 #: observation keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`
@@ -492,8 +492,8 @@ class InverseCDFMaskedCategorical(MaskedCategorical):
     masks, ``log_prob``, ``entropy`` and ``mode`` are ``MaskedCategorical``'s.
 
     ``uniform`` (optional, a callable ``(rows, dtype, device) -> [rows, 1]``) replaces the
-    global-RNG ``torch.rand``: :class:`keys_rl.agents.AgentStreams` gives each agent of a
-    stack its own generator.
+    global-RNG ``torch.rand``: training draws a wave's numbers at once with
+    :class:`WaveUniforms` (with one generator per agent in a stack).
 
     Example:
         >>> import torch
@@ -512,6 +512,71 @@ class InverseCDFMaskedCategorical(MaskedCategorical):
         shape = torch.Size(sample_shape or ()) + self._batch_shape
         probs = self.probs.detach()
         return inverse_cdf_sample(probs.reshape(-1, probs.shape[-1]), self._uniform).reshape(shape)
+
+
+class WaveUniforms:
+    """The sampler's uniform numbers, drawn per wave of episodes: ``steps`` numbers per row at the wave's first call.
+
+    A training update plays one wave (every row from a reset, at most ``steps`` goals:
+    the budget). Drawing the wave's numbers when it starts leaves the generators in a
+    state that does not depend on how many steps the wave lasted, so
+
+    * the collection loop needs no step-by-step knowledge of which rows still play to
+      keep the random streams right (an accelerator is never waited for to know it:
+      :func:`keys_rl.rollout.rollout_episodes`), and
+    * an agent of a stack draws exactly the numbers of its single run, however long the
+      other agents' episodes last.
+
+    Step ``t`` of a wave gets row ``r``'s number ``u[t, r]`` of ``torch.rand(steps, rows, 1)``
+    (per agent: ``generators[k]``'s draw for its ``rows`` rows); the same law as drawing per
+    step. Calls before the first :meth:`new_wave` or past a wave's ``steps`` draw per call.
+
+    Args:
+        steps: numbers per row and wave (the env's budget).
+        generators: None: the global RNG (one agent); else one ``torch.Generator`` per
+            agent of a stack, each for ``rows`` consecutive rows.
+        rows: rows per agent (with ``generators``).
+
+    Example:
+        >>> import torch
+        >>> uniforms = WaveUniforms(steps=3)
+        >>> _ = torch.manual_seed(0); uniforms.new_wave()
+        >>> drawn = torch.stack([uniforms(2, torch.float32, "cpu") for _ in range(2)])  # a wave of 2 steps
+        >>> _ = torch.manual_seed(0); torch.equal(drawn, torch.rand(3, 2, 1)[:2])
+        True
+    """
+
+    def __init__(self, steps: int, generators: Sequence[torch.Generator] | None = None, rows: int | None = None):
+        self.steps = int(steps)
+        self.generators = None if generators is None else list(generators)
+        self.rows = None if rows is None else int(rows)
+        if self.generators is not None and self.rows is None:
+            raise ValueError("WaveUniforms with one generator per agent needs rows (rows per agent).")
+        self._block: Tensor | None = None
+        self._next, self._starting = 0, False
+
+    def new_wave(self) -> None:
+        """The next call starts a wave: it draws all the wave's numbers."""
+        self._starting, self._block = True, None
+
+    def _draw(self, lead: tuple, n: int, dtype: torch.dtype, device) -> Tensor:
+        if self.generators is None:
+            return torch.rand(*lead, n, 1, dtype=dtype, device=device)
+        if n != len(self.generators) * self.rows:
+            raise ValueError(f"WaveUniforms of {len(self.generators)} agents x {self.rows} rows asked for {n} numbers.")
+        return torch.cat([torch.rand(*lead, self.rows, 1, generator=g, dtype=dtype, device=device)
+                          for g in self.generators], dim=-2)
+
+    def __call__(self, n: int, dtype: torch.dtype, device) -> Tensor:
+        if self._starting:
+            self._block, self._next, self._starting = self._draw((self.steps,), n, dtype, device), 0, False
+        if self._block is None or self._next >= self.steps:
+            return self._draw((), n, dtype, device)
+        if self._block.shape[1] != n:
+            raise ValueError(f"WaveUniforms: this wave has {self._block.shape[1]} rows, a step asked for {n}; "
+                             "call new_wave() before each wave of episodes.")
+        self._next += 1
+        return self._block[self._next - 1]
 
 
 def inverse_cdf_sample(probs: Tensor, uniform: Callable | None = None) -> Tensor:
@@ -624,6 +689,11 @@ def policy_net(actor: nn.Module) -> GCNPolicyNet:
     raise TypeError(f"no GCNPolicyNet inside {type(actor).__name__}")
 
 
+_WAVES_BROKEN = ("EpisodeParamsCache(waves=True): a call after reset_cache() must start every row's episode "
+                 "(step_count 0), and later calls must start none; call reset_cache() before each env.reset(), or "
+                 "use waves=False for partial resets.")
+
+
 class EpisodeParamsCache(TensorDictModuleBase):
     """Acts like ``actor`` but runs its network once per episode, reusing the logits at later steps.
 
@@ -641,6 +711,11 @@ class EpisodeParamsCache(TensorDictModuleBase):
     Args:
         actor: a probabilistic actor from :func:`make_actor`.
         step_key: the per-row step counter written by the env.
+        waves: every call is either the first after :meth:`reset_cache` and starts every
+            row's episode (a wave), or continues them (no row starts one); checked with
+            ``torch._assert_async``, so the cache never reads the step counter on the host
+            (no wait for an accelerator). Default False: any mix of fresh and continuing
+            rows, found by host reads (as with a Collector's partial resets).
         keep_graph: compute the parameters of a wave of fresh episodes (every row at step
             0) with gradients, even under ``torch.no_grad()``, and keep them in
             :attr:`graph_params`; the rows still sample from detached copies. Handing them
@@ -659,9 +734,10 @@ class EpisodeParamsCache(TensorDictModuleBase):
     """
 
     def __init__(self, actor: ProbabilisticTensorDictSequential, step_key=K.STEP_COUNT, keep_graph: bool = False,
-                 fast_sample: bool = True):
+                 fast_sample: bool = True, waves: bool = False):
         super().__init__()
         self.actor, self.step_key, self.keep_graph = actor, step_key, bool(keep_graph)
+        self.waves = bool(waves)
         self.fast_sample = bool(fast_sample)
         self.in_keys = list(dict.fromkeys([*actor.in_keys, step_key]))
         self.out_keys = list(actor.out_keys)
@@ -680,17 +756,22 @@ class EpisodeParamsCache(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         fresh = tensordict.get(self.step_key).reshape(tensordict.shape) == 0
         cache = self._params
-        if cache is None or cache.shape != tensordict.shape or fresh.all():
-            if not fresh.all():
+        if self.waves:
+            wave = cache is None or cache.shape != tensordict.shape
+            torch._assert_async(fresh.all() if wave else ~fresh.any(), _WAVES_BROKEN)
+        else:
+            wave = cache is None or cache.shape != tensordict.shape or bool(fresh.all())
+            if wave and not fresh.all():
                 raise RuntimeError("EpisodeParamsCache was called mid-episode without cached parameters; "
                                    "start from env.reset() (or call reset_cache() and reset the env).")
+        if wave:
             with torch.set_grad_enabled(self.keep_graph or torch.is_grad_enabled()):
                 cache = self.actor.get_dist_params(tensordict.select(*self.actor.in_keys, strict=False).copy())
             cache = cache.exclude(*tensordict.keys(True, True))
             if self.keep_graph:
                 self.graph_params = cache
                 cache = cache.detach()
-        elif fresh.any():
+        elif not self.waves and fresh.any():
             self.graph_params = None  # only whole waves of fresh episodes are kept
             rows = fresh.nonzero().squeeze(-1)
             part = self.actor.get_dist_params(tensordict[rows].select(*self.actor.in_keys, strict=False))

@@ -22,6 +22,13 @@ with ``"_step"`` marking the rows still playing from the second step on, exactly
   step, the done check over the done spec) and its final stack of TensorDicts are what the
   loop leaves out (the README's Performance section has the measured difference).
 
+Off the CPU (:func:`keys_rl.masks.host_reads_are_cheap`) the loop never waits for the
+device: reading "does any row still play?" at every step would. Every row steps (no
+``"_step"``; the rows past their end get the same fill), that check is read once the
+device has computed it (a non-blocking copy), one or more steps late, and the steps
+recorded after the last one any row played are dropped: the same rollout, with the steps
+a training update takes free of host reads (``tests/test_speedups.py`` counts them).
+
 Example:
     >>> import torch
     >>> from keys_rl import SemanticMapEnv
@@ -39,8 +46,32 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from keys_rl.envs import EPISODE_STATIC_KEYS
+from keys_rl.masks import any_true, host_reads_are_cheap
 
 __all__ = ["EPISODE_STATIC_KEYS", "rollout_episodes"]
+
+
+class _HostFlag:
+    """A 0-d bool tensor's value on the host, known once the device has computed it: never waited for.
+
+    On CUDA a non-blocking copy to pinned memory and an event; elsewhere a plain copy
+    (on CPU, which runs these paths in tests, it is the value itself).
+    """
+
+    def __init__(self, flag: torch.Tensor):
+        if flag.device.type == "cuda":
+            self._host = torch.empty((), dtype=flag.dtype, pin_memory=True)
+            self._host.copy_(flag, non_blocking=True)
+            self._ready = torch.cuda.Event()
+            self._ready.record()
+        else:
+            self._host, self._ready = flag.to("cpu"), None
+
+    def known_false(self) -> bool:
+        """True if the device has computed the flag and it is False (False while it is not known yet)."""
+        if self._ready is not None and not self._ready.query():
+            return False
+        return not self._host.numpy().item()  # a host array: no device read
 
 
 class _Steps:
@@ -82,21 +113,27 @@ class _Steps:
                                f"{len(self.played)}; the env must write the same entries at every step.")
         self.played.append(playing)
 
-    def rollout(self, batch: int, device) -> TensorDictBase:
-        """The ``[batch, T]`` rollout of the ``T`` steps recorded (dims named ``[None, "time"]``)."""
+    def rollout(self, batch: int, device, trim: bool = False) -> TensorDictBase:
+        """The ``[batch, T]`` rollout of the ``T`` steps recorded (dims named ``[None, "time"]``).
+
+        ``trim``: ``T`` is the last step some row played (the steps after it were recorded
+        with no row playing).
+        """
         B, T = batch, len(self.played)
+        played = [torch.ones(B, dtype=torch.bool, device=device) if p is None else p for p in self.played]
+        # the step whose values a row shows at t: t while it plays, then its last step played
+        # (rows stop for good: the playing rows only ever shrink)
+        last = torch.stack(played, 1).sum(1, keepdim=True) - 1  # [B, 1]
+        if trim:
+            T = int(last.max()) + 1
         out = TensorDict(batch_size=[B, T], device=device)
         for key, value in (self.first or {}).items():
             out.set(key, value.unsqueeze(1).expand(B, T, *value.shape[1:]))
         if self.steps:
-            played = [torch.ones(B, dtype=torch.bool, device=device) if p is None else p for p in self.played]
-            # the step whose values a row shows at t: t while it plays, then its last step played
-            # (rows stop for good: the playing rows only ever shrink)
-            last = torch.stack(played, 1).sum(1, keepdim=True) - 1  # [B, 1]
             rows, steps = (torch.arange(T, device=device) > last).nonzero(as_tuple=True)  # (row, t) after its end
             fill = bool(rows.numel())
             for key, values in self.steps.items():
-                stacked = torch.stack(values, 1)
+                stacked = torch.stack(values[:T], 1)
                 if fill:  # copy whole rows (a gather over [B, T, N] booleans is ~10x slower on CPU)
                     stacked[rows, steps] = stacked[rows, last[rows, 0]]
                 out.set(key, stacked)
@@ -127,6 +164,7 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
     kept = _Steps(static_keys)
     B = env.batch_size[0]
     td, playing = env.reset(), None
+    lagged = None  # off the CPU: whether any row plays the step just taken, read once the device has computed it
     for t in range(max_steps):
         out = policy(td)
         if out is not td:
@@ -145,7 +183,15 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
             ended = value if ended is None else ended | value
         still = ~ended.reshape(B)
         playing = still if playing is None else playing & still
-        if not bool(playing.any()):
-            break
-        td.set("_step", playing)  # the rows still playing (env.step pops it again)
-    return kept.rollout(B, env.device)
+        if host_reads_are_cheap(playing):
+            if not bool(playing.any()):
+                break
+            td.set("_step", playing)  # the rows still playing (env.step pops it again)
+        else:
+            # reading the check now would wait for the device at every step: every row steps (the rows past their
+            # end get the recorder's fill, as with "_step"), the check is read once it is computed, and the steps
+            # recorded past the last one played are dropped
+            if lagged is not None and lagged.known_false():
+                break
+            lagged = _HostFlag(any_true(playing))
+    return kept.rollout(B, env.device, trim=lagged is not None)

@@ -62,7 +62,7 @@ from keys_rl import keys as K
 from keys_rl.checkpoint import load_weights, save_checkpoint
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.models import EpisodeParamsCache, build_actor, make_actor, policy_net
+from keys_rl.models import EpisodeParamsCache, WaveUniforms, build_actor, make_actor, policy_net
 from keys_rl.objectives import ReinforceLoss, episode_stats
 from keys_rl.pretrain import resolve_pretrained
 from keys_rl.resume import load_snapshot, save_snapshot
@@ -337,18 +337,22 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
         if pretrained is not None:
             load_weights(actors[-1], pretrained, model_cfg=c.model, vocab_cfg=c.vocab, ontology=envs[-1].ontology)
         rng_states.append(torch.cuda.get_rng_state(device) if device.type == "cuda" else torch.get_rng_state())
+    # the sampler draws each wave's uniform numbers when it starts (WaveUniforms): from the global RNG, or in a stack
+    # from one generator per agent, holding the state its single run's global RNG would have
     generators = None
     if not stacked:
-        env, actor = envs[0], actors[0]
+        env = envs[0]
+        uniforms = WaveUniforms(env.budget)
+        actor = make_actor(policy_net(actors[0]), uniform=uniforms)  # actors[0]'s network, sampling per wave
     else:
-        from keys_rl.agents import AgentStackEnv, AgentStreams, SkipFinishedAgents, StackedPolicyNet
+        from keys_rl.agents import AgentStackEnv, StackedPolicyNet
 
         generators = [torch.Generator(device=device) for _ in todo]
         for g, state in zip(generators, rng_states):
             g.set_state(state)
         env = AgentStackEnv(envs)
-        streams = AgentStreams(generators, B)
-        actor = make_actor(StackedPolicyNet([policy_net(a) for a in actors], B), uniform=streams)
+        uniforms = WaveUniforms(env.budget, generators, B)
+        actor = make_actor(StackedPolicyNet([policy_net(a) for a in actors], B), uniform=uniforms)
     A = len(todo)
     loss_fn = build_loss(cfg.loss, actor, horizon=env.budget, groups=A).to(device)
     optim = torch.optim.Adam(actor.parameters(), lr=float(tc.lr))
@@ -357,10 +361,9 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
     loggers = [_make_logger(cfg.log, members[k][1]) for k in todo]
     reuse = tc.get("reuse_logits", True)
     # with reuse_logits the network runs once per update: the logits of the wave, with gradients, serve the loss too
-    policy = EpisodeParamsCache(actor, keep_graph=True) if reuse else actor
+    # (waves: every rollout starts from a reset, so the cache never reads the step counter on the host)
+    policy = EpisodeParamsCache(actor, keep_graph=True, waves=True) if reuse else actor
     cache = policy
-    if stacked:
-        policy = SkipFinishedAgents(cache, streams)
     # the map, the target and (with the cache: computed once per episode) the logits are stored once per rollout
     static = (*EPISODE_STATIC_KEYS, K.LOGITS) if reuse else EPISODE_STATIC_KEYS
 
@@ -396,6 +399,9 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
                           curve=curves if stacked else curves[0], window=windows if stacked else windows[0],
                           config=snap_config)
         # collect: one full episode per row, sampled by the current weights
+        uniforms.new_wave()
+        if reuse:
+            cache.reset_cache()
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             rollout = rollout_episodes(env, env.budget, policy, static_keys=static)  # = env.rollout(...)
         kept = None

@@ -9,9 +9,9 @@ from tensordict import TensorDict
 from test_train import tiny_cfg
 
 from keys_rl import SemanticMapEnv
-from keys_rl.agents import AgentStackEnv, AgentStreams, StackedPolicyNet
+from keys_rl.agents import AgentStackEnv, StackedPolicyNet
 from keys_rl.errors import ConfigError
-from keys_rl.models import GCNPolicyNet, make_actor
+from keys_rl.models import GCNPolicyNet, WaveUniforms, make_actor
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.report import find_runs
 from keys_rl.rollout import rollout_episodes
@@ -117,9 +117,14 @@ def test_stack_parts_refuse_what_they_cannot_do(tmp_path):
     net = StackedPolicyNet([GCNPolicyNet(class_vectors(env.ontology.classes)) for _ in range(2)], rows=3)
     with pytest.raises(ValueError, match="whole stacked batches"):
         net(td["node_class"][:4], td["edge_index"][:4], td["edge_mask"][:4], td["target"][:4], td["action_mask"][:4])
-    streams = AgentStreams([torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)], rows=3)
-    first = streams(6, torch.float32, "cpu")
+    uniforms = WaveUniforms(10, [torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)], rows=3)
+    uniforms.new_wave()
+    first = uniforms(6, torch.float32, "cpu")
     assert first.shape == (6, 1) and not torch.equal(first[:3], first[3:])
+    with pytest.raises(ValueError, match="asked for 4 numbers"):
+        WaveUniforms(10, uniforms.generators, rows=3)(4, torch.float32, "cpu")
+    with pytest.raises(ValueError, match="call new_wave"):
+        uniforms(3, torch.float32, "cpu")
     with pytest.raises(ConfigError, match="agent_seeds"):
         train(tiny_cfg(tmp_path, "agents=2", "agent_seeds=[1,2,3]"))
     with pytest.raises(ConfigError, match="different"):
@@ -189,8 +194,7 @@ def test_every_reset_of_a_stack_gives_each_agent_the_episodes_of_its_own_env(ids
 
 
 def test_the_stack_rollout_equals_env_rollout():
-    """rollout_episodes (TorchRL's manual loop) on a stack, agents skipped once finished, is env.rollout's result."""
-    from keys_rl.agents import SkipFinishedAgents
+    """rollout_episodes (TorchRL's manual loop) on a stack is env.rollout's result."""
     from keys_rl.models import EpisodeParamsCache
 
     world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
@@ -199,8 +203,9 @@ def test_the_stack_rollout_equals_env_rollout():
         env = AgentStackEnv([SemanticMapEnv(batch_size=4, env_id=i, seed=i, world=world) for i in (0, 1)])
         torch.manual_seed(0)
         nets = [GCNPolicyNet(class_vectors(env.ontology.classes)) for _ in range(2)]
-        streams = AgentStreams([torch.Generator().manual_seed(k) for k in range(2)], 4)
-        policy = SkipFinishedAgents(EpisodeParamsCache(make_actor(StackedPolicyNet(nets, 4), uniform=streams)), streams)
+        uniforms = WaveUniforms(env.budget, [torch.Generator().manual_seed(k) for k in range(2)], 4)
+        policy = EpisodeParamsCache(make_actor(StackedPolicyNet(nets, 4), uniform=uniforms))
+        uniforms.new_wave()
         with torch.no_grad():
             outs.append(rollout_episodes(env, env.budget, policy) if fast else
                         env.rollout(env.budget, policy, break_when_all_done=True, auto_reset=True))
