@@ -87,9 +87,10 @@ def bare_train(episodes: int, *, batch_size: int, lr: float, gamma: float, env_i
         with torch.no_grad():
             # exp(logits - max) on the poses, up to the last pose column (as the framework's sampler)
             weights = masked_exp(logits.detach(), mask)[0][:, :width].contiguous()
-            for _t in range(T):
+            u = torch.rand(T, B, 1)  # the wave's uniform numbers at once (as keys_rl.models.WaveUniforms)
+            for t in range(T):
                 # inverse-CDF draw (as keys_rl.models.InverseCDFMaskedCategorical; multinomial is ~25x slower)
-                a = inverse_cdf_sample(weights * mask[:, :width].view(torch.uint8))
+                a = inverse_cdf_sample(weights * mask[:, :width].view(torch.uint8), lambda *_, t=t: u[t])
                 hit = found[rows, a]
                 masks.append(mask.clone()), actions.append(a), rewards.append((hit & alive).float()), valid.append(alive)
                 mask[rows, a] = False
