@@ -23,6 +23,11 @@ Parts:
   eval    ``keys_rl.evaluate.evaluate`` for random, oracle and an (untrained) learned policy
   memory  peak resident memory of a default training run with its final evaluation (its own
           subprocess; ``/proc/self/status``'s VmHWM, see :func:`peak_rss_mib`)
+  floor   TorchRL's own cost of a training rollout (``keys_rl.rollout.rollout_episodes``:
+          ``env.reset``, ``env.step``, ``env.step_mdp``, recording and restacking, 10 steps of
+          64 rows) with an env whose ``_reset`` / ``_step`` hand back fixed TensorDicts of the
+          real env's entries and a policy that writes a fixed action: ms per rollout, against
+          the real env with the same fixed-action policy (the env's own logic added)
   agents  ``train(cfg)`` with ``agents=K`` (``--agents``, default 10: seeds 0..K-1 on env 0)
           against one agent: episodes/s of all agents together, and the ratio to K
           sequential single runs (= stack episodes/s / single-run episodes/s)
@@ -66,6 +71,41 @@ def bench_env(batch: int, episodes: int, fresh: bool) -> dict:
             steps += batch
     dt = time.perf_counter() - t0
     return {"episodes_per_s": (episodes // batch) * batch / dt, "steps_per_s": steps / dt}
+
+
+def bench_floor(repeats_inner: int = 200) -> dict:
+    """ms per 10-step rollout of 64 rows: TorchRL's loop alone (``floor``) and with the real env's logic (``env``)."""
+    from tensordict.nn import TensorDictModule
+
+    from keys_rl import SemanticMapEnv
+    from keys_rl.rollout import rollout_episodes
+
+    real = SemanticMapEnv(batch_size=64, env_id=0, seed=0)
+    obs = real.reset()
+    action = real.rand_action(obs.clone())["action"]
+    step = real._step(obs.clone().set("action", action))
+    for key in ("done", "terminated", "truncated"):  # no row ends: every rollout takes all 10 steps
+        step[key] = torch.zeros_like(step[key])
+    obs = obs.exclude("action")
+
+    class Fixed(SemanticMapEnv):
+        def _reset(self, tensordict=None, **kwargs):
+            return obs.clone(False)
+
+        def _step(self, tensordict):
+            return step.clone(False)
+
+    policy = TensorDictModule(lambda mask: action, in_keys=["action_mask"], out_keys=["action"])
+    out = {}
+    for name, env in (("floor", Fixed(batch_size=64, env_id=0, seed=0)), ("env", real)):
+        env.validate_actions = False  # the fixed action may be one the real env's episode has already taken
+        times = []
+        for _ in range(repeats_inner):
+            t0 = time.perf_counter()
+            rollout_episodes(env, 10, policy)
+            times.append(time.perf_counter() - t0)
+        out[f"{name}_ms_per_rollout"] = statistics.median(times) * 1e3
+    return out
 
 
 def compose(overrides):
@@ -199,6 +239,8 @@ def main():
         learned = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))
         for name, pol in (("random", "random"), ("oracle", "oracle"), ("learned", learned)):
             res[f"eval_{name}"] = median_of(lambda: bench_eval(pol, args.eval_episodes), args.repeats)
+    if "floor" in args.parts:
+        res["torchrl_floor"] = median_of(bench_floor, args.repeats)
     if "agents" in args.parts:  # interleaved: one agent, the stack, one agent, ...
         stack = f"agents_stack{args.agents}"
         runs = interleaved({"agents_single": lambda: bench_train(args.train_episodes, args.threads),
