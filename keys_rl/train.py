@@ -16,7 +16,10 @@ scripts call :func:`train` directly with a composed config. One iteration is:
    Those logits are computed with gradients (``keep_graph``) and handed to the loss, so
    the network runs once per update. :func:`~keys_rl.rollout.rollout_episodes` gives that
    rollout's result from TorchRL's manual loop (``env.step`` and ``env.step_mdp``) without
-   copying the map into every stored step (same entries, the map as a broadcast view).
+   copying the map into every stored step (same entries, the map as a broadcast view). The
+   sampler draws the wave's uniform numbers when it starts
+   (:class:`~keys_rl.models.WaveUniforms`), so no step has to read on the host how many
+   rows still play to keep the random stream, or an agent of a stack, right.
 2. **update**: :class:`~keys_rl.objectives.ReinforceLoss` on the ``[B, T]`` rollout,
    Adam step.
 
