@@ -478,7 +478,8 @@ class SemanticMapEnv(EnvBase):
         idx, layouts, draws = self._new_episodes(rows)
         episode = self._episode_state(layouts, *draws)
         if self._paths:
-            episode.update(self._path_state(layouts, None if self.fresh_layouts else self._row_bank[idx], episode["found"]))
+            bank = None if self.fresh_layouts else self._row_bank[idx]
+            episode.update(self._path_state(layouts, bank, episode["found"]))
         if self._state is None or len(idx) == B:  # every row: the new episodes are the state
             self._state = episode
         else:  # out of place: tensors handed out in earlier observations stay intact

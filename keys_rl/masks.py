@@ -27,8 +27,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["CPU_HOST_READS", "UNDERFLOW", "host_reads_are_cheap", "any_true", "rows_any", "outside", "support_width", "as_float", "masked_sums", "masked_max",
-           "masked_exp"]
+__all__ = ["CPU_HOST_READS", "UNDERFLOW", "host_reads_are_cheap", "any_true", "rows_any", "outside", "support_width",
+           "as_float", "masked_sums", "masked_max", "masked_exp"]
 
 _CHUNK_BYTES = 4 * 1024 * 1024  # masked_sums: the largest float copy of a mask block (cache-sized, heap-served)
 _FAR = 1e30  # pushes masked-out logits below every allowed one (finite: no inf - inf)

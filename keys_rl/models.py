@@ -73,8 +73,8 @@ from keys_rl import keys as K
 from keys_rl.errors import ConfigError
 from keys_rl.masks import UNDERFLOW, any_true, host_reads_are_cheap, masked_exp, outside, rows_any, support_width
 
-__all__ = ["EpisodeParamsCache", "WaveUniforms", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "build_actor", "gcn_normalization",
-           "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
+__all__ = ["EpisodeParamsCache", "GCNLayer", "GCNPolicyNet", "POLICY_IN_KEYS", "WaveUniforms", "build_actor",
+           "gcn_normalization", "InverseCDFMaskedCategorical", "layout_groups", "make_actor", "policy_net"]
 
 #: observation keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`
 POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)

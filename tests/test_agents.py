@@ -179,7 +179,9 @@ def test_every_reset_of_a_stack_gives_each_agent_the_episodes_of_its_own_env(ids
     """The members draw their episodes, the stack builds their states once: agent k's rows are, reset after reset,
     what its env alone shows (and hides: the target's objects)."""
     world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
-    make = lambda k: SemanticMapEnv(batch_size=3, env_id=ids[k], seed=10 + k, world=world, fresh_layouts=fresh)  # noqa: E731
+    def make(k):
+        return SemanticMapEnv(batch_size=3, env_id=ids[k], seed=10 + k, world=world, fresh_layouts=fresh)
+
     stack, alone = AgentStackEnv([make(0), make(1)]), [make(0), make(1)]
     for _ in range(3):
         got, want = stack.reset(), [env.reset() for env in alone]

@@ -202,7 +202,8 @@ def test_a_fixed_map_that_cannot_hold_any_target_is_refused_when_the_env_is_buil
     SemanticMapEnv(layouts=lay, world=tiny_world).reset()  # as generated: fine
     bad = lay.clone()
     landmarks = bad[K.NODE_MASK] & ~bad[K.POSE_MASK]
-    bad[K.NODE_CLASS] = torch.where(landmarks, onto.classes.index("microwave"), bad[K.NODE_CLASS])  # holds no seen target
+    microwave = onto.classes.index("microwave")  # holds no seen target
+    bad[K.NODE_CLASS] = torch.where(landmarks, microwave, bad[K.NODE_CLASS])
     with pytest.raises(KeysRLError, match="cannot hold any seen target class"):
         SemanticMapEnv(layouts=bad, world=tiny_world)
 
