@@ -97,12 +97,14 @@ class AgentStackEnv(SemanticMapEnv):
                          validate_actions=m0.validate_actions)
         self.members = members
         self.rows_per_agent = B
-        # members on one fixed map (the same environment id): the stacked state keeps that map as one broadcast view
+        # every member shows one fixed layout: the stacked layouts are the same at every reset (built once, see
+        # _stacked_layouts); members on the same one (one environment id) keep it as one broadcast view
         one = not m0.fresh_layouts and all(m._layouts.batch_size[0] == 1 for m in members)
+        self._one_layout_each = one
         self._shared_map_keys = tuple(m0._layouts.keys(True, True)) if one and all(
             torch.equal(m._layouts.get(k), m0._layouts.get(k)) for m in members[1:] for k in m0._layouts.keys(True, True)
         ) else ()
-        self._fixed_layouts: TensorDictBase | None = None  # see _stacked_layouts
+        self._fixed_layouts: TensorDictBase | None = None
 
     def _set_seed(self, seed: int | None):
         super()._set_seed(seed)  # the stack's own generator is never drawn from
@@ -131,7 +133,7 @@ class AgentStackEnv(SemanticMapEnv):
         if self._fixed_layouts is not None:
             return self._fixed_layouts
         stacked = _stack_states(layouts, self._shared_map_keys)
-        if not self.fresh_layouts and all(m._layouts.batch_size[0] == 1 for m in self.members):
+        if self._one_layout_each:
             self._fixed_layouts = stacked
         return stacked
 

@@ -506,13 +506,11 @@ class SemanticMapEnv(EnvBase):
         if self.fresh_layouts:
             layouts = generate_layouts(len(idx), self.world, self.ontology, self._rng).select(*_LAYOUT_KEYS)
             layouts.update(landmark_edges(layouts, self._lm_capacity))
-            return idx, layouts, self._spawn_draws(layouts, self._models[bank])
-        # one layout (a single id): every row shows it, as broadcast views instead of copies
-        layouts = self._layouts.expand(len(idx)) if self._layouts.batch_size[0] == 1 else self._layouts[bank]
-        return idx, layouts, self._spawn_draws(layouts, None, bank)
+        else:  # one layout (a single id): every row shows it, as broadcast views instead of copies
+            layouts = self._layouts.expand(len(idx)) if self._layouts.batch_size[0] == 1 else self._layouts[bank]
+        return idx, layouts, self._spawn_draws(layouts, bank)
 
-    def _spawn_draws(self, layouts: TensorDict, models: torch.Tensor | None, bank: torch.Tensor | None = None
-                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _spawn_draws(self, layouts: TensorDict, bank: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Spawns the episodes' target objects on ``layouts`` by the hidden model: ``(choice, spawned, prob)``.
 
         Every landmark spawns every allowed target independently; the episode's target
@@ -523,13 +521,14 @@ class SemanticMapEnv(EnvBase):
 
         Returns the chosen target's index in the target set ``[n]``, the nodes holding
         one of its objects ``[n, N]`` and their probabilities ``P(target | node) [n, N]``.
-        ``models [n, C, C]`` (the rows' hidden models) serves fresh layouts; fixed
-        layouts use their environment ids ``bank [n]`` and the tables precomputed per id.
+        ``bank [n]``: the rows' environment ids (their hidden models; with fixed layouts
+        also their maps, whose tables are precomputed per id).
         """
         n, N = layouts.batch_size[0], self._num_nodes
-        if bank is None:  # fresh generator maps: landmarks live in slots [P, N)
+        if self.fresh_layouts:  # fresh generator maps: landmarks live in slots [P, N)
             P = self.world.num_poses
-            lm_prob = self._landmark_probs(layouts[K.NODE_CLASS][:, P:], layouts[K.POSE_MASK][:, P:], models)  # [n, T, L]
+            lm_prob = self._landmark_probs(layouts[K.NODE_CLASS][:, P:], layouts[K.POSE_MASK][:, P:],
+                                           self._models[bank])  # [n, T, L]
             p_present = -torch.expm1(torch.log1p(-lm_prob).sum(-1))  # [n, T]
             present = self._draw_until_any(p_present, "target class")
         else:  # fixed layouts: both precomputed per environment id (each id's map was checked to hold a target)
@@ -537,7 +536,7 @@ class SemanticMapEnv(EnvBase):
             present = self._draw_until_any(p_present[bank], "target class", checked=True)
         choice = torch.rand(present.shape, generator=self._rng, device=self.device).masked_fill_(~present, -1).argmax(-1)
         # a present class has P(present) > 0, so some landmark holds it with P > 0: the draw below cannot fail
-        if bank is None:  # the objects' draws: landmark slots only (poses never hold one)
+        if self.fresh_layouts:  # the objects' draws: landmark slots only (poses never hold one)
             prob = lm_prob[torch.arange(n, device=self.device), choice]  # [n, N - P]
             spawned = torch.nn.functional.pad(self._draw_until_any(prob, "target object", checked=True), (P, 0))
             prob = torch.nn.functional.pad(prob, (P, 0))  # [n, N]

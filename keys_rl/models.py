@@ -760,8 +760,9 @@ class EpisodeParamsCache(TensorDictModuleBase):
             wave = cache is None or cache.shape != tensordict.shape
             torch._assert_async(fresh.all() if wave else ~fresh.any(), _WAVES_BROKEN)
         else:
-            wave = cache is None or cache.shape != tensordict.shape or bool(fresh.all())
-            if wave and not fresh.all():
+            all_fresh = bool(fresh.all())
+            wave = cache is None or cache.shape != tensordict.shape or all_fresh
+            if wave and not all_fresh:
                 raise RuntimeError("EpisodeParamsCache was called mid-episode without cached parameters; "
                                    "start from env.reset() (or call reset_cache() and reset the env).")
         if wave:
@@ -817,11 +818,12 @@ class EpisodeParamsCache(TensorDictModuleBase):
             return False
         shape, N = logits.shape[:-1], logits.shape[-1]
         logits, mask = logits.detach().reshape(-1, N), mask.reshape(-1, N)
+        cheap = host_reads_are_cheap(mask)
         if self._weights is None or self._weights[1].shape != mask.shape:
             # once per episode: unnormalised probabilities exp(logits - max) on the first mask (their support),
             # kept up to the support's last column (on CPU: one host sync per episode)
             weights = masked_exp(logits, mask)[0]
-            width = support_width(mask) if host_reads_are_cheap(mask) else N
+            width = support_width(mask) if cheap else N
             self._weights = (weights[:, :width].contiguous() if width < N else weights, mask, width)
         weights, support, width = self._weights
         # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
@@ -829,7 +831,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
         probs = weights * (mask[:, :width] if width < N else mask).view(torch.uint8)
         # the row totals are the cumulative sums' last column: the same for any width past the row's last node, so
         # a row's log-probability does not depend on the other rows (an agent of a stack = its single run)
-        cdf = probs.cumsum(-1) if host_reads_are_cheap(mask) else None
+        cdf = probs.cumsum(-1) if cheap else None
         # on CPU one check for the whole batch (a host sync), the rows only when it fails; on an accelerator every
         # step takes the (sync-free) row-wise path
         if cdf is None or bool(cdf[:, -1].amin() < UNDERFLOW) or bool(any_true(outside(mask, support))):
