@@ -1,7 +1,7 @@
 """The default training math as a bare PyTorch loop: no TorchRL, no TensorDict in the loop.
 
 Reference for ``benchmarks/throughput.py``: the same world (environment id, fixed layout),
-the same spawn law, the same :class:`keys_rl.models.GCNPolicyNet`, REINFORCE with
+the same spawn law, the same :class:`keys_rl.nn.GCNPolicyNet`, REINFORCE with
 reward-to-go, discount ``gamma`` and the leave-one-out batch-mean baseline per step, Adam
 with the cosine learning-rate schedule — the defaults of ``conf/config.yaml`` — written as
 plain tensor code. The logits of an episode are computed once with gradients
@@ -22,10 +22,11 @@ import time
 import torch
 
 from keys_rl.masks import masked_exp, masked_sums, support_width
-from keys_rl.models import GCNPolicyNet, inverse_cdf_sample
-from keys_rl.ontology import Ontology
+from keys_rl.nn import GCNPolicyNet
+from keys_rl.nn.gcn import inverse_cdf_sample
+from keys_rl.world import Ontology
 from keys_rl.runtime import keep_freed_memory
-from keys_rl.vocab import class_vectors
+from keys_rl.world import class_vectors
 from keys_rl.world import WorldConfig, environment
 
 
@@ -87,9 +88,9 @@ def bare_train(episodes: int, *, batch_size: int, lr: float, gamma: float, env_i
         with torch.no_grad():
             # exp(logits - max) on the poses, up to the last pose column (as the framework's sampler)
             weights = masked_exp(logits.detach(), mask)[0][:, :width].contiguous()
-            u = torch.rand(T, B, 1)  # the wave's uniform numbers at once (as keys_rl.models.WaveUniforms)
+            u = torch.rand(T, B, 1)  # the wave's uniform numbers at once (as keys_rl.nn.WaveUniforms)
             for t in range(T):
-                # inverse-CDF draw (as keys_rl.models.InverseCDFMaskedCategorical; multinomial is ~25x slower)
+                # inverse-CDF draw (as keys_rl.nn.InverseCDFMaskedCategorical; multinomial is ~25x slower)
                 a = inverse_cdf_sample(weights * mask[:, :width].view(torch.uint8), lambda *_, t=t: u[t])
                 hit = found[rows, a]
                 masks.append(mask.clone()), actions.append(a), rewards.append((hit & alive).float()), valid.append(alive)

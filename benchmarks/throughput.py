@@ -233,8 +233,8 @@ def main():
         res["framework_over_bare_per_repeat"] = runs["train_bare_over_train_framework_per_repeat"]
         res["framework_over_bare"] = statistics.median(res["framework_over_bare_per_repeat"])
     if "eval" in args.parts:
-        from keys_rl.models import build_actor
-        from keys_rl.ontology import Ontology
+        from keys_rl.nn import build_actor
+        from keys_rl.world import Ontology
 
         learned = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))
         for name, pol in (("random", "random"), ("oracle", "oracle"), ("learned", learned)):

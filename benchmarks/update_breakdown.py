@@ -35,9 +35,9 @@ def timed_parts():
     """The ``(owner, method name, label)`` triples that are timed."""
     from torchrl.envs import EnvBase
 
-    import keys_rl.envs as E
-    import keys_rl.models as M
-    import keys_rl.objectives as O
+    import keys_rl.envs.semantic_map as E
+    import keys_rl.nn.gcn as M
+    import keys_rl.objectives.reinforce as O
     import keys_rl.rollout as R
 
     return [(R, "rollout_episodes", "rollout"), (M.EpisodeParamsCache, "forward", "policy calls"),

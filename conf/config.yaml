@@ -20,7 +20,7 @@ run_dir: null           # null: Hydra's run directory (outputs/train/<date>/<tim
 pretrained: null        # path of a policy checkpoint to initialise the network from (must match model/vocab/ontology)
 resume: false           # continue from <run_dir>/resume.pt (written every train.snapshot_every episodes)
 skip_existing: true     # a run dir that already holds the final metrics.json of this config is not trained again
-agents: 1               # independent agents trained together in this process (one stacked model, keys_rl/agents.py);
+agents: 1               # independent agents trained together in this process (one stacked model, keys_rl/envs/stack.py);
                         # agent k trains in <run_dir>/agent<k>_env<id>_seed<seed>, exactly as a single run of it would
 agent_seeds: null       # agents > 1: one seed per agent (null: seed, seed+1, ..., seed+agents-1)
 agent_env_ids: null     # agents > 1: one env id per agent (null: env.id for every agent)

@@ -5,7 +5,7 @@ Policies on Semantic Maps with Graph Convolutional Networks" (Suenderhauf, 2020)
 """
 
 from keys_rl.envs import SemanticMapEnv
-from keys_rl.ontology import Ontology
+from keys_rl.world import Ontology
 from keys_rl.world import WorldConfig
 
 __all__ = ["SemanticMapEnv", "Ontology", "WorldConfig"]

@@ -22,8 +22,8 @@ a :class:`CheckpointMismatchError` naming the field, both values and a fix.
 Example:
     >>> import tempfile, os
     >>> from keys_rl import SemanticMapEnv
-    >>> from keys_rl.models import build_actor
-    >>> from keys_rl.ontology import Ontology
+    >>> from keys_rl.nn import build_actor
+    >>> from keys_rl.world import Ontology
     >>> onto, model = Ontology.load("paper"), {"gcn_channels": [64], "mlp_channels": [64, 32]}
     >>> actor = build_actor(model, None, onto)
     >>> path = os.path.join(tempfile.mkdtemp(), "policy.pt")
@@ -43,7 +43,7 @@ import torch
 from torch import nn
 
 from keys_rl.errors import KeysRLError
-from keys_rl.models import GCNPolicyNet, make_actor, policy_net
+from keys_rl.nn import GCNPolicyNet, make_actor, policy_net
 
 __all__ = [
     "CheckpointMismatchError",
@@ -104,10 +104,10 @@ def save_checkpoint(path, actor: nn.Module, *, model_cfg, vocab_cfg, ontology, c
 
     Args:
         path: destination file (parent folders are created).
-        actor: an actor from :func:`keys_rl.models.make_actor`, or the
-            :class:`~keys_rl.models.GCNPolicyNet` itself.
+        actor: an actor from :func:`keys_rl.nn.make_actor`, or the
+            :class:`~keys_rl.nn.GCNPolicyNet` itself.
         model_cfg, vocab_cfg: the ``model`` and ``vocab`` config nodes it was built from.
-        ontology: the :class:`~keys_rl.ontology.Ontology` whose class ids it reads.
+        ontology: the :class:`~keys_rl.world.Ontology` whose class ids it reads.
         config: the run's whole config (stored resolved, for reference).
         extra: more plain values to store (e.g. ``{"episodes": 50000}``).
 
@@ -235,7 +235,7 @@ def load_policy(path, device="cpu", *, model_cfg=None, vocab_cfg=None, ontology=
             (see :func:`check_compatible`).
 
     Returns:
-        A :func:`~keys_rl.models.make_actor` actor in eval mode that samples goals (use
+        A :func:`~keys_rl.nn.make_actor` actor in eval mode that samples goals (use
         ``set_exploration_type(ExplorationType.DETERMINISTIC)`` for the mode). Its
         ``checkpoint`` attribute holds the stored metadata (without the weights).
     """

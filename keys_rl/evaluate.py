@@ -18,7 +18,7 @@ Metrics (the paper's "Performance Metrics"):
 
 Path metrics (``eval.path=true``, :func:`evaluate` ``path=True``; both the default). The robot travels
 along pose–pose edges; a goal costs the geodesic distance from the pose it stands at
-(:mod:`keys_rl.graph`: edge lengths, or hops on the generator's maps). Every episode
+(:mod:`keys_rl.envs.graph`: edge lengths, or hops on the generator's maps). Every episode
 then starts at a pose drawn uniformly at random (``env.start_pose`` if the env config
 sets one), from a generator of its own: maps, targets and spawns, hence success and
 steps, are exactly those of the same seed without ``eval.path``. Beside them:
@@ -56,7 +56,7 @@ Command line::
 
 ``policy`` is a baseline name (:data:`keys_rl.baselines.BASELINES`) or the path of a
 policy checkpoint file. ``eval.map`` replaces the generated layouts by one map file
-(:mod:`keys_rl.maps_io`; every environment id of the set keeps its hidden spawn model
+(:mod:`keys_rl.world.maps`; every environment id of the set keeps its hidden spawn model
 ``P``, on that map). The summary is printed and written to ``metrics.json`` in the
 Hydra run directory (``outputs/evaluate/<date>/<time>/``).
 
@@ -84,7 +84,7 @@ from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
 from keys_rl.envs import SemanticMapEnv
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.models import EpisodeParamsCache
+from keys_rl.nn import EpisodeParamsCache
 from keys_rl.runtime import configure_process
 
 __all__ = [
@@ -115,7 +115,7 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
             (:meth:`~keys_rl.envs.SemanticMapEnv.steps_partially`), only those rows act
             (TorchRL's ``"_step"``; the results do not change, the time does). Default:
             True for a :class:`~keys_rl.envs.SemanticMapEnv` and a policy without
-            per-episode state of its own (not an :class:`~keys_rl.models.EpisodeParamsCache`).
+            per-episode state of its own (not an :class:`~keys_rl.nn.EpisodeParamsCache`).
 
     Returns:
         A dict of CPU tensors: ``success [n]`` bool, ``steps [n]`` int64 (goals used until
@@ -259,7 +259,7 @@ def summarize(results: dict, ontology, policy_name: str, env_set: str, extra: di
         results: ``success``, ``steps``, ``target``, ``env_id`` tensors of shape ``[n]``
             (optionally ``fresh_layouts``, and the path fields ``path_length``,
             ``shortest_path_length``).
-        ontology: the :class:`~keys_rl.ontology.Ontology` whose class ids ``target`` uses.
+        ontology: the :class:`~keys_rl.world.Ontology` whose class ids ``target`` uses.
         policy_name: name to report (a baseline name or a checkpoint path).
         env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"``.
         extra: more fields to merge in (they override computed ones).
@@ -279,7 +279,7 @@ def summarize(results: dict, ontology, policy_name: str, env_set: str, extra: di
 
     Example:
         >>> import torch
-        >>> from keys_rl.ontology import Ontology
+        >>> from keys_rl.world import Ontology
         >>> onto = Ontology.load("paper"); keys = onto.class_id("keys")
         >>> r = {"success": torch.tensor([True, False]), "steps": torch.tensor([3, 10]),
         ...      "target": torch.tensor([keys, keys]), "env_id": torch.tensor([0, 0])}
@@ -370,9 +370,9 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None):
 
 
 def episode_cached(policy):
-    """A GCN policy actor wrapped in :class:`~keys_rl.models.EpisodeParamsCache` (logits once per
+    """A GCN policy actor wrapped in :class:`~keys_rl.nn.EpisodeParamsCache` (logits once per
     episode: same actions, about ``steps`` times less network work); other policies as they are."""
-    from keys_rl.models import GCNPolicyNet
+    from keys_rl.nn import GCNPolicyNet
 
     if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, GCNPolicyNet) for m in policy.modules()):
         return policy
@@ -411,7 +411,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         path: also measure travelled path length and SPL (module docstring); episodes start
             at ``env_cfg.start_pose`` if set, else at a uniformly random pose.
         map: play on this map instead of the generated layouts: a
-            :class:`~keys_rl.maps_io.SemanticMap` or a map file path (its landmark classes
+            :class:`~keys_rl.world.maps.SemanticMap` or a map file path (its landmark classes
             must be the ontology's); the env set's ids still pick the hidden spawn models.
 
     Returns:
@@ -420,7 +420,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         ``map`` also ``path``, ``start_pose`` and ``map`` (the map's source, or None).
     """
     from keys_rl.envs import make_env
-    from keys_rl.ontology import Ontology
+    from keys_rl.world import Ontology
 
     onto = env_cfg["ontology"]
     module, name = resolve_policy(policy, seed=seed, device=device,
@@ -457,7 +457,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
 
 
 def _load_eval_map(map_, ontology):
-    from keys_rl.maps_io import SemanticMap, load_map
+    from keys_rl.world import SemanticMap, load_map
 
     if isinstance(map_, SemanticMap):
         smap = map_

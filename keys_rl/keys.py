@@ -27,7 +27,7 @@ key                shape         meaning
                                  last step (0 after a reset)
 =================  ============  ==========================================================
 
-Layouts (:func:`keys_rl.world.generate_layouts`, :meth:`keys_rl.maps_io.SemanticMap.to_layout`)
+Layouts (:func:`keys_rl.world.generate_layouts`, :meth:`keys_rl.world.maps.SemanticMap.to_layout`)
 may also carry, beside the five map keys above:
 
 =================  ============  ==========================================================

@@ -21,7 +21,7 @@ does not exist.
 
 Example:
     >>> import torch
-    >>> from keys_rl.ontology import Ontology
+    >>> from keys_rl.world import Ontology
     >>> from keys_rl.world import WorldConfig
     >>> onto = Ontology.load("paper")
     >>> maps = proxy_layouts(2, WorldConfig(num_poses=50), onto, torch.Generator().manual_seed(0))
@@ -42,7 +42,7 @@ from tensordict import TensorDict
 from keys_rl import keys as K
 from keys_rl.envs import landmark_edges, poses_seeing
 from keys_rl.errors import ConfigError
-from keys_rl.ontology import Ontology
+from keys_rl.world import Ontology
 from keys_rl.runtime import configure_process
 from keys_rl.world import WorldConfig, generate_layouts
 
@@ -104,7 +104,7 @@ def proxy_metrics(net, batches: list[TensorDict]) -> dict:
     highest-scored poses, ``k`` = number of positives; ``precision``/``recall`` at
     probability 0.5; ``bce``; ``positives``: fraction of positive poses.
     """
-    from keys_rl.objectives import ProxyLoss
+    from keys_rl.objectives.reinforce import ProxyLoss
 
     scores, labels, losses = [], [], []
     for td in batches:
@@ -163,8 +163,8 @@ def pretrain(cfg) -> dict:
     from tqdm.auto import tqdm
 
     from keys_rl.checkpoint import save_checkpoint
-    from keys_rl.models import build_actor, policy_net
-    from keys_rl.objectives import ProxyLoss
+    from keys_rl.nn import build_actor, policy_net
+    from keys_rl.objectives.reinforce import ProxyLoss
 
     p = cfg.proxy
     for field in ("steps", "batch_size", "eval_batches"):

@@ -1,6 +1,6 @@
 r"""Ask a policy "where are the keys?" on a map file: ranked poses, and a picture.
 
-A query takes a map (:mod:`keys_rl.maps_io`), a target word and a policy, and scores
+A query takes a map (:mod:`keys_rl.world.maps`), a target word and a policy, and scores
 every pose node of the map:
 
 * a **learned policy** (a checkpoint of :mod:`keys_rl.checkpoint`, or an actor): the
@@ -22,7 +22,7 @@ every pose node of the map:
 any word its vocabulary has — an ontology target, an unseen target of the ontology
 (``wallet``), or a word that is no class at all (``passport``). The map's class table
 is extended with the word (:meth:`SemanticMap.with_classes
-<keys_rl.maps_io.SemanticMap.with_classes>`) and the network's frozen class table
+<keys_rl.world.maps.SemanticMap.with_classes>`) and the network's frozen class table
 with the word's vector, taken from the checkpoint's own vocabulary config
 (``payload["vocab"]``: source, file, preprocessing) and checked to reproduce the stored
 rows. A word without a vector is an error that names the closest known words. The
@@ -40,7 +40,7 @@ sees; ``--json`` prints the same as JSON. User errors end with one paragraph on 
 and exit status 2.
 
 Example:
-    >>> from keys_rl.maps_io import load_map
+    >>> from keys_rl.world import load_map
     >>> from keys_rl.query import rank
     >>> m = load_map("examples/apartment.json", "paper")
     >>> best = rank(m, "keys", "oracle", top=3)
@@ -65,8 +65,8 @@ import torch
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES
 from keys_rl.errors import KeysRLError
-from keys_rl.maps_io import SemanticMap, load_map
-from keys_rl.ontology import Ontology
+from keys_rl.world import SemanticMap, load_map
+from keys_rl.world import Ontology
 
 __all__ = ["QueryResult", "extended_class_vectors", "plot_query", "query", "rank", "main"]
 
@@ -163,7 +163,7 @@ def _payload_ontology(payload: dict, path) -> Ontology:
 def _learned(policy, ontology, vocab):
     """``(net, description, ontology, vocab spec, checkpoint classes or None)`` for a learned policy."""
     from keys_rl.checkpoint import load_checkpoint, load_policy, vocab_spec
-    from keys_rl.models import GCNPolicyNet, policy_net
+    from keys_rl.nn import GCNPolicyNet, policy_net
 
     if isinstance(policy, (str, Path)):
         path = Path(policy).expanduser()
@@ -208,12 +208,12 @@ def extended_class_vectors(stored: torch.Tensor, classes: Sequence[str], vocab) 
             words), or the vocabulary does not reproduce the stored rows.
 
     Example:
-        >>> from keys_rl.vocab import class_vectors
+        >>> from keys_rl.world import class_vectors
         >>> base = class_vectors(["<pose>", "sofa", "keys"])
         >>> extended_class_vectors(base, ["<pose>", "sofa", "keys", "wallet"], None).shape
         torch.Size([4, 50])
     """
-    from keys_rl.vocab import UnknownWordError, class_vectors
+    from keys_rl.world import UnknownWordError, class_vectors
 
     C = stored.shape[0]
     classes = list(classes)
@@ -251,11 +251,11 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
     """Scores every pose of ``map`` for ``target`` under ``policy`` (see the module docstring).
 
     Args:
-        map: a :class:`~keys_rl.maps_io.SemanticMap` (loaded with the policy's ontology)
+        map: a :class:`~keys_rl.world.maps.SemanticMap` (loaded with the policy's ontology)
             or the path of a map file.
         target: the target word or phrase (``"keys"``, ``"wallet"``, ``"t-shirt"``).
         policy: a baseline name (``"oracle"``, ``"oracle_paper"``, ``"random"``), the path
-            of a policy checkpoint, or an actor / :class:`~keys_rl.models.GCNPolicyNet`.
+            of a policy checkpoint, or an actor / :class:`~keys_rl.nn.GCNPolicyNet`.
         env_id: environment id of the hidden spawn model (oracles only).
         ontology: the ontology (default: the checkpoint's; ``"paper"`` otherwise).
         vocab: vocabulary config for an actor without checkpoint metadata (default: bundled).

@@ -37,7 +37,7 @@ def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update
                   curve: list, window: dict | list, config: dict | None = None, generators=None) -> Path:
     """Writes ``<run_dir>/resume.pt``.
 
-    ``generators``: the per-agent action generators of a stack (:mod:`keys_rl.agents`);
+    ``generators``: the per-agent action generators of a stack (:mod:`keys_rl.envs.stack`);
     ``None``: actions come from the global torch RNG. A stack's env (``rng_state()``)
     stores every member's generator and counters.
     """

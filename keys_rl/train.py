@@ -10,7 +10,7 @@ scripts call :func:`train` directly with a composed config. One iteration is:
    are exact and the update is on-policy. (A :class:`~torchrl.collectors.Collector` with
    a fixed ``frames_per_batch`` cuts episodes at batch borders and would need an episode
    buffer that mixes weights across updates.) With ``train.reuse_logits`` (default) the
-   actor is wrapped in :class:`~keys_rl.models.EpisodeParamsCache`: the network runs once
+   actor is wrapped in :class:`~keys_rl.nn.EpisodeParamsCache`: the network runs once
    per episode and every step samples from those logits with its current mask — the
    same distribution as running the network at every step, several times cheaper.
    Those logits are computed with gradients (``keep_graph``) and handed to the loss, so
@@ -18,13 +18,13 @@ scripts call :func:`train` directly with a composed config. One iteration is:
    rollout's result from TorchRL's manual loop (``env.step`` and ``env.step_mdp``) without
    copying the map into every stored step (same entries, the map as a broadcast view). The
    sampler draws the wave's uniform numbers when it starts
-   (:class:`~keys_rl.models.WaveUniforms`), so no step has to read on the host how many
+   (:class:`~keys_rl.nn.WaveUniforms`), so no step has to read on the host how many
    rows still play to keep the random stream, or an agent of a stack, right.
 2. **update**: :class:`~keys_rl.objectives.ReinforceLoss` on the ``[B, T]`` rollout,
    Adam step.
 
 With ``agents=K`` the same loop trains ``K`` independent agents at once
-(:mod:`keys_rl.agents`): rows ``[kB, (k+1)B)`` of every batch are agent ``k``'s, and
+(:mod:`keys_rl.envs.stack`): rows ``[kB, (k+1)B)`` of every batch are agent ``k``'s, and
 agent ``k`` ends with the weights of its single run (see :func:`agent_configs`).
 3. **log**: success rate, steps to target (successful episodes) and return, averaged over
    ``log.every`` episodes, to a TorchRL logger (CSV by default) and the progress bar.
@@ -65,7 +65,7 @@ from keys_rl import keys as K
 from keys_rl.checkpoint import load_weights, save_checkpoint
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.models import EpisodeParamsCache, WaveUniforms, build_actor, make_actor, policy_net
+from keys_rl.nn import EpisodeParamsCache, WaveUniforms, build_actor, make_actor, policy_net
 from keys_rl.objectives import ReinforceLoss, episode_stats
 from keys_rl.pretrain import resolve_pretrained
 from keys_rl.resume import load_snapshot, save_snapshot
@@ -284,7 +284,7 @@ def train(cfg) -> dict:
     atomically: with ``skip_existing`` (default true) a run whose directory already holds
     the final ``metrics.json`` of the same config returns it without training
     (:func:`finished_metrics`), so re-running a multirun finishes only what is missing.
-    With ``agents=K > 1`` (:mod:`keys_rl.agents`) every agent gets such a directory of its
+    With ``agents=K > 1`` (:mod:`keys_rl.envs.stack`) every agent gets such a directory of its
     own inside the run directory (:func:`agent_configs`; with ``.hydra/config.yaml``, so
     :mod:`keys_rl.report` finds it), and only unfinished agents are trained.
     """
@@ -348,7 +348,8 @@ def _train_agents(cfg, members: list[tuple], stack_dir: Path, *, stacked: bool, 
         uniforms = WaveUniforms(env.budget)
         actor = make_actor(policy_net(actors[0]), uniform=uniforms)  # actors[0]'s network, sampling per wave
     else:
-        from keys_rl.agents import AgentStackEnv, StackedPolicyNet
+        from keys_rl.envs import AgentStackEnv
+        from keys_rl.nn import StackedPolicyNet
 
         generators = [torch.Generator(device=device) for _ in todo]
         for g, state in zip(generators, rng_states):

@@ -9,14 +9,15 @@ from tensordict import TensorDict
 from test_train import tiny_cfg
 
 from keys_rl import SemanticMapEnv
-from keys_rl.agents import AgentStackEnv, StackedPolicyNet
+from keys_rl.envs import AgentStackEnv
+from keys_rl.nn import StackedPolicyNet
 from keys_rl.errors import ConfigError
-from keys_rl.models import GCNPolicyNet, WaveUniforms, make_actor
+from keys_rl.nn import GCNPolicyNet, WaveUniforms, make_actor
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.report import find_runs
 from keys_rl.rollout import rollout_episodes
 from keys_rl.train import config_diff, train
-from keys_rl.vocab import class_vectors
+from keys_rl.world import class_vectors
 
 FAST = ["train.episodes=640", "eval.episodes=100", "eval.batch_size=100", "eval.baselines=[oracle]",
         "log.plot=false", "log.logger=none"]
@@ -136,7 +137,7 @@ def test_a_stack_large_enough_for_partial_steps_still_matches_its_single_runs(tm
     (128 rows) steps all of them; the agents still end bit for bit as their single runs."""
     from keys_rl.envs import SemanticMapEnv
 
-    monkeypatch.setattr("keys_rl.envs._PARTIAL_STEP_MAX_SHARE", 1.0)  # steps_partially as soon as one row is done
+    monkeypatch.setattr("keys_rl.envs.semantic_map._PARTIAL_STEP_MAX_SHARE", 1.0)  # steps_partially as soon as one row is done
     calls, real = [], SemanticMapEnv._partial_step
     monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(len(self.batch_size)) or
                         real(self, *a))
@@ -197,7 +198,7 @@ def test_every_reset_of_a_stack_gives_each_agent_the_episodes_of_its_own_env(ids
 
 def test_the_stack_rollout_equals_env_rollout():
     """rollout_episodes (TorchRL's manual loop) on a stack is env.rollout's result."""
-    from keys_rl.models import EpisodeParamsCache
+    from keys_rl.nn import EpisodeParamsCache
 
     world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
     outs = []

@@ -209,7 +209,7 @@ def test_random_never_repeats_and_never_picks_landmarks(tiny_world):
 
 def _hand_env(batch_size, seed=0):
     """The hand-built map in the env: one target class ('keys') so P is two known numbers."""
-    from keys_rl.ontology import Ontology
+    from keys_rl.world import Ontology
 
     onto = Ontology.from_dict({"name": "hand", "rooms": {"room": ["table", "shelf", "lamp"]},
                                "targets": {"keys": ["table", "shelf"]}})

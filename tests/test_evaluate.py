@@ -20,7 +20,7 @@ from keys_rl.baselines import RandomPolicy, make_baseline
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate, needs_privileged, run_episodes, summarize
-from keys_rl.ontology import Ontology
+from keys_rl.world import Ontology
 
 ROOT = Path(__file__).resolve().parent.parent
 REQUIRED = ("policy", "env_set", "episodes", "success_rate", "success_std", "steps_to_target", "steps_std",
@@ -170,8 +170,8 @@ def test_episode_cache_gives_identical_evaluation(monkeypatch):
     import keys_rl.evaluate as ev
     from omegaconf import OmegaConf
 
-    from keys_rl.models import EpisodeParamsCache, build_actor
-    from keys_rl.ontology import Ontology
+    from keys_rl.nn import EpisodeParamsCache, build_actor
+    from keys_rl.world import Ontology
 
     torch.manual_seed(0)
     actor = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))

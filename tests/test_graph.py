@@ -9,9 +9,9 @@ import torch
 
 from keys_rl import keys as K
 from keys_rl.errors import KeysRLError
-from keys_rl.graph import pose_distances, shortest_path_to_any
-from keys_rl.maps_io import load_map
-from keys_rl.ontology import Ontology
+from keys_rl.envs import pose_distances, shortest_path_to_any
+from keys_rl.world import load_map
+from keys_rl.world import Ontology
 from keys_rl.world import WorldConfig, environment
 
 INF = math.inf

@@ -15,9 +15,9 @@ from torchrl.envs.utils import check_env_specs
 from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
 from keys_rl.errors import KeysRLError
-from keys_rl.maps_io import MapFormatError, SemanticMap, from_generated, from_networkx, load_map, save_map
-from keys_rl.ontology import Ontology
-from keys_rl.vocab import load_vectors
+from keys_rl.world import MapFormatError, SemanticMap, from_generated, from_networkx, load_map, save_map
+from keys_rl.world import Ontology
+from keys_rl.world import load_vectors
 from keys_rl.world import WorldConfig, environment
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -212,7 +212,7 @@ def test_error_no_word_vector_names_closest_words(onto):
     err = bad(lambda d: d["landmarks"][1].update({"class": "kitchen flibbertigibbet"}), onto)
     assert "Its token 'flibbertigibbet' has no vector. Closest known words:" in str(err)
     # the check uses the vocabulary it is given (here a table that lacks "desk")
-    from keys_rl.vocab import WordVectors
+    from keys_rl.world import WordVectors
 
     toy = WordVectors(["fridge", "table"], torch.eye(2), source="toy table")
     err = bad(lambda d: None, onto, vocab=toy)

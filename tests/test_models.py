@@ -7,9 +7,9 @@ from torch_geometric.nn import GCNConv
 
 from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
-from keys_rl.models import POLICY_IN_KEYS, EpisodeParamsCache, GCNPolicyNet, build_actor, make_actor, policy_net
-from keys_rl.ontology import Ontology
-from keys_rl.vocab import class_vectors
+from keys_rl.nn import POLICY_IN_KEYS, EpisodeParamsCache, GCNPolicyNet, build_actor, make_actor, policy_net
+from keys_rl.world import Ontology
+from keys_rl.world import class_vectors
 
 
 @pytest.fixture(scope="module")

@@ -7,10 +7,10 @@ from tensordict import TensorDict
 from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.models import GCNPolicyNet, make_actor
+from keys_rl.nn import GCNPolicyNet, make_actor
 from keys_rl.objectives import ReinforceLoss, episode_stats, reward_to_go, valid_steps
-from keys_rl.ontology import Ontology
-from keys_rl.vocab import class_vectors
+from keys_rl.world import Ontology
+from keys_rl.world import class_vectors
 
 
 @pytest.fixture(scope="module")

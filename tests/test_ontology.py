@@ -1,7 +1,7 @@
 import pytest
 import yaml
 
-from keys_rl.ontology import POSE_TOKEN, Ontology, OntologyError
+from keys_rl.world import POSE_TOKEN, Ontology, OntologyError
 
 
 def paper_dict():

@@ -20,9 +20,9 @@ from keys_rl.baselines import make_baseline
 from keys_rl.envs import chain_coordinates, make_env
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate, run_episodes, spl_terms, summarize
-from keys_rl.graph import pose_distances
-from keys_rl.maps_io import load_map
-from keys_rl.ontology import Ontology
+from keys_rl.envs import pose_distances
+from keys_rl.world import load_map
+from keys_rl.world import Ontology
 
 ROOT = Path(__file__).resolve().parent.parent
 APARTMENT = ROOT / "examples" / "apartment.json"
@@ -86,7 +86,7 @@ def test_spl_terms_hand_computed():
 
 
 def test_travel_cost_reward_is_minus_cost_times_distance(tiny_world):
-    """reward = success - cost * d(previous pose, goal), with d checked against keys_rl.graph."""
+    """reward = success - cost * d(previous pose, goal), with d checked against keys_rl.envs.graph."""
     cost = 0.25
     plain = SemanticMapEnv(batch_size=5, seed=7, world=tiny_world)
     env = SemanticMapEnv(batch_size=5, seed=7, world=tiny_world, start_pose="random", travel_cost=cost, track_path=True)

@@ -14,11 +14,11 @@ from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
 from keys_rl.checkpoint import load_policy, save_checkpoint
 from keys_rl.errors import KeysRLError
-from keys_rl.maps_io import load_map
-from keys_rl.models import GCNPolicyNet, build_actor, policy_net
-from keys_rl.ontology import Ontology
+from keys_rl.world import load_map
+from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
+from keys_rl.world import Ontology
 from keys_rl.query import extended_class_vectors, plot_query, query, rank
-from keys_rl.vocab import class_vectors
+from keys_rl.world import class_vectors
 
 ROOT = Path(__file__).resolve().parent.parent
 APARTMENT = ROOT / "examples" / "apartment.json"

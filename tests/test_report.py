@@ -14,9 +14,9 @@ import yaml
 from keys_rl.cli import write_failure
 from keys_rl.errors import KeysRLError
 from keys_rl.evaluate import summarize
-from keys_rl.ontology import Ontology
+from keys_rl.world import Ontology
 from keys_rl.report import collect, expected_jobs, pool, pooled_summary, run_status, unseen_class_similarity, write_report
-from keys_rl.vocab import load_vectors
+from keys_rl.world import load_vectors
 
 ROOT = Path(__file__).resolve().parent.parent
 ONTO = Ontology.load("paper")
@@ -194,7 +194,7 @@ def test_failed_and_missing_runs_are_listed_and_figures_written(sweep):
 
 
 def test_box_plot_statistics_come_from_the_steps_histogram():
-    from keys_rl.report import _box_stats
+    from keys_rl.report.core import _box_stats
 
     steps = np.array([1, 1, 1, 2, 2, 3, 5, 10])
     st = _box_stats(np.bincount(steps).tolist())

@@ -5,9 +5,9 @@ import torch
 
 from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
-from keys_rl.models import GCNPolicyNet, layout_groups
-from keys_rl.ontology import Ontology
-from keys_rl.vocab import class_vectors
+from keys_rl.nn import GCNPolicyNet, layout_groups
+from keys_rl.world import Ontology
+from keys_rl.world import class_vectors
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +131,7 @@ def test_one_map_as_broadcast_views_gets_the_plain_logits_and_gradients(tiny_wor
 
 @pytest.mark.parametrize("fixed", [True, False])
 def test_the_network_looks_for_shared_maps_once_per_forward_pass(tiny_world, vectors, fixed, monkeypatch):
-    import keys_rl.models as M
+    import keys_rl.nn.gcn as M
 
     td = SemanticMapEnv(batch_size=6, seed=0, world=tiny_world).reset() if fixed else mixed_batch(tiny_world)
     calls = []
@@ -146,7 +146,7 @@ def test_the_network_looks_for_shared_maps_once_per_forward_pass(tiny_world, vec
 @pytest.mark.parametrize("privileged,policy_kind", [(False, "cache"), (True, "cache"), (False, "random"),
                                                     (True, "short")])
 def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged, policy_kind):
-    from keys_rl.models import EpisodeParamsCache, make_actor
+    from keys_rl.nn import EpisodeParamsCache, make_actor
     from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
     env = SemanticMapEnv(batch_size=6, seed=0, world=tiny_world, fresh_layouts=True, privileged=privileged)
@@ -202,7 +202,7 @@ def test_rollout_episodes_refuses_steps_whose_entries_differ_from_the_first(tiny
 
 
 def test_inverse_cdf_sampler_draws_from_the_masked_categorical():
-    from keys_rl.models import InverseCDFMaskedCategorical
+    from keys_rl.nn import InverseCDFMaskedCategorical
 
     torch.manual_seed(0)
     logits = torch.tensor([0.3, -1.0, 2.0, 0.0, 0.7, 5.0])
@@ -233,7 +233,7 @@ def test_inverse_cdf_sampler_draws_from_the_masked_categorical():
 
 
 def test_inverse_cdf_sampler_never_draws_a_trailing_masked_outcome(monkeypatch):
-    from keys_rl.models import InverseCDFMaskedCategorical
+    from keys_rl.nn import InverseCDFMaskedCategorical
 
     mask = torch.tensor([[True, True, False, False], [False, True, True, False]])
     dist = InverseCDFMaskedCategorical(logits=torch.zeros(2, 4), mask=mask)
@@ -273,7 +273,7 @@ def test_reinforce_log_prob_and_entropy_shortcut_equal_the_distribution_methods(
     """Both shortcuts (per-episode normalisers by bmm, also in row blocks; fused softmax per valid step)
     against MaskedCategorical."""
     import keys_rl.masks as M
-    from keys_rl.models import make_actor
+    from keys_rl.nn import make_actor
     from keys_rl.objectives import ReinforceLoss
 
     if path == "episode_blocks":  # masked_sums one row at a time (blocks, as for a large stack of agents)
@@ -310,7 +310,7 @@ def test_reinforce_log_prob_and_entropy_shortcut_equal_the_distribution_methods(
 
 def test_logits_kept_from_collection_give_the_recomputed_loss_and_gradients_exactly(tiny_world, vectors):
     """train() runs the network once per update: the wave's logits (with gradients) serve the loss."""
-    from keys_rl.models import EpisodeParamsCache, make_actor
+    from keys_rl.nn import EpisodeParamsCache, make_actor
     from keys_rl.objectives import ReinforceLoss
     from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
@@ -359,7 +359,7 @@ def test_logits_kept_from_collection_give_the_recomputed_loss_and_gradients_exac
 
 def test_cached_fast_sampler_draws_what_the_actor_draws(tiny_world, vectors):
     """EpisodeParamsCache samples without building MaskedCategorical: same actions, same log-probs."""
-    from keys_rl.models import EpisodeParamsCache, make_actor
+    from keys_rl.nn import EpisodeParamsCache, make_actor
 
     env = SemanticMapEnv(batch_size=32, seed=2, world=tiny_world)
     actor = make_actor(GCNPolicyNet(vectors))
@@ -381,7 +381,7 @@ def fixed_logits_sampler(logits):
     ``step(mask, t)``, the TensorDict of step ``t`` with ``mask`` as its action mask."""
     from tensordict import TensorDict
 
-    from keys_rl.models import EpisodeParamsCache, make_actor
+    from keys_rl.nn import EpisodeParamsCache, make_actor
 
     class Fixed(torch.nn.Module):
         def forward(self, x):
@@ -417,7 +417,7 @@ def test_fast_sampler_on_the_support_prefix_draws_the_full_rows_nodes_and_widens
     """Per step the sampler covers the columns up to the first mask's last allowed one (poses come first): the
     same draws as over every column; a later mask that allows a column past that width gets the exact softmax."""
     from keys_rl.masks import masked_exp
-    from keys_rl.models import inverse_cdf_sample
+    from keys_rl.nn.gcn import inverse_cdf_sample
 
     torch.manual_seed(1)
     logits = torch.randn(64, 12)
@@ -648,8 +648,9 @@ def test_off_the_cpu_a_training_rollouts_steps_read_nothing_on_the_host(tiny_wor
     network's pass at the wave's first step and the final restacking (one read: the wave's length), no step reads
     a tensor's value on the host, so the device is never waited for. On the CPU paths the same loop reads (cheaply)."""
     import keys_rl.masks
-    from keys_rl.agents import AgentStackEnv, StackedPolicyNet
-    from keys_rl.models import EpisodeParamsCache, WaveUniforms, make_actor
+    from keys_rl.envs import AgentStackEnv
+    from keys_rl.nn import StackedPolicyNet
+    from keys_rl.nn import EpisodeParamsCache, WaveUniforms, make_actor
     from keys_rl.rollout import _Steps, rollout_episodes
 
     def paused(real):
@@ -689,7 +690,7 @@ def test_off_the_cpu_a_training_rollouts_steps_read_nothing_on_the_host(tiny_wor
 def test_a_waves_numbers_and_the_generator_after_it_do_not_depend_on_how_long_the_wave_lasted():
     """WaveUniforms draws steps x rows at a wave's first call: a wave of 2 steps and one of 5 leave the generator in
     the same state; outside a wave, and past its steps, it draws per call (the default sampler's numbers)."""
-    from keys_rl.models import WaveUniforms
+    from keys_rl.nn import WaveUniforms
 
     def waves(lengths, generators=None):
         u, out = WaveUniforms(6, generators, None if generators is None else 2), []
@@ -717,7 +718,7 @@ def test_a_waves_numbers_and_the_generator_after_it_do_not_depend_on_how_long_th
 
 
 def test_the_cache_in_waves_mode_refuses_a_new_episode_it_was_not_told_about(tiny_world, vectors):
-    from keys_rl.models import EpisodeParamsCache, make_actor
+    from keys_rl.nn import EpisodeParamsCache, make_actor
 
     env = SemanticMapEnv(batch_size=4, seed=0, world=tiny_world)
     cache = EpisodeParamsCache(make_actor(GCNPolicyNet(vectors)), waves=True)

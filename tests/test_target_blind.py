@@ -10,9 +10,9 @@ from hydra import compose, initialize_config_dir
 from keys_rl import keys as K
 from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
 from keys_rl.envs import make_env
-from keys_rl.models import GCNPolicyNet, build_actor, policy_net
-from keys_rl.ontology import Ontology
-from keys_rl.vocab import class_vectors
+from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
+from keys_rl.world import Ontology
+from keys_rl.world import class_vectors
 
 ROOT = Path(__file__).resolve().parent.parent
 ONTO = Ontology.load("paper")

@@ -14,8 +14,8 @@ from keys_rl import keys as K
 from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate
-from keys_rl.models import build_actor, policy_net
-from keys_rl.ontology import Ontology
+from keys_rl.nn import build_actor, policy_net
+from keys_rl.world import Ontology
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["env.world.num_poses=60", "env.world.landmarks_min=8", "env.world.landmarks_max=24",

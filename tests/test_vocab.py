@@ -9,8 +9,8 @@ import pytest
 import torch
 import yaml
 
-from keys_rl import vocab
-from keys_rl.vocab import (
+from keys_rl.world import vocab
+from keys_rl.world.vocab import (
     POSE_TOKEN,
     UnknownWordError,
     WordVectors,

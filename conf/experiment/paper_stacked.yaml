@@ -1,6 +1,6 @@
 # @package _global_
 # The paper grid (+experiment=paper) with 10 agents per process: one job per environment and
-# variant trains seeds 0..9 together as one stacked model (agents=10, keys_rl/agents.py), 60 jobs
+# variant trains seeds 0..9 together as one stacked model (agents=10, keys_rl/envs/stack.py), 60 jobs
 # instead of 600. Every agent ends exactly as its single run would (tests/test_agents.py) and gets
 # its own run directory, <job>/agent<k>_env<id>_seed<k>, which keys_rl.report reads like any run.
 #

@@ -1,4 +1,4 @@
-# The paper's policy network (keys_rl.models.GCNPolicyNet): one Kipf GCN layer d -> 64,
+# The paper's policy network (keys_rl.nn.GCNPolicyNet): one Kipf GCN layer d -> 64,
 # target embedding relu(y_target Theta) with the same Theta, concatenation, MLP 128 -> 64 -> 32 -> 1.
 name: gcn
 gcn_channels: [64]      # output size of each GCN layer (paper: one layer of 64)

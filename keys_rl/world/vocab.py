@@ -37,7 +37,7 @@ never splits and knows every name.
 asked for); ``unit`` L2-normalises every row. The :data:`POSE_TOKEN` row is always zero.
 
 Example:
-    >>> from keys_rl.vocab import class_vectors, load_vectors
+    >>> from keys_rl.world.vocab import class_vectors, load_vectors
     >>> wv = load_vectors()                       # bundled GloVe-6B-50d subset
     >>> wv.dim, "kitchen-table" in wv, "flibbertigibbet" in wv
     (50, True, False)
@@ -65,7 +65,6 @@ import torch
 from keys_rl.errors import ConfigError, KeysRLError
 
 __all__ = [
-    "POSE_TOKEN",
     "UnknownWordError",
     "VectorFileNotFoundError",
     "WordVectors",
@@ -76,7 +75,7 @@ __all__ = [
 ]
 
 POSE_TOKEN = "<pose>"
-DATA_DIR = Path(__file__).resolve().parent / "data"
+DATA_DIR = Path(__file__).resolve().parents[1] / "data"
 BUNDLED_TABLE = DATA_DIR / "glove50.npz"
 HOUSEHOLD_WORDS = DATA_DIR / "household_words.txt"
 DEFAULT_CACHE_DIR = "~/.cache/keys_rl/vectors"
@@ -157,7 +156,7 @@ def household_words() -> list[str]:
     table and is the reference set of ``preprocess=center``.
 
     Example:
-        >>> from keys_rl.vocab import household_words
+        >>> from keys_rl.world.vocab import household_words
         >>> "kitchen-table" in household_words() and "toothbrush" in household_words()
         True
     """
@@ -181,7 +180,7 @@ class WordVectors:
 
     Example:
         >>> import torch
-        >>> from keys_rl.vocab import WordVectors
+        >>> from keys_rl.world.vocab import WordVectors
         >>> wv = WordVectors(["dining", "table"], torch.eye(2), source="toy table")
         >>> wv.vector("Dining-Table")
         tensor([0.5000, 0.5000])
@@ -280,7 +279,7 @@ def read_vec(path: str | Path, tokens: Iterable[str] | None = None) -> tuple[lis
 
     Example:
         >>> import tempfile, pathlib
-        >>> from keys_rl.vocab import read_vec
+        >>> from keys_rl.world.vocab import read_vec
         >>> f = pathlib.Path(tempfile.mkdtemp()) / "x.vec"
         >>> _ = f.write_text("3 2\\nsofa 1 0\\nbed 0 1\\nfridge 1 1\\n")
         >>> read_vec(f, {"bed", "fridge", "lamp"})[0]
@@ -422,7 +421,7 @@ def load_vectors(cfg=None, words: Iterable[str] | None = None) -> WordVectors:
     requested tokens, so the next load is instant.
 
     Example:
-        >>> from keys_rl.vocab import load_vectors
+        >>> from keys_rl.world.vocab import load_vectors
         >>> load_vectors({"source": "bundled"}).source
         'bundled GloVe-6B-50d table'
     """
@@ -466,7 +465,7 @@ def class_vectors(names: list[str], cfg=None, *, vectors: WordVectors | None = N
         UnknownWordError: a name has no vector in the source.
 
     Example:
-        >>> from keys_rl.vocab import class_vectors
+        >>> from keys_rl.world.vocab import class_vectors
         >>> y = class_vectors(["<pose>", "keys", "t-shirt"], {"preprocess": "unit"})
         >>> y.norm(dim=1).round(decimals=4)
         tensor([0., 1., 1.])

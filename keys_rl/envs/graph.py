@@ -9,15 +9,15 @@ to pose ``v`` is the length of the shortest pose path
     d(s, v) = \min_{s = u_0, u_1, \ldots, u_k = v} \; \sum_{i=1}^{k} w(u_{i-1}, u_i),
 
 where ``w`` is the edge length (:attr:`SemanticMap.edge_lengths
-<keys_rl.maps_io.SemanticMap.edge_lengths>`, or a layout's ``edge_length``), or 1 on a
+<keys_rl.world.maps.SemanticMap.edge_lengths>`, or a layout's ``edge_length``), or 1 on a
 map without lengths (hops; the generator's maps). Unreachable poses are at ``inf``.
 Dijkstra's algorithm with a binary heap (breadth-first search when every weight is 1),
 ``O((P + E) log P)`` per source in plain Python: a few milliseconds for a 1000-pose map.
 
 Example:
     >>> import torch
-    >>> from keys_rl.graph import pose_distances, shortest_path_to_any
-    >>> from keys_rl.maps_io import load_map
+    >>> from keys_rl.envs.graph import pose_distances, shortest_path_to_any
+    >>> from keys_rl.world import load_map
     >>> m = load_map("examples/apartment.json", "paper")
     >>> d = pose_distances(m, m.pose_index("p00"))          # [P] metres from pose p00
     >>> sees_fridge = torch.zeros(m.num_poses, dtype=torch.bool)
@@ -90,7 +90,7 @@ def pose_distances(graph, source) -> torch.Tensor:
     """Geodesic distances from a source pose to every pose (edge lengths, or hops).
 
     Args:
-        graph: a :class:`~keys_rl.maps_io.SemanticMap`, or a layout / observation
+        graph: a :class:`~keys_rl.world.maps.SemanticMap`, or a layout / observation
             TensorDict (``pose_mask``, ``edge_index``, ``edge_mask`` and optionally
             ``edge_length``; any batch size ``S``). Only edges between two pose nodes are
             travelled.
@@ -109,7 +109,7 @@ def pose_distances(graph, source) -> torch.Tensor:
         KeysRLError: the source is not a pose, or a length is negative or not finite.
 
     Example:
-        >>> from keys_rl.maps_io import load_map
+        >>> from keys_rl.world import load_map
         >>> m = load_map("examples/apartment.json", "paper")
         >>> td = m.to_layout()
         >>> torch.equal(pose_distances(td, 0)[0, : m.num_poses], pose_distances(m, 0))
@@ -117,7 +117,7 @@ def pose_distances(graph, source) -> torch.Tensor:
     """
     if isinstance(graph, TensorDictBase):
         return _layout_distances(graph, source)
-    from keys_rl.maps_io import SemanticMap
+    from keys_rl.world import SemanticMap
 
     if not isinstance(graph, SemanticMap):
         raise KeysRLError(f"pose_distances takes a SemanticMap or a layout TensorDict, got {type(graph).__name__}.")

@@ -26,8 +26,8 @@ hidden model on every machine.
 
 Example:
     >>> import torch
-    >>> from keys_rl.ontology import Ontology
-    >>> from keys_rl.world import WorldConfig, generate_layouts
+    >>> from keys_rl.world.ontology import Ontology
+    >>> from keys_rl.world.generator import WorldConfig, generate_layouts
     >>> onto = Ontology.load("paper")
     >>> maps = generate_layouts(4, WorldConfig(), onto, torch.Generator().manual_seed(0))
     >>> maps["node_class"].shape, maps["edge_index"].shape
@@ -44,7 +44,7 @@ from tensordict import TensorDict
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.ontology import Ontology
+from keys_rl.world.ontology import Ontology
 
 
 @dataclass(frozen=True)

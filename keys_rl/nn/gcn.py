@@ -49,8 +49,8 @@ rollout they get placeholder logits 0, and their action is never used.
 Example:
     >>> import torch
     >>> from keys_rl import SemanticMapEnv
-    >>> from keys_rl.models import GCNPolicyNet, make_actor
-    >>> from keys_rl.vocab import class_vectors
+    >>> from keys_rl.nn.gcn import GCNPolicyNet, make_actor
+    >>> from keys_rl.world import class_vectors
     >>> env = SemanticMapEnv(batch_size=2, seed=0)
     >>> net = GCNPolicyNet(class_vectors(env.ontology.classes))
     >>> actor = make_actor(net)
@@ -647,7 +647,7 @@ def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K
     Example:
         >>> import torch
         >>> from keys_rl import SemanticMapEnv
-        >>> from keys_rl.vocab import class_vectors
+        >>> from keys_rl.world import class_vectors
         >>> env = SemanticMapEnv(batch_size=3, seed=0)
         >>> actor = make_actor(GCNPolicyNet(class_vectors(env.ontology.classes)))
         >>> env.rollout(10, actor, break_when_all_done=True)["action"].shape[0]
@@ -670,12 +670,12 @@ def build_actor(model_cfg: Mapping, vocab_cfg, ontology) -> ProbabilisticActor:
     """The actor of a run's config: class vectors of ``ontology`` from ``vocab_cfg``, net from ``model_cfg``.
 
     Example:
-        >>> from keys_rl.ontology import Ontology
+        >>> from keys_rl.world import Ontology
         >>> actor = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))
         >>> sum(p.numel() for p in actor.parameters())
         13633
     """
-    from keys_rl.vocab import class_vectors
+    from keys_rl.world import class_vectors
 
     vectors = class_vectors(list(ontology.classes), vocab_cfg)
     return make_actor(GCNPolicyNet.from_config(model_cfg, vectors))
@@ -726,7 +726,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
     Example:
         >>> import torch
         >>> from keys_rl import SemanticMapEnv
-        >>> from keys_rl.vocab import class_vectors
+        >>> from keys_rl.world import class_vectors
         >>> env = SemanticMapEnv(batch_size=4, seed=0)
         >>> actor = make_actor(GCNPolicyNet(class_vectors(env.ontology.classes)))
         >>> env.rollout(10, EpisodeParamsCache(actor), break_when_all_done=True)["action"].shape[0]

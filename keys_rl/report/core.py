@@ -43,7 +43,7 @@ job raised), ``incomplete`` (started, neither file: still running or killed) and
 ``missing`` (in the sweep's grid, no run directory).
 
 Example:
-    >>> from keys_rl.report import pool
+    >>> from keys_rl.report.core import pool
     >>> pool([(2, 0.5, 0.5), (2, 1.0, 0.0)])  # two runs of two episodes: [0, 1] and [1, 1]
     (0.75, 0.4330127018922193, 4)
     >>> write_report("outputs/sweeps/paper_small")  # doctest: +SKIP
@@ -393,7 +393,7 @@ def unseen_class_similarity(config: dict) -> dict[str, dict]:
     """For each unseen target class: its nearest training target class by word-vector cosine.
 
     Uses the run's ``vocab`` config and ontology, on the class table the policy reads
-    (:func:`keys_rl.vocab.class_vectors`, preprocessing included; for ``preprocess=raw``
+    (:func:`keys_rl.world.vocab.class_vectors`, preprocessing included; for ``preprocess=raw``
     this is ``load_vectors(vocab).nearest(name, k=1, among=training targets)``).
 
     Returns:
@@ -403,8 +403,8 @@ def unseen_class_similarity(config: dict) -> dict[str, dict]:
     """
     import torch
 
-    from keys_rl.ontology import Ontology
-    from keys_rl.vocab import class_vectors
+    from keys_rl.world import Ontology
+    from keys_rl.world import class_vectors
 
     onto = Ontology.load((config.get("env") or {}).get("ontology", "paper"))
     targets, unseen = list(onto.targets), list(onto.unseen_targets)
@@ -870,7 +870,7 @@ def _order_classes(pooled: dict, config: dict, which: str) -> list[str]:
     for p in pooled.values():
         present |= set(p["per_class"])
     try:
-        from keys_rl.ontology import Ontology
+        from keys_rl.world import Ontology
 
         onto = Ontology.load((config.get("env") or {}).get("ontology", "paper"))
         names = list(getattr(onto, which))

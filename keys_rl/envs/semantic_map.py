@@ -21,7 +21,7 @@ observations of earlier steps in a rollout stay valid without copies.
 
 Paths (optional; the defaults leave the env exactly as without them). The robot moves
 along pose–pose edges, and a move from pose ``u`` to the next goal ``v`` travels the
-geodesic distance :math:`d(u, v)` of :mod:`keys_rl.graph` (edge lengths of a layout's
+geodesic distance :math:`d(u, v)` of :mod:`keys_rl.envs.graph` (edge lengths of a layout's
 ``edge_length``, else hops). ``start_pose`` puts the robot somewhere at every reset: a
 pose node index, or ``"random"`` (uniform over the poses, drawn from a generator of its
 own, so maps, targets and spawns stay those of the same seed without a start pose). With
@@ -69,8 +69,7 @@ from keys_rl import keys as K
 from keys_rl.baselines import uniform_choice
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.masks import host_reads_are_cheap, masked_max, rows_any
-from keys_rl.ontology import Ontology
-from keys_rl.world import WorldConfig, environment, generate_layouts
+from keys_rl.world import Ontology, WorldConfig, environment, generate_layouts
 
 _LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
 #: observation entries the env never changes within an episode (the map and the target)
@@ -104,7 +103,7 @@ def chain_coordinates(layouts: TensorDictBase,
         ``is_chain [n]`` bool.
 
     Example:
-        >>> from keys_rl.ontology import Ontology
+        >>> from keys_rl.world import Ontology
         >>> from keys_rl.world import WorldConfig, environment
         >>> lay, _ = environment(0, WorldConfig(), Ontology.load("paper"))
         >>> coord, chain = chain_coordinates(lay)
@@ -185,7 +184,7 @@ class SemanticMapEnv(EnvBase):
         privileged: also write ``oracle_prob`` / ``oracle_paper`` (for the oracles): True
             for both, or a sequence of the ones wanted (each costs compute every step).
         world: a :class:`~keys_rl.world.WorldConfig` or mapping of its fields.
-        ontology: an :class:`~keys_rl.ontology.Ontology`, or a name/path for
+        ontology: an :class:`~keys_rl.world.Ontology`, or a name/path for
             :meth:`Ontology.load` (default ``"paper"``).
         seed: seed of the env's generator (target spawns, target choice, fresh layouts).
         device: torch device of every tensor.
@@ -356,7 +355,7 @@ class SemanticMapEnv(EnvBase):
 
     def _setup_bank_metric(self, edge_length: torch.Tensor | None) -> None:
         """Chain coordinates of the fixed layouts; a connectivity check for the others (their tables come lazily)."""
-        from keys_rl.graph import pose_distances
+        from keys_rl.envs.graph import pose_distances
 
         self._bank_edge_length = edge_length
         self._bank_coord, self._bank_chain = chain_coordinates(self._layouts, edge_length)
@@ -493,7 +492,7 @@ class SemanticMapEnv(EnvBase):
         Advances the rows' episode counters and draws their layouts (a fresh map each,
         or their environment id's) and :meth:`_spawn_draws`; :meth:`_episode_state` of
         the layouts and draws is the rows' new state. Nothing else draws from the env's
-        generator, so a stack of envs (:class:`keys_rl.agents.AgentStackEnv`) draws each
+        generator, so a stack of envs (:class:`keys_rl.envs.AgentStackEnv`) draws each
         member's episodes with that member's generator and builds their states once.
         """
         B = self.batch_size[0]

@@ -9,10 +9,10 @@ rows ``[k B, (k+1) B)`` of every batch and has everything a single run of it wou
   the episodes' states from those draws and every step, which draw no random numbers,
   run once for all ``K B`` rows;
 * **its weights**: :class:`StackedPolicyNet` runs agent ``k``'s own
-  :class:`~keys_rl.models.GCNPolicyNet` on its rows (initialised from its own seed), so a
+  :class:`~keys_rl.nn.GCNPolicyNet` on its rows (initialised from its own seed), so a
   row's logits and the gradients of agent ``k``'s weights are computed exactly as in the
   single run, on exactly the same tensors;
-* **its actions**: :class:`~keys_rl.models.WaveUniforms` draws the sampler's uniform numbers
+* **its actions**: :class:`~keys_rl.nn.WaveUniforms` draws the sampler's uniform numbers
   of agent ``k``'s rows from a generator holding the global RNG state its single run would
   have, a whole wave's at once (as the single run does), so the agents' streams do not
   depend on how long the other agents' episodes last;
@@ -30,8 +30,8 @@ The result is that agent ``k`` of a stack ends with the weights of the single ru
 Example:
     >>> import torch
     >>> from keys_rl import SemanticMapEnv
-    >>> from keys_rl.models import GCNPolicyNet, WaveUniforms, make_actor
-    >>> from keys_rl.vocab import class_vectors
+    >>> from keys_rl.nn import GCNPolicyNet, StackedPolicyNet, WaveUniforms, make_actor
+    >>> from keys_rl.world import class_vectors
     >>> world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
     >>> env = AgentStackEnv([SemanticMapEnv(batch_size=4, env_id=i, seed=i, world=world) for i in (0, 1)])
     >>> vectors = class_vectors(env.ontology.classes)
@@ -51,11 +51,10 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor, nn
 
-from keys_rl.envs import SemanticMapEnv
+from keys_rl.envs.semantic_map import SemanticMapEnv
 from keys_rl.errors import ConfigError
-from keys_rl.models import GCNPolicyNet
 
-__all__ = ["AgentStackEnv", "StackedPolicyNet"]
+__all__ = ["AgentStackEnv"]
 
 
 class AgentStackEnv(SemanticMapEnv):
@@ -182,30 +181,3 @@ def _pad_to_common_width(states: list[TensorDictBase]) -> list[TensorDictBase]:
                 v = s.get(key)
                 s.set(key, torch.nn.functional.pad(v, (0, width - v.shape[-1])), inplace=False)
     return out
-
-
-class StackedPolicyNet(nn.Module):
-    """``K`` policy networks side by side: network ``k`` computes the logits of rows ``[kB, (k+1)B)``.
-
-    Takes the inputs of :class:`~keys_rl.models.GCNPolicyNet` with a leading batch
-    dimension of exactly ``K * rows`` and returns their logits; each network sees its own
-    rows only, so its outputs and gradients are those of a single run of it.
-
-    Args:
-        nets: the ``K`` networks (e.g. each built under its own seed).
-        rows: rows per agent ``B``.
-    """
-
-    def __init__(self, nets: Sequence[GCNPolicyNet], rows: int):
-        super().__init__()
-        self.nets = nn.ModuleList(nets)
-        self.rows = int(rows)
-
-    def forward(self, *inputs: Tensor | None) -> Tensor:
-        K, B = len(self.nets), self.rows
-        n = inputs[0].shape[0]
-        if n != K * B:
-            raise ValueError(f"StackedPolicyNet of {K} agents x {B} rows got {n} rows; it runs on whole stacked "
-                             "batches only (evaluate an agent with its own network, stack.nets[k]).")
-        outs = [net(*(x if x is None else x[k * B:(k + 1) * B] for x in inputs)) for k, net in enumerate(self.nets)]
-        return torch.cat(outs)

@@ -16,7 +16,7 @@ and the environment. Every node of a map carries a *class id*, an index into
 Class id 0 is the pose token (pose nodes carry the zero word vector, as in the paper).
 
 Example:
-    >>> from keys_rl.ontology import Ontology
+    >>> from keys_rl.world.ontology import Ontology
     >>> onto = Ontology.load("paper")
     >>> len(onto.rooms), len(onto.furniture), len(onto.targets), len(onto.unseen_targets)
     (4, 17, 20, 18)
@@ -37,7 +37,7 @@ import yaml
 from keys_rl.errors import KeysRLError
 
 POSE_TOKEN = "<pose>"
-ONTOLOGY_DIR = Path(__file__).resolve().parent.parent / "conf" / "ontology"
+ONTOLOGY_DIR = Path(__file__).resolve().parents[2] / "conf" / "ontology"
 
 
 class OntologyError(KeysRLError, ValueError):

@@ -87,7 +87,7 @@ class ReinforceLoss(LossModule):
     r"""REINFORCE with reward-to-go, an optional baseline and an optional entropy bonus.
 
     Args:
-        actor_network: a probabilistic actor (e.g. :func:`keys_rl.models.make_actor`)
+        actor_network: a probabilistic actor (e.g. :func:`keys_rl.nn.make_actor`)
             whose ``get_dist`` rebuilds the action distribution from observations.
 
     Keyword Args:
@@ -100,15 +100,15 @@ class ReinforceLoss(LossModule):
         episode_static: the actor's distribution parameters (the logits, not the mask)
             stay the same within an episode, so they are computed once per episode from
             its first observation and combined with every step's stored mask. Exact for
-            :class:`~keys_rl.models.GCNPolicyNet` (it reads the map and the target, which
+            :class:`~keys_rl.nn.GCNPolicyNet` (it reads the map and the target, which
             do not change within an episode) and ``T`` times cheaper; leave it False for
             actors that read step-dependent inputs. If the rollout's first step already
             holds those parameters *with gradients* (collected by
-            :class:`~keys_rl.models.EpisodeParamsCache` with ``keep_graph=True`` and the
+            :class:`~keys_rl.nn.EpisodeParamsCache` with ``keep_graph=True`` and the
             current weights), they are used as they are and the loss runs no forward pass;
             so are the ``episode_params`` handed to :meth:`forward`.
         groups: the rollout's rows are ``groups`` independent agents of ``B / groups``
-            rows each, agent after agent (a stack, :mod:`keys_rl.agents`). Baselines are
+            rows each, agent after agent (a stack, :mod:`keys_rl.envs.stack`). Baselines are
             computed within each agent's rows, each agent's objective is normalised by its
             own row count, ``loss_objective`` is the sum of the agents' objectives (so each
             agent's parameters get exactly its own gradient), and the logged statistics
@@ -126,8 +126,8 @@ class ReinforceLoss(LossModule):
     Example:
         >>> import torch
         >>> from keys_rl import SemanticMapEnv
-        >>> from keys_rl.models import GCNPolicyNet, make_actor
-        >>> from keys_rl.vocab import class_vectors
+        >>> from keys_rl.nn import GCNPolicyNet, make_actor
+        >>> from keys_rl.world import class_vectors
         >>> env = SemanticMapEnv(batch_size=4, seed=0, world={"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15})
         >>> actor = make_actor(GCNPolicyNet(class_vectors(env.ontology.classes)))
         >>> loss = ReinforceLoss(actor, gamma=0.9, baseline="batch_mean", entropy_coeff=0.01)
@@ -276,13 +276,13 @@ class ReinforceLoss(LossModule):
         """``(log_prob, entropy)`` ``[M]`` of the stored actions under the actor's distribution at the valid steps.
 
         For :class:`~torchrl.modules.MaskedCategorical` with a dense mask (the GCN actor)
-        both come from :func:`~keys_rl.models.masked_probs` of the parameters —
+        both come from :func:`~keys_rl.nn.masked_probs` of the parameters —
         the distribution's own normalised logits up to float rounding — without building
         the distribution (its ``logsumexp`` normalisation is the slow part on CPU); other
         distributions use their ``log_prob`` and ``entropy``. The entropy is only
         differentiated when ``entropy_coeff > 0`` (a logged statistic otherwise).
         """
-        from keys_rl.models import masked_categorical_keys, masked_probs
+        from keys_rl.nn.gcn import masked_categorical_keys, masked_probs
 
         actor = self.actor_network
         keys = masked_categorical_keys(actor)
@@ -349,7 +349,7 @@ class ReinforceLoss(LossModule):
             tensordict: the rollout.
             episode_params: with ``episode_static``, the ``[B]`` distribution parameters of
                 every episode computed *with gradients* by the current weights (e.g.
-                :attr:`keys_rl.models.EpisodeParamsCache.graph_params`): used instead of the
+                :attr:`keys_rl.nn.EpisodeParamsCache.graph_params`): used instead of the
                 network's forward pass, and cheaper in the backward pass than the same
                 parameters stored as ``[B, T]`` broadcast entries of the rollout.
         """
@@ -409,8 +409,8 @@ class ProxyLoss(LossModule):
     the paper). Landmark nodes never enter the loss.
 
     Args:
-        actor_network: the actor of :func:`keys_rl.models.make_actor` (or a
-            :class:`~keys_rl.models.GCNPolicyNet`); the same weights the navigation task uses.
+        actor_network: the actor of :func:`keys_rl.nn.make_actor` (or a
+            :class:`~keys_rl.nn.GCNPolicyNet`); the same weights the navigation task uses.
 
     Keyword Args:
         pos_weight: weight of positive poses (positives are rare: a few percent).
@@ -423,8 +423,8 @@ class ProxyLoss(LossModule):
 
     Example:
         >>> import torch
-        >>> from keys_rl.models import build_actor
-        >>> from keys_rl.ontology import Ontology
+        >>> from keys_rl.nn import build_actor
+        >>> from keys_rl.world import Ontology
         >>> from keys_rl.pretrain import proxy_batch
         >>> from keys_rl.world import WorldConfig
         >>> onto = Ontology.load("paper")
@@ -462,7 +462,7 @@ class ProxyLoss(LossModule):
     @staticmethod
     def pose_logits(network, tensordict: TensorDictBase) -> torch.Tensor:
         """Per-node logits of the policy network (``action_mask`` = the poses to score)."""
-        from keys_rl.models import GCNPolicyNet, policy_net
+        from keys_rl.nn import GCNPolicyNet, policy_net
 
         net = network if isinstance(network, GCNPolicyNet) else policy_net(network)
         return net(*(tensordict.get(k) for k in (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.POSE_MASK)))
