@@ -7,6 +7,7 @@ defaults:
 policy: random          # a baseline name (random | oracle | oracle_paper) or a policy checkpoint file
 seed: 0                 # env generator seed (and the baselines' own generator): same seed, same episodes
 device: cpu
+threads: null          # torch.set_num_threads; null: all cores available to the process
 malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse (keys_rl/runtime.py); false: glibc's defaults
 
 eval:

@@ -26,6 +26,7 @@ Example:
 
 from __future__ import annotations
 
+import difflib
 import functools
 import json
 import os
@@ -34,6 +35,13 @@ import textwrap
 import time
 import traceback
 from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import OverrideType
+from hydra.types import RunMode
+from omegaconf import OmegaConf
 
 from keys_rl.errors import KeysRLError
 
@@ -66,14 +74,11 @@ def format_user_error(err: BaseException) -> str:
 def _hydra_job():
     """``(run_dir, is_multirun, overrides)`` of the current Hydra job, or ``None`` outside Hydra."""
     try:
-        from hydra.core.hydra_config import HydraConfig
-        from hydra.types import RunMode
-
         if not HydraConfig.initialized():
             return None
         hc = HydraConfig.get()
         return Path(hc.runtime.output_dir), hc.mode == RunMode.MULTIRUN, list(hc.overrides.task)
-    except Exception:  # noqa: BLE001 - no Hydra, or no job config: behave like a plain CLI
+    except Exception:  # noqa: BLE001 - no job config: behave like a plain CLI
         return None
 
 
@@ -160,18 +165,11 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
     train.episodes? ...`` and exits :data:`USER_ERROR_EXIT`. Anything it cannot judge
     (a parse error, an unknown group option, ``+key=`` additions) is left to Hydra.
     """
-    import difflib
-
     argv = sys.argv[1:] if argv is None else argv
     args = [a for a in argv if not a.startswith("-") and "=" in a]
     if not args:
         return
     try:
-        from hydra import compose, initialize_config_dir
-        from hydra.core.override_parser.overrides_parser import OverridesParser
-        from hydra.core.override_parser.types import OverrideType
-        from omegaconf import OmegaConf
-
         parsed = OverridesParser.create().parse_overrides(args)
         choices, values = [], []
         for o in parsed:

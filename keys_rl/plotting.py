@@ -3,7 +3,7 @@
 A :class:`matplotlib.figure.Figure` made directly renders to PNG with the Agg canvas, so the
 library never switches the caller's matplotlib backend (``matplotlib.use``), keeps no figure
 in ``pyplot``'s global registry (nothing to close) and does not import ``pyplot``, which
-costs part of a second in every job of a sweep.
+would add to the start-up of every job of a sweep.
 
 Example:
     >>> import tempfile, pathlib
@@ -17,12 +17,12 @@ Example:
 
 from __future__ import annotations
 
+from matplotlib.figure import Figure
+
 __all__ = ["subplots"]
 
 
 def subplots(nrows: int = 1, ncols: int = 1, **kwargs):
     """``(figure, axes)`` as ``pyplot.subplots`` returns them; ``figsize``/``dpi`` go to the figure."""
-    from matplotlib.figure import Figure
-
     fig = Figure(**{k: kwargs.pop(k) for k in ("figsize", "dpi") if k in kwargs})
     return fig, fig.subplots(nrows, ncols, **kwargs)

@@ -4,8 +4,8 @@
 *mmap threshold*, 128 KiB at start) with a fresh ``mmap`` and gives it back to the kernel
 with ``munmap`` when it is freed. A training update allocates and frees the same
 multi-megabyte tensors (a ``[20, 1000, 64]`` hidden layer is 5 MB) dozens of times, and
-every fresh mapping is zero-filled page by page on first touch (the README gives the
-command that measured it: 367k → 88k minor page faults over 12,800 training episodes).
+every fresh mapping is zero-filled page by page on first touch (``docs/performance.md``
+has the measurement).
 :func:`keep_freed_memory` raises the mmap threshold to 32 MiB and stops the heap from
 being trimmed, so freed blocks are reused; the numbers computed are the same (only
 where the memory comes from changes), and the process's resident memory stays at its
@@ -29,7 +29,7 @@ import sys
 
 import torch
 
-from keys_rl.errors import ConfigError
+from keys_rl.errors import check_int
 
 __all__ = ["MMAP_THRESHOLD", "configure_process", "keep_freed_memory", "set_threads"]
 
@@ -67,18 +67,16 @@ def set_threads(threads) -> int:
     """``torch.set_num_threads``: ``threads`` (a positive int) or, for None, every core this process may use."""
     if threads is None:
         threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ConfigError("threads", threads, "a positive integer or null", "threads=1, or threads=null for all cores")
+    check_int(threads, "threads", expected="a positive integer or null", fix="threads=1, or threads=null for all cores")
     torch.set_num_threads(threads)
     return threads
 
 
-def configure_process(cfg) -> int | None:
+def configure_process(cfg) -> int:
     """What the entry points (``train``, ``evaluate``, ``pretrain``) set from their config.
 
-    ``malloc_reuse`` (default true): :func:`keep_freed_memory`; ``threads``, where the
-    config has that field: :func:`set_threads`. Returns the thread count set (None:
-    the config has no ``threads`` field, torch's setting is left as it is).
+    ``malloc_reuse``: :func:`keep_freed_memory`; ``threads``: :func:`set_threads`.
+    Returns the thread count set.
     """
-    keep_freed_memory(bool(cfg.get("malloc_reuse", True)))
-    return set_threads(cfg.get("threads")) if "threads" in cfg else None
+    keep_freed_memory(bool(cfg["malloc_reuse"]))
+    return set_threads(cfg["threads"])

@@ -92,9 +92,12 @@ def test_train_with_auto_pretraining(tmp_path):
                                            "log.plot=false", "train.progress=false"])
     path = default_checkpoint(cfg)
     assert not path.exists()
-    train(cfg)
+    metrics = train(cfg)
     payload = load_checkpoint(path)
     assert payload["extra"]["kind"] == "proxy_pretraining"
+    # the run records the checkpoint it started from, not the config's "auto"
+    assert cfg.pretrained == "auto" and metrics["training"]["pretrained"] == str(path)
+    assert load_checkpoint(tmp_path / "run" / "policy.pt")["extra"]["pretrained"] == str(path)
     assert (path.parent / "pretrain_metrics.json").is_file()
     mtime = path.stat().st_mtime
     cfg.run_dir = str(tmp_path / "run2")

@@ -6,7 +6,10 @@ import subprocess
 import sys
 import time
 
+import pytest
 import torch
+
+from keys_rl.train_utils import format_summary
 
 TINY = ["env.world.num_poses=40", "env.world.landmarks_min=5", "env.world.landmarks_max=15",
         "env.world.edges_per_landmark=8", "env.unseen_ids.count=4", "train.batch_size=8", "train.episodes=4000",
@@ -54,7 +57,6 @@ def test_sigkill_then_resume_gives_the_uninterrupted_weights(tmp_path):
 
 
 def test_non_finite_loss_stops_before_the_update(tmp_path, monkeypatch):
-    import pytest
     from hydra import compose, initialize_config_dir
     from pathlib import Path
 
@@ -94,5 +96,24 @@ def test_snapshot_of_another_config_is_not_resumed(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "written by another config: starting over" in out and "resumed" not in out
     (tmp_path / "metrics.json").unlink()
-    train(cfg("train.lr=0.02", "resume=true"))  # same config as the snapshot now: continues
+    m = train(cfg("train.lr=0.02", "resume=true"))  # same config as the snapshot now: continues
     assert "resumed" in capsys.readouterr().out
+    # the speed counts this process's episodes only; the summary says where it resumed
+    t = m["training"]
+    assert t["episodes"] == 160 and t["resumed_at"] == 80
+    assert abs(t["episodes_per_second"] - 80 / t["seconds"]) < 1e-6 * t["episodes_per_second"]
+    assert "resumed at 80: 80 of them" in format_summary(m)
+
+
+def test_resume_without_the_killed_runs_directory_is_refused():
+    """A single run with resume=true and no run_dir would start in a new directory with nothing to continue."""
+    from hydra import compose, initialize_config_dir
+    from pathlib import Path
+
+    from keys_rl.errors import ConfigError
+    from keys_rl.train import train
+
+    with initialize_config_dir(config_dir=str(Path("conf").resolve()), version_base="1.3"):
+        cfg = compose("config", overrides=[*TINY, "train.episodes=64", "resume=true"])
+    with pytest.raises(ConfigError, match="run_dir=<the killed run's directory>"):
+        train(cfg)

@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+from pathlib import Path
+
 import pytest
 
 from keys_rl.errors import ConfigError
@@ -58,15 +60,18 @@ def test_set_threads_sets_torch_and_rejects_bad_values():
             set_threads(bad)
 
 
-def test_configure_process_sets_threads_only_where_the_config_has_the_field():
+def test_configure_process_sets_the_threads_of_every_entry_points_config():
     import torch
+    from hydra import compose, initialize_config_dir
 
     from keys_rl.runtime import configure_process
 
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parent.parent / "conf"), version_base="1.3"):
+        for name in ("config", "evaluate", "pretrain"):  # train, evaluate and pretrain all take threads=N
+            assert compose(name, overrides=["threads=1"]).threads == 1
     before = torch.get_num_threads()
     try:
-        torch.set_num_threads(1)
-        assert configure_process({"malloc_reuse": False}) is None and torch.get_num_threads() == 1  # evaluate's config
+        assert configure_process({"threads": 1, "malloc_reuse": False}) == 1 and torch.get_num_threads() == 1
         assert configure_process({"threads": 2, "malloc_reuse": False}) == 2 and torch.get_num_threads() == 2
         with pytest.raises(ConfigError, match="threads=0"):  # e.g. pretrain threads=0: an error, not ignored
             configure_process({"threads": 0, "malloc_reuse": False})

@@ -4,7 +4,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -84,9 +83,7 @@ def test_submitit_local_grid_then_failure_isolation_and_skipping(tmp_path):
     bad: it fails alone, and the finished points after it are skipped, not retrained."""
     sweep = tmp_path / "sweep"
     common = [f"hydra.sweep.dir={sweep}", "+experiment=paper_small", "seed=0", *FAST]
-    t0 = time.perf_counter()
     proc = _train(["hydra/launcher=submitit_local", "env.id=0,1", "variant=scratch,target_blind", *common])
-    seconds = time.perf_counter() - t0
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = collect(sweep)
     assert s.expected == 4 and not s.missing and len(s.complete) == 4, [(r.name, r.reason) for r in s.runs]
@@ -97,7 +94,6 @@ def test_submitit_local_grid_then_failure_isolation_and_skipping(tmp_path):
     assert blind.metrics["training"]["episodes"] == 64 and blind.config["model"]["target_blind"] is True
     assert blind.metrics["config"]["model"]["target_blind"] is True
     stamps = {r.name: (r.path / "metrics.json").stat().st_mtime_ns for r in s.complete}
-    assert seconds < 90, f"the 2x2 submitit_local grid took {seconds:.0f} s"
 
     # env.id=1000 lies in the held-out range: a user error in the first job of the sweep
     proc = _train(["hydra/launcher=basic", "env.id=1000,0,1", "variant=scratch", *common])

@@ -1,0 +1,91 @@
+"""Grid benchmark: a slice of a paper sweep run with its own command, extrapolated to the whole grid.
+
+Run by hand (not part of the tests: a timed test fails on a loaded machine for no fault of
+the code):
+
+    python benchmarks/grid_slice.py                               # +experiment=paper, 4 jobs, joblib, 2 at once
+    python benchmarks/grid_slice.py --preset paper_stacked --env-ids 0,1 --seeds 0
+    python benchmarks/grid_slice.py --launcher submitit_local --fast   # the test suite's tiny 2x2 grid
+
+It runs ``python -m keys_rl.train -m +experiment=<preset> hydra/launcher=<launcher>
+env.id=<ids> seed=<seeds> variant=<variant>`` into a temporary sweep directory, checks with
+:func:`keys_rl.report.collect` that every job finished, and prints the wall time, the
+seconds per job (from each run's ``metrics.json``: total and training) and the estimate for
+the preset's whole grid: ``wall x grid jobs / slice jobs`` (the slice keeps the launcher's
+parallelism, so the estimate does too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from keys_rl.report import collect, expected_jobs
+
+ROOT = Path(__file__).resolve().parent.parent
+#: the tiny maps and short runs of tests/test_sweep.py (a few seconds per job)
+FAST = ["env.world.num_poses=60", "env.world.landmarks_min=8", "env.world.landmarks_max=24",
+        "env.world.max_visibility=8", "env.world.edges_per_landmark=8", "train.episodes=64", "train.batch_size=32",
+        "log.every=32", "eval.episodes=20", "eval.batch_size=20", "eval.baselines=[random,oracle]",
+        "log.plot=false", "env.unseen_ids.count=2"]
+
+
+def grid_size(preset: str) -> int:
+    """The number of jobs of ``+experiment=<preset>``'s sweep."""
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=[f"+experiment={preset}"], return_hydra_config=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        hydra = {"sweeper": {"params": OmegaConf.to_container(cfg.hydra.sweeper.params)},
+                 "overrides": {"task": [f"+experiment={preset}"]}}
+        OmegaConf.save(OmegaConf.create({"hydra": hydra}), Path(tmp) / "multirun.yaml")
+        return len(expected_jobs(tmp))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", default="paper")
+    p.add_argument("--launcher", default="joblib", help="joblib | submitit_local | basic")
+    p.add_argument("--n-jobs", type=int, default=2, help="joblib: jobs at once")
+    p.add_argument("--env-ids", default="0,1")
+    p.add_argument("--seeds", default="0,1")
+    p.add_argument("--variant", default="scratch")
+    p.add_argument("--fast", action="store_true", help="the test suite's tiny maps and short runs")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep = Path(tmp) / "sweep"
+        cmd = [sys.executable, "-m", "keys_rl.train", "-m", f"+experiment={args.preset}",
+               f"hydra/launcher={args.launcher}", f"env.id={args.env_ids}", f"seed={args.seeds}",
+               f"variant={args.variant}", f"hydra.sweep.dir={sweep}", *(FAST if args.fast else [])]
+        if args.launcher == "joblib":
+            cmd.append(f"hydra.launcher.n_jobs={args.n_jobs}")
+        print("$", " ".join(cmd[1:]), flush=True)
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            print(proc.stderr[-3000:], file=sys.stderr)
+            return 1
+        runs = collect(sweep).complete
+        if not runs:
+            print("no run finished", file=sys.stderr)
+            return 1
+        per_job = sorted(r.metrics["seconds_total"] for r in runs)
+        training = sorted(r.metrics["training"]["seconds"] for r in runs)
+    total = grid_size(args.preset)
+    print(f"{len(runs)} jobs finished in {wall:.1f} s (wall); per job {per_job[0]:.1f}-{per_job[-1]:.1f} s, "
+          f"of which training {training[0]:.1f}-{training[-1]:.1f} s")
+    print(f"+experiment={args.preset}: {total} jobs -> about {wall * total / len(runs) / 3600:.2f} h "
+          f"({wall:.1f} s x {total} / {len(runs)}) with this launcher")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
