@@ -104,7 +104,7 @@ def proxy_metrics(net, batches: list[TensorDict]) -> dict:
     highest-scored poses, ``k`` = number of positives; ``precision``/``recall`` at
     probability 0.5; ``bce``; ``positives``: fraction of positive poses.
     """
-    from keys_rl.objectives.reinforce import ProxyLoss
+    from keys_rl.objectives import ProxyLoss
 
     scores, labels, losses = [], [], []
     for td in batches:
@@ -164,7 +164,7 @@ def pretrain(cfg) -> dict:
 
     from keys_rl.checkpoint import save_checkpoint
     from keys_rl.nn import build_actor, policy_net
-    from keys_rl.objectives.reinforce import ProxyLoss
+    from keys_rl.objectives import ProxyLoss
 
     p = cfg.proxy
     for field in ("steps", "batch_size", "eval_batches"):

@@ -1,4 +1,4 @@
-"""Tests of keys_rl.objectives.ReinforceLoss: returns, masking, baselines, gradient sign, keys."""
+"""Tests of keys_rl.objectives.ReinforceLoss: masking, baselines, gradient sign, keys (returns: test_returns.py)."""
 
 import pytest
 import torch
@@ -8,7 +8,7 @@ from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
 from keys_rl.nn import GCNPolicyNet, make_actor
-from keys_rl.objectives import ReinforceLoss, episode_stats, reward_to_go, valid_steps
+from keys_rl.objectives import ReinforceLoss, episode_stats, valid_steps
 from keys_rl.world import Ontology
 from keys_rl.world import class_vectors
 
@@ -25,15 +25,6 @@ def rollout_of(tiny_world, vectors, batch_size=8, seed=0, budget=10):
     with torch.no_grad():
         ro = env.rollout(budget, actor, break_when_all_done=True)
     return actor, ro
-
-
-def test_valid_steps_and_reward_to_go_by_hand():
-    done = torch.tensor([[0, 0, 1, 1], [1, 1, 1, 1], [0, 0, 0, 1]], dtype=torch.bool)[..., None]
-    valid = valid_steps(done)
-    assert valid.tolist() == [[True, True, True, False], [True, False, False, False], [True, True, True, True]]
-    reward = torch.tensor([[0, 0, 1, 1], [1, 1, 1, 1], [0, 0, 0, 0]], dtype=torch.float)  # padding repeats rewards
-    g = reward_to_go(reward, valid, 0.5)
-    torch.testing.assert_close(g, torch.tensor([[0.25, 0.5, 1.0, 0.0], [1.0, 0, 0, 0], [0, 0, 0, 0]]))
 
 
 def test_batch_mean_baseline_is_leave_one_out_per_step():
