@@ -16,18 +16,19 @@ with ``"_step"`` marking the rows still playing from the second step on, exactly
   back as ``[B, T, ...]`` views of it (stride 0 along ``T``), read-only;
 - every other entry is kept per step and stacked once at the end, where the rows past
   their episode's end get their last step's values: what ``rollout``'s per-step
-  ``torch.where`` over the whole TensorDict gives (on CPU ``where`` over one ``[64, 1500]``
-  mask alone costs about 0.5 ms; bitwise ops on it 0.03 ms);
+  ``torch.where`` over the whole TensorDict gives;
 - nothing else: ``rollout``'s generic per-step work (a copy and a ``where`` of the stored
   step, the done check over the done spec) and its final stack of TensorDicts are what the
-  loop leaves out (the README's Performance section has the measured difference).
+  loop leaves out (``benchmarks/throughput.py`` measures the difference).
 
-Off the CPU (:func:`keys_rl.masks.host_reads_are_cheap`) the loop never waits for the
-device: reading "does any row still play?" at every step would. Every row steps (no
-``"_step"``; the rows past their end get the same fill), that check is read once the
-device has computed it (a non-blocking copy), one or more steps late, and the steps
+The loop has two ways to stop, chosen once per call by
+:func:`keys_rl.masks.host_reads_are_cheap`. On the CPU it reads "does any row still
+play?" after every step and marks the rows still playing with ``"_step"``. Off the CPU it
+never waits for the device, which that read would: every row steps (no ``"_step"``; the
+rows past their end get the same fill), the check is read once the device has computed
+it (:class:`_HostFlag`, a non-blocking copy), one or more steps late, and the steps
 recorded after the last one any row played are dropped: the same rollout, with the steps
-a training update takes free of host reads (``tests/test_speedups.py`` counts them).
+a training update takes free of host reads (tested by counting them).
 
 Example:
     >>> import torch
@@ -134,10 +135,20 @@ class _Steps:
             fill = bool(rows.numel())
             for key, values in self.steps.items():
                 stacked = torch.stack(values[:T], 1)
-                if fill:  # copy whole rows (a gather over [B, T, N] booleans is ~10x slower on CPU)
+                if fill:  # copy whole rows: each (row, t) after the row's end takes the row's last step
                     stacked[rows, steps] = stacked[rows, last[rows, 0]]
                 out.set(key, stacked)
         return out.refine_names(..., "time")
+
+
+def _still_playing(td: TensorDictBase, done_keys: Sequence, playing: torch.Tensor | None) -> torch.Tensor:
+    """``[B]`` bool: the rows ``playing`` (None: all) that ended in no done entry (done, terminated, ...) of ``td``."""
+    ended = None
+    for key in done_keys:
+        value = td.get(key)
+        ended = value if ended is None else ended | value
+    still = ~ended.reshape(td.shape[0])
+    return still if playing is None else playing & still
 
 
 def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence = EPISODE_STATIC_KEYS
@@ -164,6 +175,7 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
     kept = _Steps(static_keys)
     B = env.batch_size[0]
     td, playing = env.reset(), None
+    read_now = host_reads_are_cheap(td.get(env.done_keys[0]))  # the one place that picks the way to stop
     lagged = None  # off the CPU: whether any row plays the step just taken, read once the device has computed it
     for t in range(max_steps):
         out = policy(td)
@@ -177,20 +189,14 @@ def rollout_episodes(env, max_steps: int, policy=None, *, static_keys: Sequence 
         if t == max_steps - 1:
             break
         td = next_td
-        ended = None  # done in any done entry (done, terminated, truncated, ...): the row stops playing
-        for key in env.done_keys:
-            value = td.get(key)
-            ended = value if ended is None else ended | value
-        still = ~ended.reshape(B)
-        playing = still if playing is None else playing & still
-        if host_reads_are_cheap(playing):
+        playing = _still_playing(td, env.done_keys, playing)
+        if read_now:
             if not bool(playing.any()):
                 break
             td.set("_step", playing)  # the rows still playing (env.step pops it again)
         else:
-            # reading the check now would wait for the device at every step: every row steps (the rows past their
-            # end get the recorder's fill, as with "_step"), the check is read once it is computed, and the steps
-            # recorded past the last one played are dropped
+            # every row steps (the rows past their end get the recorder's fill, as with "_step"), the check is read
+            # once it is computed, and the steps recorded past the last one played are dropped
             if lagged is not None and lagged.known_false():
                 break
             lagged = _HostFlag(any_true(playing))
