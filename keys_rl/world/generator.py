@@ -36,6 +36,7 @@ Example:
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import asdict, dataclass, fields
 
@@ -102,8 +103,6 @@ class WorldConfig:
         names = {f.name for f in fields(cls)}
         extra = sorted(set(cfg) - names)
         if extra:
-            import difflib
-
             hint = {e: difflib.get_close_matches(e, names, n=1) for e in extra}
             raise ConfigError(f"env.world.{extra[0]}", cfg[extra[0]], f"one of the fields {sorted(names)}", f"did you mean {hint}?")
         return cls(**cfg)

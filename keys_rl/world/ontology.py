@@ -26,6 +26,7 @@ Example:
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
@@ -125,8 +126,6 @@ class Ontology:
                 allowed = _name_list(allowed, where)
                 bad = [f for f in allowed if f not in furniture]
                 if bad:
-                    import difflib
-
                     hints = {b: difflib.get_close_matches(b, furniture, n=2) for b in bad}
                     raise OntologyError(
                         f"{where}: unknown furniture {bad} (closest: {hints}). Spawn rules may only "
@@ -194,6 +193,20 @@ class Ontology:
             table[r, : len(fs)] = torch.tensor([self._index[f] for f in fs])
         counts = torch.tensor([len(f) for f in self.room_furniture])
         return table, counts
+
+
+def as_ontology(ontology: Ontology | str | Path | None) -> Ontology:
+    """``ontology`` itself if it is an :class:`Ontology`, else :meth:`Ontology.load` of it (``None``: ``"paper"``).
+
+    The one place where an argument that takes an ontology or its name/path is turned into
+    an :class:`Ontology`.
+
+    Example:
+        >>> onto = as_ontology("paper")
+        >>> as_ontology(onto) is onto, as_ontology(None).name
+        (True, 'paper')
+    """
+    return ontology if isinstance(ontology, Ontology) else Ontology.load(ontology or "paper")
 
 
 @lru_cache(maxsize=32)

@@ -1,0 +1,99 @@
+"""The ``keys_rl.map`` format's constants, schema and error (the format itself: :mod:`keys_rl.world.maps`).
+
+Example:
+    >>> from keys_rl.world.maps.format import FORMAT, VERSION, MapFormatError
+    >>> FORMAT, VERSION
+    ('keys_rl.map', 1)
+    >>> str(MapFormatError("flat.json", "poses[4]", "a room name", got=3, id="p4", field="room"))
+    "flat.json: poses[4] (id 'p4'), field 'room': expected a room name, got the number 3."
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Mapping
+
+from keys_rl.errors import KeysRLError
+from keys_rl.world.vocab import split_name
+
+__all__ = ["FORMAT", "VERSION", "MapFormatError"]
+
+FORMAT = "keys_rl.map"
+VERSION = 1
+
+#: the fields of the top-level object
+TOP_FIELDS = ("format", "version", "name", "meta", "poses", "landmarks", "edges", "visibility")
+#: the fields of each section's records
+FIELDS = {
+    "poses": ("id", "position", "room"),
+    "landmarks": ("id", "class", "position"),
+    "edges": ("source", "target", "length"),
+    "visibility": ("landmark", "pose"),
+}
+#: the fields a record must have
+REQUIRED_FIELDS = {"poses": ("id",), "landmarks": ("id", "class"), "edges": ("source", "target"),
+                   "visibility": ("landmark", "pose")}
+
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "<missing>"
+
+
+#: "no value was found" in a :class:`MapFormatError` (``None`` is JSON's ``null``)
+MISSING = _Missing()
+
+
+def json_kind(value) -> str:
+    """How a value reads in JSON terms: ``the string 'x'``, ``the number nan``, ``null``."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return f"the boolean {str(value).lower()}"
+    if isinstance(value, numbers.Number):
+        return f"the number {value!r}"
+    text = repr(value if not isinstance(value, tuple) else list(value))
+    text = text if len(text) <= 60 else text[:57] + "..."
+    if isinstance(value, str):
+        return f"the string {text}"
+    if isinstance(value, (list, tuple)):
+        return f"the array {text}"
+    if isinstance(value, Mapping):
+        return f"the object {text}"
+    return f"{text} ({type(value).__name__})"
+
+
+class MapFormatError(KeysRLError, ValueError):
+    """A map (file, dict or networkx graph) breaks the ``keys_rl.map`` format.
+
+    The message names the source, the record (``edges[12]``), its id where it has one,
+    the field, what was expected and what was found, e.g.::
+
+        flat.json: landmarks[3] (id 'l3'), field 'class': expected a class name with a
+        word vector in the bundled GloVe-6B-50d table, got the string 'sofabed'. ...
+
+    Attributes:
+        source (str): the file path, ``"<dict>"`` or ``"networkx graph"``.
+        where (str): the record, e.g. ``"poses[4]"`` or ``"the top level"``.
+        id: the record's id (``None`` if it has none or it is the broken field).
+        field (str | None): the offending field.
+    """
+
+    def __init__(self, source: str, where: str, expected: str, *, got=MISSING, id=None, field: str | None = None,
+                 hint: str | None = None, missing: bool = False):
+        loc = where + (f" (id {id!r})" if id is not None else "") + (f", field {field!r}" if field else "")
+        msg = f"{source}: {loc}: "
+        if missing:
+            msg += f"the field is missing; expected {expected}."
+        else:
+            msg += f"expected {expected}" + (f", got {json_kind(got)}" if got is not MISSING else "") + "."
+        if hint:
+            msg += f" {hint}"
+        super().__init__(msg)
+        self.source, self.where, self.id, self.field = source, where, id, field
+
+
+
+def class_key(name: str) -> tuple:
+    """What two class names must share to be the same class: their word tokens (``"TV"`` = ``"tv"``)."""
+    return tuple(split_name(name))
