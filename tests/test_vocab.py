@@ -9,15 +9,7 @@ import pytest
 import torch
 import yaml
 
-from keys_rl.world import vocab
-from keys_rl.world.vocab import (
-    POSE_TOKEN,
-    UnknownWordError,
-    WordVectors,
-    class_vectors,
-    household_words,
-    load_vectors,
-)
+from keys_rl.world import POSE_TOKEN, UnknownWordError, WordVectors, class_vectors, household_words, load_vectors, read_vec
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = yaml.safe_load((ROOT / "conf" / "ontology" / "paper.yaml").read_text())
@@ -151,13 +143,13 @@ def test_vec_reader_keeps_requested_words_and_caches(tmp_path, header):
 def test_read_vec_parses_only_wanted_lines(tmp_path):
     vec = tmp_path / "x.vec"
     vec.write_text("sofa 1 2 3\nbroken line with text\nbed 4 5 6\nsofa 7 8 9\nshort 1\n")
-    words, vectors = vocab.read_vec(vec, {"bed", "sofa", "lamp"})  # first occurrence wins
+    words, vectors = read_vec(vec, {"bed", "sofa", "lamp"})  # first occurrence wins
     assert words == ["sofa", "bed"] and vectors.dtype == np.float32
     np.testing.assert_array_equal(vectors, [[1, 2, 3], [4, 5, 6]])
     with pytest.raises(ValueError, match="line 2"):
-        vocab.read_vec(vec, {"sofa", "broken"})
+        read_vec(vec, {"sofa", "broken"})
     with pytest.raises(ValueError, match="line 5 .* 1 values, expected 3"):
-        vocab.read_vec(vec, {"sofa", "short"})
+        read_vec(vec, {"sofa", "short"})
 
 
 def test_missing_vec_file_error(tmp_path):

@@ -393,7 +393,7 @@ def unseen_class_similarity(config: dict) -> dict[str, dict]:
     """For each unseen target class: its nearest training target class by word-vector cosine.
 
     Uses the run's ``vocab`` config and ontology, on the class table the policy reads
-    (:func:`keys_rl.world.vocab.class_vectors`, preprocessing included; for ``preprocess=raw``
+    (:func:`keys_rl.world.class_vectors`, preprocessing included; for ``preprocess=raw``
     this is ``load_vectors(vocab).nearest(name, k=1, among=training targets)``).
 
     Returns:

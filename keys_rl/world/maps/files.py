@@ -35,8 +35,8 @@ def load_map(path_or_dict, ontology: Ontology | str = "paper", vocab=None, *,
         ontology: an :class:`~keys_rl.world.Ontology` or a name/path for
             :meth:`Ontology.load <keys_rl.world.Ontology.load>`; it fixes the class ids.
         vocab: the word vectors every landmark class must have: a
-            :class:`~keys_rl.world.vocab.WordVectors`, a ``vocab`` config / source name for
-            :func:`~keys_rl.world.vocab.load_vectors`, ``None`` (the bundled table, the package
+            :class:`~keys_rl.world.WordVectors`, a ``vocab`` config / source name for
+            :func:`~keys_rl.world.load_vectors`, ``None`` (the bundled table, the package
             default) or ``False`` (no check).
         allow_extra_classes: accept landmark classes that the ontology lacks (they get ids
             after the ontology's classes); ``False`` refuses them.

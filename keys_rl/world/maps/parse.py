@@ -27,7 +27,8 @@ from keys_rl.world.maps.format import (FIELDS, FORMAT, MISSING, REQUIRED_FIELDS,
                                      class_key)
 from keys_rl.world.maps.semantic_map import SemanticMap
 from keys_rl.world.ontology import POSE_TOKEN, Ontology
-from keys_rl.world.vocab import UnknownWordError, WordVectors, load_vectors, split_name
+from keys_rl.world.vector_sources import load_vectors
+from keys_rl.world.vocab import UnknownWordError, WordVectors, split_name
 
 __all__ = ["parse_map"]
 
