@@ -194,7 +194,7 @@ def test_failed_and_missing_runs_are_listed_and_figures_written(sweep):
 
 
 def test_box_plot_statistics_come_from_the_steps_histogram():
-    from keys_rl.report.core import _box_stats
+    from keys_rl.report.figures import _box_stats
 
     steps = np.array([1, 1, 1, 2, 2, 3, 5, 10])
     st = _box_stats(np.bincount(steps).tolist())

@@ -221,7 +221,7 @@ def load_vectors(cfg=None, words: Iterable[str] | None = None) -> WordVectors:
 
     Text files (``fasttext``, ``glove`` with a path) are streamed once; the subset is
     cached as ``.npz`` under ``cache_dir``, keyed by the file's path, size, mtime and the
-    requested tokens, so the next load is instant.
+    requested tokens, so the next load reads only that subset.
 
     Example:
         >>> from keys_rl.world.vector_sources import load_vectors

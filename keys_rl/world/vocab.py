@@ -79,7 +79,7 @@ class UnknownWordError(KeysRLError, KeyError):
 
 def _close_words(word: str, known: list[str], n: int = 5) -> list[str]:
     pool = known
-    if len(pool) > 5000:  # keep difflib fast on 400k+ vocabularies
+    if len(pool) > 5000:  # a large vocabulary: only words of the same first letter and a similar length
         pool = [w for w in pool if w[:1] == word[:1] and abs(len(w) - len(word)) <= 3] or pool[:5000]
     return difflib.get_close_matches(word, pool, n=n, cutoff=0.0)
 

@@ -54,4 +54,5 @@ from keys_rl.world.maps.semantic_map import SemanticMap
 from keys_rl.world.maps.files import load_map, save_map
 from keys_rl.world.maps.convert import from_generated, from_networkx
 
-__all__ = ["FORMAT", "VERSION", "MapFormatError", "SemanticMap", "from_generated", "from_networkx", "load_map", "save_map"]
+__all__ = ["FORMAT", "VERSION", "MapFormatError", "SemanticMap", "from_generated", "from_networkx", "load_map",
+           "save_map"]

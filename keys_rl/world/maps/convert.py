@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import torch
 from tensordict import TensorDictBase
 
 from keys_rl import keys as K
@@ -92,7 +91,8 @@ def from_generated(layout: TensorDictBase, ontology: Ontology | str = "paper", *
         meta: the map's free-form ``meta`` (e.g. the environment id and world config).
 
     Example:
-        >>> from keys_rl.world.generator import WorldConfig, environment
+        >>> import torch
+        >>> from keys_rl.world import Ontology, WorldConfig, environment
         >>> layouts, _ = environment(0, WorldConfig(), Ontology.load("paper"))
         >>> m = from_generated(layouts, "paper")
         >>> torch.equal(m.to_layout(WorldConfig())["edge_index"], layouts["edge_index"])

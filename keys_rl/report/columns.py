@@ -1,0 +1,49 @@
+"""The report's columns: the policies in table order, their titles and colours, the evaluation sets' titles.
+
+Example:
+    >>> from keys_rl.report.columns import learned_policies, policy_order
+    >>> policy_order({"oracle", "scratch", "my_variant", "random"})
+    ['random', 'scratch', 'oracle', 'my_variant']
+    >>> learned_policies(["random", "scratch", "target_blind", "pretrained"])
+    ['scratch', 'pretrained']
+"""
+
+from __future__ import annotations
+
+from keys_rl.baselines import BASELINES
+
+__all__ = ["ENV_SET_TITLES", "POLICY_ORDER", "learned_policies", "policy_color", "policy_order", "policy_title"]
+
+#: columns of the tables, in order: baselines and the learned variants (``variant`` config group)
+POLICY_ORDER = ("random", "scratch", "pretrained", "target_blind", "oracle", "oracle_paper")
+POLICY_TITLES = {
+    "random": "random", "scratch": "no pre-training", "pretrained": "pre-training", "target_blind": "target-blind",
+    "oracle": "oracle", "oracle_paper": "oracle_paper",
+}
+ENV_SET_TITLES = {"train": "training environment", "unseen_env": "unseen environments",
+                  "unseen_classes": "unseen environments, unseen classes"}
+COLORS = {"random": "#9e9e9e", "scratch": "#1f77b4", "pretrained": "#2ca02c", "target_blind": "#ff7f0e",
+          "oracle": "#4d4d4d", "oracle_paper": "#8c564b"}
+#: the colour of a policy that :data:`COLORS` does not know
+OTHER_COLOR = "#17becf"
+
+
+def policy_order(names) -> list[str]:
+    """``names`` in :data:`POLICY_ORDER`, unknown names after them, sorted."""
+    known = [p for p in POLICY_ORDER if p in names]
+    return known + sorted(n for n in names if n not in POLICY_ORDER)
+
+
+def policy_title(policy: str) -> str:
+    """The column title of ``policy`` (its name where it has none)."""
+    return POLICY_TITLES.get(policy, policy)
+
+
+def policy_color(policy: str) -> str:
+    """The colour of ``policy`` in the figures."""
+    return COLORS.get(policy, OTHER_COLOR)
+
+
+def learned_policies(names) -> list[str]:
+    """The learned, target-reading policies of ``names``: neither a baseline nor the target-blind variant."""
+    return [p for p in names if p not in BASELINES and p != "target_blind"]
