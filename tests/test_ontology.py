@@ -1,7 +1,7 @@
 import pytest
 import yaml
 
-from keys_rl.world import POSE_TOKEN, Ontology, OntologyError
+from keys_rl.world import POSE_TOKEN, Ontology, OntologyError, as_ontology
 
 
 def paper_dict():
@@ -74,3 +74,15 @@ def test_a_file_is_parsed_once_until_it_changes(tmp_path):
     second = Ontology.load(path)
     assert second is not first and second.targets["milk"] == ("fridge", "table")
     assert first.targets["milk"] == ("fridge",)
+
+
+def test_as_ontology_takes_an_ontology_a_name_or_a_path(tmp_path):
+    paper = Ontology.load("paper")
+    mine = Ontology.from_dict({"name": "mine", "rooms": {"kitchen": ["fridge"]}, "targets": {"milk": ["fridge"]}})
+    assert as_ontology(mine) is mine and as_ontology(paper) is paper
+    assert as_ontology("paper") is paper and as_ontology(None) is paper
+    path = tmp_path / "mine.yaml"
+    path.write_text(yaml.safe_dump({"name": "mine", "rooms": {"kitchen": ["fridge"]}, "targets": {"milk": ["fridge"]}}))
+    assert as_ontology(path).targets == mine.targets and as_ontology(str(path)) is as_ontology(path)
+    with pytest.raises(OntologyError, match="does not exist"):
+        as_ontology("no_such_ontology")
