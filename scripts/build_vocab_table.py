@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 from keys_rl.cli import USER_ERROR_EXIT, format_user_error  # noqa: E402
 from keys_rl.errors import KeysRLError  # noqa: E402
-from keys_rl.world import vocab  # noqa: E402
+from keys_rl.world import vector_sources, vocab  # noqa: E402
 
 
 def ontology_names() -> list[str]:
@@ -41,7 +41,7 @@ def ontology_names() -> list[str]:
 
 
 def build() -> tuple[np.ndarray, np.ndarray]:
-    glove = vocab.load_vectors({"source": "glove"})
+    glove = vector_sources.load_vectors({"source": "glove"})
     names = list(dict.fromkeys([*vocab.household_words(), *map(vocab.normalize, ontology_names())]))
     missing = [n for n in names if n not in glove]
     if missing:
@@ -54,7 +54,7 @@ def build() -> tuple[np.ndarray, np.ndarray]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=vocab.BUNDLED_TABLE)
+    parser.add_argument("--out", type=Path, default=vector_sources.BUNDLED_TABLE)
     parser.add_argument("--check", action="store_true", help="compare with --out instead of writing it")
     args = parser.parse_args()
     try:
