@@ -22,8 +22,7 @@ import time
 import torch
 
 from keys_rl.masks import masked_exp, masked_sums, support_width
-from keys_rl.nn import GCNPolicyNet
-from keys_rl.nn.gcn import inverse_cdf_sample
+from keys_rl.nn import FastGCNPolicyNet, inverse_cdf_sample
 from keys_rl.world import Ontology
 from keys_rl.runtime import keep_freed_memory
 from keys_rl.world import class_vectors
@@ -60,7 +59,7 @@ def bare_train(episodes: int, *, batch_size: int, lr: float, gamma: float, env_i
     lm, ps = torch.where(pose[src], dst, src)[vis], torch.where(pose[src], src, dst)[vis]
     prob = models[0][targets][:, torch.where(pose, 0, cls)]  # [Tt, N]
     p_present = -torch.expm1(torch.log1p(-prob).sum(-1))
-    net = GCNPolicyNet(class_vectors(list(onto.classes)))
+    net = FastGCNPolicyNet(class_vectors(list(onto.classes)))
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     updates = -(-episodes // batch_size)
     schedule = None if lr_min is None else torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=updates, eta_min=lr_min)

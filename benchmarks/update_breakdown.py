@@ -36,12 +36,12 @@ def timed_parts():
     from torchrl.envs import EnvBase
 
     import keys_rl.envs.semantic_map as E
-    import keys_rl.nn.gcn as M
+    from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet
     import keys_rl.objectives.reinforce as O
     import keys_rl.rollout as R
 
-    return [(R, "rollout_episodes", "rollout"), (M.EpisodeParamsCache, "forward", "policy calls"),
-            (M.EpisodeParamsCache, "_sample", "  sampler"), (M.GCNPolicyNet, "forward", "  network forward"),
+    return [(R, "rollout_episodes", "rollout"), (EpisodeParamsCache, "forward", "policy calls"),
+            (EpisodeParamsCache, "_sample", "  sampler"), (FastGCNPolicyNet, "forward", "  network forward"),
             (EnvBase, "step", "env.step"), (E.SemanticMapEnv, "_step", "  env._step"),
             (EnvBase, "reset", "env.reset"), (EnvBase, "step_mdp", "env.step_mdp"), (R._Steps, "record", "recording"),
             (R._Steps, "rollout", "restacking"), (O.ReinforceLoss, "forward", "loss forward"),

@@ -43,7 +43,7 @@ import torch
 from torch import nn
 
 from keys_rl.errors import KeysRLError
-from keys_rl.nn import GCNPolicyNet, make_actor, policy_net
+from keys_rl.nn import GCNPolicyNet, build_net, make_actor, policy_net
 
 __all__ = [
     "CheckpointMismatchError",
@@ -210,8 +210,7 @@ def _net_from_payload(payload: dict, path) -> GCNPolicyNet:
     spec = payload["model"]
     if spec.get("name") != "gcn":
         raise _mismatch(path, "model.name", spec.get("name"), "gcn", "this keys_rl version only builds model=gcn.")
-    net = GCNPolicyNet(state["class_vectors"], gcn_channels=spec["gcn_channels"], mlp_channels=spec["mlp_channels"],
-                       target_bias=spec["target_bias"], target_blind=spec.get("target_blind", False))
+    net = build_net(spec, state["class_vectors"])
     expected = net.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))

@@ -282,7 +282,7 @@ class ReinforceLoss(LossModule):
         distributions use their ``log_prob`` and ``entropy``. The entropy is only
         differentiated when ``entropy_coeff > 0`` (a logged statistic otherwise).
         """
-        from keys_rl.nn.gcn import masked_categorical_keys, masked_probs
+        from keys_rl.nn import masked_categorical_keys, masked_probs
 
         actor = self.actor_network
         keys = masked_categorical_keys(actor)

@@ -1,0 +1,102 @@
+"""The policy as a TorchRL actor: the network's logits, a masked categorical over the nodes, a sampled goal.
+
+:func:`make_actor` wraps any logits network; :func:`build_net` and :func:`build_actor`
+build the paper's network from a run's config; :func:`policy_net` finds the network
+inside an actor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+from tensordict.nn import InteractionType, TensorDictModule
+from torch import Tensor, nn
+from torchrl.modules import ProbabilisticActor
+
+from keys_rl import keys as K
+from keys_rl.nn.distributions import InverseCDFMaskedCategorical
+from keys_rl.nn.fast_gcn import FastGCNPolicyNet
+from keys_rl.nn.gcn import GCNPolicyNet
+from keys_rl.world import class_vectors
+
+__all__ = ["POLICY_IN_KEYS", "build_actor", "build_net", "make_actor", "policy_net"]
+
+#: observation keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`
+POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)
+
+
+def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K.ACTION_MASK,
+               uniform: Callable | None = None) -> ProbabilisticActor:
+    """Wraps a logits network as a TorchRL actor that samples allowed nodes.
+
+    The network becomes ``TensorDictModule(net, in_keys, out_keys=["logits"])``; the
+    actor draws ``action`` from ``MaskedCategorical(logits, mask=td[mask_key])`` (sampled by
+    :class:`InverseCDFMaskedCategorical`) and
+    writes its log-probability to ``action_log_prob``. It samples by default (the paper
+    samples goals from the policy, also at evaluation); under
+    ``set_exploration_type(ExplorationType.DETERMINISTIC)`` it takes the mode.
+
+    Args:
+        net: a module mapping ``in_keys`` (positionally) to logits ``[*, N]``.
+        in_keys: keys read by ``net`` (a missing one is passed as None).
+        mask_key: the boolean key of allowed actions.
+        uniform: the sampler's source of uniform numbers (default: the global torch RNG;
+            see :class:`InverseCDFMaskedCategorical`).
+
+    Example:
+        >>> import torch
+        >>> from keys_rl import SemanticMapEnv
+        >>> env = SemanticMapEnv(batch_size=3, seed=0)
+        >>> actor = make_actor(GCNPolicyNet(class_vectors(env.ontology.classes)))
+        >>> env.rollout(10, actor, break_when_all_done=True)["action"].shape[0]
+        3
+    """
+    module = TensorDictModule(net, in_keys=list(in_keys), out_keys=[K.LOGITS])
+    return ProbabilisticActor(
+        module,
+        in_keys={"logits": K.LOGITS, "mask": mask_key},
+        out_keys=[K.ACTION],
+        distribution_class=InverseCDFMaskedCategorical,
+        distribution_kwargs=None if uniform is None else {"uniform": uniform},
+        return_log_prob=True,
+        log_prob_key=K.SAMPLE_LOG_PROB,
+        default_interaction_type=InteractionType.RANDOM,
+    )
+
+
+def build_net(model_cfg: Mapping, vectors: Tensor) -> GCNPolicyNet:
+    """The policy network of a ``model`` config node on the class table ``vectors [C, d]``.
+
+    The one place that picks the network's form for training, evaluation and checkpoints:
+    :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet`, the reference
+    :class:`~keys_rl.nn.gcn.GCNPolicyNet` (whose parameters and ``state_dict`` it has)
+    with exact shortcuts.
+
+    Example:
+        >>> import torch
+        >>> net = build_net({"gcn_channels": [64], "mlp_channels": [64, 32]}, torch.zeros(5, 8))
+        >>> isinstance(net, GCNPolicyNet), [tuple(m.weight.shape) for m in net.mlp]
+        (True, [(64, 128), (32, 64), (1, 32)])
+    """
+    return FastGCNPolicyNet.from_config(model_cfg, vectors)
+
+
+def build_actor(model_cfg: Mapping, vocab_cfg, ontology) -> ProbabilisticActor:
+    """The actor of a run's config: class vectors of ``ontology`` from ``vocab_cfg``, net from ``model_cfg``.
+
+    Example:
+        >>> from keys_rl.world import Ontology
+        >>> actor = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))
+        >>> sum(p.numel() for p in actor.parameters())
+        13633
+    """
+    return make_actor(build_net(model_cfg, class_vectors(list(ontology.classes), vocab_cfg)))
+
+
+def policy_net(actor: nn.Module) -> GCNPolicyNet:
+    """The :class:`GCNPolicyNet` inside an actor built by :func:`make_actor`."""
+    for m in actor.modules():
+        if isinstance(m, GCNPolicyNet):
+            return m
+    raise TypeError(f"no GCNPolicyNet inside {type(actor).__name__}")
+

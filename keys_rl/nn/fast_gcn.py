@@ -1,0 +1,251 @@
+r"""The policy network's fast form: :class:`~keys_rl.nn.gcn.GCNPolicyNet`'s logits with exact shortcuts.
+
+:class:`FastGCNPolicyNet` has the parameters, the initialisation and the ``state_dict`` of
+:class:`~keys_rl.nn.gcn.GCNPolicyNet` and computes the same function: on every node
+that ``action_mask`` allows, in every row not ``done``, its logits are the reference
+:meth:`~keys_rl.nn.gcn.GCNPolicyNet.forward`'s up to float rounding, and so are the
+gradients (``tests/test_fast_gcn.py``). It is the network :func:`keys_rl.nn.build_net`
+builds for training, evaluation and checkpoints. The shortcuts:
+
+* **Shared maps.** Rows that hold the same map (:func:`~keys_rl.nn.shared_maps.layout_groups`:
+  a fixed training layout, or evaluation episodes on the same held-out layouts) are
+  propagated once; rows with the same map *and* target share their whole logits.
+* **Class table.** Node features are rows of the class table, so the first layer
+  aggregates per class and multiplies once:
+  :math:`\mathbf{Y}\boldsymbol{\Theta} = (\mathbf{T}\boldsymbol{\Theta})[c]` with
+  :math:`\mathbf{T}` the ``[C, d]`` class table and :math:`c` the node classes, so
+  :math:`\hat{\mathbf{D}}^{-1/2}\hat{\mathbf{A}}\hat{\mathbf{D}}^{-1/2}\mathbf{Y}\boldsymbol{\Theta}
+  = \mathbf{W}(\mathbf{T}\boldsymbol{\Theta})` where :math:`W_{ic}` sums the normalised
+  edge weights from node :math:`i`'s neighbours (and itself) of class :math:`c`. Later
+  layers scatter messages along the edges, only into the nodes whose embedding is needed.
+* **Only the logits that are used.** The MLP runs on the nodes allowed by
+  ``action_mask`` (logits elsewhere are 0 and meaningless: the distribution masks them),
+  and rows whose episode is already ``done`` (optional input) are skipped entirely —
+  inside a batched rollout they get placeholder logits 0, and their action is never used.
+  The first MLP layer on :math:`[\mathbf{z}_i \,\|\, \mathbf{z}_{\mathrm{target}}]` is split
+  into a node half, computed once per distinct (map, node), and a target half, once per row.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from keys_rl.nn.gcn import GCNPolicyNet, gcn_norm
+from keys_rl.nn.shared_maps import layout_groups
+
+__all__ = ["FastGCNPolicyNet"]
+
+
+class FastGCNPolicyNet(GCNPolicyNet):
+    r""":class:`~keys_rl.nn.gcn.GCNPolicyNet` computed with the shortcuts of this module.
+
+    Same arguments, parameters and ``state_dict``; :meth:`forward` returns the reference
+    forward's logits (up to float rounding) on the nodes allowed by ``action_mask`` of the
+    rows not ``done``, and 0 elsewhere.
+
+    Shapes:
+        - **node_class:** ``[*, N]`` int64 class ids
+        - **edge_index:** ``[*, 2, E]``; **edge_mask:** ``[*, E]``
+        - **target:** ``[*]`` class id of the target
+        - **action_mask:** ``[*, N]`` nodes whose logits are needed
+        - **done:** ``[*, 1]`` or ``None``; rows already done are skipped
+        - **output:** logits ``[*, N]`` (0 outside ``action_mask`` and on done rows)
+
+    Example:
+        >>> import torch
+        >>> ref = GCNPolicyNet(torch.randn(5, 8).index_fill(0, torch.tensor([0]), 0.0))
+        >>> fast = FastGCNPolicyNet(ref.class_vectors)
+        >>> _ = fast.load_state_dict(ref.state_dict())
+        >>> maps = (torch.tensor([[0, 0, 3, 4]] * 2), torch.tensor([[[0, 2, 3], [1, 0, 1]]] * 2),
+        ...         torch.ones(2, 3, dtype=torch.bool))  # two rows, the same map
+        >>> target, mask = torch.tensor([1, 2]), torch.tensor([[True, True, False, False], [True, False, False, False]])
+        >>> torch.allclose(fast(*maps, target, mask)[mask], ref(*maps, target, mask)[mask], atol=1e-6)
+        True
+        >>> bool((fast(*maps, target, mask)[~mask] == 0).all())
+        True
+    """
+
+    #: compute the GCN embedding once per distinct map of a batch (see :meth:`embed`)
+    dedup_layouts: bool = True
+
+    def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None = None,
+              used: Tensor | None = None, dedup: bool | None = None) -> Tensor:
+        r"""The GCN embeddings :math:`\mathbf{z}_i` (after the last ReLU): :meth:`GCNPolicyNet.embed`'s, of ``rows``.
+
+        Rows of the batch that hold the same map (:func:`layout_groups`: a fixed training
+        layout, or evaluation episodes on the same held-out layouts) are propagated once;
+        every row then gathers its map's embeddings. The embedding of a node depends only
+        on its own map, so this is the same computation (gradients flow back through the
+        shared embedding, summed over the rows that use it).
+
+        Args:
+            node_class: ``[B, N]``; edge_index: ``[B, 2, E]``; edge_mask: ``[B, E]``.
+            rows: flat node ids ``b * N + i`` to return (default: all ``B * N``).
+            used: ``[len(rows)]`` bool, which entries of ``rows`` are wanted (default: all);
+                the others are filler (their output is undefined) and may repeat ids.
+                Wanted ids must be unique.
+            dedup: share the work between rows holding the same map (default:
+                :attr:`dedup_layouts`, True); False propagates every row on its own.
+
+        Returns:
+            ``[len(rows), F]`` (or ``[B, N, F]`` when ``rows`` is None).
+        """
+        B, N = node_class.shape
+        if rows is None:
+            groups = layout_groups(node_class, edge_index, edge_mask) if (
+                self.dedup_layouts if dedup is None else dedup) else None
+            if groups is None:
+                return self._embed(node_class, edge_index, edge_mask, None, None)
+            first, inverse = groups
+            maps = (node_class[first], edge_index[first], edge_mask[first])
+            return self._embed(*maps, None, None).view(first.numel(), N, -1)[inverse]
+        x, index = self.embed_unique(node_class, edge_index, edge_mask, rows, used, dedup)
+        return x[index]
+
+    def embed_unique(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor,
+                     used: Tensor | None = None, dedup: bool | None = None) -> tuple[Tensor, Tensor]:
+        """:meth:`embed` of ``rows`` as ``(x [R, F], index [len(rows)])`` with ``embed(...) == x[index]``.
+
+        ``x`` holds each distinct (map, node) once, so per-node work after the GCN (the
+        node half of the first MLP layer) can run on ``x`` before the gather.
+        """
+        groups = layout_groups(node_class, edge_index, edge_mask) if (
+            self.dedup_layouts if dedup is None else dedup) else None
+        return self._embed_grouped((node_class, edge_index, edge_mask), groups, rows, used)
+
+    def _embed_grouped(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None, rows: Tensor,
+                       used: Tensor | None) -> tuple[Tensor, Tensor]:
+        """:meth:`embed_unique` with the groups already known.
+
+        ``groups``: ``(first, inverse)`` with ``maps[k][first]`` the distinct maps and
+        ``inverse[b]`` the one of row ``b`` (``rows`` are ``b * N + i``); ``maps`` may hold
+        more rows than the batch (only ``first`` is read). None: ``maps`` row ``b`` is row
+        ``b``'s map, propagated on its own.
+        """
+        if groups is None:
+            return self._embed(*maps, rows, used), torch.arange(rows.numel(), device=rows.device)
+        N = maps[0].shape[1]
+        first, inverse = groups
+        U = first.numel()
+        maps = tuple(t[first] for t in maps)
+        shared = inverse[rows // N] * N + rows % N  # the same node in its map's representative
+        need = torch.zeros(U * N, dtype=torch.bool, device=rows.device)
+        need[shared if used is None else shared[used]] = True
+        ids = need.nonzero().squeeze(-1)
+        pos = torch.zeros(U * N, dtype=torch.long, device=rows.device).index_put_(
+            (ids,), torch.arange(ids.numel(), device=rows.device))
+        return self._embed(*maps, ids, None), pos[shared]
+
+    def _embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None,
+               used: Tensor | None) -> Tensor:
+        """:meth:`embed` of every row on its own."""
+        B, N = node_class.shape
+        tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, N)
+        cls = node_class.reshape(-1)
+        last = len(self.convs) - 1
+        x = None
+        for k, conv in enumerate(self.convs):
+            out_rows, out_used = (rows, used) if k == last else (None, None)
+            if k == 0:  # node features are rows of the class table: aggregate per class, then multiply
+                h = conv.lin(self.class_vectors)  # [C, F]
+                x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
+            else:
+                x = self._propagate_edges(conv.lin(x), tgt, src, w, self_w, out_rows, out_used)
+            x = torch.relu(x + conv.bias)
+        return x.view(B, N, -1) if rows is None else x
+
+    @staticmethod
+    def _select(tgt, src, w, self_w, rows, used, num_nodes):
+        """Restricts directed edges to targets in ``rows[used]``; renumbers targets to positions in ``rows``."""
+        if rows is None:
+            return tgt, src, w, self_w, None
+        pos = torch.full((num_nodes,), -1, dtype=torch.long, device=tgt.device)
+        slots = torch.arange(rows.numel(), device=tgt.device)
+        if used is None:
+            pos[rows] = slots
+        else:
+            pos[rows[used]] = slots[used]
+        t = pos[tgt]
+        keep = t >= 0
+        return t[keep], src[keep], w[keep], self_w[rows], rows
+
+    def _propagate_table(self, h, cls, tgt, src, w, self_w, rows, used):
+        C = h.shape[0]
+        t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, cls.numel())
+        own = cls if rows is None else cls[rows]
+        R = own.numel()
+        weight = torch.zeros(R * C, dtype=h.dtype, device=h.device)
+        weight.index_add_(0, t * C + cls[s], ww)
+        weight.index_add_(0, torch.arange(R, device=h.device) * C + own, sw)
+        return weight.view(R, C) @ h
+
+    def _propagate_edges(self, x, tgt, src, w, self_w, rows, used):
+        t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, x.shape[0])
+        own = x if rows is None else x[rows]
+        return (own * sw[:, None]).index_add(0, t, x[s] * ww[:, None])
+
+    def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor, action_mask: Tensor,
+                done: Tensor | None = None) -> Tensor:
+        batch_shape, N = node_class.shape[:-1], node_class.shape[-1]
+        node_class = node_class.reshape(-1, N)
+        edge_index = edge_index.reshape(-1, 2, edge_index.shape[-1])
+        edge_mask = edge_mask.reshape(-1, edge_mask.shape[-1])
+        target, action_mask = target.reshape(-1), action_mask.reshape(-1, N)
+        if done is not None:
+            active = ~done.reshape(-1)
+            if not active.all():
+                logits = torch.zeros(action_mask.shape, dtype=self.class_vectors.dtype, device=node_class.device)
+                if active.any():
+                    idx = active.nonzero().squeeze(-1)
+                    part = self.forward(node_class[idx], edge_index[idx], edge_mask[idx], target[idx], action_mask[idx])
+                    logits = logits.index_put((idx,), part)
+                return logits.view(*batch_shape, N)
+        groups = layout_groups(node_class, edge_index, edge_mask) if self.dedup_layouts else None
+        return self._logits((node_class, edge_index, edge_mask), groups, target, action_mask).reshape(*batch_shape, N)
+
+    def _logits(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None, target: Tensor,
+                action_mask: Tensor) -> Tensor:
+        """Logits ``[B, N]`` of the rows of ``target [B]`` and ``action_mask [B, N]``; ``maps`` and ``groups`` as
+        in :meth:`_embed_grouped` (found once per :meth:`forward`, handed down instead of searched again)."""
+        B, N = action_mask.shape
+        if groups is not None:
+            # rows with the same map and target have the same logits: run each pair once, on the
+            # union of its rows' masks, and give every row its pair's logits on its own mask
+            pair, inverse = torch.unique(groups[1] * (self.num_classes + 1) + target, return_inverse=True)
+            if pair.numel() < B:
+                rep = torch.full((pair.numel(),), B, dtype=torch.long, device=target.device).scatter_reduce(
+                    0, inverse, torch.arange(B, device=target.device), "amin")
+                union = torch.zeros(pair.numel(), N, dtype=torch.int32, device=target.device).index_add_(
+                    0, inverse, action_mask.to(torch.int32)) > 0
+                part = self._logits(maps, (groups[0], groups[1][rep]), target[rep], union)
+                return torch.where(action_mask, part[inverse], 0.0)
+        # the nodes that need a logit, packed per row: slot k of row b is node idx[b, k]
+        rank = action_mask.cumsum(1) - 1
+        width = max(int(rank[:, -1].max()) + 1, 1)
+        idx = torch.zeros(B, width + 1, dtype=torch.long, device=action_mask.device)
+        idx.scatter_(1, torch.where(action_mask, rank, width), torch.arange(N, device=idx.device).expand(B, N))
+        idx = idx[:, :width]  # unused slots point at node 0; their values are dropped
+        used = torch.arange(width, device=idx.device) < (rank[:, -1:] + 1)
+        rows = (idx + (torch.arange(B, device=idx.device) * N)[:, None]).reshape(-1)
+        x, index = self._embed_grouped(maps, groups, rows, used.reshape(-1))
+        zt = self.embed_target(target)  # [B, F]
+        first, F = self.mlp[0], x.shape[-1]
+        # f1([z_i || z_t]) = W_node z_i + (W_target z_t + b): the node half once per distinct (map, node),
+        # shared by the rows (targets) that need it, the target half once per row
+        node_part, target_part = x @ first.weight[:, :F].T, (zt @ first.weight[:, F:].T + first.bias)[:, None]
+        index = index.view(B, width)
+        if B > 1 and torch.equal(index, index[:1].expand_as(index)):  # every row needs the same nodes: broadcast
+            hid = node_part[index[0]][None] + target_part
+        else:
+            hid = node_part[index] + target_part
+        rows_shape = hid.shape[:-1]
+        hid = hid.reshape(-1, hid.shape[-1])
+        # the layers on 2-d inputs, so each output is a fresh tensor and its ReLU runs in place (on the 3-d output
+        # of a Linear, a view, the in-place ReLU costs the backward pass copies); the first ReLU is out of place
+        # (hid is a view of the sum); the same logits and gradients bit for bit (checked with threads=1)
+        for k, layer in enumerate(self.mlp[1:]):
+            hid = layer(torch.relu(hid) if k == 0 else torch.relu_(hid))
+        logits = torch.zeros(B, N + 1, dtype=hid.dtype, device=hid.device)  # column N collects unused slots
+        return logits.scatter(1, torch.where(used, idx, N), hid.view(rows_shape))[:, :N]
+
