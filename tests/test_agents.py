@@ -10,9 +10,8 @@ from test_train import tiny_cfg
 
 from keys_rl import SemanticMapEnv
 from keys_rl.envs import AgentStackEnv
-from keys_rl.nn import StackedPolicyNet
 from keys_rl.errors import ConfigError
-from keys_rl.nn import GCNPolicyNet, WaveUniforms, make_actor
+from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet, StackedPolicyNet, WaveUniforms, make_actor
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.report import find_runs
 from keys_rl.rollout import rollout_episodes
@@ -135,8 +134,6 @@ def test_stack_parts_refuse_what_they_cannot_do(tmp_path):
 def test_a_stack_large_enough_for_partial_steps_still_matches_its_single_runs(tmp_path, monkeypatch):
     """2 x 128 rows: the stacked env steps only the rows still playing (partial steps), each single run
     (128 rows) steps all of them; the agents still end bit for bit as their single runs."""
-    from keys_rl.envs import SemanticMapEnv
-
     monkeypatch.setattr("keys_rl.envs.semantic_map._PARTIAL_STEP_MAX_SHARE", 1.0)  # steps_partially as soon as one row is done
     calls, real = [], SemanticMapEnv._partial_step
     monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(len(self.batch_size)) or
@@ -198,8 +195,6 @@ def test_every_reset_of_a_stack_gives_each_agent_the_episodes_of_its_own_env(ids
 
 def test_the_stack_rollout_equals_env_rollout():
     """rollout_episodes (TorchRL's manual loop) on a stack is env.rollout's result."""
-    from keys_rl.nn import EpisodeParamsCache
-
     world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
     outs = []
     for fast in (True, False):

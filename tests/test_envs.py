@@ -244,3 +244,159 @@ def test_a_map_with_fewer_poses_than_the_budget_truncates_when_every_pose_is_vis
         for b in range(16):
             actions = td["action"][b, : first[b] + 1]
             assert actions.unique().numel() == actions.numel()
+
+
+@pytest.fixture(scope="module")
+def vectors():
+    from keys_rl.world import Ontology, class_vectors
+
+    return class_vectors(list(Ontology.load("paper").classes))
+
+
+@pytest.mark.parametrize("privileged,policy_kind", [(False, "cache"), (True, "cache"), (False, "random"),
+                                                    (True, "short")])
+def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged, policy_kind):
+    from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet, make_actor
+    from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
+
+    env = SemanticMapEnv(batch_size=6, seed=0, world=tiny_world, fresh_layouts=True, privileged=privileged)
+    static = (*EPISODE_STATIC_KEYS, K.LOGITS)  # the cache's logits are fixed within an episode, as in train()
+    actor = make_actor(GCNPolicyNet(vectors))
+    steps = 3 if policy_kind == "short" else env.budget  # "short": the rollout ends at max_steps, rows still playing
+    outs = []
+    for fast in (True, False):
+        env.set_seed(3)
+        torch.manual_seed(3)
+        with torch.no_grad():
+            policy = None if policy_kind == "random" else EpisodeParamsCache(actor)
+            keys = static if policy is not None else EPISODE_STATIC_KEYS
+            outs.append(rollout_episodes(env, steps, policy, static_keys=keys) if fast else
+                        env.rollout(steps, policy, break_when_all_done=True, auto_reset=True))
+    fast, plain = outs
+    assert fast.shape == plain.shape and fast.shape[1] > 1 and fast.names == plain.names
+    if policy_kind == "short":
+        assert fast.shape[1] == steps and not plain[("next", "done")][:, -1].all()
+    else:
+        played = plain[("next", "done")].squeeze(-1).long().cumsum(1).eq(0).sum(1)
+        assert played.min() < played.max()  # rows ended at different steps: the masks of done rows are repeated
+    assert set(fast.keys(True, True)) == set(plain.keys(True, True))
+    for key in plain.keys(True, True):
+        assert torch.equal(fast.get(key), plain.get(key)), key
+    assert fast.get(K.NODE_CLASS).stride(1) == 0  # stored once
+    if policy_kind != "random":
+        assert fast.get(K.LOGITS).stride(1) == 0
+
+
+def test_rollout_episodes_refuses_a_static_key_that_changes(tiny_world):
+    from keys_rl.rollout import rollout_episodes
+
+    env = SemanticMapEnv(batch_size=2, seed=0, world=tiny_world)
+    with pytest.raises(RuntimeError, match="changed within an episode"):
+        rollout_episodes(env, env.budget, static_keys=(K.ACTION_MASK,))
+
+
+@pytest.mark.parametrize("change", ["extra", "missing"])
+def test_rollout_episodes_refuses_steps_whose_entries_differ_from_the_first(tiny_world, change):
+    from keys_rl.rollout import rollout_episodes
+
+    class Drifting(SemanticMapEnv):  # from the second step on, the observation gains or loses an entry
+        def _step(self, tensordict):
+            out = super()._step(tensordict)
+            if int(self._state[K.STEP_COUNT].max()) >= 2:
+                out = out.exclude(K.STEP_COUNT) if change == "missing" else out.set("debug", out.get(K.DONE).clone())
+            return out
+
+    env = Drifting(batch_size=4, seed=0, world=tiny_world, mask_visited=True)
+    with pytest.raises(RuntimeError, match="missing at step 1" if change == "missing" else "'debug'.* not in the first"):
+        rollout_episodes(env, env.budget)
+
+
+@pytest.mark.parametrize("privileged", [False, True])
+def test_partial_step_gives_the_playing_rows_a_full_step_and_freezes_the_others(tiny_world, privileged):
+    """SemanticMapEnv steps only the rows in TorchRL's "_step" when at most half of a large batch plays."""
+    from keys_rl.baselines import uniform_choice
+
+    B = 300  # partial steps start at 256 rows
+    envs = [SemanticMapEnv(batch_size=B, seed=7, world=tiny_world, privileged=privileged, start_pose="random",
+                           track_path=True) for _ in range(2)]
+    tds = [e.reset() for e in envs]
+    assert torch.equal(tds[0][K.ACTION_MASK], tds[1][K.ACTION_MASK])
+    action = uniform_choice(tds[0][K.ACTION_MASK], torch.Generator().manual_seed(0))
+    played = torch.zeros(B, dtype=torch.bool)
+    played[torch.randperm(B, generator=torch.Generator().manual_seed(1))[:100]] = True
+    before = envs[1]._state.clone()
+    full = envs[0].step(tds[0].set(K.ACTION, action))["next"]
+    part = envs[1].step(tds[1].set(K.ACTION, torch.where(played, action, 0)).set("_step", played))["next"]
+    same = lambda a, b: torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)  # noqa: E731  (NaN: not a pose)
+    assert set(part.keys(True, True)) == set(full.keys(True, True))
+    for key in full.keys(True, True):
+        same(part.get(key)[played], full.get(key)[played])
+    after = envs[1]._state
+    assert set(after.keys()) == set(before.keys())
+    for key in before.keys():
+        same(after.get(key)[~played], before.get(key)[~played])  # frozen
+        same(after.get(key)[played], envs[0]._state.get(key)[played])
+    assert bool(part.get(K.REWARD)[~played].eq(0).all())
+
+
+def test_run_episodes_sub_batch_gives_the_same_episodes(tiny_world, monkeypatch):
+    """Only the rows still playing act and step: a deterministic policy plays the very same episodes."""
+    from tensordict.nn import TensorDictModule
+
+    from keys_rl.evaluate import run_episodes
+
+    calls, real = [], SemanticMapEnv._partial_step
+    monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(1) or real(self, *a))
+
+    greedy = TensorDictModule(lambda m, p: torch.where(m, p, -1.0).argmax(-1),  # the first best pose: no ties drawn
+                              in_keys=[K.ACTION_MASK, K.ORACLE_PROB], out_keys=[K.ACTION])
+    res = []
+    for sub in (True, False):
+        env = SemanticMapEnv(batch_size=400, seed=3, world=tiny_world, start_pose="random", track_path=True,
+                             privileged=[K.ORACLE_PROB])
+        res.append(run_episodes(env, greedy, 800, progress=False, sub_batch=sub))
+    assert res[0]["steps"].min() < res[0]["steps"].max()  # episodes end at different steps
+    assert calls  # the partial steps ran
+    for key in res[1]:
+        assert torch.equal(res[0][key], res[1][key]), key
+
+
+def finds_two_thirds(env, seed=0):
+    """A policy that goes straight to the target in two rows of three (so most episodes end at once), else at random."""
+    from keys_rl.baselines import uniform_choice
+
+    gen = torch.Generator().manual_seed(seed)
+
+    def policy(td):
+        mask = td[K.ACTION_MASK]
+        found = env._state["found"] & mask
+        use = found.any(-1) & (torch.arange(mask.shape[0]) % 3 != 0)
+        return td.set(K.ACTION, torch.where(use, found.int().argmax(-1), uniform_choice(mask, gen)))
+
+    return policy
+
+
+def test_the_envs_accelerator_path_steps_every_row_and_gives_the_same_rollout(tiny_world, monkeypatch):
+    """Off the CPU the env never counts the rows of a partial step (a host read): it steps every row, with the
+    same observations; and an action outside the mask fails on the device (torch._assert_async)."""
+    import keys_rl.masks
+    from keys_rl.rollout import rollout_episodes
+
+    calls, real = [], SemanticMapEnv._partial_step
+    monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(1) or real(self, *a))
+    outs = {}
+    for cheap in (True, False):
+        monkeypatch.setattr(keys_rl.masks, "CPU_HOST_READS", cheap)
+        calls.clear()
+        env = SemanticMapEnv(batch_size=300, seed=2, world=tiny_world)  # partial steps from 256 rows
+        outs[cheap] = (rollout_episodes(env, env.budget, finds_two_thirds(env)), len(calls))
+    (cpu, partial), (accelerator, none) = outs[True], outs[False]
+    assert partial > 0 and none == 0
+    assert set(cpu.keys(True, True)) == set(accelerator.keys(True, True))
+    for key in cpu.keys(True, True):
+        assert torch.equal(cpu.get(key), accelerator.get(key)), key
+    env = SemanticMapEnv(batch_size=2, seed=2, world=tiny_world)
+    td = env.reset()
+    bad = (~td[K.ACTION_MASK]).int().argmax(-1)  # a landmark node in each row
+    with pytest.raises(RuntimeError):
+        env.step(td.set(K.ACTION, bad))

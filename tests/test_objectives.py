@@ -144,3 +144,45 @@ def test_outputs_and_config_errors(tiny_world, vectors):
     with pytest.raises(ValueError, match=r"\[B, T\]"):
         ReinforceLoss(actor)(ro[:, 0])
     assert isinstance(out, TensorDict)
+
+
+@pytest.mark.parametrize("path", ["episode", "episode_blocks", "per_step"])
+@pytest.mark.parametrize("entropy_coeff", [0.0, 0.05])
+def test_reinforce_log_prob_and_entropy_shortcut_equal_the_distribution_methods(tiny_world, vectors, entropy_coeff,
+                                                                                path, monkeypatch):
+    """Both shortcuts (per-episode normalisers by bmm, also in row blocks; fused softmax per valid step)
+    against MaskedCategorical."""
+    import keys_rl.masks as M
+    from keys_rl.nn import make_actor
+    from keys_rl.objectives import ReinforceLoss
+
+    if path == "episode_blocks":  # masked_sums one row at a time (blocks, as for a large stack of agents)
+        monkeypatch.setattr(M, "_CHUNK_BYTES", 1)
+
+    torch.manual_seed(4)
+    env = SemanticMapEnv(batch_size=8, seed=4, world=tiny_world, fresh_layouts=True)
+    actor = make_actor(GCNPolicyNet(vectors))
+    with torch.no_grad():
+        ro = env.rollout(env.budget, actor, break_when_all_done=True)
+    if path == "per_step":
+        monkeypatch.setattr(ReinforceLoss, "_episode_log_prob_entropy", lambda *a: None)
+    res = []
+    for shortcut in (True, False):
+        if not shortcut:
+            def plain(self, td, valid, action, given=None):  # the network at every step, MaskedCategorical's methods
+                dist = self.actor_network.get_dist(td.select(*self.actor_network.in_keys, strict=False)[valid])
+                return dist.log_prob(action), dist.entropy()
+
+            monkeypatch.setattr(ReinforceLoss, "_log_prob_entropy", plain)
+        actor.zero_grad()
+        out = ReinforceLoss(actor, gamma=0.9, baseline="batch_mean", entropy_coeff=entropy_coeff,
+                            episode_static=True)(ro)
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        res.append((out, [p.grad.clone() for p in actor.parameters()]))
+    (a, ga), (b, gb) = res
+    assert set(a.keys()) == set(b.keys())
+    for key in a.keys():
+        torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
+    for x, y in zip(ga, gb):
+        torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6)
+    assert a["entropy"] > 0

@@ -3,7 +3,8 @@
 from keys_rl.nn.gcn import GCNLayer, GCNPolicyNet, gcn_norm
 from keys_rl.nn.shared_maps import layout_groups
 from keys_rl.nn.fast_gcn import FastGCNPolicyNet
-from keys_rl.nn.distributions import InverseCDFMaskedCategorical, inverse_cdf_sample, masked_categorical_keys, masked_probs
+from keys_rl.nn.distributions import (InverseCDFMaskedCategorical, inverse_cdf_sample, masked_categorical_keys,
+                                      masked_probs)
 from keys_rl.nn.wave_uniforms import WaveUniforms
 from keys_rl.nn.actor import POLICY_IN_KEYS, build_actor, build_net, make_actor, policy_net
 from keys_rl.nn.episode_cache import EpisodeParamsCache

@@ -83,7 +83,17 @@ def _draw_from_cdf(cdf: Tensor, uniform: Callable | None = None) -> Tensor:
 
 
 def masked_categorical_keys(actor, cls: type = MaskedCategorical) -> tuple | None:
-    """``(logits_key, mask_key)`` if ``actor``'s last module samples a ``cls`` (sub)class from exactly those, else None."""
+    """``(logits_key, mask_key)`` if ``actor`` ends in a ``cls`` (sub)class sampler of exactly those keys, else None.
+
+    Example:
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.modules import ProbabilisticActor
+        >>> actor = ProbabilisticActor(TensorDictModule(torch.nn.Identity(), ["x"], ["scores"]),
+        ...                            in_keys={"logits": "scores", "mask": "allowed"}, out_keys=["action"],
+        ...                            distribution_class=MaskedCategorical)
+        >>> masked_categorical_keys(actor), masked_categorical_keys(actor, InverseCDFMaskedCategorical)
+        (('scores', 'allowed'), None)
+    """
     try:
         mod = actor[-1]
     except (TypeError, IndexError, KeyError):
