@@ -45,9 +45,9 @@ from tensordict.nn import TensorDictModuleBase
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.masks import masked_max
+from keys_rl.masks import masked_max, uniform_choice
 
-__all__ = ["BASELINES", "OraclePaperPolicy", "OraclePolicy", "RandomPolicy", "make_baseline", "uniform_choice"]
+__all__ = ["BASELINES", "OraclePaperPolicy", "OraclePolicy", "RandomPolicy", "make_baseline"]
 
 
 class _GreedyMaskedPolicy(TensorDictModuleBase):
@@ -107,28 +107,6 @@ class _GreedyMaskedPolicy(TensorDictModuleBase):
 
     def extra_repr(self) -> str:
         return f"score_key={self.score_key!r}, seed={self.seed}"
-
-
-def uniform_choice(cand: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-    """Index of a uniformly chosen ``True`` entry of every row of ``cand [*B, N]`` (rows must have one).
-
-    One uniform number per row picks the rank ``k`` among the row's candidates, and a
-    search in their running count finds the ``k``-th: the law of the argmax of i.i.d.
-    uniform keys over the candidates, without drawing ``N`` numbers per row.
-
-    Example:
-        >>> import torch
-        >>> c = torch.tensor([[False, True, False, True], [True, False, False, False]])
-        >>> a = uniform_choice(c, torch.Generator().manual_seed(0))
-        >>> bool(c.gather(1, a[:, None]).all())
-        True
-    """
-    flat = cand.reshape(-1, cand.shape[-1])
-    count = flat.cumsum(-1, dtype=torch.int32)
-    total = count[:, -1:]
-    u = torch.rand(total.shape, generator=generator, device=cand.device, dtype=torch.float64)
-    k = torch.minimum((u * total).to(torch.int32), total - 1)  # rank of the chosen candidate, 0-based
-    return torch.searchsorted(count, k, right=True).squeeze(-1).reshape(cand.shape[:-1])
 
 
 class RandomPolicy(_GreedyMaskedPolicy):

@@ -1,12 +1,11 @@
-"""Boolean-mask arithmetic that stays fast on CPU.
+"""Boolean-mask arithmetic that stays fast on CPU, and a uniform draw among a mask's entries.
 
 On the CPU builds of torch used here, kernels that read or write ``bool`` tensors
-element-wise — ``any``, ``where``, ``masked_fill``, ``bool -> float`` — run 10-30x slower
-than the same work on ``uint8`` (measured on ``[64, 1500]`` masks: ``any`` 0.24 ms vs a
-``uint8`` ``amax`` 0.01 ms; ``masked_fill(-inf)`` + ``exp`` 2.5 ms vs clamp + ``exp`` +
-multiply 0.2 ms). A ``bool`` tensor can be reinterpreted as ``uint8`` without a copy, so
-the hot paths (the env's masks, the sampler, the loss) go through these helpers; the
-values are exactly those of the plain ``bool`` expressions.
+element-wise — ``any``, ``where``, ``masked_fill``, ``bool -> float`` — are much slower
+than the same work on ``uint8`` (``docs/performance.md``). A ``bool`` tensor can be
+reinterpreted as ``uint8`` without a copy, so the hot paths (the env's masks, the sampler,
+the loss) go through these helpers; the values are exactly those of the plain ``bool``
+expressions.
 
 Example:
     >>> import torch
@@ -20,6 +19,8 @@ Example:
     >>> w, top = masked_exp(torch.tensor([[1.0, 9.0, 3.0], [0.0, 0.0, 0.0]]), mask)
     >>> w[0].tolist(), top.squeeze(-1).tolist()
     ([0.1353352814912796, 0.0, 1.0], [3.0, 0.0])
+    >>> bool(mask[0, uniform_choice(mask[:1], torch.Generator().manual_seed(0))[0]])
+    True
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["CPU_HOST_READS", "UNDERFLOW", "host_reads_are_cheap", "any_true", "rows_any", "outside", "support_width",
-           "as_float", "masked_sums", "masked_max", "masked_exp"]
+           "as_float", "masked_sums", "masked_max", "masked_exp", "uniform_choice"]
 
 _CHUNK_BYTES = 4 * 1024 * 1024  # masked_sums: the largest float copy of a mask block (cache-sized, heap-served)
 _FAR = 1e30  # pushes masked-out logits below every allowed one (finite: no inf - inf)
@@ -120,3 +121,24 @@ def masked_exp(logits: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     top = masked_max(logits, mask)
     top = torch.where(torch.isfinite(top), top, 0.0)
     return (logits - top).clamp_max(0.0).exp() * mask.view(torch.uint8), top
+
+
+def uniform_choice(cand: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Index of a uniformly chosen ``True`` entry of every row of ``cand [*B, N]`` (rows must have one).
+
+    One uniform number per row picks the rank ``k`` among the row's candidates, and a
+    search in their running count finds the ``k``-th: the law of the argmax of i.i.d.
+    uniform keys over the candidates, without drawing ``N`` numbers per row.
+
+    Example:
+        >>> c = torch.tensor([[False, True, False, True], [True, False, False, False]])
+        >>> a = uniform_choice(c, torch.Generator().manual_seed(0))
+        >>> bool(c.gather(1, a[:, None]).all())
+        True
+    """
+    flat = cand.reshape(-1, cand.shape[-1])
+    count = flat.cumsum(-1, dtype=torch.int32)
+    total = count[:, -1:]
+    u = torch.rand(total.shape, generator=generator, device=cand.device, dtype=torch.float64)
+    k = torch.minimum((u * total).to(torch.int32), total - 1)  # rank of the chosen candidate, 0-based
+    return torch.searchsorted(count, k, right=True).squeeze(-1).reshape(cand.shape[:-1])

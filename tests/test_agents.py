@@ -137,7 +137,7 @@ def test_a_stack_large_enough_for_partial_steps_still_matches_its_single_runs(tm
     (128 rows) steps all of them; the agents still end bit for bit as their single runs."""
     from keys_rl.envs import SemanticMapEnv
 
-    monkeypatch.setattr("keys_rl.envs.semantic_map._PARTIAL_STEP_MAX_SHARE", 1.0)  # steps_partially as soon as one row is done
+    monkeypatch.setattr("keys_rl.envs.partial_step.MAX_SHARE", 1.0)  # steps_partially as soon as one row is done
     calls, real = [], SemanticMapEnv._partial_step
     monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(len(self.batch_size)) or
                         real(self, *a))

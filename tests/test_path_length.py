@@ -57,7 +57,7 @@ def chain_env(m, **kw):
 def test_oracle_spl_is_one_on_a_chain(lengths, shortcut, best):
     """Start p0, target seen only from p4: l = d(p0, p4); the oracle walks straight there, SPL = 1."""
     env = chain_env(chain_map(lengths, shortcut), seed=0)
-    assert bool(env._bank_chain[0]) == (shortcut is None)  # the shortcut forces the all-pairs table
+    assert bool(env._lengths.chain[0]) == (shortcut is None)  # the shortcut forces the all-pairs table
     r = run_episodes(env, make_baseline("oracle"), 12, progress=False)
     assert r["success"].all() and (r["steps"] == 1).all()
     assert torch.allclose(r["shortest_path_length"], torch.full((12,), best))
@@ -86,7 +86,7 @@ def test_spl_terms_hand_computed():
 
 
 def test_travel_cost_reward_is_minus_cost_times_distance(tiny_world):
-    """reward = success - cost * d(previous pose, goal), with d checked against keys_rl.envs.graph."""
+    """reward = success - cost * d(previous pose, goal), with d checked against keys_rl.envs.geometry."""
     cost = 0.25
     plain = SemanticMapEnv(batch_size=5, seed=7, world=tiny_world)
     env = SemanticMapEnv(batch_size=5, seed=7, world=tiny_world, start_pose="random", travel_cost=cost, track_path=True)
@@ -164,7 +164,7 @@ def test_distances_on_a_metric_map_match_the_graph():
     """The apartment (no chain: all-pairs table) against Dijkstra, for moves and for the SPL's l."""
     m = load_map(APARTMENT, "paper")
     env = SemanticMapEnv(batch_size=6, layouts=m.to_layout(), seed=2, start_pose="random", track_path=True)
-    assert not env._bank_chain.any()
+    assert not env._lengths.chain.any()
     td = env.reset()
     found = env._state["found"][:, : m.num_poses]
     for b in range(6):
@@ -185,7 +185,7 @@ def test_one_map_for_many_ids_shares_one_table():
     td = env.reset()
     src = td[K.CURRENT_POSE].clone()
     td = env.step(env.rand_action(td))
-    assert len(env._pair_tables) == 1 and sorted(set(env.current_env_ids.tolist())) == [3, 4, 5]
+    assert len(env._lengths._tables) == 1 and sorted(set(env.current_env_ids.tolist())) == [3, 4, 5]
     ref = [pose_distances(m, int(s))[int(a)].item() for s, a in zip(src, td[K.ACTION])]
     assert td["next", K.DISTANCE].squeeze(1).tolist() == pytest.approx(ref, abs=1e-5)
 

@@ -1,7 +1,10 @@
 """keys_rl.envs."""
 
-from keys_rl.envs.graph import NearestTarget, pose_distances, shortest_path_to_any
-from keys_rl.envs.semantic_map import EPISODE_STATIC_KEYS, chain_coordinates, landmark_edges, SemanticMapEnv, poses_seeing, ENV_SETS, held_out_ids, make_env
+from keys_rl.envs.geometry import (NearestTarget, chain_coordinates, landmark_edges, pose_distances, poses_seeing,
+                                   shortest_path_to_any)
+from keys_rl.envs.semantic_map import EPISODE_STATIC_KEYS, SemanticMapEnv
+from keys_rl.envs.make import ENV_SETS, held_out_ids, make_env
 from keys_rl.envs.stack import AgentStackEnv
 
-__all__ = ['AgentStackEnv', 'ENV_SETS', 'EPISODE_STATIC_KEYS', 'NearestTarget', 'SemanticMapEnv', 'chain_coordinates', 'held_out_ids', 'landmark_edges', 'make_env', 'pose_distances', 'poses_seeing', 'shortest_path_to_any']
+__all__ = ['AgentStackEnv', 'ENV_SETS', 'EPISODE_STATIC_KEYS', 'NearestTarget', 'SemanticMapEnv', 'chain_coordinates',
+           'held_out_ids', 'landmark_edges', 'make_env', 'pose_distances', 'poses_seeing', 'shortest_path_to_any']

@@ -1,4 +1,4 @@
-r"""Geodesic distances on the pose graph of a map.
+r"""Geometry on the pose graph of a map: geodesic distances, and which poses see which landmarks.
 
 The robot moves along pose–pose edges only; a landmark–pose visibility link is not a
 path (a landmark seen from two rooms does not join them). The distance from pose ``s``
@@ -11,12 +11,20 @@ to pose ``v`` is the length of the shortest pose path
 where ``w`` is the edge length (:attr:`SemanticMap.edge_lengths
 <keys_rl.world.maps.SemanticMap.edge_lengths>`, or a layout's ``edge_length``), or 1 on a
 map without lengths (hops; the generator's maps). Unreachable poses are at ``inf``.
-Dijkstra's algorithm with a binary heap (breadth-first search when every weight is 1),
-``O((P + E) log P)`` per source in plain Python: a few milliseconds for a 1000-pose map.
+
+* :func:`pose_distances`: the reference, Dijkstra's algorithm with a binary heap
+  (breadth-first search when every weight is 1), ``O((P + E) log P)`` per source in plain
+  Python; :func:`shortest_path_to_any` the nearest of a set of poses.
+* :func:`chain_coordinates`: on a *chain* (pose ``i`` joined to pose ``i + 1`` and nothing
+  else: the generator's maps) :math:`d(i, j) = |x_i - x_j|`, with :math:`x` the cumulative
+  edge length along the chain.
+* :func:`all_pairs_distances`: every :math:`d(i, j)` of a graph at once (Floyd–Warshall).
+* :func:`landmark_edges` and :func:`poses_seeing`: the (landmark, pose) visibility edges of
+  a batch of layouts, and the poses that see a set of nodes.
 
 Example:
     >>> import torch
-    >>> from keys_rl.envs.graph import pose_distances, shortest_path_to_any
+    >>> from keys_rl.envs import pose_distances, shortest_path_to_any
     >>> from keys_rl.world import load_map
     >>> m = load_map("examples/apartment.json", "paper")
     >>> d = pose_distances(m, m.pose_index("p00"))          # [P] metres from pose p00
@@ -34,12 +42,14 @@ from collections import deque
 from typing import NamedTuple
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 
 from keys_rl import keys as K
 from keys_rl.errors import KeysRLError
+from keys_rl.world import SemanticMap
 
-__all__ = ["NearestTarget", "pose_distances", "shortest_path_to_any"]
+__all__ = ["NearestTarget", "all_pairs_distances", "chain_coordinates", "landmark_edges", "pose_distances", "poses_seeing",
+           "shortest_path_to_any"]
 
 
 class NearestTarget(NamedTuple):
@@ -117,8 +127,6 @@ def pose_distances(graph, source) -> torch.Tensor:
     """
     if isinstance(graph, TensorDictBase):
         return _layout_distances(graph, source)
-    from keys_rl.world import SemanticMap
-
     if not isinstance(graph, SemanticMap):
         raise KeysRLError(f"pose_distances takes a SemanticMap or a layout TensorDict, got {type(graph).__name__}.")
     P = graph.num_poses
@@ -185,3 +193,113 @@ def shortest_path_to_any(dist: torch.Tensor, targets_mask: torch.Tensor) -> Near
         raise KeysRLError(f"dist {list(dist.shape)} and targets_mask {list(targets_mask.shape)} must have the same shape.")
     length, node = torch.where(targets_mask.bool(), dist, math.inf).min(-1)
     return NearestTarget(length, torch.where(torch.isinf(length), -1, node))
+
+
+def chain_coordinates(layouts: TensorDictBase,
+                      edge_length: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""Coordinates along the pose chain, for maps whose pose graph is the chain ``0 - 1 - ... - (P-1)``.
+
+    A layout is a *chain* when its pose nodes are the slots ``[0, P)``, edge slot ``k``
+    (``k < P - 1``) joins poses ``k`` and ``k + 1`` (either orientation) and no other
+    edge slot joins two poses: the generator's maps, and their exports. On a chain the
+    geodesic distance is :math:`d(i, j) = |x_i - x_j|` with
+    :math:`x_i = \sum_{k < i} w_k`, :math:`w_k` the length of edge slot ``k`` (1: hops).
+
+    Args:
+        layouts: ``[n]`` layouts (``pose_mask``, ``edge_index``, ``edge_mask``).
+        edge_length: optional ``[n, E]`` edge lengths (default: 1 per edge).
+
+    Returns:
+        ``(coord, is_chain)``: ``coord [n, N]`` float32, :math:`x_i` on the pose slots of
+        chain rows and NaN elsewhere (landmarks, padding, rows that are not chains);
+        ``is_chain [n]`` bool.
+
+    Example:
+        >>> from keys_rl.world import Ontology
+        >>> from keys_rl.world import WorldConfig, environment
+        >>> lay, _ = environment(0, WorldConfig(), Ontology.load("paper"))
+        >>> coord, chain = chain_coordinates(lay)
+        >>> bool(chain[0]), coord[0, :3].tolist(), bool(coord[0, 1000:].isnan().all())
+        (True, [0.0, 1.0, 2.0], True)
+    """
+    pose, edge_index, edge_mask = layouts[K.POSE_MASK], layouts[K.EDGE_INDEX], layouts[K.EDGE_MASK]
+    n, N = pose.shape
+    E = edge_mask.shape[-1]
+    dev = pose.device
+    P = pose.sum(1)
+    src, dst = edge_index[:, 0], edge_index[:, 1]
+    both = edge_mask & pose.gather(1, src) & pose.gather(1, dst)
+    k = torch.arange(E, device=dev)
+    in_chain = k < (P - 1)[:, None]
+    lo, hi = torch.minimum(src, dst), torch.maximum(src, dst)
+    slot_ok = ~in_chain | (both & (lo == k) & (hi == k + 1))
+    chain = (pose == (torch.arange(N, device=dev) < P[:, None])).all(1) & slot_ok.all(1) & ~(both & ~in_chain).any(1)
+    chain &= (P - 1) <= E
+    width = max(int(P.max()) - 1, 0) if n else 0
+    weight = torch.zeros(n, width, dtype=torch.float32, device=dev)
+    take = min(width, E)
+    w = torch.ones(n, take, device=dev) if edge_length is None else edge_length[:, :take].to(torch.float32)
+    weight[:, :take] = torch.where(in_chain[:, :take], w, 0.0)
+    coord = torch.zeros(n, N, dtype=torch.float32, device=dev)
+    coord[:, 1:width + 1] = weight.cumsum(1)
+    return torch.where(pose & chain[:, None], coord, math.nan), chain
+
+
+def all_pairs_distances(num: int, src: torch.Tensor, dst: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Geodesic distances between every pair of the ``num`` nodes of an undirected graph (Floyd–Warshall).
+
+    Args:
+        num: the number of nodes.
+        src, dst: ``[E]`` int64, the end nodes of each edge.
+        weight: ``[E]``, the edge lengths (the shortest of parallel edges counts).
+
+    Returns:
+        ``[num, num]`` float32, ``inf`` where unreachable.
+
+    Example:
+        >>> all_pairs_distances(3, torch.tensor([0, 1]), torch.tensor([1, 2]), torch.tensor([1.0, 2.5]))[0].tolist()
+        [0.0, 1.0, 3.5]
+    """
+    dist = torch.full((num * num,), math.inf, dtype=torch.float32, device=src.device)
+    w = weight.to(torch.float32)
+    dist.scatter_reduce_(0, src * num + dst, w, "amin")
+    dist.scatter_reduce_(0, dst * num + src, w, "amin")
+    dist = dist.view(num, num)
+    dist.fill_diagonal_(0.0)
+    for k in range(num):
+        torch.minimum(dist, dist[:, k:k + 1] + dist[k:k + 1], out=dist)
+    return dist
+
+
+def landmark_edges(layouts: TensorDict, capacity: int | None = None) -> TensorDict:
+    """The (landmark, pose) visibility edges of ``layouts``, packed and oriented.
+
+    Returns ``lm_src`` (landmark node), ``lm_dst`` (pose node) and ``lm_edge_mask``,
+    each ``[n, capacity]`` (default capacity: the largest count in the batch). The env
+    uses these for spawning and the oracles, which never need pose-pose edges.
+    """
+    src, dst = layouts[K.EDGE_INDEX].unbind(1)
+    pose = layouts[K.POSE_MASK]
+    src_pose, dst_pose = pose.gather(1, src), pose.gather(1, dst)
+    keep = layouts[K.EDGE_MASK] & (src_pose != dst_pose)
+    lm, ps = torch.where(src_pose, dst, src), torch.where(src_pose, src, dst)
+    count = keep.sum(1)
+    cap = max(int(count.max()), 1) if capacity is None else capacity
+    slot = torch.where(keep, keep.cumsum(1) - 1, cap)
+    out = torch.zeros(2, lm.shape[0], cap + 1, dtype=torch.long, device=lm.device)
+    out[0].scatter_(1, slot, lm)
+    out[1].scatter_(1, slot, ps)
+    mask = torch.arange(cap, device=lm.device) < count[:, None]
+    return TensorDict(
+        {"lm_src": out[0, :, :cap] * mask, "lm_dst": out[1, :, :cap] * mask, "lm_edge_mask": mask},
+        batch_size=layouts.batch_size,
+    )
+
+
+def poses_seeing(layouts: TensorDictBase, node_flag: torch.Tensor) -> torch.Tensor:
+    """``[n, N]`` bool: the pose sees at least one landmark whose ``node_flag [n, N]`` is set.
+
+    ``layouts`` must carry the packed edges of :func:`landmark_edges`.
+    """
+    hit = node_flag.gather(1, layouts["lm_src"]) & layouts["lm_edge_mask"]
+    return torch.zeros_like(node_flag).scatter_reduce(1, layouts["lm_dst"], hit, "amax")

@@ -1,0 +1,115 @@
+"""The checks of :class:`~keys_rl.envs.SemanticMapEnv`'s arguments and actions, each error saying how to fix it."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+
+from keys_rl import keys as K
+from keys_rl.errors import ConfigError, KeysRLError
+from keys_rl.masks import host_reads_are_cheap
+from keys_rl.world import Ontology
+
+__all__ = ["check_actions", "check_path_args", "check_sizes", "checked_layouts", "privileged_keys"]
+
+#: the map entries a layout must have
+LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
+
+
+def check_sizes(batch_size, budget) -> None:
+    """Raises a :class:`~keys_rl.errors.ConfigError` unless ``batch_size`` and ``budget`` are positive integers."""
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ConfigError("env.batch_size", batch_size, "a positive integer", "e.g. env.batch_size=64")
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
+        raise ConfigError("env.budget", budget, "a positive integer number of goals", "the paper uses env.budget=10")
+
+
+def privileged_keys(privileged: bool | Sequence[str]) -> tuple[str, ...]:
+    """The privileged observations asked for: all of them (True), none (False) or the ones named."""
+    if isinstance(privileged, bool):
+        return tuple(K.PRIVILEGED_KEYS) if privileged else ()
+    keys = tuple(privileged)
+    if [k for k in keys if k not in K.PRIVILEGED_KEYS]:
+        raise ConfigError("privileged", list(privileged), f"True, False or a subset of {list(K.PRIVILEGED_KEYS)}")
+    return keys
+
+
+def checked_layouts(layouts: TensorDictBase, env_ids: list[int], ontology: Ontology, fresh_layouts: bool
+                    ) -> TensorDictBase:
+    """The fixed ``layouts [M]`` given for ``env_ids``, checked; one layout for several ids is expanded to each."""
+    missing = [k for k in LAYOUT_KEYS if k not in layouts.keys()]
+    if missing:
+        raise KeysRLError(f"layouts lack the keys {missing}; build them with SemanticMap.to_layout().")
+    if fresh_layouts:
+        raise ConfigError("env.fresh_layouts", True, "false when fixed layouts are given", "set env.fresh_layouts=false")
+    M = layouts.batch_size[0]
+    if M not in (1, len(env_ids)):
+        raise ConfigError("env_id", env_ids, f"1 or {M} ids for {M} layouts (one hidden model per layout)")
+    if M == 1 and len(env_ids) > 1:
+        layouts = layouts.expand(len(env_ids)).clone()
+    C = len(ontology.classes)
+    extra = layouts[K.NODE_CLASS][layouts[K.NODE_CLASS] >= C].unique().tolist()
+    if extra:
+        raise KeysRLError(
+            f"layouts use class ids {extra}, which ontology {ontology.name!r} does not define (it has {C} "
+            "classes); the hidden spawn model has no entry for them. Load the map with "
+            "load_map(..., allow_extra_classes=False) to see which landmark classes are unknown."
+        )
+    return layouts
+
+
+def check_path_args(start_pose, travel_cost, track_path, *, num_poses: int, pose_mask: Tensor | None
+                    ) -> tuple[int | str | None, float, bool]:
+    """Checks the env's path arguments; returns ``(start_pose, float(travel_cost), track_path)``.
+
+    ``pose_mask``: ``[M, N]`` the fixed layouts' pose nodes, or ``None`` for fresh layouts
+    (whose poses are the slots ``[0, num_poses)``).
+
+    Raises:
+        ConfigError: with the value and how to fix it.
+    """
+    if not isinstance(track_path, bool):
+        raise ConfigError("env.track_path", track_path, "true or false")
+    number = isinstance(travel_cost, (int, float)) and not isinstance(travel_cost, bool)
+    if not number or not math.isfinite(travel_cost) or travel_cost < 0:
+        raise ConfigError("env.travel_cost", travel_cost, "a finite number >= 0 (reward -= travel_cost * distance)",
+                          "e.g. env.travel_cost=0.01, or 0 for the paper's reward")
+    if start_pose is None or start_pose == "random":
+        return start_pose, float(travel_cost), track_path
+    fix = ("env.start_pose=random, env.start_pose=null, or the node index of a pose (for the pose ids of a map "
+           "file: SemanticMap.pose_index(id))")
+    if isinstance(start_pose, bool) or not isinstance(start_pose, int):
+        raise ConfigError("env.start_pose", start_pose, "null, 'random' or a pose node index (an integer)", fix)
+    if pose_mask is None:
+        ok, what = 0 <= start_pose < num_poses, f"a pose node index in [0, {num_poses})"
+    else:
+        ok = 0 <= start_pose < pose_mask.shape[-1] and bool(pose_mask[:, start_pose].all())
+        what = "the node index of a pose in every layout"
+    if not ok:
+        raise ConfigError("env.start_pose", start_pose, what, fix)
+    return start_pose, float(travel_cost), track_path
+
+
+def check_actions(mask: Tensor, action: Tensor, played: Tensor | None) -> None:
+    """Raises unless ``mask [B, N]`` (the last observation's) allows every action ``[B, 1]`` of the rows
+    ``played [B]`` (None: every row). Off the CPU the check runs on the device, without a message.
+
+    Raises:
+        KeysRLError: names the rows and actions, and how to sample allowed ones.
+    """
+    allowed = mask.gather(1, action)
+    if played is not None:  # rows that do not play this step may hold any action
+        allowed = allowed | ~played[:, None]
+    if not host_reads_are_cheap(allowed):  # checked on the device, without waiting for it (no message)
+        torch._assert_async(allowed.all())
+    elif not allowed.all():
+        bad = (~allowed.squeeze(1)).nonzero().squeeze(-1)[:5].tolist()
+        raise KeysRLError(
+            f"actions {action.squeeze(1)[bad].tolist()} in batch rows {bad} are masked out by "
+            "'action_mask' (landmark or already visited pose). Sample actions with the mask, "
+            "e.g. MaskedCategorical(logits, mask=td['action_mask'])."
+        )

@@ -1,0 +1,90 @@
+"""Envs from the config: :func:`make_env` builds the :class:`SemanticMapEnv` of an ``env`` config node.
+
+An evaluation set (:data:`ENV_SETS`) names which environment ids and which targets: the
+training id with its own layout and hidden model (``train``), or the held-out ids of
+``env.unseen_ids`` (:func:`held_out_ids`) with the seen (``unseen_env``) or the unseen
+target classes (``unseen_classes``).
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Sequence
+
+from tensordict import TensorDictBase
+
+from keys_rl.envs.semantic_map import SemanticMapEnv
+from keys_rl.errors import ConfigError
+
+__all__ = ["ENV_SETS", "held_out_ids", "make_env"]
+
+#: evaluation sets: name -> (which ids, which targets)
+ENV_SETS = {
+    "train": ("train", "seen"),  # the training environment's own layout and P, fresh spawns
+    "unseen_env": ("held_out", "seen"),  # layouts and P of held-out ids
+    "unseen_classes": ("held_out", "unseen"),  # unseen targets in held-out environments
+}
+
+
+def held_out_ids(env_cfg) -> list[int]:
+    """The held-out environment ids of ``env_cfg.unseen_ids`` (``{start, count}``)."""
+    u = env_cfg["unseen_ids"]
+    start, count = u["start"], u["count"]
+    for name, v in (("start", start), ("count", count)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "count" else 0):
+            raise ConfigError(f"env.unseen_ids.{name}", v, "a non-negative integer (count >= 1)")
+    return list(range(start, start + count))
+
+
+_UNSET = object()
+
+
+def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, seed: int = 0,
+             device="cpu", privileged: bool | Sequence[str] = False, fresh_layouts: bool | None = None,
+             layouts: TensorDictBase | None = None, start_pose=_UNSET, travel_cost: float | None = None,
+             track_path: bool = False) -> SemanticMapEnv:
+    """Builds the env of an ``env`` config node (``conf/env/*.yaml``) for one evaluation set.
+
+    Args:
+        env_cfg: mapping with ``id``, ``batch_size``, ``budget``, ``mask_visited``,
+            ``fresh_layouts``, ``ontology``, ``unseen_ids``, ``world``, and optionally
+            ``start_pose`` (default None) and ``travel_cost`` (default 0).
+        env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"`` (:data:`ENV_SETS`).
+        batch_size, fresh_layouts, start_pose, travel_cost: override the config's values.
+        layouts: fixed map layouts for the set's ids (:class:`SemanticMapEnv` ``layouts``).
+        track_path: see :class:`SemanticMapEnv`.
+
+    Example:
+        >>> from omegaconf import OmegaConf
+        >>> cfg = OmegaConf.load("conf/env/paper.yaml")
+        >>> make_env(cfg, "unseen_env", batch_size=2).env_ids[:3]
+        [1000, 1001, 1002]
+    """
+    if env_set not in ENV_SETS:
+        raise ConfigError("eval.env_set", env_set, f"one of {list(ENV_SETS)}",
+                          f"did you mean {difflib.get_close_matches(env_set, ENV_SETS, n=1) or list(ENV_SETS)}?")
+    ids, targets = ENV_SETS[env_set]
+    train_id = env_cfg["id"]
+    if isinstance(train_id, bool) or not isinstance(train_id, int) or train_id < 0:
+        raise ConfigError("env.id", train_id, "a non-negative integer environment id", "e.g. env.id=7")
+    held = held_out_ids(env_cfg)
+    if train_id in held:
+        raise ConfigError("env.id", train_id, f"an id outside the held-out range {held[0]}..{held[-1]}",
+                          "pick another env.id or move env.unseen_ids.start")
+    return SemanticMapEnv(
+        batch_size=env_cfg["batch_size"] if batch_size is None else batch_size,
+        env_id=train_id if ids == "train" else held,
+        targets=targets,
+        fresh_layouts=env_cfg["fresh_layouts"] if fresh_layouts is None else fresh_layouts,
+        budget=env_cfg["budget"],
+        mask_visited=env_cfg["mask_visited"],
+        privileged=privileged,
+        world=env_cfg["world"],
+        ontology=env_cfg["ontology"],
+        seed=seed,
+        device=device,
+        layouts=layouts,
+        start_pose=env_cfg.get("start_pose") if start_pose is _UNSET else start_pose,
+        travel_cost=(env_cfg.get("travel_cost") or 0.0) if travel_cost is None else travel_cost,
+        track_path=track_path,
+    )

@@ -1,0 +1,203 @@
+r"""Where an environment's hidden model puts the targets, and what an oracle knows of it.
+
+An environment's hidden spawn model ``P [C, C]`` (:func:`keys_rl.world.environment`) gives,
+for a target class :math:`t` and a furniture class :math:`c`, the probability
+:math:`P(t \mid c)` that a landmark of class :math:`c` holds an instance of :math:`t`. Every
+landmark spawns every allowed target independently. Over one map, with :math:`c_l` the
+class of landmark :math:`l` and :math:`\mathcal{N}(i)` the landmarks seen from pose
+:math:`i`:
+
+* landmark :math:`l` holds :math:`t` with probability :math:`p_l = P(t \mid c_l)`, poses
+  hold nothing (:func:`landmark_probs`);
+* the map holds at least one instance of :math:`t` with probability
+  :math:`1 - \prod_l (1 - p_l)` (:func:`presence_probs`);
+* pose :math:`i` sees an instance with probability
+
+  .. math::
+      p_i = 1 - \prod_{l \in \mathcal{N}(i)} (1 - p_l)
+
+  (:func:`oracle_prob`, the ``oracle`` baseline's score; landmarks already known to be
+  empty are left out of the product), and the paper's oracle read literally scores
+  :math:`\max_{l \in \mathcal{N}(i)} p_l`, the single most likely landmark
+  (:func:`oracle_paper`).
+
+:class:`SpawnSampler` draws the episodes' targets and objects with that law. Visibility is
+given as an edge list of (landmark, pose) pairs: a map's ``visibility``
+(:class:`~keys_rl.world.SemanticMap`) or the packed ``lm_src`` / ``lm_dst`` of
+:func:`keys_rl.envs.landmark_edges`.
+
+Example:
+    >>> import torch
+    >>> p_lm = torch.tensor([0.5, 0.2])                # two landmarks
+    >>> lm, pose = torch.tensor([0, 1, 1]), torch.tensor([0, 0, 1])  # pose 0 sees both, pose 1 sees landmark 1
+    >>> p = p_lm[lm]                                    # per visibility edge
+    >>> oracle_prob(torch.log1p(-p), pose, 2).tolist()  # 1 - 0.5 * 0.8, 1 - 0.8
+    [0.6000000238418579, 0.20000001788139038]
+    >>> oracle_paper(p, pose, 2).tolist()
+    [0.5, 0.20000000298023224]
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+
+from keys_rl import keys as K
+from keys_rl.errors import KeysRLError
+from keys_rl.masks import rows_any
+
+__all__ = ["SpawnSampler", "draw_until_any", "landmark_probs", "oracle_paper", "oracle_prob", "presence_probs"]
+
+
+def landmark_probs(node_class: Tensor, pose_mask: Tensor, models: Tensor, targets: Tensor) -> Tensor:
+    """``P(target | class of node)`` of every target on every node: ``p_l`` on landmarks, 0 on poses.
+
+    Args:
+        node_class: ``[n, N]`` class ids of the nodes.
+        pose_mask: ``[n, N]`` bool, the pose nodes.
+        models: ``[n, C, C]`` hidden spawn models of the rows.
+        targets: ``[T]`` class ids of the target set.
+
+    Returns:
+        ``[n, T, N]`` float.
+    """
+    cls = torch.where(pose_mask, 0, node_class)  # class 0 never holds a target
+    return models[:, targets].gather(2, cls[:, None].expand(-1, len(targets), -1))
+
+
+def presence_probs(prob: Tensor) -> Tensor:
+    """``1 - prod(1 - prob)`` over the last dimension: the probability of at least one success.
+
+    With ``prob`` of :func:`landmark_probs`: the probability that the map holds at least one
+    instance of each target (``[n, T, N] -> [n, T]``).
+    """
+    return -torch.expm1(torch.log1p(-prob).sum(-1))
+
+
+def draw_until_any(prob: Tensor, generator: torch.Generator) -> Tensor:
+    """Bernoulli draws of ``prob [n, K]``, each row conditioned on at least one success.
+
+    Rejection sampling: rows without a success are drawn again. Every row needs a
+    positive probability somewhere (else it never ends): check that first.
+    """
+    out = torch.rand(prob.shape, generator=generator, device=prob.device) < prob
+    redo = ~rows_any(out)
+    while redo.any():
+        rows = redo.nonzero().squeeze(-1)
+        out[rows] = torch.rand((len(rows), prob.shape[1]), generator=generator, device=prob.device) < prob[rows]
+        redo = ~rows_any(out)
+    return out
+
+
+def oracle_prob(log_miss: Tensor, pose: Tensor, num_nodes: int) -> Tensor:
+    r"""The probability that a pose sees an instance: :math:`1 - \prod_e (1 - p_e)` over its visibility edges.
+
+    Args:
+        log_miss: ``[..., E]`` :math:`\log(1 - p_e)` of each (landmark, pose) edge, ``p_e``
+            the probability that its landmark holds the target; 0 for padding and for
+            landmarks known to be empty.
+        pose: ``[..., E]`` int64, the pose node of each edge.
+        num_nodes: ``N``, the nodes of the result.
+
+    Returns:
+        ``[..., N]`` float: 0 on nodes that are no edge's pose.
+    """
+    miss = torch.zeros((*pose.shape[:-1], num_nodes), dtype=log_miss.dtype, device=log_miss.device)
+    return -torch.expm1(miss.scatter_add(-1, pose, log_miss))
+
+
+def oracle_paper(prob: Tensor, pose: Tensor, num_nodes: int) -> Tensor:
+    """The paper's oracle score of a pose: the largest ``p_e`` of its visibility edges (0 without one).
+
+    Args:
+        prob: ``[..., E]`` probability that the edge's landmark holds the target (0 for padding).
+        pose: ``[..., E]`` int64, the pose node of each edge.
+        num_nodes: ``N``, the nodes of the result.
+
+    Returns:
+        ``[..., N]`` float.
+    """
+    best = torch.zeros((*pose.shape[:-1], num_nodes), dtype=prob.dtype, device=prob.device)
+    return best.scatter_reduce(-1, pose, prob, "amax")
+
+
+class SpawnSampler:
+    """Draws episodes' targets and target objects by the hidden spawn models.
+
+    Every landmark spawns every allowed target independently; an episode's target is
+    uniform among the classes with at least one instance in its map. Only the chosen
+    class's objects matter, so :meth:`draw` samples the same joint law in three steps:
+    which classes are present (:func:`presence_probs`), the target among them, then its
+    objects conditioned on at least one instance (:func:`draw_until_any`).
+
+    Args:
+        models: ``[M, C, C]`` hidden spawn models, one per environment id of the bank.
+        targets: ``[T]`` class ids of the target set.
+        target_set: the target set's name, for messages (``"seen"`` or ``"unseen"``).
+        layouts: ``[M]`` the ids' fixed layouts (their probabilities are computed here, once,
+            and each layout is checked to hold some target), or ``None`` for fresh layouts
+            given at every draw.
+        first_landmark: with fresh layouts, the slot of their first landmark (the
+            generator's layouts hold their poses in slots ``[0, num_poses)``).
+
+    Raises:
+        KeysRLError: a fixed layout (or, at a draw, a fresh one) cannot hold any target.
+    """
+
+    def __init__(self, models: Tensor, targets: Tensor, target_set: str, layouts: TensorDictBase | None = None,
+                 first_landmark: int = 0):
+        self.models, self.targets, self.target_set = models, targets, target_set
+        self.fixed, self.first_landmark = layouts is not None, first_landmark
+        if self.fixed:
+            lm_prob = landmark_probs(layouts[K.NODE_CLASS], layouts[K.POSE_MASK], models, targets)
+            self._bank_probs = (lm_prob, presence_probs(lm_prob))
+            if not (self._bank_probs[1] > 0).any(-1).all():  # checked once here, not at every draw
+                raise self.no_target_error("target class")
+            # the nodes that can hold an object in some map of the bank: the only ones a draw is made for
+            self._spawn_cols = rows_any((lm_prob > 0).flatten(0, 1).T).nonzero().squeeze(-1)
+
+    def draw(self, generator: torch.Generator, bank: Tensor, layouts: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
+        """The target and its objects of new episodes: ``(choice [n], spawned [n, N], prob [n, N])``.
+
+        Args:
+            generator: the generator every number is drawn from.
+            bank: ``[n]`` int64, each row's index in the bank (its hidden model; with fixed
+                layouts also its layout).
+            layouts: ``[n]`` the rows' layouts.
+
+        Returns:
+            The chosen target's index in ``targets``, the nodes holding one of its objects,
+            and their probabilities ``P(target | node)``.
+        """
+        n, N = layouts.batch_size[0], layouts[K.NODE_CLASS].shape[-1]
+        if not self.fixed:  # fresh generator layouts: landmarks live in slots [first_landmark, N)
+            P = self.first_landmark
+            lm_prob = landmark_probs(layouts[K.NODE_CLASS][:, P:], layouts[K.POSE_MASK][:, P:], self.models[bank],
+                                     self.targets)  # [n, T, L]
+            p_present = presence_probs(lm_prob)  # [n, T]
+            if not (p_present > 0).any(-1).all():
+                raise self.no_target_error("target class")
+            present = draw_until_any(p_present, generator)
+        else:  # fixed layouts: both precomputed per environment id (each id's map was checked to hold a target)
+            lm_prob, p_present = self._bank_probs
+            present = draw_until_any(p_present[bank], generator)
+        device = present.device
+        choice = torch.rand(present.shape, generator=generator, device=device).masked_fill_(~present, -1).argmax(-1)
+        # a present class has P(present) > 0, so some landmark holds it with P > 0: the draw below cannot fail
+        if not self.fixed:  # the objects' draws: landmark slots only (poses never hold one)
+            prob = lm_prob[torch.arange(n, device=device), choice]  # [n, N - P]
+            spawned = torch.nn.functional.pad(draw_until_any(prob, generator), (P, 0))
+            prob = torch.nn.functional.pad(prob, (P, 0))  # [n, N]
+        else:
+            prob, cols = lm_prob[bank, choice], self._spawn_cols
+            spawned = torch.zeros(n, N, dtype=torch.bool, device=device)
+            spawned[:, cols] = draw_until_any(prob[:, cols], generator)
+        return choice, spawned, prob
+
+    def no_target_error(self, what: str) -> KeysRLError:
+        """The error for maps that cannot hold any ``what`` of the target set."""
+        return KeysRLError(
+            f"some maps cannot hold any {self.target_set} {what}: none of their furniture appears in the "
+            "ontology's spawn rules. Use more landmarks (env.world.landmarks_min) or another ontology."
+        )
