@@ -17,7 +17,7 @@ from conftest import run_evaluate_cli
 
 from keys_rl import keys as K
 from keys_rl.baselines import make_baseline
-from keys_rl.envs import chain_coordinates, make_env
+from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate, run_episodes, spl_terms, summarize
 from keys_rl.envs import pose_distances
@@ -188,19 +188,6 @@ def test_one_map_for_many_ids_shares_one_table():
     assert len(env._lengths._tables) == 1 and sorted(set(env.current_env_ids.tolist())) == [3, 4, 5]
     ref = [pose_distances(m, int(s))[int(a)].item() for s, a in zip(src, td[K.ACTION])]
     assert td["next", K.DISTANCE].squeeze(1).tolist() == pytest.approx(ref, abs=1e-5)
-
-
-def test_chain_coordinates_detect_chains():
-    from keys_rl.world import WorldConfig, environment
-
-    lay, _ = environment([0, 1], WorldConfig(num_poses=30, landmarks_min=3, landmarks_max=6), Ontology.load("paper"))
-    coord, chain = chain_coordinates(lay)
-    assert chain.all() and torch.equal(coord[:, :30], torch.arange(30.0).expand(2, 30)) and coord[:, 30:].isnan().all()
-    weighted = chain_map([1.0, 2.0, 3.0, 4.0]).to_layout()
-    coord, chain = chain_coordinates(weighted, weighted[K.EDGE_LENGTH])
-    assert chain.item() and coord[0, :5].tolist() == [0.0, 1.0, 3.0, 6.0, 10.0]
-    assert not chain_coordinates(chain_map([1.0] * 4, shortcut=5.0).to_layout())[1].item()
-    assert not chain_coordinates(load_map(APARTMENT, "paper").to_layout())[1].item()
 
 
 def test_bad_path_arguments(tiny_world):

@@ -49,7 +49,6 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
-from torch import Tensor, nn
 
 from keys_rl.envs.semantic_map import SemanticMapEnv
 from keys_rl.errors import ConfigError

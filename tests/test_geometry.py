@@ -1,4 +1,5 @@
-"""Geodesic distances on the pose graph, against hand-computed values and Floyd–Warshall."""
+"""Geometry on the pose graph: geodesic distances against hand-computed values and Floyd–Warshall, chain
+coordinates, visibility edges."""
 
 import math
 import random
@@ -9,10 +10,11 @@ import torch
 
 from keys_rl import keys as K
 from keys_rl.errors import KeysRLError
-from keys_rl.envs import pose_distances, shortest_path_to_any
+from keys_rl.envs import chain_coordinates, landmark_edges, pose_distances, poses_seeing, shortest_path_to_any
 from keys_rl.world import load_map
 from keys_rl.world import Ontology
 from keys_rl.world import WorldConfig, environment
+from test_path_length import chain_map
 
 INF = math.inf
 APARTMENT = Path(__file__).resolve().parent.parent / "examples" / "apartment.json"
@@ -143,3 +145,31 @@ def test_apartment_geodesics_follow_doors():
     assert d[office].min() > d[kitchen].min()
     pos = m.pose_positions.float()
     assert (d >= (pos - pos[0]).norm(dim=1) - 0.02).all()  # never shorter than the straight line
+
+
+def test_chain_coordinates_detect_chains():
+    lay, _ = environment([0, 1], WorldConfig(num_poses=30, landmarks_min=3, landmarks_max=6), Ontology.load("paper"))
+    coord, chain = chain_coordinates(lay)
+    assert chain.all() and torch.equal(coord[:, :30], torch.arange(30.0).expand(2, 30)) and coord[:, 30:].isnan().all()
+    weighted = chain_map([1.0, 2.0, 3.0, 4.0]).to_layout()
+    coord, chain = chain_coordinates(weighted, weighted[K.EDGE_LENGTH])
+    assert chain.item() and coord[0, :5].tolist() == [0.0, 1.0, 3.0, 6.0, 10.0]
+    assert not chain_coordinates(chain_map([1.0] * 4, shortcut=5.0).to_layout())[1].item()
+    assert not chain_coordinates(load_map(APARTMENT, "paper").to_layout())[1].item()
+
+
+def test_landmark_edges_are_the_maps_visibility_and_poses_seeing_follows_them():
+    m = load_map(APARTMENT, "paper")
+    td = m.to_layout()
+    packed = landmark_edges(td)[0]
+    keep = packed["lm_edge_mask"]
+    got = sorted(zip(packed["lm_src"][keep].tolist(), packed["lm_dst"][keep].tolist()))
+    lm, pose = m.visibility
+    assert got == sorted(zip((lm + m.num_poses).tolist(), pose.tolist()))  # landmark nodes follow the poses
+    fridge = m.num_poses + m.landmark_index("fridge")
+    flag = torch.zeros_like(td[K.POSE_MASK])
+    flag[0, fridge] = True
+    sees = poses_seeing(td.update(landmark_edges(td)), flag)[0]
+    assert sees.nonzero().squeeze(-1).tolist() == sorted(pose[lm == m.landmark_index("fridge")].tolist())
+    wide = landmark_edges(td, capacity=keep.numel() + 3)
+    assert wide["lm_edge_mask"].shape[-1] == keep.numel() + 3 and int(wide["lm_edge_mask"].sum()) == int(keep.sum())
