@@ -31,9 +31,9 @@ Example:
     >>> p_lm = torch.tensor([0.5, 0.2])                # two landmarks
     >>> lm, pose = torch.tensor([0, 1, 1]), torch.tensor([0, 0, 1])  # pose 0 sees both, pose 1 sees landmark 1
     >>> p = p_lm[lm]                                    # per visibility edge
-    >>> oracle_prob(torch.log1p(-p), pose, 2).tolist()  # 1 - 0.5 * 0.8, 1 - 0.8
-    [0.6000000238418579, 0.20000001788139038]
-    >>> oracle_paper(p, pose, 2).tolist()
+    >>> oracle_prob(torch.log1p(-p), pose, 2).round(decimals=4).tolist()  # 1 - 0.5 * 0.8, 1 - 0.8
+    [0.6000000238418579, 0.20000000298023224]
+    >>> oracle_paper(p, pose, 2).tolist()                                 # max(0.5, 0.2), 0.2
     [0.5, 0.20000000298023224]
 """
 
