@@ -134,7 +134,7 @@ def test_stack_parts_refuse_what_they_cannot_do(tmp_path):
 def test_a_stack_large_enough_for_partial_steps_still_matches_its_single_runs(tmp_path, monkeypatch):
     """2 x 128 rows: the stacked env steps only the rows still playing (partial steps), each single run
     (128 rows) steps all of them; the agents still end bit for bit as their single runs."""
-    monkeypatch.setattr("keys_rl.envs.semantic_map._PARTIAL_STEP_MAX_SHARE", 1.0)  # steps_partially as soon as one row is done
+    monkeypatch.setattr("keys_rl.envs.partial_step.MAX_SHARE", 1.0)  # steps_partially as soon as one row is done
     calls, real = [], SemanticMapEnv._partial_step
     monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(len(self.batch_size)) or
                         real(self, *a))

@@ -8,7 +8,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
-from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet, make_actor, masked_categorical_keys
+from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet, GCNPolicyNet, make_actor, masked_categorical_keys
 from keys_rl.objectives.log_prob import (broadcast_params, dist_log_prob_entropy, episode_log_prob_entropy,
                                          episode_params, masked_log_prob_entropy, per_step_params,
                                          static_log_prob_entropy, step_log_prob_entropy)
@@ -25,7 +25,7 @@ def vectors():
 def rollout_of(tiny_world, vectors, seed=2):
     torch.manual_seed(seed)
     env = SemanticMapEnv(batch_size=8, seed=seed, world=tiny_world)
-    actor = make_actor(GCNPolicyNet(vectors))
+    actor = make_actor(FastGCNPolicyNet(vectors))  # the training network: logits only where the mask allows
     with torch.no_grad():
         ro = env.rollout(env.budget, actor, break_when_all_done=True)
     return actor, ro, valid_steps(ro["next", K.DONE])
