@@ -49,7 +49,7 @@ def host_reads_are_cheap(t: Tensor) -> bool:
     width); on an accelerator each would wait for the device, so it takes a sync-free
     equivalent with the same results. This is the one place that chooses;
     :data:`CPU_HOST_READS` ``= False`` runs the accelerator paths on CPU tensors
-    (``tests/test_speedups.py`` checks that both give the same numbers).
+    (``tests/test_masks.py`` checks that both give the same numbers).
     """
     return CPU_HOST_READS and t.device.type == "cpu"
 

@@ -1,4 +1,9 @@
-"""keys_rl.envs."""
+"""keys_rl.envs: the semantic-map world as a batched TorchRL environment.
+
+:class:`SemanticMapEnv` (dynamics and specs) with the pieces it is built from: geometry on
+the pose graph, path lengths, the partial-step fast path, argument checks; building envs
+from config (:func:`make_env`) and stacks of agents' envs (:class:`AgentStackEnv`).
+"""
 
 from keys_rl.envs.geometry import (NearestTarget, chain_coordinates, landmark_edges, pose_distances, poses_seeing,
                                    shortest_path_to_any)

@@ -1,11 +1,21 @@
-"""keys_rl.world."""
+"""keys_rl.world: everything upstream of the env, in the order data flows.
 
-from keys_rl.world.ontology import POSE_TOKEN, ONTOLOGY_DIR, OntologyError, Ontology, as_ontology
+The ontology (rooms, furniture, targets and their allowed furniture), the word vectors of
+its classes, the map generator with the hidden spawn model of each environment id, the
+spawn law and its exact posteriors, and map files (format, parser, converters).
+"""
+
+from keys_rl.world.ontology import ONTOLOGY_DIR, POSE_TOKEN, Ontology, OntologyError, as_ontology
 from keys_rl.world.vocab import UnknownWordError, WordVectors, household_words
 from keys_rl.world.vector_sources import VOCAB_DEFAULTS, VectorFileNotFoundError, load_vectors, read_vec
 from keys_rl.world.class_table import class_vectors
-from keys_rl.world.generator import WorldConfig, generate_layouts, sample_spawn_model, environment
-from keys_rl.world.maps import FORMAT, VERSION, MapFormatError, SemanticMap, from_generated, from_networkx, load_map, save_map
+from keys_rl.world.generator import WorldConfig, environment, generate_layouts, sample_spawn_model
 from keys_rl.world.spawn import SpawnSampler, draw_until_any, landmark_probs, oracle_paper, oracle_prob, presence_probs
+from keys_rl.world.maps import (FORMAT, VERSION, MapFormatError, SemanticMap, from_generated, from_networkx, load_map,
+                                save_map)
 
-__all__ = ['FORMAT', 'MapFormatError', 'ONTOLOGY_DIR', 'Ontology', 'OntologyError', 'as_ontology', 'POSE_TOKEN', 'SemanticMap', 'UnknownWordError', 'VERSION', 'VOCAB_DEFAULTS', 'VectorFileNotFoundError', 'WordVectors', 'WorldConfig', 'class_vectors', 'environment', 'from_generated', 'from_networkx', 'generate_layouts', 'household_words', 'load_map', 'load_vectors', 'read_vec', 'sample_spawn_model', 'save_map']
+__all__ = ["FORMAT", "MapFormatError", "ONTOLOGY_DIR", "Ontology", "OntologyError", "POSE_TOKEN", "SemanticMap",
+           "SpawnSampler", "UnknownWordError", "VERSION", "VOCAB_DEFAULTS", "VectorFileNotFoundError", "WordVectors",
+           "WorldConfig", "as_ontology", "class_vectors", "draw_until_any", "environment", "from_generated",
+           "from_networkx", "generate_layouts", "household_words", "landmark_probs", "load_map", "load_vectors",
+           "oracle_paper", "oracle_prob", "presence_probs", "read_vec", "sample_spawn_model", "save_map"]
