@@ -1,52 +1,11 @@
-r"""The evaluation protocol: run a policy for ``N`` episodes, report success and steps.
+"""``python -m keys_rl.evaluate``: a policy on one evaluation set, the metrics written to ``metrics.json``.
 
-Protocol. Episodes run in *waves*: every wave resets all ``B`` rows of the env at once
-(no partial resets) and steps until every row is done; a row's statistics are taken at
-its first ``done``. The env's random generator is therefore consumed the same way
-whatever the policy does, so for one env seed every policy plays exactly the same maps,
-targets and target spawns — the comparison between policies is paired. Policies sample
-their goals (``ExplorationType.RANDOM``, as the paper samples goals from the policy)
-unless ``deterministic=True`` (the distribution's mode).
-
-Metrics (the paper's "Performance Metrics"):
-
-* ``success_rate``: fraction of episodes that find the target within the budget;
-  ``success_std`` its per-episode standard deviation (the paper's ``0.33 ± 0.47``);
-* ``steps_to_target``: mean number of goals of the *successful* episodes, and
-  ``steps_std``;
-* ``per_class``: the same per target class; ``per_env``: per environment id.
-
-Path metrics (``eval.path=true``, :func:`evaluate` ``path=True``; both the default). The robot travels
-along pose–pose edges; a goal costs the geodesic distance from the pose it stands at
-(:mod:`keys_rl.envs.graph`: edge lengths, or hops on the generator's maps). Every episode
-then starts at a pose drawn uniformly at random (``env.start_pose`` if the env config
-sets one), from a generator of its own: maps, targets and spawns, hence success and
-steps, are exactly those of the same seed without ``eval.path``. Beside them:
-
-* ``path_length``: mean travelled length ``p_i`` over all episodes (a failed episode
-  travels all its ``budget`` goals), ``path_length_success`` over successful ones;
-* ``shortest_path_length``: mean of ``l_i``, the geodesic distance from the start pose
-  to the nearest pose that sees an instance of the target;
-* ``spl``: *success weighted by path length* (Anderson et al., 2018, "On Evaluation of
-  Embodied Navigation Agents"),
-
-  .. math::
-      \mathrm{SPL} = \frac{1}{n} \sum_{i=1}^{n} S_i \, \frac{l_i}{\max(p_i, l_i)},
-
-  adapted to the graph: the goal region is the set of poses that see an instance of
-  the target (where a goal ends the episode successfully), ``l_i`` the shortest path to
-  its nearest member and ``p_i`` the length of the goals' path. A start pose that sees
-  the target itself has ``l_i = 0``; its ratio is 1 if the policy picks it first
-  (``p_i = 0``) and 0 otherwise. ``spl`` is 1 only for a policy that walks straight to
-  the nearest pose that sees the target; the oracles, which pick the *most likely* pose
-  wherever it is, score well below 1 on success rates near 1 — SPL measures the path,
-  not the search.
-
-The same fields appear per class and per environment. They cost little on the
-generator's maps (distances are chain coordinates, see :class:`~keys_rl.envs.SemanticMapEnv`):
-one wave of 1000 episodes of the paper env (a reset and 10 oracle steps) took 0.56-0.58 s
-without and 0.60 s with them (one thread, medians of 5), hence on by default. ``eval.path=false`` turns
-them off (a map whose pose graph is not connected has no path lengths).
+The protocol and its metrics (success, steps, path length, SPL) are those of
+:mod:`keys_rl.evaluation`; this module builds what they run on. :func:`evaluate` turns a
+baseline name, a checkpoint path or a module into a policy (:func:`resolve_policy`),
+builds the env of an ``env`` config for one evaluation set, plays the episodes and
+returns :func:`~keys_rl.evaluation.summarize`'s metrics. :func:`main` is the Hydra entry
+point: build (process settings, seed), evaluate, finish (``metrics.json`` and a table).
 
 Command line::
 
@@ -55,10 +14,11 @@ Command line::
     python -m keys_rl.evaluate policy=oracle eval.map=examples/apartment.json  # on a map file
 
 ``policy`` is a baseline name (:data:`keys_rl.baselines.BASELINES`) or the path of a
-policy checkpoint file. ``eval.map`` replaces the generated layouts by one map file
-(:mod:`keys_rl.world.maps`; every environment id of the set keeps its hidden spawn model
-``P``, on that map). The summary is printed and written to ``metrics.json`` in the
-Hydra run directory (``outputs/evaluate/<date>/<time>/``).
+policy checkpoint file. ``eval.path`` (default true) starts every episode at a random pose
+and adds the path metrics; ``eval.path=false`` turns them off. ``eval.map`` replaces the
+generated layouts by one map file (:mod:`keys_rl.world.maps`; every environment id of the
+set keeps its hidden spawn model ``P``, on that map). The summary is printed and written
+to ``metrics.json`` in the Hydra run directory (``outputs/evaluate/<date>/<time>/``).
 
 Example:
     >>> from omegaconf import OmegaConf
@@ -72,276 +32,36 @@ Example:
 from __future__ import annotations
 
 import json
-import math
-import sys
 from pathlib import Path
 
+import hydra
 import torch
-from tensordict import TensorDictBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import OmegaConf
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
-from keys_rl.envs import SemanticMapEnv
-from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.nn import EpisodeParamsCache
+from keys_rl.checkpoint import load_policy
+from keys_rl.cli import check_overrides, run_cli
+from keys_rl.envs import make_env
+from keys_rl.errors import ConfigError, KeysRLError, check_int
+from keys_rl.evaluation import format_summary, run_episodes, summarize
+from keys_rl.jsonio import plain
+from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet
 from keys_rl.runtime import configure_process
+from keys_rl.world import Ontology, SemanticMap, load_map
 
-__all__ = [
-    "evaluate", "format_summary", "load_policy_checkpoint", "needs_privileged", "resolve_policy", "run_episodes",
-    "spl_terms", "summarize",
-]
-
-#: fields of :func:`run_episodes`' result, each a tensor of shape ``[n]``
-RESULT_FIELDS = ("success", "steps", "target", "env_id")
-#: further ``[n]`` fields when the env tracks paths (``track_path=True``)
-PATH_FIELDS = ("path_length", "shortest_path_length")
-
-
-def run_episodes(env, policy, episodes: int, progress: bool = True, *, deterministic: bool = False,
-                 sub_batch: bool | None = None) -> dict:
-    """Plays ``episodes`` episodes of ``policy`` in waves of full resets.
-
-    Args:
-        env: a :class:`~keys_rl.envs.SemanticMapEnv` (any batch size ``B``), built with
-            ``privileged=True`` if the policy is an oracle.
-        policy: a TensorDict module that reads observations and writes ``action``.
-        episodes: number of episodes ``n``; ``ceil(n / B)`` waves run and the rows of the
-            last wave beyond ``n`` are dropped.
-        progress: show a tqdm progress bar over episodes.
-        deterministic: act with the mode of a learned policy's distribution instead of
-            sampling (no effect on the baselines).
-        sub_batch: once the env would step only the rows still playing
-            (:meth:`~keys_rl.envs.SemanticMapEnv.steps_partially`), only those rows act
-            (TorchRL's ``"_step"``; the results do not change, the time does). Default:
-            True for a :class:`~keys_rl.envs.SemanticMapEnv` and a policy without
-            per-episode state of its own (not an :class:`~keys_rl.nn.EpisodeParamsCache`).
-
-    Returns:
-        A dict of CPU tensors: ``success [n]`` bool, ``steps [n]`` int64 (goals used until
-        success, else until the episode ended), ``target [n]`` int64 (class id),
-        ``env_id [n]`` int64 (environment id of the episode), and ``fresh_layouts``
-        (0-d bool). If the env tracks paths (``track_path=True``), also
-        ``path_length [n]`` float (length travelled until the episode ended) and
-        ``shortest_path_length [n]`` float (:attr:`~keys_rl.envs.SemanticMapEnv.optimal_path_length`;
-        NaN without a start pose).
-
-    Shapes:
-        - each wave: ``env.reset()`` -> ``[B]`` observations; ``env.step`` until all done.
-    """
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ConfigError("eval.episodes", episodes, "a positive integer", "e.g. eval.episodes=1000")
-    B = env.batch_size[0]
-    max_steps = getattr(env, "budget", None)
-    limit = (max_steps if max_steps is not None else 10_000) + 1
-    track = bool(getattr(env, "track_path", False))
-    has_start = track and getattr(env, "start_pose", None) is not None
-    fields = RESULT_FIELDS + (PATH_FIELDS if track else ())
-    out = {f: [] for f in fields}
-    from tqdm.auto import tqdm
-
-    if sub_batch is None:  # a policy with per-episode state of its own (EpisodeParamsCache) acts on every row
-        sub_batch = not isinstance(policy, EpisodeParamsCache)
-    sub_batch = sub_batch and isinstance(env, SemanticMapEnv)
-    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-    bar = tqdm(total=episodes, disable=not progress, desc="episodes", unit="ep", leave=False)
-    done_eps = 0
-    with torch.no_grad(), set_exploration_type(mode):
-        while done_eps < episodes:
-            td = env.reset()
-            env_id = env.current_env_ids.clone() if hasattr(env, "current_env_ids") else torch.full((B,), -1)
-            target = td.get(K.TARGET).clone()
-            finished = torch.zeros(B, dtype=torch.bool, device=td.device)
-            success = torch.zeros_like(finished)
-            steps = torch.zeros(B, dtype=torch.long, device=td.device)
-            if track:
-                travelled = torch.zeros(B, device=td.device)
-                shortest = (env.optimal_path_length.clone() if has_start
-                            else torch.full((B,), float("nan"), device=td.device))
-            for _ in range(limit):
-                rows = (~finished).nonzero().squeeze(-1) if sub_batch and finished.any() else None
-                if rows is not None and env.steps_partially(rows.numel()):  # few rows still play: only they act
-                    keys = getattr(policy, "in_keys", None)
-                    action = policy((td if keys is None else td.select(*keys, strict=False))[rows]).get(K.ACTION)
-                    td.set(K.ACTION, torch.zeros(B, *action.shape[1:], dtype=action.dtype,
-                                                 device=action.device).index_put((rows,), action))
-                    td.set("_step", ~finished)
-                    td = env.step(td)
-                else:
-                    td = env.step(policy(td))
-                nxt: TensorDictBase = td.get("next")
-                done = nxt.get(K.DONE).reshape(B)
-                if track:
-                    travelled = travelled + torch.where(finished, 0.0, nxt.get(K.DISTANCE).reshape(B))
-                new = done & ~finished
-                success = torch.where(new, nxt.get(K.TERMINATED).reshape(B), success)
-                steps = torch.where(new, nxt.get(K.STEP_COUNT).reshape(B), steps)
-                finished = finished | done
-                if finished.all():
-                    break
-                td = nxt
-            else:
-                raise RuntimeError(f"episodes did not end within {limit} steps (budget {max_steps})")
-            take = min(B, episodes - done_eps)
-            values = (success, steps, target, env_id) + ((travelled, shortest) if track else ())
-            for name, value in zip(fields, values):
-                out[name].append(value[:take].cpu())
-            done_eps += take
-            bar.update(take)
-    bar.close()
-    results = {name: torch.cat(values) for name, values in out.items()}
-    results["fresh_layouts"] = torch.tensor(bool(getattr(env, "fresh_layouts", False)))
-    return results
-
-
-def spl_terms(success: torch.Tensor, path_length: torch.Tensor, shortest: torch.Tensor) -> torch.Tensor:
-    r"""Per-episode SPL terms :math:`S_i \, l_i / \max(p_i, l_i)` (1 for a success with ``l = p = 0``).
-
-    Args:
-        success: ``[n]`` bool :math:`S_i`.
-        path_length: ``[n]`` travelled lengths :math:`p_i`.
-        shortest: ``[n]`` shortest-path lengths :math:`l_i` (NaN: no start pose, term NaN).
-
-    Returns:
-        ``[n]`` float64 terms; their mean is the SPL.
-
-    Example:
-        >>> spl_terms(torch.tensor([True, True, False, True]), torch.tensor([4.0, 2.0, 9.0, 0.0]),
-        ...           torch.tensor([2.0, 2.0, 3.0, 0.0]))
-        tensor([0.5000, 1.0000, 0.0000, 1.0000], dtype=torch.float64)
-    """
-    p, l = path_length.double(), shortest.double()
-    longest = torch.maximum(p, l)
-    ratio = torch.where(longest > 0, l / longest.clamp_min(1e-300), 1.0)
-    return torch.where(torch.isnan(l), math.nan, success.double() * ratio)
-
-
-def _mean_std(x: torch.Tensor, prefix: str) -> dict:
-    nan = float("nan")
-    n = x.numel()
-    return {prefix: x.mean().item() if n else nan, f"{prefix}_std": x.std(correction=0).item() if n else nan}
-
-
-def _stats(success: torch.Tensor, steps: torch.Tensor, path: torch.Tensor | None = None,
-           shortest: torch.Tensor | None = None) -> dict:
-    n = success.numel()
-    s = success.double()
-    ok = steps[success].double()
-    nan = float("nan")
-    out = {
-        "episodes": n,
-        "success_rate": s.mean().item() if n else nan,
-        "success_std": s.std(correction=0).item() if n else nan,
-        "success_sem": (s.std(correction=0) / math.sqrt(n)).item() if n else nan,
-        "steps_to_target": ok.mean().item() if ok.numel() else nan,
-        "steps_std": ok.std(correction=0).item() if ok.numel() else nan,
-        "steps_sem": (ok.std(correction=0) / math.sqrt(ok.numel())).item() if ok.numel() else nan,
-    }
-    if path is not None:
-        path = path.double()
-        out.update(_mean_std(path, "path_length"))
-        out["path_length_success"] = path[success].mean().item() if ok.numel() else nan
-        if shortest is not None and n and not torch.isnan(shortest).all():
-            out.update(_mean_std(shortest.double(), "shortest_path_length"))
-            terms = spl_terms(success, path, shortest)
-            out.update(_mean_std(terms, "spl"))
-            out["spl_sem"] = (terms.std(correction=0) / math.sqrt(n)).item()
-        else:
-            out.update({"shortest_path_length": nan, "shortest_path_length_std": nan, "spl": nan, "spl_std": nan,
-                        "spl_sem": nan})
-    return out
-
-
-def summarize(results: dict, ontology, policy_name: str, env_set: str, extra: dict | None = None) -> dict:
-    """Aggregates :func:`run_episodes` results into the metrics of ``metrics.json``.
-
-    Args:
-        results: ``success``, ``steps``, ``target``, ``env_id`` tensors of shape ``[n]``
-            (optionally ``fresh_layouts``, and the path fields ``path_length``,
-            ``shortest_path_length``).
-        ontology: the :class:`~keys_rl.world.Ontology` whose class ids ``target`` uses.
-        policy_name: name to report (a baseline name or a checkpoint path).
-        env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"``.
-        extra: more fields to merge in (they override computed ones).
-
-    Returns:
-        A JSON-serialisable dict with ``policy``, ``env_set``, ``episodes``,
-        ``success_rate``, ``success_std``, ``success_sem``, ``steps_to_target`` (mean over
-        successful episodes; NaN if none), ``steps_std``, ``steps_sem``, ``per_class``
-        ``{class: {success_rate, steps_to_target, episodes, ...}}`` (classes in
-        ontology order, only those that occurred), ``per_env`` ``{id: {...}}``,
-        ``fresh_layouts``, ``env_ids`` (sorted ids that occurred) and ``steps_hist``
-        (``steps_hist[k]`` = successful episodes that took ``k`` goals: the exact
-        distribution behind box plots, :mod:`keys_rl.report`). With path fields in
-        ``results``, every level also has ``path_length`` (and ``_std``),
-        ``path_length_success``, ``shortest_path_length`` (and ``_std``) and ``spl``
-        (and ``_std``, ``_sem``); NaN where undefined (no start pose, no success).
-
-    Example:
-        >>> import torch
-        >>> from keys_rl.world import Ontology
-        >>> onto = Ontology.load("paper"); keys = onto.class_id("keys")
-        >>> r = {"success": torch.tensor([True, False]), "steps": torch.tensor([3, 10]),
-        ...      "target": torch.tensor([keys, keys]), "env_id": torch.tensor([0, 0])}
-        >>> m = summarize(r, onto, "random", "train")
-        >>> m["success_rate"], m["steps_to_target"], m["per_class"]["keys"]["episodes"], m["steps_hist"]
-        (0.5, 3.0, 2, [0, 0, 0, 1])
-    """
-    success = results["success"].bool().cpu()
-    steps = results["steps"].long().cpu()
-    target = results["target"].long().cpu()
-    env_id = results["env_id"].long().cpu()
-    path = results["path_length"].cpu() if "path_length" in results else None
-    shortest = results["shortest_path_length"].cpu() if path is not None and "shortest_path_length" in results else None
-
-    def stats(sel=None):
-        if sel is None:
-            return _stats(success, steps, path, shortest)
-        return _stats(success[sel], steps[sel], None if path is None else path[sel],
-                      None if shortest is None else shortest[sel])
-
-    per_class = {}
-    for cid in sorted(set(target.tolist())):
-        name = ontology.classes[cid] if 0 <= cid < len(ontology.classes) else str(cid)
-        per_class[name] = stats(target == cid)
-    per_env = {}
-    for eid in sorted(set(env_id.tolist())):
-        per_env[str(eid)] = stats(env_id == eid)
-    fresh = results.get("fresh_layouts")
-    summary = {
-        "policy": str(policy_name),
-        "env_set": env_set,
-        **stats(),
-        "per_class": per_class,
-        "per_env": per_env,
-        "fresh_layouts": None if fresh is None else bool(fresh),
-        "env_ids": sorted(set(env_id.tolist())),
-        "steps_hist": torch.bincount(steps[success]).tolist() if bool(success.any()) else [],
-    }
-    if extra:
-        summary.update(extra)
-    return summary
+__all__ = ["episode_cached", "evaluate", "load_policy_checkpoint", "main", "needs_privileged", "resolve_policy"]
 
 
 def load_policy_checkpoint(path, device="cpu", ontology=None):
-    """Loads a learned policy from a checkpoint file (via ``keys_rl.checkpoint.load_policy``).
+    """Loads a learned policy from a checkpoint file (:func:`keys_rl.checkpoint.load_policy`).
 
     Args:
         path: the checkpoint file.
         device: where to put the policy.
         ontology: if given, the checkpoint's classes must be this ontology's.
-
-    Raises:
-        KeysRLError: when ``keys_rl.checkpoint`` is not available in this installation.
     """
-    try:
-        from keys_rl.checkpoint import load_policy
-    except ImportError as err:
-        raise KeysRLError(
-            f"policy={str(path)!r} is a file, so it was read as a learned-policy checkpoint, but "
-            f"keys_rl.checkpoint.load_policy cannot be imported ({err}). Use a baseline "
-            f"(policy=<{'|'.join(BASELINES)}>) or a keys_rl version that ships keys_rl/checkpoint.py."
-        ) from None
     kwargs = {} if ontology is None else {"ontology": ontology}
     return load_policy(path, device=device, **kwargs)
 
@@ -372,8 +92,6 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None):
 def episode_cached(policy):
     """A GCN policy actor wrapped in :class:`~keys_rl.nn.EpisodeParamsCache` (logits once per
     episode: same actions, about ``steps`` times less network work); other policies as they are."""
-    from keys_rl.nn import GCNPolicyNet
-
     if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, GCNPolicyNet) for m in policy.modules()):
         return policy
     return EpisodeParamsCache(policy)
@@ -394,7 +112,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
              batch_size: int = 1000, device="cpu", fresh_layouts: bool | None = None, progress: bool = True,
              deterministic: bool = False, policy_name: str | None = None, path: bool = True,
              map=None) -> dict:
-    """Evaluates ``policy`` on one evaluation set and returns :func:`summarize`'s metrics.
+    """Evaluates ``policy`` on one evaluation set; returns :func:`~keys_rl.evaluation.summarize`'s metrics.
 
     Args:
         policy: a TensorDict module writing ``action``, a baseline name, or a checkpoint path.
@@ -408,7 +126,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         progress: tqdm progress bar.
         deterministic: act with the policy distribution's mode.
         policy_name: name reported in the metrics (default: the baseline name or class name).
-        path: also measure travelled path length and SPL (module docstring); episodes start
+        path: also measure travelled path length and SPL (:mod:`keys_rl.evaluation`); episodes start
             at ``env_cfg.start_pose`` if set, else at a uniformly random pose.
         map: play on this map instead of the generated layouts: a
             :class:`~keys_rl.world.maps.SemanticMap` or a map file path (its landmark classes
@@ -419,16 +137,29 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         ``mask_visited`` and ``env_id`` (the training id of ``env_cfg``); with ``path`` or
         ``map`` also ``path``, ``start_pose`` and ``map`` (the map's source, or None).
     """
-    from keys_rl.envs import make_env
-    from keys_rl.world import Ontology
-
+    # ------------------------------------------------------------------ build
     onto = env_cfg["ontology"]
     module, name = resolve_policy(policy, seed=seed, device=device,
                                   ontology=onto if isinstance(onto, Ontology) else Ontology.load(onto))
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ConfigError("eval.batch_size", batch_size, "a positive integer", "e.g. eval.batch_size=1000")
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ConfigError("eval.episodes", episodes, "a positive integer", "e.g. eval.episodes=1000")
+    env, map_source = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
+                                fresh_layouts=fresh_layouts, path=path, map_=map)
+    if hasattr(module, "to"):
+        module = module.to(device)
+    # ------------------------------------------------------------------ play
+    results = run_episodes(env, episode_cached(module), episodes, progress=progress, deterministic=deterministic)
+    # ------------------------------------------------------------------ finish
+    extra = {"seed": seed, "batch_size": env.batch_size[0], "deterministic": deterministic,
+             "budget": env.budget, "mask_visited": env.mask_visited, "env_id": env_cfg["id"]}
+    if path or map is not None:
+        extra.update({"path": path, "start_pose": env.start_pose, "map": map_source})
+    return summarize(results, env.ontology, policy_name or name, env_set, extra)
+
+
+def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_size: int, device, fresh_layouts,
+              path: bool, map_):
+    """``(env, map source or None)``: the env :func:`evaluate` plays ``module`` in, after checking its arguments."""
+    check_int(batch_size, "eval.batch_size", fix="e.g. eval.batch_size=1000")
+    check_int(episodes, "eval.episodes", fix="e.g. eval.episodes=1000")
     if not isinstance(path, bool):
         raise ConfigError("eval.path", path, "true or false")
     path_kw = {}
@@ -436,8 +167,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         start = env_cfg.get("start_pose") if hasattr(env_cfg, "get") else None
         path_kw = {"start_pose": "random" if start is None else start, "track_path": True}
     layouts, map_source = None, None
-    if map is not None:
-        smap = _load_eval_map(map, onto)
+    if map_ is not None:
+        smap = _load_eval_map(map_, env_cfg["ontology"])
         layouts, map_source = smap.to_layout(), smap.source
         if fresh_layouts:
             raise ConfigError("eval.fresh_layouts", fresh_layouts,
@@ -446,19 +177,10 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         fresh_layouts = False
     env = make_env(env_cfg, env_set, batch_size=min(batch_size, episodes), seed=seed, device=device,
                    privileged=needs_privileged(module), fresh_layouts=fresh_layouts, layouts=layouts, **path_kw)
-    if hasattr(module, "to"):
-        module = module.to(device)
-    results = run_episodes(env, episode_cached(module), episodes, progress=progress, deterministic=deterministic)
-    extra = {"seed": seed, "batch_size": env.batch_size[0], "deterministic": deterministic,
-             "budget": env.budget, "mask_visited": env.mask_visited, "env_id": env_cfg["id"]}
-    if path or map is not None:
-        extra.update({"path": path, "start_pose": env.start_pose, "map": map_source})
-    return summarize(results, env.ontology, policy_name or name, env_set, extra)
+    return env, map_source
 
 
 def _load_eval_map(map_, ontology):
-    from keys_rl.world import SemanticMap, load_map
-
     if isinstance(map_, SemanticMap):
         smap = map_
     else:
@@ -470,71 +192,29 @@ def _load_eval_map(map_, ontology):
     return smap
 
 
-def format_summary(m: dict) -> str:
-    """A plain-text table: the overall row, then one row per class."""
-    layout = "fresh layouts" if m.get("fresh_layouts") else "fixed layouts"
-    ids = m.get("env_ids", [])
-    id_text = f"{ids[0]}..{ids[-1]}" if len(ids) > 1 else (str(ids[0]) if ids else "?")
-    head = (f"policy={m['policy']}  env_set={m['env_set']}  episodes={m['episodes']}  "
-            f"{layout}  env ids {id_text}" + (f"  map {m['map']}" if m.get("map") else "")
-            + (f"  start {m['start_pose']}" if "path_length" in m and m.get("start_pose") is not None else ""))
-    paths = "path_length" in m
-    rows = [f"{'class':<16}{'episodes':>9}{'success':>16}{'steps to target':>20}"
-            + (f"{'path length':>14}{'SPL':>8}" if paths else "")]
-
-    def row(name, s):
-        text = (f"{name:<16}{s['episodes']:>9}{s['success_rate']:>9.3f} ± {s['success_std']:.2f}"
-                f"{s['steps_to_target']:>13.2f} ± {s['steps_std']:.2f}")
-        if paths:
-            text += f"{s['path_length']:>14.2f}{s['spl']:>8.3f}"
-        return text
-
-    rows.append(row("all", m))
-    rows.append("-" * len(rows[0]))
-    rows += [row(name, s) for name, s in m["per_class"].items()]
-    return "\n".join([head, *rows])
-
-
-def _json_safe(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
-def _main(cfg) -> dict:
-    from hydra.core.hydra_config import HydraConfig
-    from omegaconf import OmegaConf
-
+@hydra.main(version_base=None, config_path="../conf", config_name="evaluate")
+@run_cli
+def main(cfg) -> dict:
+    """``python -m keys_rl.evaluate`` (``conf/evaluate.yaml``): evaluate ``cfg.policy``, write ``metrics.json``."""
+    # ------------------------------------------------------------------ build
     configure_process(cfg)
     torch.manual_seed(cfg.seed)
     e = cfg.eval
+    # ------------------------------------------------------------------ evaluate
     metrics = evaluate(
         cfg.policy, cfg.env, e.env_set, e.episodes, seed=cfg.seed, batch_size=e.batch_size, device=cfg.device,
         fresh_layouts=e.fresh_layouts, progress=e.progress, deterministic=e.deterministic,
         path=e.get("path", True), map=e.get("map"),
     )
+    # ------------------------------------------------------------------ finish
     metrics["config"] = OmegaConf.to_container(cfg, resolve=True)
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
-    path = out_dir / "metrics.json"
-    path.write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+    path = Path(HydraConfig.get().runtime.output_dir) / "metrics.json"
+    path.write_text(json.dumps(plain(metrics), indent=2) + "\n")
     print(format_summary(metrics))
     print(f"metrics: {path}")
     return metrics
 
 
-def _hydra_entry():
-    import hydra
-
-    from keys_rl.cli import check_overrides, run_cli
-
-    check_overrides("evaluate")  # a typo in a key: did-you-mean, exit 2
-    main = hydra.main(version_base=None, config_path="../conf", config_name="evaluate")(run_cli(_main))
-    return main()
-
-
 if __name__ == "__main__":
-    sys.exit(_hydra_entry())
+    check_overrides("evaluate")  # a typo in a key: did-you-mean, exit 2
+    main()

@@ -1,10 +1,6 @@
 """The evaluation protocol, its metrics, and the ``python -m keys_rl.evaluate`` CLI."""
 
 import json
-import os
-import subprocess
-import sys
-import types
 from pathlib import Path
 
 import pytest
@@ -15,11 +11,13 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 
 from conftest import run_evaluate_cli
 
+import keys_rl.evaluate
 from keys_rl import keys as K
 from keys_rl.baselines import RandomPolicy, make_baseline
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.evaluate import evaluate, needs_privileged, run_episodes, summarize
+from keys_rl.evaluate import evaluate, needs_privileged
+from keys_rl.evaluation import run_episodes, summarize
 from keys_rl.world import Ontology
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -122,14 +120,12 @@ def test_deterministic_flag_sets_exploration_type(env_cfg):
 def test_checkpoint_hook(env_cfg, tmp_path, monkeypatch):
     ckpt = tmp_path / "policy.pt"
     ckpt.write_bytes(b"fake")
-    fake = types.ModuleType("keys_rl.checkpoint")
-    fake.load_policy = lambda path, device="cpu", ontology=None: RandomPolicy(seed=0)
-    monkeypatch.setitem(sys.modules, "keys_rl.checkpoint", fake)
-    m = evaluate(str(ckpt), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
-    assert m["policy"] == str(ckpt) and m["episodes"] == 10
-    monkeypatch.setitem(sys.modules, "keys_rl.checkpoint", None)  # import fails
-    with pytest.raises(KeysRLError, match="keys_rl.checkpoint"):
+    with pytest.raises(KeysRLError, match="weights-only torch file"):  # a file: read by keys_rl.checkpoint
         evaluate(str(ckpt), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
+    with monkeypatch.context() as patch:
+        patch.setattr(keys_rl.evaluate, "load_policy", lambda path, device="cpu", ontology=None: RandomPolicy(seed=0))
+        m = evaluate(str(ckpt), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
+    assert m["policy"] == str(ckpt) and m["episodes"] == 10
     with pytest.raises(ConfigError, match="no file"):
         evaluate(str(tmp_path / "missing.pt"), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
 

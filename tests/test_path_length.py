@@ -19,7 +19,8 @@ from keys_rl import keys as K
 from keys_rl.baselines import make_baseline
 from keys_rl.envs import chain_coordinates, make_env
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.evaluate import evaluate, run_episodes, spl_terms, summarize
+from keys_rl.evaluate import evaluate
+from keys_rl.evaluation import run_episodes, spl_terms, summarize
 from keys_rl.envs import pose_distances
 from keys_rl.world import load_map
 from keys_rl.world import Ontology

@@ -494,7 +494,7 @@ def test_run_episodes_sub_batch_gives_the_same_episodes(tiny_world, monkeypatch)
     """Only the rows still playing act and step: a deterministic policy plays the very same episodes."""
     from tensordict.nn import TensorDictModule
 
-    from keys_rl.evaluate import run_episodes
+    from keys_rl.evaluation import run_episodes
 
     calls, real = [], SemanticMapEnv._partial_step
     monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(1) or real(self, *a))
