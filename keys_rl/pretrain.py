@@ -32,19 +32,27 @@ Example:
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import json
 import time
 from pathlib import Path
 
+import hydra
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict
+from tqdm.auto import tqdm
 
 from keys_rl import keys as K
+from keys_rl.checkpoint import save_checkpoint
+from keys_rl.cli import check_overrides, run_cli
 from keys_rl.envs import landmark_edges, poses_seeing
-from keys_rl.errors import ConfigError
-from keys_rl.world import Ontology
+from keys_rl.errors import ConfigError, check_int
+from keys_rl.nn import build_actor, policy_net
+from keys_rl.objectives.reinforce import ProxyLoss
 from keys_rl.runtime import configure_process
-from keys_rl.world import WorldConfig, generate_layouts
+from keys_rl.world import Ontology, WorldConfig, generate_layouts
 
 __all__ = ["default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels", "proxy_batch",
            "pretrain", "proxy_metrics"]
@@ -104,8 +112,6 @@ def proxy_metrics(net, batches: list[TensorDict]) -> dict:
     highest-scored poses, ``k`` = number of positives; ``precision``/``recall`` at
     probability 0.5; ``bce``; ``positives``: fraction of positive poses.
     """
-    from keys_rl.objectives.reinforce import ProxyLoss
-
     scores, labels, losses = [], [], []
     for td in batches:
         logits = ProxyLoss.pose_logits(net, td)
@@ -143,10 +149,6 @@ def default_checkpoint(cfg) -> Path:
 
 def _proxy_tag(proxy) -> str:
     """``<steps>-<hash>`` of the proxy settings that change the pre-trained weights."""
-    import hashlib
-
-    from omegaconf import OmegaConf
-
     p = OmegaConf.to_container(proxy, resolve=True) if OmegaConf.is_config(proxy) else dict(proxy)
     keys = ("steps", "batch_size", "lr", "pos_weight", "classes")
     blob = json.dumps({k: p.get(k) for k in keys}, sort_keys=True)
@@ -160,17 +162,10 @@ def pretrain(cfg) -> dict:
         cfg: the composed ``conf/pretrain.yaml`` (``env``, ``vocab``, ``model``, ``proxy``,
             ``seed``, ``device``, ``output``).
     """
-    from tqdm.auto import tqdm
-
-    from keys_rl.checkpoint import save_checkpoint
-    from keys_rl.nn import build_actor, policy_net
-    from keys_rl.objectives.reinforce import ProxyLoss
-
+    # ------------------------------------------------------------------ build
     p = cfg.proxy
     for field in ("steps", "batch_size", "eval_batches"):
-        v = p[field]
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ConfigError(f"proxy.{field}", v, "a positive integer")
+        check_int(p[field], f"proxy.{field}")
     configure_process(cfg)
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
@@ -184,6 +179,7 @@ def pretrain(cfg) -> dict:
     held_gen = torch.Generator(device=device).manual_seed(cfg.seed + 7_777_777)  # held-out proxy maps
     held = [proxy_batch(p.batch_size, world, ontology, held_gen, p.classes) for _ in range(p.eval_batches)]
     before = proxy_metrics(net, held)
+    # ------------------------------------------------------------------ loop
     curve, t0 = [], time.perf_counter()
     bar = tqdm(range(p.steps), desc="pretrain", disable=not p.progress, mininterval=1.0)
     for step in bar:
@@ -196,6 +192,7 @@ def pretrain(cfg) -> dict:
         if step % 50 == 0:
             bar.set_postfix(bce=f"{sum(curve[-50:]) / len(curve[-50:]):.4f}")
     seconds = time.perf_counter() - t0
+    # ------------------------------------------------------------------ finish
     after = proxy_metrics(net, held)
     out = Path(cfg.output) if cfg.get("output") else default_checkpoint(cfg)
     metrics = {"before": before, "after": after, "steps": p.steps, "seconds": seconds, "checkpoint": str(out),
@@ -204,28 +201,6 @@ def pretrain(cfg) -> dict:
                     extra={"kind": "proxy_pretraining", "metrics": {"before": before, "after": after}})
     (out.parent / "pretrain_metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
-
-
-def _main(cfg) -> None:
-    metrics = pretrain(cfg)
-    a, b = metrics["after"], metrics["before"]
-    print(f"proxy task on held-out maps: AUC {b['auc']:.3f} -> {a['auc']:.3f}, R-precision {b['r_precision']:.3f} -> "
-          f"{a['r_precision']:.3f}, BCE {b['bce']:.4f} -> {a['bce']:.4f} ({metrics['steps']} steps, "
-          f"{metrics['seconds']:.0f} s)")
-    print(f"checkpoint: {metrics['checkpoint']}")
-
-
-def main() -> None:
-    import hydra
-
-    from keys_rl.cli import check_overrides, run_cli
-
-    check_overrides("pretrain")  # a typo in a key: did-you-mean, exit 2
-    hydra.main(version_base="1.3", config_path="../conf", config_name="pretrain")(run_cli(_main))()
-
-
-if __name__ == "__main__":
-    main()
 
 
 def resolve_pretrained(cfg) -> Path | None:
@@ -241,10 +216,6 @@ def resolve_pretrained(cfg) -> Path | None:
         return None
     if str(value) != "auto":
         return Path(str(value)).expanduser()
-    import fcntl
-
-    from omegaconf import OmegaConf
-
     path = default_checkpoint(cfg)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.parent / ".lock", "w") as lock:
@@ -262,3 +233,21 @@ def resolve_pretrained(cfg) -> Path | None:
             with torch.random.fork_rng():  # the run's own RNG stream must not depend on who pre-trained
                 pretrain(pcfg)
     return path
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="pretrain")
+@run_cli
+def main(cfg) -> dict:
+    """``python -m keys_rl.pretrain`` (``conf/pretrain.yaml``): :func:`pretrain`, then its summary."""
+    metrics = pretrain(cfg)
+    a, b = metrics["after"], metrics["before"]
+    print(f"proxy task on held-out maps: AUC {b['auc']:.3f} -> {a['auc']:.3f}, R-precision {b['r_precision']:.3f} -> "
+          f"{a['r_precision']:.3f}, BCE {b['bce']:.4f} -> {a['bce']:.4f} ({metrics['steps']} steps, "
+          f"{metrics['seconds']:.0f} s)")
+    print(f"checkpoint: {metrics['checkpoint']}")
+    return metrics
+
+
+if __name__ == "__main__":
+    check_overrides("pretrain")  # a typo in a key: did-you-mean, exit 2
+    main()
