@@ -15,7 +15,9 @@ it loads with ``torch.load(weights_only=True)``, never unpickling code)::
     }
 
 The word vectors travel inside the weights (``class_vectors`` buffer), so loading needs
-neither the vector files nor network access. Loading refuses a checkpoint whose
+neither the vector files nor network access. To ask a policy about a word outside its class table
+(:mod:`keys_rl.query`), :func:`extended_class_vectors` appends the word's vector from the
+checkpoint's own vocabulary config, which must reproduce the stored rows. Loading refuses a checkpoint whose
 architecture, word vectors or ontology classes differ from what the caller expects, with
 a :class:`CheckpointMismatchError` naming the field, both values and a fix.
 
@@ -36,18 +38,21 @@ Example:
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
 from torch import nn
 
 from keys_rl.errors import KeysRLError
+from keys_rl.jsonio import plain
 from keys_rl.nn import GCNPolicyNet, make_actor, policy_net
+from keys_rl.world import UnknownWordError, class_vectors
 
 __all__ = [
     "CheckpointMismatchError",
     "check_compatible",
+    "extended_class_vectors",
     "load_checkpoint",
     "load_policy",
     "load_weights",
@@ -64,27 +69,9 @@ class CheckpointMismatchError(KeysRLError, ValueError):
     """A checkpoint does not fit: its architecture, vectors or ontology differ from the expected ones."""
 
 
-def _plain(value):
-    """OmegaConf nodes, tuples and paths -> plain dicts / lists / str (weights_only-safe)."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(value, (DictConfig, ListConfig)):
-            return OmegaConf.to_container(value, resolve=True)
-    except ImportError:  # pragma: no cover - omegaconf ships with hydra
-        pass
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
 def model_spec(model_cfg) -> dict:
     """The architecture fields of a ``model`` config, with defaults filled in."""
-    cfg = _plain(model_cfg or {})
+    cfg = plain(model_cfg or {})
     defaults = {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False,
                 "target_blind": False}
     return {k: cfg.get(k, defaults[k]) for k in _MODEL_FIELDS}
@@ -94,7 +81,7 @@ def vocab_spec(vocab_cfg) -> dict:
     """The vector-source fields of a ``vocab`` config (``None`` = the bundled table)."""
     if isinstance(vocab_cfg, str):
         vocab_cfg = {"source": vocab_cfg}
-    cfg = _plain(vocab_cfg or {})
+    cfg = plain(vocab_cfg or {})
     defaults = {"source": "bundled", "path": None, "preprocess": "center"}  # = conf/vocab/bundled.yaml
     return {k: cfg.get(k, defaults[k]) for k in _VOCAB_FIELDS}
 
@@ -124,8 +111,8 @@ def save_checkpoint(path, actor: nn.Module, *, model_cfg, vocab_cfg, ontology, c
         "model": model_spec(model_cfg),
         "vocab": vocab_spec(vocab_cfg),
         "ontology": {"name": ontology.name, "classes": list(ontology.classes)},
-        "config": _plain(config),
-        "extra": _plain(extra or {}),
+        "config": plain(config),
+        "extra": plain(extra or {}),
     }
     tmp = path.with_name(path.name + ".tmp")
     torch.save(payload, tmp)
@@ -265,3 +252,52 @@ def load_weights(actor: nn.Module, path, *, model_cfg=None, vocab_cfg=None, onto
                         f"{net.gcn_channels}/{net.mlp_channels}", "use a model config with the checkpoint's layer sizes.")
     net.load_state_dict(src.state_dict())
     return {k: v for k, v in payload.items() if k != "state_dict"}
+
+
+def extended_class_vectors(stored: torch.Tensor, classes: Sequence[str], vocab) -> torch.Tensor:
+    """The network's class table ``stored [C, d]`` followed by the vectors of ``classes[C:]``.
+
+    The new rows come from ``vocab`` (the checkpoint's ``vocab`` config: source, path,
+    preprocessing), which must reproduce the stored rows, so that the new words live in
+    the space the policy was trained in.
+
+    Args:
+        stored: ``[C, d]`` the network's ``class_vectors`` buffer.
+        classes: the full class table; its first ``C`` names are the stored rows.
+        vocab: a ``vocab`` config (mapping or source name) or ``None`` (bundled).
+
+    Returns:
+        ``[len(classes), d]`` float32.
+
+    Raises:
+        KeysRLError: a new word has no vector (the message names it and the closest known
+            words), or the vocabulary does not reproduce the stored rows.
+
+    Example:
+        >>> from keys_rl.world import class_vectors
+        >>> base = class_vectors(["<pose>", "sofa", "keys"])
+        >>> extended_class_vectors(base, ["<pose>", "sofa", "keys", "wallet"], None).shape
+        torch.Size([4, 50])
+    """
+    C = stored.shape[0]
+    classes = list(classes)
+    if len(classes) <= C:
+        return stored
+    try:
+        table = class_vectors(classes, vocab).to(stored.device)
+    except UnknownWordError as err:
+        word = classes[-1] if err.name is None else err.name
+        token = f" (its token {err.word!r} has none)" if err.word != word else ""
+        raise KeysRLError(
+            f"the word {word!r} has no word vector in the {err.source}{token}, the vocabulary the policy reads, "
+            f"so the policy cannot be asked about it. Closest known words: {', '.join(err.suggestions) or '(none)'}. "
+            "Fix: ask for one of them or for a synonym the vocabulary knows (vocab=glove or vocab=fasttext "
+            "checkpoints know many more words)."
+        ) from None
+    if table.shape[1] != stored.shape[1] or not torch.allclose(table[:C], stored, atol=1e-5, rtol=1e-4):
+        raise KeysRLError(
+            f"the vocabulary {vocab!r} gives different vectors for the policy's own classes than the ones stored in "
+            "its checkpoint, so a new word would be embedded in another space. Fix: make vocab.path point to the "
+            "vector file the policy was trained with."
+        )
+    return torch.cat([stored, table[C:]])

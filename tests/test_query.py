@@ -12,12 +12,14 @@ from torchrl.modules import MaskedCategorical
 
 from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
-from keys_rl.checkpoint import load_policy, save_checkpoint
+from keys_rl.checkpoint import extended_class_vectors, load_policy, save_checkpoint
 from keys_rl.errors import KeysRLError
 from keys_rl.world import load_map
 from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
 from keys_rl.world import Ontology
-from keys_rl.query import extended_class_vectors, plot_query, query, rank
+from keys_rl.query import main as query_main
+from keys_rl.query import query, rank
+from keys_rl.query_plot import plot_file, plot_query
 from keys_rl.world import class_vectors
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -214,3 +216,36 @@ def test_cli_errors_are_one_paragraph(ckpt):
     assert "flibbertigibbet" in err and "Closest known words" in err
     proc = _cli("--target", "passport", "--policy", "oracle")
     assert proc.returncode == 2 and "passport" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_cli_plot_path_is_checked_before_the_query_and_reported_as_written(tmp_path, capsys):
+    """``--plot NAME`` writes and prints ``NAME.png``; a bad plot path is a user error before any ranking."""
+    args = ["--map", str(APARTMENT), "--target", "keys", "--policy", "oracle", "--top", "2", "--plot"]
+    assert query_main([*args, str(tmp_path / "keys")]) == 0
+    assert (tmp_path / "keys.png").stat().st_size > 20_000 and not (tmp_path / "keys").exists()
+    assert capsys.readouterr().out.splitlines()[-1] == f"plot: {tmp_path / 'keys.png'}"
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    for bad, words in ((tmp_path / "x.xyz", ("'.xyz'", ".png", ".svg")), (blocker / "q.png", ("is a file",)),
+                       (tmp_path, ("is a folder",))):
+        with pytest.raises(SystemExit) as exit_:
+            query_main([*args, str(bad)])
+        out, err = capsys.readouterr()
+        assert exit_.value.code == 2 and err.startswith("error:") and "Fix:" in err and str(bad) in err, err
+        assert all(w in err for w in words)
+        assert out == ""  # checked before the ranking is computed and printed
+
+
+def test_plot_file_names_the_file_it_writes(tmp_path, monkeypatch):
+    assert plot_file(tmp_path / "a" / "keys") == tmp_path / "a" / "keys.png"
+    assert plot_file(tmp_path / "keys.PDF") == tmp_path / "keys.PDF"
+    with pytest.raises(KeysRLError, match="is a folder"):
+        plot_file(tmp_path)
+    if Path("/proc/self").is_dir():  # Linux: nobody, not even root, creates files in /proc
+        with pytest.raises(KeysRLError, match="cannot be written"):
+            plot_file("/proc/keys_rl_test/keys.png")
+    read_only = tmp_path / "read_only.png"
+    read_only.write_bytes(b"")
+    monkeypatch.setattr(os, "access", lambda path, mode: Path(path) != read_only)
+    with pytest.raises(KeysRLError, match="read-only"):
+        plot_file(read_only)
