@@ -204,7 +204,7 @@ def main(cfg) -> dict:
     metrics = evaluate(
         cfg.policy, cfg.env, e.env_set, e.episodes, seed=cfg.seed, batch_size=e.batch_size, device=cfg.device,
         fresh_layouts=e.fresh_layouts, progress=e.progress, deterministic=e.deterministic,
-        path=e.get("path", True), map=e.get("map"),
+        path=e.path, map=e.map,
     )
     # ------------------------------------------------------------------ finish
     metrics["config"] = OmegaConf.to_container(cfg, resolve=True)

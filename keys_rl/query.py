@@ -36,8 +36,9 @@ Command line::
         --checkpoint outputs/train/<date>/<time>/policy.pt --top 5 --plot wallet.png
 
 The table lists rank, pose id (from the file), score, room and the landmarks the pose
-sees; ``--json`` prints the same as JSON. User errors end with one paragraph on stderr
-and exit status 2.
+sees; ``--json`` prints the same as JSON; ``--plot FILE`` also draws the map
+(:mod:`keys_rl.query_plot`; the file is checked before the query runs). User errors end
+with one paragraph on stderr and exit status 2.
 
 Example:
     >>> from keys_rl.world import load_map
