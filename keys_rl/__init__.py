@@ -5,8 +5,7 @@ Policies on Semantic Maps with Graph Convolutional Networks" (Suenderhauf, 2020)
 """
 
 from keys_rl.envs import SemanticMapEnv
-from keys_rl.world import Ontology
-from keys_rl.world import WorldConfig
+from keys_rl.world import Ontology, WorldConfig
 
 __all__ = ["SemanticMapEnv", "Ontology", "WorldConfig"]
 __version__ = "0.1.0"

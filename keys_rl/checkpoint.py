@@ -44,10 +44,11 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from keys_rl.conf import group_defaults
 from keys_rl.errors import KeysRLError
 from keys_rl.jsonio import plain
 from keys_rl.nn import GCNPolicyNet, build_net, make_actor, policy_net
-from keys_rl.world import UnknownWordError, class_vectors
+from keys_rl.world import VOCAB_DEFAULTS, UnknownWordError, class_vectors
 
 __all__ = [
     "CheckpointMismatchError",
@@ -71,19 +72,16 @@ class CheckpointMismatchError(KeysRLError, ValueError):
 
 def model_spec(model_cfg) -> dict:
     """The architecture fields of a ``model`` config, with defaults filled in."""
-    cfg = plain(model_cfg or {})
-    defaults = {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False,
-                "target_blind": False}
-    return {k: cfg.get(k, defaults[k]) for k in _MODEL_FIELDS}
+    cfg = {**group_defaults("model", "gcn"), **plain(model_cfg or {})}
+    return {k: cfg[k] for k in _MODEL_FIELDS}
 
 
 def vocab_spec(vocab_cfg) -> dict:
     """The vector-source fields of a ``vocab`` config (``None`` = the bundled table)."""
     if isinstance(vocab_cfg, str):
         vocab_cfg = {"source": vocab_cfg}
-    cfg = plain(vocab_cfg or {})
-    defaults = {"source": "bundled", "path": None, "preprocess": "center"}  # = conf/vocab/bundled.yaml
-    return {k: cfg.get(k, defaults[k]) for k in _VOCAB_FIELDS}
+    cfg = {**VOCAB_DEFAULTS, **plain(vocab_cfg or {})}
+    return {k: cfg[k] for k in _VOCAB_FIELDS}
 
 
 def save_checkpoint(path, actor: nn.Module, *, model_cfg, vocab_cfg, ontology, config=None, extra=None) -> Path:

@@ -43,12 +43,12 @@ from hydra.core.override_parser.types import OverrideType
 from hydra.types import RunMode
 from omegaconf import OmegaConf
 
+from keys_rl.conf import CONF_DIR
 from keys_rl.errors import KeysRLError
 
 __all__ = ["FAILED_FILE", "SweepJobError", "USER_ERROR_EXIT", "check_overrides", "format_user_error", "run_cli",
            "write_failure"]
 
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 #: exit status of a run stopped by a user error
 USER_ERROR_EXIT = 2

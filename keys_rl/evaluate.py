@@ -49,7 +49,7 @@ from keys_rl.evaluation import format_summary, run_episodes, summarize
 from keys_rl.jsonio import plain
 from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet
 from keys_rl.runtime import configure_process
-from keys_rl.world import Ontology, SemanticMap, load_map
+from keys_rl.world import SemanticMap, as_ontology, load_map
 
 __all__ = ["episode_cached", "evaluate", "load_policy_checkpoint", "main", "needs_privileged", "resolve_policy"]
 
@@ -140,7 +140,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     # ------------------------------------------------------------------ build
     onto = env_cfg["ontology"]
     module, name = resolve_policy(policy, seed=seed, device=device,
-                                  ontology=onto if isinstance(onto, Ontology) else Ontology.load(onto))
+                                  ontology=as_ontology(onto))
     env, map_source = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
                                 fresh_layouts=fresh_layouts, path=path, map_=map)
     if hasattr(module, "to"):

@@ -68,7 +68,7 @@ from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import GCNPolicyNet, policy_net
 from keys_rl.query_plot import plot_file, plot_query
-from keys_rl.world import Ontology, SemanticMap, WorldConfig, environment, load_map
+from keys_rl.world import Ontology, SemanticMap, WorldConfig, as_ontology, environment, load_map, oracle_paper, oracle_prob
 
 __all__ = ["QueryResult", "format_ranking", "query", "rank", "main"]
 
@@ -167,7 +167,7 @@ def _learned(policy, ontology, vocab):
     if isinstance(policy, (str, Path)):
         path = Path(policy).expanduser()
         payload = load_checkpoint(path)
-        onto = _ontology(ontology) if ontology is not None else _payload_ontology(payload, path)
+        onto = as_ontology(ontology) if ontology is not None else _payload_ontology(payload, path)
         actor = load_policy(path, ontology=onto)
         return policy_net(actor), str(policy), onto, vocab_spec(payload["vocab"]), list(payload["ontology"]["classes"])
     try:
@@ -180,11 +180,7 @@ def _learned(policy, ontology, vocab):
     meta = getattr(policy, "checkpoint", None) or {}
     spec = vocab_spec(vocab if vocab is not None else meta.get("vocab"))
     classes = list(meta["ontology"]["classes"]) if "ontology" in meta else None
-    return net, type(policy).__name__, _ontology(ontology or "paper"), spec, classes
-
-
-def _ontology(ontology) -> Ontology:
-    return ontology if isinstance(ontology, Ontology) else Ontology.load(ontology or "paper")
+    return net, type(policy).__name__, as_ontology(ontology), spec, classes
 
 
 def _target_status(onto: Ontology, name: str, cid: int) -> str:
@@ -229,7 +225,7 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
     if kind == "learned":
         net, description, onto, vocab_cfg, ckpt_classes = _learned(policy, ontology, vocab)
     else:
-        net, description, onto, vocab_cfg, ckpt_classes = None, kind, _ontology(ontology), None, None
+        net, description, onto, vocab_cfg, ckpt_classes = None, kind, as_ontology(ontology), None, None
     smap = _load(map, onto, vocab_cfg if kind == "learned" else False)
     extended = smap.with_classes([target])
     cid = extended.class_id(target)
@@ -278,8 +274,7 @@ def _oracle_scores(m: SemanticMap, onto: Ontology, cid: int, name: str, kind: st
             "of them, so there is no oracle answer. Fix: ask for one of those, or use a learned policy "
             "(--checkpoint), which reads any word with a vector."
         )
-    if isinstance(env_id, bool) or not isinstance(env_id, int) or env_id < 0:
-        raise KeysRLError(f"env id {env_id!r} is invalid: expected a non-negative integer (e.g. --env-id 0).")
+    check_int(env_id, "env id", minimum=0, expected="a non-negative integer", fix="e.g. --env-id 0")
     _, models = environment(env_id, WorldConfig(), onto)
     C = len(onto.classes)
     cls = m.landmark_class_ids
@@ -287,9 +282,8 @@ def _oracle_scores(m: SemanticMap, onto: Ontology, cid: int, name: str, kind: st
     lm, pose = m.visibility
     p = p_lm[lm]
     if kind == "oracle":
-        log_miss = torch.zeros(m.num_poses).index_add(0, pose, torch.log1p(-p))
-        return -torch.expm1(log_miss)
-    return torch.zeros(m.num_poses).scatter_reduce(0, pose, p, "amax")
+        return oracle_prob(torch.log1p(-p), pose, m.num_poses)
+    return oracle_paper(p, pose, m.num_poses)
 
 
 def rank(map, target: str, policy, *, top: int | None = None, env_id: int = 0, ontology=None,

@@ -1,7 +1,13 @@
+import os
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import pytest
 import torch
+
+from keys_rl.world import Ontology, class_vectors
 
 warnings.filterwarnings("ignore", category=DeprecationWarning)
 
@@ -20,13 +26,14 @@ def tiny_world():
     return dict(TINY_WORLD)
 
 
+@pytest.fixture(scope="session")
+def vectors():
+    """``[C, d]`` bundled word vectors of the paper ontology's classes (the policy's class table)."""
+    return class_vectors(list(Ontology.load("paper").classes))
+
+
 def run_evaluate_cli(*overrides, tmp_path, episodes=40):
     """``python -m keys_rl.evaluate`` on a small world, run dir ``tmp_path``; returns the CompletedProcess."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
     root = Path(__file__).resolve().parent.parent
     env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     tiny = ["env.world.num_poses=50", "env.world.landmarks_min=5", "env.world.landmarks_max=20",

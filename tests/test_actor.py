@@ -3,7 +3,7 @@
 import pytest
 import torch
 from tensordict import TensorDict
-from test_gcn import tiny_env, vectors  # noqa: F401  (vectors: a fixture)
+from test_gcn import tiny_env
 from torchrl.modules import MaskedCategorical
 
 from keys_rl import keys as K

@@ -4,8 +4,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.baselines import BASELINES, OraclePaperPolicy, OraclePolicy, RandomPolicy, make_baseline
 from keys_rl.errors import ConfigError
 from keys_rl.world import WorldConfig, environment

@@ -1,11 +1,9 @@
 import pytest
 import torch
-from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
-from keys_rl import SemanticMapEnv
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.envs import poses_seeing
-from keys_rl import keys as K
 from keys_rl.errors import ConfigError, KeysRLError
 
 
@@ -244,13 +242,6 @@ def test_a_map_with_fewer_poses_than_the_budget_truncates_when_every_pose_is_vis
         for b in range(16):
             actions = td["action"][b, : first[b] + 1]
             assert actions.unique().numel() == actions.numel()
-
-
-@pytest.fixture(scope="module")
-def vectors():
-    from keys_rl.world import Ontology, class_vectors
-
-    return class_vectors(list(Ontology.load("paper").classes))
 
 
 @pytest.mark.parametrize("privileged,policy_kind", [(False, "cache"), (True, "cache"), (False, "random"),

@@ -4,11 +4,10 @@ with the network once per episode, its fast sampler and the logits it keeps for 
 import pytest
 import torch
 from tensordict import TensorDict
-from test_gcn import tiny_env, vectors  # noqa: F401  (vectors: a fixture)
+from test_gcn import tiny_env
 
 import keys_rl.masks
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.masks import masked_exp
 from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet, GCNPolicyNet, inverse_cdf_sample, make_actor
 from keys_rl.objectives import ReinforceLoss

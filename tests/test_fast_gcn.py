@@ -3,12 +3,11 @@ and the same gradients, with every shortcut (shared maps, shared (map, target) p
 
 import pytest
 import torch
-from test_gcn import pyg_convs, pyg_embed, tiny_env, vectors  # noqa: F401  (vectors: a fixture)
+from test_gcn import pyg_convs, pyg_embed, tiny_env
 from test_shared_maps import mixed_batch, obs
 
 import keys_rl.nn.fast_gcn as fast_gcn
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.nn import POLICY_IN_KEYS, FastGCNPolicyNet, GCNPolicyNet, layout_groups
 
 

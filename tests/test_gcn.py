@@ -5,16 +5,8 @@ import pytest
 import torch
 from torch_geometric.nn import GCNConv
 
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.nn import POLICY_IN_KEYS, FastGCNPolicyNet, GCNLayer, GCNPolicyNet
-from keys_rl.world import Ontology
-from keys_rl.world import class_vectors
-
-
-@pytest.fixture(scope="module")
-def vectors():
-    return class_vectors(list(Ontology.load("paper").classes))
 
 
 def tiny_env(tiny_world, batch_size=5, seed=0, **kw):

@@ -11,9 +11,7 @@ import torch
 from keys_rl import keys as K
 from keys_rl.errors import KeysRLError
 from keys_rl.envs import chain_coordinates, landmark_edges, pose_distances, poses_seeing, shortest_path_to_any
-from keys_rl.world import load_map
-from keys_rl.world import Ontology
-from keys_rl.world import WorldConfig, environment
+from keys_rl.world import load_map, Ontology, WorldConfig, environment
 from test_path_length import chain_map
 
 INF = math.inf

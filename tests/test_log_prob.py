@@ -6,20 +6,13 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet, GCNPolicyNet, make_actor, masked_categorical_keys
 from keys_rl.objectives.log_prob import (broadcast_params, dist_log_prob_entropy, episode_log_prob_entropy,
                                          episode_params, masked_log_prob_entropy, per_step_params,
                                          static_log_prob_entropy, step_log_prob_entropy)
 from keys_rl.objectives.returns import valid_steps
 from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
-from keys_rl.world import Ontology, class_vectors
-
-
-@pytest.fixture(scope="module")
-def vectors():
-    return class_vectors(list(Ontology.load("paper").classes))
 
 
 def rollout_of(tiny_world, vectors, seed=2):

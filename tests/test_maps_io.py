@@ -1,6 +1,5 @@
 """The keys_rl.map format: loading, validation errors, conversions, round trips through the env."""
 
-import copy
 import json
 import math
 import random
@@ -12,13 +11,10 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.errors import KeysRLError
-from keys_rl.world import MapFormatError, SemanticMap, from_generated, from_networkx, load_map, save_map
-from keys_rl.world import Ontology
-from keys_rl.world import load_vectors
-from keys_rl.world import WorldConfig, environment
+from keys_rl.world import (MapFormatError, Ontology, from_generated, from_networkx, load_map, load_vectors, save_map,
+                           WorldConfig, environment)
 
 ROOT = Path(__file__).resolve().parent.parent
 APARTMENT = ROOT / "examples" / "apartment.json"

@@ -4,7 +4,6 @@ on the host during a training rollout's steps."""
 
 import pytest
 import torch
-from test_gcn import vectors  # noqa: F401  (a fixture)
 from test_train import tiny_cfg
 
 import keys_rl.masks

@@ -4,18 +4,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.errors import ConfigError
 from keys_rl.nn import GCNPolicyNet, make_actor
 from keys_rl.objectives import ReinforceLoss, episode_stats, valid_steps
-from keys_rl.world import Ontology
-from keys_rl.world import class_vectors
-
-
-@pytest.fixture(scope="module")
-def vectors():
-    return class_vectors(list(Ontology.load("paper").classes))
 
 
 def rollout_of(tiny_world, vectors, batch_size=8, seed=0, budget=10):

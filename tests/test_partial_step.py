@@ -6,8 +6,7 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.envs.partial_step import MAX_SHARE, MIN_ROWS, steps_partially
 from keys_rl.evaluate import run_episodes
 from keys_rl.masks import uniform_choice

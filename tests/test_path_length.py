@@ -2,9 +2,6 @@
 
 import json
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -12,18 +9,15 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import check_env_specs
 
-from keys_rl import SemanticMapEnv
+from keys_rl import SemanticMapEnv, keys as K
 from conftest import run_evaluate_cli
 
-from keys_rl import keys as K
 from keys_rl.baselines import make_baseline
-from keys_rl.envs import make_env
+from keys_rl.envs import make_env, pose_distances
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate
 from keys_rl.evaluation import run_episodes, spl_terms, summarize
-from keys_rl.envs import pose_distances
-from keys_rl.world import load_map
-from keys_rl.world import Ontology
+from keys_rl.world import load_map, Ontology
 
 ROOT = Path(__file__).resolve().parent.parent
 APARTMENT = ROOT / "examples" / "apartment.json"

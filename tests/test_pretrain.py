@@ -5,9 +5,8 @@ from keys_rl import keys as K
 from keys_rl.envs import landmark_edges
 from keys_rl.nn import build_actor
 from keys_rl.objectives import ProxyLoss
-from keys_rl.world import Ontology
+from keys_rl.world import Ontology, WorldConfig
 from keys_rl.pretrain import proxy_batch, proxy_classes, proxy_labels, proxy_layouts, proxy_metrics
-from keys_rl.world import WorldConfig
 
 ONTO = Ontology.load("paper")
 MODEL = {"gcn_channels": [64], "mlp_channels": [64, 32]}

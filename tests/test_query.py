@@ -10,17 +10,13 @@ import pytest
 import torch
 from torchrl.modules import MaskedCategorical
 
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.checkpoint import extended_class_vectors, load_policy, save_checkpoint
 from keys_rl.errors import KeysRLError
-from keys_rl.world import load_map
+from keys_rl.world import load_map, Ontology, class_vectors
 from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
-from keys_rl.world import Ontology
-from keys_rl.query import main as query_main
-from keys_rl.query import query, rank
+from keys_rl.query import main as query_main, query, rank
 from keys_rl.query_plot import plot_file, plot_query
-from keys_rl.world import class_vectors
 
 ROOT = Path(__file__).resolve().parent.parent
 APARTMENT = ROOT / "examples" / "apartment.json"

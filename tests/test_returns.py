@@ -4,8 +4,7 @@ import pytest
 import torch
 from torchrl.objectives.value.functional import reward2go
 
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.nn import GCNPolicyNet, make_actor
 from keys_rl.objectives import episode_stats, reward_to_go, valid_steps
 from keys_rl.world import Ontology, class_vectors

@@ -2,8 +2,7 @@
 
 import torch
 
-from keys_rl import SemanticMapEnv
-from keys_rl import keys as K
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.nn import layout_groups
 
 

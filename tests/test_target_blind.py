@@ -11,8 +11,7 @@ from keys_rl import keys as K
 from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
 from keys_rl.envs import make_env
 from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
-from keys_rl.world import Ontology
-from keys_rl.world import class_vectors
+from keys_rl.world import Ontology, class_vectors
 
 ROOT = Path(__file__).resolve().parent.parent
 ONTO = Ontology.load("paper")

@@ -7,8 +7,7 @@ import torch
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError
-from keys_rl.world import Ontology
-from keys_rl.world import WorldConfig, environment, generate_layouts, sample_spawn_model
+from keys_rl.world import Ontology, WorldConfig, environment, generate_layouts, sample_spawn_model
 
 ONTO = Ontology.load("paper")
 

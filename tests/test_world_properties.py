@@ -5,8 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from keys_rl import keys as K
-from keys_rl.world import Ontology
-from keys_rl.world import WorldConfig, generate_layouts
+from keys_rl.world import Ontology, WorldConfig, generate_layouts
 
 ONTO = Ontology.load("paper")
 

@@ -10,7 +10,7 @@ from tensordict import TensorDictBase
 from torch import Tensor
 
 from keys_rl import keys as K
-from keys_rl.errors import ConfigError, KeysRLError
+from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.masks import host_reads_are_cheap
 from keys_rl.world import Ontology
 
@@ -22,10 +22,8 @@ LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK
 
 def check_sizes(batch_size, budget) -> None:
     """Raises a :class:`~keys_rl.errors.ConfigError` unless ``batch_size`` and ``budget`` are positive integers."""
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ConfigError("env.batch_size", batch_size, "a positive integer", "e.g. env.batch_size=64")
-    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
-        raise ConfigError("env.budget", budget, "a positive integer number of goals", "the paper uses env.budget=10")
+    check_int(batch_size, "env.batch_size", fix="e.g. env.batch_size=64")
+    check_int(budget, "env.budget", expected="a positive integer number of goals", fix="the paper uses env.budget=10")
 
 
 def privileged_keys(privileged: bool | Sequence[str]) -> tuple[str, ...]:

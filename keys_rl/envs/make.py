@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from tensordict import TensorDictBase
 
 from keys_rl.envs.semantic_map import SemanticMapEnv
-from keys_rl.errors import ConfigError
+from keys_rl.errors import ConfigError, check_int
 
 __all__ = ["ENV_SETS", "held_out_ids", "make_env"]
 
@@ -31,8 +31,8 @@ def held_out_ids(env_cfg) -> list[int]:
     u = env_cfg["unseen_ids"]
     start, count = u["start"], u["count"]
     for name, v in (("start", start), ("count", count)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "count" else 0):
-            raise ConfigError(f"env.unseen_ids.{name}", v, "a non-negative integer (count >= 1)")
+        check_int(v, f"env.unseen_ids.{name}", minimum=1 if name == "count" else 0,
+                  expected="a non-negative integer (count >= 1)")
     return list(range(start, start + count))
 
 
@@ -65,8 +65,7 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
                           f"did you mean {difflib.get_close_matches(env_set, ENV_SETS, n=1) or list(ENV_SETS)}?")
     ids, targets = ENV_SETS[env_set]
     train_id = env_cfg["id"]
-    if isinstance(train_id, bool) or not isinstance(train_id, int) or train_id < 0:
-        raise ConfigError("env.id", train_id, "a non-negative integer environment id", "e.g. env.id=7")
+    check_int(train_id, "env.id", minimum=0, expected="a non-negative integer environment id", fix="e.g. env.id=7")
     held = held_out_ids(env_cfg)
     if train_id in held:
         raise ConfigError("env.id", train_id, f"an id outside the held-out range {held[0]}..{held[-1]}",

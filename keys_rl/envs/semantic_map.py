@@ -53,14 +53,15 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from keys_rl import keys as K
-from keys_rl.envs.checks import LAYOUT_KEYS as _LAYOUT_KEYS
-from keys_rl.envs.checks import check_actions, check_path_args, check_sizes, checked_layouts, privileged_keys
+from keys_rl.envs.checks import (LAYOUT_KEYS as _LAYOUT_KEYS, check_actions, check_path_args, check_sizes,
+                                 checked_layouts, privileged_keys)
 from keys_rl.envs.geometry import landmark_edges, poses_seeing
 from keys_rl.envs.partial_step import partial_step, steps_partially, takes_partial_step
 from keys_rl.envs.paths import PathLengths
 from keys_rl.errors import KeysRLError
 from keys_rl.masks import host_reads_are_cheap, uniform_choice
-from keys_rl.world import Ontology, SpawnSampler, WorldConfig, environment, generate_layouts, oracle_paper, oracle_prob
+from keys_rl.world import (Ontology, SpawnSampler, WorldConfig, as_ontology, environment, generate_layouts, oracle_paper,
+                           oracle_prob)
 
 __all__ = ["EPISODE_STATIC_KEYS", "SemanticMapEnv"]
 
@@ -135,7 +136,7 @@ class SemanticMapEnv(EnvBase):
     ):
         check_sizes(batch_size, budget)
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
-        self.ontology = ontology if isinstance(ontology, Ontology) else Ontology.load(ontology or "paper")
+        self.ontology = as_ontology(ontology)
         self.world = WorldConfig.from_config(world)
         self.env_ids = [env_id] if isinstance(env_id, int) and not isinstance(env_id, bool) else list(env_id)
         self.target_set = targets

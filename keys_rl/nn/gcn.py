@@ -54,6 +54,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor, nn
 
+from keys_rl.conf import group_defaults
 from keys_rl.errors import ConfigError
 
 __all__ = ["GCNLayer", "GCNPolicyNet", "gcn_norm"]
@@ -259,11 +260,9 @@ class GCNPolicyNet(nn.Module):
 
     @classmethod
     def from_config(cls, model_cfg: Mapping, class_vectors: Tensor) -> GCNPolicyNet:
-        """Builds from a ``model`` config node (``conf/model/gcn.yaml``)."""
-        name = model_cfg.get("name", "gcn")
-        if name != "gcn":
-            raise ConfigError("model.name", name, "'gcn' (the only network keys_rl ships)", "model=gcn")
-        return cls(class_vectors, gcn_channels=list(model_cfg.get("gcn_channels", [64])),
-                   mlp_channels=list(model_cfg.get("mlp_channels", [64, 32])),
-                   target_bias=bool(model_cfg.get("target_bias", False)),
-                   target_blind=bool(model_cfg.get("target_blind", False)))
+        """Builds from a ``model`` config node (``conf/model/gcn.yaml``; fields it lacks come from that file)."""
+        cfg = {**group_defaults("model", "gcn"), **model_cfg}
+        if cfg["name"] != "gcn":
+            raise ConfigError("model.name", cfg["name"], "'gcn' (the only network keys_rl ships)", "model=gcn")
+        return cls(class_vectors, gcn_channels=list(cfg["gcn_channels"]), mlp_channels=list(cfg["mlp_channels"]),
+                   target_bias=bool(cfg["target_bias"]), target_blind=bool(cfg["target_blind"]))

@@ -16,7 +16,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from keys_rl import keys as K
-from keys_rl.errors import ConfigError
+from keys_rl.errors import ConfigError, check_int
 from keys_rl.objectives.log_prob import (broadcast_params, episode_params, per_step_params, static_log_prob_entropy,
                                          step_log_prob_entropy)
 from keys_rl.objectives.returns import reward_to_go, valid_steps
@@ -146,10 +146,8 @@ class ReinforceLoss(LossModule):
             raise ConfigError("loss.baseline_decay", baseline_decay, "a decay in [0, 1)", "e.g. loss.baseline_decay=0.9")
         if float(entropy_coeff) < 0.0:
             raise ConfigError("loss.entropy_coeff", entropy_coeff, "a non-negative weight", "loss.entropy_coeff=0 disables it")
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-            raise ConfigError("loss.horizon", horizon, "a positive number of steps (the env budget)")
-        if isinstance(groups, bool) or not isinstance(groups, int) or groups < 1:
-            raise ConfigError("agents", groups, "a positive number of agents")
+        check_int(horizon, "loss.horizon", expected="a positive number of steps (the env budget)")
+        check_int(groups, "agents", expected="a positive number of agents")
         super().__init__()
         self.actor_network = actor_network
         self.gamma, self.baseline, self.baseline_decay = float(gamma), baseline, float(baseline_decay)

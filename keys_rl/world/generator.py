@@ -44,7 +44,7 @@ import torch
 from tensordict import TensorDict
 
 from keys_rl import keys as K
-from keys_rl.errors import ConfigError
+from keys_rl.errors import ConfigError, check_int
 from keys_rl.world.ontology import Ontology
 
 
@@ -77,9 +77,7 @@ class WorldConfig:
     def __post_init__(self):
         f = "env.world."
         for name in ("num_poses", "landmarks_min", "landmarks_max", "max_visibility", "edges_per_landmark"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(f + name, v, "a positive integer", f"set {f}{name}=<int >= 1>")
+            check_int(getattr(self, name), f + name, fix=f"set {f}{name}=<int >= 1>")
         if self.landmarks_min > self.landmarks_max:
             raise ConfigError(
                 f + "landmarks_min", self.landmarks_min, f"<= {f}landmarks_max ({self.landmarks_max})",
@@ -229,8 +227,8 @@ def sample_spawn_model(cfg: WorldConfig, ontology: Ontology, generator: torch.Ge
 
 
 def _id_generator(env_id: int, stream: int) -> torch.Generator:
-    if isinstance(env_id, bool) or not isinstance(env_id, int) or env_id < 0:
-        raise ConfigError("env.id", env_id, "a non-negative integer environment id", "e.g. env.id=0 (the paper uses ids 0..19)")
+    check_int(env_id, "env.id", minimum=0, expected="a non-negative integer environment id",
+              fix="e.g. env.id=0 (the paper uses ids 0..19)")
     return torch.Generator().manual_seed((env_id * 1_000_003 + stream * 7_919 + 12_345) % (2**63 - 1))
 
 

@@ -35,10 +35,11 @@ from pathlib import Path
 import torch
 import yaml
 
+from keys_rl.conf import CONF_DIR
 from keys_rl.errors import KeysRLError
 
 POSE_TOKEN = "<pose>"
-ONTOLOGY_DIR = Path(__file__).resolve().parents[2] / "conf" / "ontology"
+ONTOLOGY_DIR = CONF_DIR / "ontology"
 
 
 class OntologyError(KeysRLError, ValueError):

@@ -33,8 +33,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from keys_rl.conf import group_defaults
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.world.ontology import POSE_TOKEN
 from keys_rl.world.vocab import DATA_DIR, WordVectors, household_words, normalize, tokens_needed
@@ -45,7 +45,7 @@ BUNDLED_TABLE = DATA_DIR / "glove50.npz"
 SOURCES = ("bundled", "fasttext", "glove", "sentence")
 PREPROCESS = ("raw", "center", "unit")
 #: the fields a ``vocab`` config may leave out, as ``conf/vocab/bundled.yaml`` sets them
-VOCAB_DEFAULTS = yaml.safe_load((Path(__file__).resolve().parents[2] / "conf" / "vocab" / "bundled.yaml").read_text())
+VOCAB_DEFAULTS = group_defaults("vocab", "bundled")
 
 
 class VectorFileNotFoundError(KeysRLError, FileNotFoundError):
