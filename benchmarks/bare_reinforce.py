@@ -23,10 +23,8 @@ import torch
 
 from keys_rl.masks import masked_exp, masked_sums, support_width
 from keys_rl.nn import FastGCNPolicyNet, inverse_cdf_sample
-from keys_rl.world import Ontology
+from keys_rl.world import Ontology, class_vectors, WorldConfig, environment
 from keys_rl.runtime import keep_freed_memory
-from keys_rl.world import class_vectors
-from keys_rl.world import WorldConfig, environment
 
 
 def config_settings(cfg) -> dict:
