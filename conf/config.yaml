@@ -16,6 +16,7 @@ device: cpu
 threads: null           # torch.set_num_threads; null: all cores available to the process
 malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse instead of unmapping it (keys_rl/runtime.py;
                         # same numbers, 4x fewer page faults; faster short runs, within noise over 50k episodes)
+deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 run_dir: null           # null: Hydra's run directory (outputs/train/<date>/<time>)
 pretrained: null        # path of a policy checkpoint to initialise the network from (must match model/vocab/ontology)
 resume: false           # continue from <run_dir>/resume.pt (written every train.snapshot_every episodes)

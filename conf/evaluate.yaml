@@ -9,6 +9,7 @@ seed: 0                 # env generator seed (and the baselines' own generator):
 device: cpu
 threads: null          # torch.set_num_threads; null: all cores available to the process
 malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse (keys_rl/runtime.py); false: glibc's defaults
+deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 
 eval:
   episodes: 1000

@@ -13,6 +13,7 @@ seed: 0
 device: cpu
 threads: null            # torch.set_num_threads; null: all cores available to the process
 malloc_reuse: true       # Linux/glibc: keep freed tensor memory for reuse (keys_rl/runtime.py); false: glibc's defaults
+deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 output: null             # null: the default location that `+experiment=pretrained` uses
 pretrain_seed: ${seed}   # part of the default location's name
 

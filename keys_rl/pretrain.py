@@ -231,7 +231,7 @@ def resolve_pretrained(cfg) -> Path | None:
                                   "use +experiment=pretrained, which adds it, or pretrained=<checkpoint path>")
             pcfg = OmegaConf.create({
                 "seed": int(cfg.get("pretrain_seed", 0)), "device": cfg.device, "threads": cfg.get("threads"),
-                "malloc_reuse": cfg.get("malloc_reuse", True),
+                "malloc_reuse": cfg.malloc_reuse, "deterministic_algorithms": cfg.deterministic_algorithms,
                 "output": str(path), "env": cfg.env, "vocab": cfg.vocab, "model": cfg.model, "proxy": cfg.proxy,
             })
             print(f"pre-training the policy network first (no checkpoint at {path}) ...", flush=True)

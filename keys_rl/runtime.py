@@ -79,4 +79,5 @@ def configure_process(cfg) -> int:
     Returns the thread count set.
     """
     keep_freed_memory(bool(cfg["malloc_reuse"]))
+    torch.use_deterministic_algorithms(bool(cfg["deterministic_algorithms"]))
     return set_threads(cfg["threads"])

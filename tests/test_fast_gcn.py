@@ -186,3 +186,30 @@ def test_the_network_looks_for_shared_maps_once_per_forward_pass(tiny_world, vec
     assert len(calls) == 1  # the pairs' representatives and their embedding reuse the groups found
     net.dedup_layouts = False
     torch.testing.assert_close(out, net(*obs(td), td[K.TARGET], td[K.ACTION_MASK]), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("channels", [[64], [16, 8]])
+def test_gradients_do_not_depend_on_the_thread_schedule(vectors, channels):
+    """With 2 threads and without torch's deterministic mode, repeated backward passes give the same gradients bit
+    for bit: the fast path gathers shared rows with index_select (its backward, index_add, sums in index order),
+    not with advanced indexing (whose CPU backward accumulates in a thread-dependent order)."""
+    before, det = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(2)
+    torch.use_deterministic_algorithms(False)
+    try:
+        torch.manual_seed(0)
+        td = SemanticMapEnv(batch_size=64, seed=0, targets="seen").reset()  # one map, 64 rows, several targets
+        net = FastGCNPolicyNet(vectors, gcn_channels=channels)
+        upstream = torch.randn(td[K.ACTION_MASK].shape, generator=torch.Generator().manual_seed(1))
+
+        def grads():
+            net.zero_grad()
+            (net(*(td.get(k, None) for k in POLICY_IN_KEYS)) * upstream).sum().backward()
+            return [p.grad.clone() for p in net.parameters()]
+
+        first = grads()
+        for _ in range(8):
+            assert all(torch.equal(a, b) for a, b in zip(first, grads()))
+    finally:
+        torch.set_num_threads(before)
+        torch.use_deterministic_algorithms(det)

@@ -71,9 +71,47 @@ def test_configure_process_sets_the_threads_of_every_entry_points_config():
             assert compose(name, overrides=["threads=1"]).threads == 1
     before = torch.get_num_threads()
     try:
-        assert configure_process({"threads": 1, "malloc_reuse": False}) == 1 and torch.get_num_threads() == 1
-        assert configure_process({"threads": 2, "malloc_reuse": False}) == 2 and torch.get_num_threads() == 2
+        assert configure_process({"threads": 1, "malloc_reuse": False, "deterministic_algorithms": True}) == 1 and torch.get_num_threads() == 1
+        assert configure_process({"threads": 2, "malloc_reuse": False, "deterministic_algorithms": True}) == 2 and torch.get_num_threads() == 2
         with pytest.raises(ConfigError, match="threads=0"):  # e.g. pretrain threads=0: an error, not ignored
-            configure_process({"threads": 0, "malloc_reuse": False})
+            configure_process({"threads": 0, "malloc_reuse": False, "deterministic_algorithms": True})
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_same_seed_same_weights_with_two_threads(tmp_path):
+    """The entry points' process settings (deterministic algorithms) make multi-threaded training reproducible:
+    without them the CPU backward of an advanced index (index_put with accumulation) sums in a thread-dependent
+    order, and two runs with threads=2 ended with different weights."""
+    import torch
+    from hydra import compose, initialize_config_dir
+
+    from keys_rl.runtime import configure_process
+    from keys_rl.train import train
+
+    before = torch.get_num_threads()
+    try:
+        configure_process({"threads": 2, "malloc_reuse": True, "deterministic_algorithms": True})
+        g = torch.Generator().manual_seed(0)
+        idx, v = torch.randint(0, 1000, (64, 1000), generator=g), torch.randn(64, 1000, 64, generator=g)
+        base = torch.randn(1000, 64, requires_grad=True)
+
+        def grad():
+            base.grad = None
+            (base[idx] * v).sum().backward()
+            return base.grad.clone()
+
+        first = grad()
+        assert all(torch.equal(first, grad()) for _ in range(10))
+        conf = Path(__file__).resolve().parent.parent / "conf"
+        weights = []
+        for k in range(2):
+            with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+                cfg = compose("config", overrides=["threads=2", "train.episodes=640", f"run_dir={tmp_path / str(k)}",
+                                                   "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false",
+                                                   "train.progress=false", "log.logger=none"])
+            train(cfg)
+            weights.append(torch.load(tmp_path / str(k) / "policy.pt", weights_only=True)["state_dict"])
+        assert all(torch.equal(weights[0][key], weights[1][key]) for key in weights[0])
     finally:
         torch.set_num_threads(before)

@@ -99,9 +99,9 @@ class FastGCNPolicyNet(GCNPolicyNet):
                 return self._embed(node_class, edge_index, edge_mask, None, None)
             first, inverse = groups
             maps = (node_class[first], edge_index[first], edge_mask[first])
-            return self._embed(*maps, None, None).view(first.numel(), N, -1)[inverse]
+            return self._embed(*maps, None, None).view(first.numel(), N, -1).index_select(0, inverse)
         x, index = self.embed_unique(node_class, edge_index, edge_mask, rows, used, dedup)
-        return x[index]
+        return x.index_select(0, index)
 
     def embed_unique(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor,
                      used: Tensor | None = None, dedup: bool | None = None) -> tuple[Tensor, Tensor]:
@@ -182,8 +182,8 @@ class FastGCNPolicyNet(GCNPolicyNet):
 
     def _propagate_edges(self, x, tgt, src, w, self_w, rows, used):
         t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, x.shape[0])
-        own = x if rows is None else x[rows]
-        return (own * sw[:, None]).index_add(0, t, x[s] * ww[:, None])
+        own = x if rows is None else x.index_select(0, rows)
+        return (own * sw[:, None]).index_add(0, t, x.index_select(0, s) * ww[:, None])
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor, action_mask: Tensor,
                 done: Tensor | None = None) -> Tensor:
@@ -219,7 +219,7 @@ class FastGCNPolicyNet(GCNPolicyNet):
                 union = torch.zeros(pair.numel(), N, dtype=torch.int32, device=target.device).index_add_(
                     0, inverse, action_mask.to(torch.int32)) > 0
                 part = self._logits(maps, (groups[0], groups[1][rep]), target[rep], union)
-                return torch.where(action_mask, part[inverse], 0.0)
+                return torch.where(action_mask, part.index_select(0, inverse), 0.0)
         # the nodes that need a logit, packed per row: slot k of row b is node idx[b, k]
         rank = action_mask.cumsum(1) - 1
         width = max(int(rank[:, -1].max()) + 1, 1)
@@ -238,7 +238,7 @@ class FastGCNPolicyNet(GCNPolicyNet):
         if B > 1 and torch.equal(index, index[:1].expand_as(index)):  # every row needs the same nodes: broadcast
             hid = node_part[index[0]][None] + target_part
         else:
-            hid = node_part[index] + target_part
+            hid = node_part.index_select(0, index.reshape(-1)).view(*index.shape, -1) + target_part
         rows_shape = hid.shape[:-1]
         hid = hid.reshape(-1, hid.shape[-1])
         # the layers on 2-d inputs, so each output is a fresh tensor and its ReLU runs in place (on the 3-d output
