@@ -3,7 +3,7 @@ and the same gradients, with every shortcut (shared maps, shared (map, target) p
 
 import pytest
 import torch
-from test_gcn import pyg_convs, pyg_embed, tiny_env
+from test_gcn import tiny_env
 from test_shared_maps import mixed_batch, obs
 
 import keys_rl.nn.fast_gcn as fast_gcn
@@ -60,18 +60,15 @@ def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind
 
 
 @pytest.mark.parametrize("channels", [[64], [16, 8]])
-def test_fast_propagation_equals_pyg_gcnconv(tiny_world, vectors, channels):
+def test_embedding_of_a_subset_of_rows_equals_the_full_embedding(tiny_world, vectors, channels):
+    """What forward uses: the embeddings of the allowed nodes only (the full embedding equals PyG's GCNConv:
+    tests/test_gcn.py)."""
     torch.manual_seed(0)
     td = tiny_env(tiny_world).reset()
-    assert not td[K.NODE_MASK].all() and not td[K.EDGE_MASK].all()  # padding nodes and edges are present
     net = FastGCNPolicyNet(vectors, gcn_channels=channels)
-    for conv in net.convs:  # non-zero biases so that the bias path is checked
+    for conv in net.convs:
         conv.bias.data.normal_()
     ours = net.embed(td[K.NODE_CLASS], td[K.EDGE_INDEX], td[K.EDGE_MASK])
-    ref = pyg_embed(pyg_convs(net), vectors, td)
-    for b, r in enumerate(ref):
-        torch.testing.assert_close(ours[b][td[K.NODE_MASK][b]], r, atol=1e-5, rtol=1e-5)
-    # a subset of rows (what forward uses) gives the same values
     N = td[K.NODE_CLASS].shape[1]
     rows = td[K.ACTION_MASK].reshape(-1).nonzero().squeeze(-1)
     sub = net.embed(td[K.NODE_CLASS], td[K.EDGE_INDEX], td[K.EDGE_MASK], rows)

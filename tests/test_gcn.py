@@ -65,12 +65,14 @@ def test_gcn_layer_equals_pyg_gcnconv():
         torch.testing.assert_close(out[b, n:], layer.lin(x[b, n:]) + layer.bias, atol=1e-6, rtol=1e-6)
 
 
+@pytest.mark.parametrize("net_class", [GCNPolicyNet, FastGCNPolicyNet])
 @pytest.mark.parametrize("channels", [[64], [16, 8]])
-def test_gcn_propagation_equals_pyg_gcnconv(tiny_world, vectors, channels):
+def test_gcn_propagation_equals_pyg_gcnconv(tiny_world, vectors, channels, net_class):
+    """The embeddings of the reference and of the fast network are PyG ``GCNConv``'s with the same weights."""
     torch.manual_seed(0)
     td = tiny_env(tiny_world).reset()
     assert not td[K.NODE_MASK].all() and not td[K.EDGE_MASK].all()  # padding nodes and edges are present
-    net = GCNPolicyNet(vectors, gcn_channels=channels)
+    net = net_class(vectors, gcn_channels=channels)
     for conv in net.convs:  # non-zero biases so that the bias path is checked
         conv.bias.data.normal_()
     ours = net.embed(td[K.NODE_CLASS], td[K.EDGE_INDEX], td[K.EDGE_MASK])

@@ -54,10 +54,10 @@ class EpisodeParamsCache(TensorDictModuleBase):
     Example:
         >>> import torch
         >>> from keys_rl import SemanticMapEnv
-        >>> from keys_rl.nn import GCNPolicyNet, make_actor
-        >>> from keys_rl.world import class_vectors
+        >>> from keys_rl.nn import build_actor
+        >>> from keys_rl.world import Ontology
         >>> env = SemanticMapEnv(batch_size=4, seed=0)
-        >>> actor = make_actor(GCNPolicyNet(class_vectors(env.ontology.classes)))
+        >>> actor = build_actor({"name": "gcn"}, None, Ontology.load("paper"))  # the fast network, as training uses
         >>> env.rollout(10, EpisodeParamsCache(actor), break_when_all_done=True)["action"].shape[0]
         4
     """
