@@ -52,7 +52,7 @@ def chain_env(m, **kw):
 def test_oracle_spl_is_one_on_a_chain(lengths, shortcut, best):
     """Start p0, target seen only from p4: l = d(p0, p4); the oracle walks straight there, SPL = 1."""
     env = chain_env(chain_map(lengths, shortcut), seed=0)
-    assert bool(env._lengths.chain[0]) == (shortcut is None)  # the shortcut forces the all-pairs table
+    assert bool(env._lengths.chain[0]) == (shortcut is None)  # the shortcut makes it a general graph
     r = run_episodes(env, make_baseline("oracle"), 12, progress=False)
     assert r["success"].all() and (r["steps"] == 1).all()
     assert torch.allclose(r["shortest_path_length"], torch.full((12,), best))
@@ -173,14 +173,14 @@ def test_distances_on_a_metric_map_match_the_graph():
         td = td["next"]
 
 
-def test_one_map_for_many_ids_shares_one_table():
+def test_one_map_for_many_ids_shares_one_graph():
     m = load_map(APARTMENT, "paper")
     env = SemanticMapEnv(batch_size=5, env_id=[3, 4, 5], layouts=m.to_layout(), seed=0, start_pose="random",
                          track_path=True)
     td = env.reset()
     src = td[K.CURRENT_POSE].clone()
     td = env.step(env.rand_action(td))
-    assert len(env._lengths._tables) == 1 and sorted(set(env.current_env_ids.tolist())) == [3, 4, 5]
+    assert len(env._lengths._graphs) == 1 and sorted(set(env.current_env_ids.tolist())) == [3, 4, 5]
     ref = [pose_distances(m, int(s))[int(a)].item() for s, a in zip(src, td[K.ACTION])]
     assert td["next", K.DISTANCE].squeeze(1).tolist() == pytest.approx(ref, abs=1e-5)
 

@@ -18,7 +18,8 @@ map without lengths (hops; the generator's maps). Unreachable poses are at ``inf
 * :func:`chain_coordinates`: on a *chain* (pose ``i`` joined to pose ``i + 1`` and nothing
   else: the generator's maps) :math:`d(i, j) = |x_i - x_j|`, with :math:`x` the cumulative
   edge length along the chain.
-* :func:`all_pairs_distances`: every :math:`d(i, j)` of a graph at once (Floyd–Warshall).
+* :class:`~keys_rl.envs.segments.SegmentDistances`: any pose graph cut at its junctions,
+  for distances from many sources on large maps.
 * :func:`landmark_edges` and :func:`poses_seeing`: the (landmark, pose) visibility edges of
   a batch of layouts, and the poses that see a set of nodes.
 
@@ -48,8 +49,8 @@ from keys_rl import keys as K
 from keys_rl.errors import KeysRLError
 from keys_rl.world import SemanticMap
 
-__all__ = ["NearestTarget", "all_pairs_distances", "chain_coordinates", "landmark_edges", "pose_distances", "poses_seeing",
-           "shortest_path_to_any"]
+__all__ = ["NearestTarget", "adjacency", "chain_coordinates", "check_weights", "dijkstra", "landmark_edges", "pose_distances",
+           "poses_seeing", "shortest_path_to_any"]
 
 
 class NearestTarget(NamedTuple):
@@ -61,15 +62,33 @@ class NearestTarget(NamedTuple):
     node: torch.Tensor
 
 
-def _shortest(n: int, src: list, dst: list, weight: list | None, source: int) -> list:
+def adjacency(n: int, src: list, dst: list, weight: list | None = None) -> list[list[tuple[int, float]]]:
+    """Adjacency lists ``adj[u] = [(v, w), ...]`` of the undirected graph on nodes ``[0, n)`` with edges
+    ``(src[k], dst[k])`` of length ``weight[k]`` (1 without weights), for :func:`dijkstra`.
+
+    Example:
+        >>> adjacency(3, [0, 1], [1, 2], [2.0, 0.5])
+        [[(1, 2.0)], [(0, 2.0), (2, 0.5)], [(1, 0.5)]]
+    """
     adj = [[] for _ in range(n)]
     for k, (a, b) in enumerate(zip(src, dst)):
-        w = 1.0 if weight is None else weight[k]
+        w = 1.0 if weight is None else float(weight[k])
         adj[a].append((b, w))
         adj[b].append((a, w))
-    dist = [math.inf] * n
+    return adj
+
+
+def dijkstra(adj: list, source: int) -> list[float]:
+    """Geodesic distances from ``source`` over :func:`adjacency` lists: Dijkstra's algorithm with a binary heap
+    (breadth-first search when every length is 1); ``inf`` where unreachable.
+
+    Example:
+        >>> dijkstra(adjacency(4, [0, 1, 0], [1, 2, 2], [1.0, 1.0, 3.0]), 0)
+        [0.0, 1.0, 2.0, inf]
+    """
+    dist = [math.inf] * len(adj)
     dist[source] = 0.0
-    if weight is None or all(w == 1.0 for w in weight):
+    if all(w == 1.0 for row in adj for _, w in row):
         queue = deque([source])
         while queue:
             u = queue.popleft()
@@ -90,7 +109,8 @@ def _shortest(n: int, src: list, dst: list, weight: list | None, source: int) ->
     return dist
 
 
-def _check_weights(weight: torch.Tensor, where: str) -> None:
+def check_weights(weight: torch.Tensor, where: str) -> None:
+    """Raises a :class:`~keys_rl.errors.KeysRLError` (naming ``where``) unless every edge length is finite and >= 0."""
     if weight.numel() and (~torch.isfinite(weight) | (weight < 0)).any():
         bad = float(weight[~torch.isfinite(weight) | (weight < 0)][0])
         raise KeysRLError(f"{where}: edge lengths must be finite and >= 0, found {bad}.")
@@ -136,10 +156,10 @@ def pose_distances(graph, source) -> torch.Tensor:
                           "(use SemanticMap.pose_index(id) to look an id up).")
     weight = None
     if graph.edge_lengths is not None:
-        _check_weights(graph.edge_lengths, f"map {graph.name or graph.source!r}")
+        check_weights(graph.edge_lengths, f"map {graph.name or graph.source!r}")
         weight = graph.edge_lengths.tolist()
     src, dst = graph.edges.tolist() if graph.edges.numel() else ([], [])
-    return torch.tensor(_shortest(P, src, dst, weight, source), dtype=torch.float32)
+    return torch.tensor(dijkstra(adjacency(P, src, dst, weight), source), dtype=torch.float32)
 
 
 def _layout_distances(layout: TensorDictBase, source) -> torch.Tensor:
@@ -163,9 +183,9 @@ def _layout_distances(layout: TensorDictBase, source) -> torch.Tensor:
         keep = edge_mask[m] & pose[m, src] & pose[m, dst]
         weight = None
         if lengths is not None:
-            _check_weights(lengths[m][keep], f"layout row {m}")
+            check_weights(lengths[m][keep], f"layout row {m}")
             weight = lengths[m][keep].tolist()
-        out[m] = torch.tensor(_shortest(N, src[keep].tolist(), dst[keep].tolist(), weight, s))
+        out[m] = torch.tensor(dijkstra(adjacency(N, src[keep].tolist(), dst[keep].tolist(), weight), s))
     return out.reshape(*shape, N).to(layout[K.POSE_MASK].device)
 
 
@@ -243,32 +263,6 @@ def chain_coordinates(layouts: TensorDictBase,
     coord = torch.zeros(n, N, dtype=torch.float32, device=dev)
     coord[:, 1:width + 1] = weight.cumsum(1)
     return torch.where(pose & chain[:, None], coord, math.nan), chain
-
-
-def all_pairs_distances(num: int, src: torch.Tensor, dst: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """Geodesic distances between every pair of the ``num`` nodes of an undirected graph (Floyd–Warshall).
-
-    Args:
-        num: the number of nodes.
-        src, dst: ``[E]`` int64, the end nodes of each edge.
-        weight: ``[E]``, the edge lengths (the shortest of parallel edges counts).
-
-    Returns:
-        ``[num, num]`` float32, ``inf`` where unreachable.
-
-    Example:
-        >>> all_pairs_distances(3, torch.tensor([0, 1]), torch.tensor([1, 2]), torch.tensor([1.0, 2.5]))[0].tolist()
-        [0.0, 1.0, 3.5]
-    """
-    dist = torch.full((num * num,), math.inf, dtype=torch.float32, device=src.device)
-    w = weight.to(torch.float32)
-    dist.scatter_reduce_(0, src * num + dst, w, "amin")
-    dist.scatter_reduce_(0, dst * num + src, w, "amin")
-    dist = dist.view(num, num)
-    dist.fill_diagonal_(0.0)
-    for k in range(num):
-        torch.minimum(dist, dist[:, k:k + 1] + dist[k:k + 1], out=dist)
-    return dist
 
 
 def landmark_edges(layouts: TensorDict, capacity: int | None = None) -> TensorDict:

@@ -10,10 +10,12 @@ built before the episodes:
   exactly the chain ``(i, i+1)`` over pose slots ``[0, P)``) uses the coordinate along
   the chain, :math:`d(i, j) = |x_i - x_j|` (:func:`~keys_rl.envs.geometry.chain_coordinates`):
   an ``[N]`` row per map, no matrix;
-* any other fixed layout gets its ``[P, P]`` all-pairs table
-  (:func:`~keys_rl.envs.geometry.all_pairs_distances`, float32), computed once, the
-  first time an episode uses that layout; identical layouts (one map file for many ids)
-  share one table.
+* any other fixed layout (a map file: doors, loop closures) is cut at its junctions
+  (:class:`~keys_rl.envs.segments.SegmentDistances`): distances from the poses an episode
+  needs (its start pose and each goal) come from single-source Dijkstra on the junction
+  graph, computed on demand and cached per layout and junction, so a SLAM map of
+  thousands of poses needs neither an all-pairs table nor its cubic cost; identical
+  layouts (one map file for many ids) share one graph.
 
 Fresh layouts must be chains (the generator's always are).
 
@@ -38,7 +40,8 @@ from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
 
 from keys_rl import keys as K
-from keys_rl.envs.geometry import all_pairs_distances, chain_coordinates, pose_distances
+from keys_rl.envs.geometry import chain_coordinates, check_weights
+from keys_rl.envs.segments import SegmentDistances
 from keys_rl.errors import KeysRLError
 from keys_rl.masks import masked_max, uniform_choice
 
@@ -60,8 +63,8 @@ class PathLengths:
 
     def __init__(self, layouts: TensorDictBase | None = None, edge_length: Tensor | None = None, env_ids=()):
         self.fixed = layouts is not None
-        self._tables: dict[int, tuple[Tensor, Tensor]] = {}
-        self._table_row: dict[int, int] = {}  # identical layouts share one connectivity check and one table
+        self._graphs: dict[int, SegmentDistances] = {}  # per first row of identical layouts: one graph, one check
+        self._graph_row: dict[int, int] = {}
         if not self.fixed:
             self.coord = self.chain = None
             self.any_general = False
@@ -74,9 +77,10 @@ class PathLengths:
         for m in (~self.chain).nonzero().squeeze(-1).tolist():
             row = self._row(m)
             key = tuple(row.get(k).cpu().numpy().tobytes() for k in sorted(row.keys()))
-            self._table_row[m] = first.setdefault(key, m)
-            if self._table_row[m] == m:
-                _check_connected(row, env_ids[m], m)
+            self._graph_row[m] = first.setdefault(key, m)
+            if self._graph_row[m] == m:
+                self._graphs[m] = _pose_graph(row[0])
+                _check_connected(self._graphs[m], row[0], env_ids[m], m)
 
     def coordinates(self, layouts: TensorDictBase, bank: Tensor) -> Tensor:
         """``[n, N]`` chain coordinates of new episodes on ``layouts`` (rows ``bank [n]`` of the bank).
@@ -104,11 +108,7 @@ class PathLengths:
             rows = (~self.chain[bank]).nonzero().squeeze(-1)
             for m in bank[rows].unique().tolist():
                 r = rows[bank[rows] == m]
-                rank, table = self._table(m)
-                out = torch.full((len(r), d.shape[1]), math.inf, device=d.device)
-                pose = rank >= 0
-                out[:, pose] = table[rank[source[r]]]
-                d[r] = out
+                d[r] = self._graphs[self._graph_row[m]].from_sources(source[r])
         return d
 
     def move_length(self, coord: Tensor, bank: Tensor, src: Tensor, dst: Tensor) -> Tensor:
@@ -118,8 +118,7 @@ class PathLengths:
             rows = (~self.chain[bank]).nonzero().squeeze(-1)
             for m in bank[rows].unique().tolist():
                 r = rows[bank[rows] == m]
-                rank, table = self._table(m)
-                d[r] = table[rank[src[r]], rank[dst[r]]]
+                d[r] = self._graphs[self._graph_row[m]].between(src[r], dst[r])
         return d
 
     def new_paths(self, layouts: TensorDictBase, bank: Tensor, found: Tensor, start_pose: int | str | None,
@@ -158,27 +157,21 @@ class PathLengths:
             row.set(K.EDGE_LENGTH, self._edge_length[m:m + 1])
         return row
 
-    def _table(self, m: int) -> tuple[Tensor, Tensor]:
-        """``(rank [N], dist [P_m, P_m])`` of bank row ``m``: pose rank of every node (-1: not a pose), all-pairs."""
-        m = self._table_row[m]
-        if m not in self._tables:
-            row = self._row(m)[0]
-            pose = row[K.POSE_MASK]
-            rank = torch.where(pose, pose.cumsum(0) - 1, -1)
-            src, dst = row[K.EDGE_INDEX]
-            keep = row[K.EDGE_MASK] & pose[src] & pose[dst]
-            if K.EDGE_LENGTH in row.keys():
-                w = row[K.EDGE_LENGTH][keep]
-            else:
-                w = torch.ones(int(keep.sum()), device=pose.device)
-            self._tables[m] = (rank, all_pairs_distances(int(pose.sum()), rank[src[keep]], rank[dst[keep]], w))
-        return self._tables[m]
+
+def _pose_graph(row: TensorDict) -> SegmentDistances:
+    """The :class:`SegmentDistances` of one layout's pose–pose edges (``row``: unbatched)."""
+    pose, (src, dst) = row[K.POSE_MASK], row[K.EDGE_INDEX]
+    keep = row[K.EDGE_MASK] & pose[src] & pose[dst]
+    weight = row[K.EDGE_LENGTH][keep] if K.EDGE_LENGTH in row.keys() else None
+    if weight is not None:
+        check_weights(weight, "the layout's edge_length")
+    return SegmentDistances(pose, src[keep], dst[keep], weight)
 
 
-def _check_connected(row: TensorDict, env_id: int, m: int) -> None:
-    pose = row[K.POSE_MASK][0]
+def _check_connected(graph: SegmentDistances, row: TensorDict, env_id: int, m: int) -> None:
+    pose = row[K.POSE_MASK]
     first = int(pose.nonzero()[0, 0])
-    cut = pose & torch.isinf(pose_distances(row, first)[0])
+    cut = pose & torch.isinf(graph.from_sources(torch.tensor([first], device=pose.device))[0])
     if cut.any():
         raise KeysRLError(
             f"the layout of environment id {env_id} (row {m}) has {int(cut.sum())} of its "
