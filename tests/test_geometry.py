@@ -1,5 +1,5 @@
-"""Geometry on the pose graph: geodesic distances against hand-computed values and Floyd–Warshall, chain
-coordinates, visibility edges."""
+"""Geometry on the pose graph: geodesic distances against hand-computed values and Floyd–Warshall, the junction
+graph of large maps against Dijkstra, chain coordinates, visibility edges."""
 
 import math
 import random
@@ -11,6 +11,8 @@ import torch
 from keys_rl import keys as K
 from keys_rl.errors import KeysRLError
 from keys_rl.envs import chain_coordinates, landmark_edges, pose_distances, poses_seeing, shortest_path_to_any
+from keys_rl.envs.geometry import adjacency, dijkstra
+from keys_rl.envs.segments import SegmentDistances
 from keys_rl.world import load_map, Ontology, WorldConfig, environment
 from test_path_length import chain_map
 
@@ -104,6 +106,64 @@ def test_dijkstra_matches_floyd_warshall():
     assert torch.equal(torch.isinf(got), torch.isinf(ref))
     finite = torch.isfinite(ref)
     assert torch.allclose(got[finite], ref[finite], rtol=1e-6)
+
+
+def _random_graph(rng):
+    """Chains with shortcuts, rings (also of 2 poses: parallel edges), random graphs; non-pose slots, self-loops,
+    zero lengths, hops."""
+    N = rng.randint(1, 40)
+    pose = [rng.random() < 0.85 for _ in range(N)]
+    P = [i for i in range(N) if pose[i]] or [0]
+    pose[P[0]] = True
+    kind, edges = rng.choice(["chain", "ring", "random", "rings"]), []
+    if kind in ("chain", "ring"):
+        edges = [(P[i], P[i + 1]) for i in range(len(P) - 1)] + ([(P[-1], P[0])] if kind == "ring" else [])
+        edges += [tuple(rng.sample(P, 2)) for _ in range(rng.randint(0, 3)) if len(P) > 1]
+    elif kind == "rings":
+        k = 0
+        while k < len(P):
+            r = P[k:k + rng.randint(1, 6)]
+            k += len(r)
+            edges += [(r[i], r[(i + 1) % len(r)]) for i in range(len(r))] if len(r) > 1 else []
+    else:
+        edges = [tuple(rng.sample(P, 2)) for _ in range(rng.randint(0, 2 * len(P))) if len(P) > 1]
+    edges += [(P[0], P[0])] if rng.random() < 0.2 else []
+    hops = rng.random() < 0.3
+    weight = None if hops else [rng.choice([0.0, round(rng.uniform(0.1, 3.0), 3)]) for _ in edges]
+    return pose, edges, weight
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_segment_distances_equal_dijkstra_on_random_graphs(seed):
+    """The junction graph gives Dijkstra's distances from every pose (and between pairs), on 50 random graphs."""
+    rng = random.Random(seed)
+    for _ in range(50):
+        pose, edges, weight = _random_graph(rng)
+        src, dst = (torch.tensor([e[i] for e in edges], dtype=torch.long) for i in (0, 1))
+        g = SegmentDistances(torch.tensor(pose), src, dst, None if weight is None else torch.tensor(weight))
+        loops = [k for k, (a, b) in enumerate(edges) if a == b]
+        adj = adjacency(len(pose), *([e[i] for k, e in enumerate(edges) if k not in loops] for i in (0, 1)),
+                        None if weight is None else [w for k, w in enumerate(weight) if k not in loops])
+        sources = [i for i, p in enumerate(pose) if p]
+        got = g.from_sources(torch.tensor(sources))
+        ref = torch.tensor([[d if pose[v] else INF for v, d in enumerate(dijkstra(adj, s))] for s in sources])
+        assert torch.equal(torch.isinf(got), torch.isinf(ref))
+        assert torch.allclose(got[torch.isfinite(ref)], ref[torch.isfinite(ref)].float(), atol=1e-5)
+        a, b = (torch.tensor([rng.choice(sources) for _ in range(8)]) for _ in range(2))
+        assert torch.equal(g.between(a, b), g.from_sources(a).gather(1, b[:, None]).squeeze(1))
+
+
+def test_segment_distances_of_a_trajectory_with_few_loop_closures_need_few_junctions():
+    """A chain of 200 poses with 3 closures: junctions are the poses of degree 3 and the start (pose 199 has degree
+    2: it sits inside the ring 120-199); distances from 2 sources run Dijkstra from their segments' ends only."""
+    edges = [(i, i + 1) for i in range(199)] + [(10, 150), (40, 90), (120, 199)]
+    src, dst = (torch.tensor([e[i] for e in edges]) for i in (0, 1))
+    g = SegmentDistances(torch.ones(200, dtype=torch.bool), src, dst)
+    assert g.num_junctions == 6 and not g._rows  # 0, 10, 40, 90, 120, 150
+    d = g.from_sources(torch.tensor([0, 100]))
+    adj = adjacency(200, [e[0] for e in edges], [e[1] for e in edges])
+    assert d.tolist() == [dijkstra(adj, 0), dijkstra(adj, 100)] and d[0, 199].item() == 10 + 1 + 30 + 1
+    assert len(g._rows) <= 3  # pose 0 is a junction; pose 100 lies between junctions 90 and 120
 
 
 def test_source_and_length_errors():

@@ -18,6 +18,7 @@ from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate
 from keys_rl.evaluation import run_episodes, spl_terms, summarize
 from keys_rl.world import load_map, Ontology
+from keys_rl.world.maps.synthetic import slam_map
 
 ROOT = Path(__file__).resolve().parent.parent
 APARTMENT = ROOT / "examples" / "apartment.json"
@@ -252,3 +253,71 @@ def test_cli_on_a_map_file(tmp_path):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["map"] == str(APARTMENT) and m["success_rate"] > 0.9 and 0 < m["spl"] <= 1
     assert m["shortest_path_length"] < m["path_length"] < 100  # metres in a 10 m x 8 m flat
+
+
+# ---------------------------------------------------------------- large maps (SLAM trajectories with loop closures)
+def _networkx(m):
+    nx = pytest.importorskip("networkx")
+    G = nx.Graph()
+    G.add_nodes_from(range(m.num_poses))
+    for (a, b), w in zip(m.edges.t().tolist(), m.edge_lengths.tolist()):
+        G.add_edge(a, b, weight=w)
+    return nx, G
+
+
+class _Recorder:
+    """A random policy (the env's own masked sampler) that records every move and each episode's goal region."""
+
+    def __init__(self, env):
+        self.env, self.moves, self.found = env, [], []
+
+    def __call__(self, td):
+        if int(td[K.STEP_COUNT].max()) == 0:  # a new wave: the poses that see a target instance, per row
+            self.found.append(self.env._state["found"].clone())
+            self.moves.append([])
+        td = self.env.rand_action(td)
+        self.moves[-1].append((td[K.CURRENT_POSE].clone(), td[K.ACTION].clone()))
+        return td
+
+
+def test_path_metrics_on_a_slam_map_equal_networkx():
+    """Every move's length, every shortest path l and the SPL of a random policy on a 400-pose trajectory with 12
+    loop closures (no chain: the junction graph) equal networkx's Dijkstra, an independent reference."""
+    m = load_map(slam_map(400, 12, seed=3), "paper")
+    nx, G = _networkx(m)
+    env = SemanticMapEnv(batch_size=40, layouts=m.to_layout(), seed=1, start_pose="random", track_path=True)
+    assert not env._lengths.chain.any() and env._lengths._graphs[0].num_junctions <= 2 * 12 + 2
+    rec = _Recorder(env)
+    r = run_episodes(env, rec, 80, progress=False, sub_batch=False)
+    d = dict(nx.all_pairs_dijkstra_path_length(G))
+    path, shortest = torch.zeros(80, dtype=torch.float64), torch.zeros(80, dtype=torch.float64)
+    for w, (moves, found) in enumerate(zip(rec.moves, rec.found)):
+        start = moves[0][0]
+        for b in range(40):
+            i = 40 * w + b
+            goals = found[b, : m.num_poses].nonzero().squeeze(-1).tolist()
+            shortest[i] = min(d[int(start[b])][g] for g in goals)
+            steps = int(r["steps"][i])
+            path[i] = sum(d[int(pos[b])][int(act[b])] for pos, act in moves[:steps])
+    assert torch.allclose(r["shortest_path_length"].double(), shortest, atol=1e-3)
+    assert torch.allclose(r["path_length"].double(), path, atol=1e-3)
+    ok = r["success"].double()
+    spl = (ok * shortest / torch.maximum(path, shortest).clamp_min(1e-12)).mean().item()
+    assert summarize(r, env.ontology, "random", "train")["spl"] == pytest.approx(spl, abs=1e-5)
+
+
+def test_evaluate_a_5000_pose_slam_map_with_path_metrics():
+    """5,000 poses and 51 loop closures: an all-pairs table (Floyd-Warshall, P^3) took minutes; the junction graph
+    has about a hundred nodes (benchmarks/large_maps.py times it). Sampled moves match networkx."""
+    m = load_map(slam_map(5000, 51, seed=0), "paper")
+    cfg = OmegaConf.load(ROOT / "conf" / "env" / "paper.yaml")
+    out = evaluate("oracle", cfg, "train", 50, seed=0, batch_size=50, progress=False, path=True, map=m)
+    assert out["success_rate"] == 1.0 and 0.0 < out["spl"] <= 1.0
+    assert 0.0 < out["shortest_path_length"] <= out["path_length"] < 200.0  # metres in a 16 m x 12 m house
+    nx, G = _networkx(m)
+    env = SemanticMapEnv(batch_size=8, layouts=m.to_layout(), seed=0, start_pose="random", track_path=True)
+    td = env.reset()
+    src = td[K.CURRENT_POSE].clone()
+    td = env.step(env.rand_action(td))
+    ref = [nx.dijkstra_path_length(G, int(s), int(a)) for s, a in zip(src, td[K.ACTION])]
+    assert td["next", K.DISTANCE].squeeze(1).tolist() == pytest.approx(ref, abs=1e-3)
