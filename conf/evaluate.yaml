@@ -18,6 +18,7 @@ eval:
   deterministic: false  # true: act with the policy's mode instead of sampling goals
   path: true            # random start pose; also report path length and SPL (cheap; keys_rl.evaluate docstring)
   map: null             # a keys_rl.map file to play on instead of the generated layouts (examples/apartment.json)
+  allow_extra_classes: true  # keep the map's landmark classes outside the ontology (never spawn sites); false: refuse
   progress: true
 
 hydra:

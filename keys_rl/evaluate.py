@@ -17,7 +17,10 @@ Command line::
 policy checkpoint file. ``eval.path`` (default true) starts every episode at a random pose
 and adds the path metrics; ``eval.path=false`` turns them off. ``eval.map`` replaces the
 generated layouts by one map file (:mod:`keys_rl.world.maps`; every environment id of the
-set keeps its hidden spawn model ``P``, on that map). The summary is printed and written
+set keeps its hidden spawn model ``P``, on that map). Landmark classes the ontology lacks
+(a ``lamp``) are kept as extra classes (``eval.allow_extra_classes``, default true; a note
+names them): never spawn sites, so the oracles score them 0, and a learned policy reads
+their word vectors from its checkpoint's vocabulary. The summary is printed and written
 to ``metrics.json`` in the Hydra run directory (``outputs/evaluate/<date>/<time>/``).
 
 Example:
@@ -31,6 +34,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -41,7 +45,7 @@ from omegaconf import OmegaConf
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
-from keys_rl.checkpoint import load_policy
+from keys_rl.checkpoint import extended_class_vectors, load_policy, vocab_spec
 from keys_rl.cli import check_overrides, run_cli
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
@@ -51,7 +55,8 @@ from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet
 from keys_rl.runtime import configure_process
 from keys_rl.world import SemanticMap, as_ontology, load_map
 
-__all__ = ["episode_cached", "evaluate", "load_policy_checkpoint", "main", "needs_privileged", "resolve_policy"]
+__all__ = ["episode_cached", "evaluate", "extra_class_note", "load_policy_checkpoint", "main", "needs_privileged",
+           "resolve_policy"]
 
 
 def load_policy_checkpoint(path, device="cpu", ontology=None):
@@ -111,7 +116,7 @@ def needs_privileged(policy) -> tuple[str, ...] | bool:
 def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, seed: int = 0,
              batch_size: int = 1000, device="cpu", fresh_layouts: bool | None = None, progress: bool = True,
              deterministic: bool = False, policy_name: str | None = None, path: bool = True,
-             map=None) -> dict:
+             map=None, allow_extra_classes: bool = True) -> dict:
     """Evaluates ``policy`` on one evaluation set; returns :func:`~keys_rl.evaluation.summarize`'s metrics.
 
     Args:
@@ -129,20 +134,24 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         path: also measure travelled path length and SPL (:mod:`keys_rl.evaluation`); episodes start
             at ``env_cfg.start_pose`` if set, else at a uniformly random pose.
         map: play on this map instead of the generated layouts: a
-            :class:`~keys_rl.world.maps.SemanticMap` or a map file path (its landmark classes
-            must be the ontology's); the env set's ids still pick the hidden spawn models.
+            :class:`~keys_rl.world.maps.SemanticMap` or a map file path; the env set's ids
+            still pick the hidden spawn models.
+        allow_extra_classes: keep the map's landmark classes that the ontology lacks (never
+            spawn sites; a learned policy gets their word vectors); False refuses such a map.
 
     Returns:
         The metrics dict, plus ``seed``, ``batch_size``, ``deterministic``, ``budget``,
         ``mask_visited`` and ``env_id`` (the training id of ``env_cfg``); with ``path`` or
-        ``map`` also ``path``, ``start_pose`` and ``map`` (the map's source, or None).
+        ``map`` also ``path``, ``start_pose``, ``map`` (the map's source, or None) and
+        ``extra_classes`` (the map's classes outside the ontology).
     """
     # ------------------------------------------------------------------ build
     onto = env_cfg["ontology"]
     module, name = resolve_policy(policy, seed=seed, device=device,
                                   ontology=as_ontology(onto))
-    env, map_source = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
-                                fresh_layouts=fresh_layouts, path=path, map_=map)
+    env, smap = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
+                          fresh_layouts=fresh_layouts, path=path, map_=map, allow_extra_classes=allow_extra_classes)
+    module = _with_map_classes(module, smap)
     if hasattr(module, "to"):
         module = module.to(device)
     # ------------------------------------------------------------------ play
@@ -151,13 +160,14 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     extra = {"seed": seed, "batch_size": env.batch_size[0], "deterministic": deterministic,
              "budget": env.budget, "mask_visited": env.mask_visited, "env_id": env_cfg["id"]}
     if path or map is not None:
-        extra.update({"path": path, "start_pose": env.start_pose, "map": map_source})
+        extra.update({"path": path, "start_pose": env.start_pose, "map": None if smap is None else smap.source,
+                      "extra_classes": [] if smap is None else list(smap.extra_classes)})
     return summarize(results, env.ontology, policy_name or name, env_set, extra)
 
 
 def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_size: int, device, fresh_layouts,
-              path: bool, map_):
-    """``(env, map source or None)``: the env :func:`evaluate` plays ``module`` in, after checking its arguments."""
+              path: bool, map_, allow_extra_classes: bool):
+    """``(env, map or None)``: the env :func:`evaluate` plays ``module`` in, after checking its arguments."""
     check_int(batch_size, "eval.batch_size", fix="e.g. eval.batch_size=1000")
     check_int(episodes, "eval.episodes", fix="e.g. eval.episodes=1000")
     if not isinstance(path, bool):
@@ -166,10 +176,10 @@ def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_
     if path:
         start = env_cfg.get("start_pose") if hasattr(env_cfg, "get") else None
         path_kw = {"start_pose": "random" if start is None else start, "track_path": True}
-    layouts, map_source = None, None
+    layouts, smap = None, None
     if map_ is not None:
-        smap = _load_eval_map(map_, env_cfg["ontology"])
-        layouts, map_source = smap.to_layout(), smap.source
+        smap = _load_eval_map(map_, env_cfg["ontology"], allow_extra_classes)
+        layouts = smap.to_layout()
         if fresh_layouts:
             raise ConfigError("eval.fresh_layouts", fresh_layouts,
                               "null or false with eval.map (a map is one fixed layout)",
@@ -177,19 +187,55 @@ def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_
         fresh_layouts = False
     env = make_env(env_cfg, env_set, batch_size=min(batch_size, episodes), seed=seed, device=device,
                    privileged=needs_privileged(module), fresh_layouts=fresh_layouts, layouts=layouts, **path_kw)
-    return env, map_source
+    return env, smap
 
 
-def _load_eval_map(map_, ontology):
+def _load_eval_map(map_, ontology, allow_extra_classes: bool) -> SemanticMap:
+    if not isinstance(allow_extra_classes, bool):
+        raise ConfigError("eval.allow_extra_classes", allow_extra_classes, "true or false")
     if isinstance(map_, SemanticMap):
         smap = map_
-    else:
-        smap = load_map(str(map_), ontology, vocab=False, allow_extra_classes=False)
-    if smap.extra_classes:
-        raise KeysRLError(f"map {smap.source!r} has landmark classes {list(smap.extra_classes)} that the ontology "
-                          "lacks; the hidden spawn models know nothing about them. Fix: evaluate on a map whose "
-                          "landmarks use ontology classes only.")
+    else:  # (the word vectors of extra classes are the policy's business: _with_map_classes)
+        smap = load_map(str(map_), ontology, vocab=False, allow_extra_classes=True)
+    if smap.extra_classes and not allow_extra_classes:
+        raise ConfigError("eval.allow_extra_classes", False, "true for a map with landmark classes outside the "
+                          f"ontology (map {smap.source!r} has {list(smap.extra_classes)})",
+                          "drop eval.allow_extra_classes=false (they are kept, never spawn sites), or rename those "
+                          "landmarks' classes in the map to ontology classes")
     return smap
+
+
+def extra_class_note(metrics: dict) -> str | None:
+    """The note printed for a map with landmark classes outside the ontology (``None`` without any).
+
+    Example:
+        >>> extra_class_note({"map": "flat.json", "extra_classes": ["lamp"]})[:58]
+        "note: map 'flat.json' has landmark classes outside the ont"
+    """
+    if not metrics.get("extra_classes"):
+        return None
+    return (f"note: map {metrics['map']!r} has landmark classes outside the ontology, kept as extra classes: "
+            f"{metrics['extra_classes']}. They are never spawn sites (the oracles score them 0); a learned policy "
+            "reads their word vectors (eval.allow_extra_classes=false refuses such a map).")
+
+
+def _with_map_classes(module, smap: SemanticMap | None):
+    """``module``, or for a learned policy on a map with extra classes a copy whose class table also holds them
+    (vectors from the checkpoint's vocabulary, :func:`~keys_rl.checkpoint.extended_class_vectors`)."""
+    nets = [m for m in module.modules() if isinstance(m, GCNPolicyNet)] if hasattr(module, "modules") else []
+    if smap is None or not smap.extra_classes or not nets:
+        return module
+    vocab = vocab_spec((getattr(module, "checkpoint", None) or {}).get("vocab"))
+    try:
+        table = extended_class_vectors(nets[0].class_vectors, smap.classes, vocab)
+    except KeysRLError as err:
+        raise KeysRLError(f"map {smap.source!r} has landmark classes outside the ontology "
+                          f"{list(smap.extra_classes)}, which the policy reads as word vectors: {err}") from None
+    module = copy.deepcopy(module)
+    for net in module.modules():
+        if isinstance(net, GCNPolicyNet):
+            net.class_vectors = table.to(net.class_vectors.device)
+    return module
 
 
 @hydra.main(version_base=None, config_path="../conf", config_name="evaluate")
@@ -204,12 +250,14 @@ def main(cfg) -> dict:
     metrics = evaluate(
         cfg.policy, cfg.env, e.env_set, e.episodes, seed=cfg.seed, batch_size=e.batch_size, device=cfg.device,
         fresh_layouts=e.fresh_layouts, progress=e.progress, deterministic=e.deterministic,
-        path=e.path, map=e.map,
+        path=e.path, map=e.map, allow_extra_classes=e.allow_extra_classes,
     )
     # ------------------------------------------------------------------ finish
     metrics["config"] = OmegaConf.to_container(cfg, resolve=True)
     path = Path(HydraConfig.get().runtime.output_dir) / "metrics.json"
     path.write_text(json.dumps(plain(metrics), indent=2) + "\n")
+    if extra_class_note(metrics):
+        print(extra_class_note(metrics))
     print(format_summary(metrics))
     print(f"metrics: {path}")
     return metrics

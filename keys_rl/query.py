@@ -68,7 +68,8 @@ from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import GCNPolicyNet, policy_net
 from keys_rl.query_plot import plot_file, plot_query
-from keys_rl.world import Ontology, SemanticMap, WorldConfig, as_ontology, environment, load_map, oracle_paper, oracle_prob
+from keys_rl.world import (Ontology, SemanticMap, WorldConfig, as_ontology, environment, landmark_probs, load_map,
+                           oracle_paper, oracle_prob)
 
 __all__ = ["QueryResult", "format_ranking", "query", "rank", "main"]
 
@@ -276,9 +277,8 @@ def _oracle_scores(m: SemanticMap, onto: Ontology, cid: int, name: str, kind: st
         )
     check_int(env_id, "env id", minimum=0, expected="a non-negative integer", fix="e.g. --env-id 0")
     _, models = environment(env_id, WorldConfig(), onto)
-    C = len(onto.classes)
-    cls = m.landmark_class_ids
-    p_lm = torch.where(cls < C, models[0, cid, cls.clamp_max(C - 1)], 0.0)  # extra classes: never a spawn site
+    cls = m.landmark_class_ids[None]  # extra classes: never spawn sites (landmark_probs)
+    p_lm = landmark_probs(cls, torch.zeros_like(cls, dtype=torch.bool), models, torch.tensor([cid]))[0, 0]
     lm, pose = m.visibility
     p = p_lm[lm]
     if kind == "oracle":

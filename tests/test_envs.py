@@ -185,10 +185,14 @@ def test_custom_layouts_hook(tiny_world):
     assert torch.equal(td[K.NODE_CLASS][0], lay[K.NODE_CLASS][0]) and torch.equal(td[K.NODE_CLASS][1], lay[K.NODE_CLASS][0])
     with pytest.raises(ConfigError, match="fresh_layouts"):
         SemanticMapEnv(layouts=lay, fresh_layouts=True, world=tiny_world)
-    bad = lay.clone()
-    bad[K.NODE_CLASS][0, -1] = len(onto.classes) + 3
-    with pytest.raises(KeysRLError, match="does not define"):
-        SemanticMapEnv(layouts=bad, world=tiny_world)
+    extra = lay.clone()  # a landmark of a class outside the ontology (a map's extra class): kept, never a spawn site
+    lm = int((lay[K.NODE_MASK] & ~lay[K.POSE_MASK])[0].nonzero()[0, 0])
+    extra[K.NODE_CLASS][0, lm] = len(onto.classes) + 3
+    env = SemanticMapEnv(batch_size=2, layouts=extra, world=tiny_world, privileged=True)
+    td = env.reset()
+    assert env.num_classes == len(onto.classes) + 4 and int(td[K.NODE_CLASS][0, lm]) == len(onto.classes) + 3
+    assert env._spawner._bank_probs[0][..., lm].eq(0).all() and td[K.ORACLE_PROB].isfinite().all()
+    check_env_specs(env)
 
 
 def test_a_fixed_map_that_cannot_hold_any_target_is_refused_when_the_env_is_built(tiny_world):

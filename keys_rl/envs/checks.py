@@ -38,7 +38,11 @@ def privileged_keys(privileged: bool | Sequence[str]) -> tuple[str, ...]:
 
 def checked_layouts(layouts: TensorDictBase, env_ids: list[int], ontology: Ontology, fresh_layouts: bool
                     ) -> TensorDictBase:
-    """The fixed ``layouts [M]`` given for ``env_ids``, checked; one layout for several ids is expanded to each."""
+    """The fixed ``layouts [M]`` given for ``env_ids``, checked; one layout for several ids is expanded to each.
+
+    Class ids beyond ``ontology``'s classes are a map's extra classes (:mod:`keys_rl.world.maps`): kept, never
+    spawn sites (:func:`keys_rl.world.spawn.landmark_probs`); a policy needs a class table that covers them.
+    """
     missing = [k for k in LAYOUT_KEYS if k not in layouts.keys()]
     if missing:
         raise KeysRLError(f"layouts lack the keys {missing}; build them with SemanticMap.to_layout().")
@@ -49,14 +53,6 @@ def checked_layouts(layouts: TensorDictBase, env_ids: list[int], ontology: Ontol
         raise ConfigError("env_id", env_ids, f"1 or {M} ids for {M} layouts (one hidden model per layout)")
     if M == 1 and len(env_ids) > 1:
         layouts = layouts.expand(len(env_ids)).clone()
-    C = len(ontology.classes)
-    extra = layouts[K.NODE_CLASS][layouts[K.NODE_CLASS] >= C].unique().tolist()
-    if extra:
-        raise KeysRLError(
-            f"layouts use class ids {extra}, which ontology {ontology.name!r} does not define (it has {C} "
-            "classes); the hidden spawn model has no entry for them. Load the map with "
-            "load_map(..., allow_extra_classes=False) to see which landmark classes are unknown."
-        )
     return layouts
 
 

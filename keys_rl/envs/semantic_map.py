@@ -173,7 +173,7 @@ class SemanticMapEnv(EnvBase):
 
     # ------------------------------------------------------------------ specs
     def _make_spec(self):
-        B, N, E, C = self.batch_size[0], self._num_nodes, self._num_edges, len(self.ontology.classes)
+        B, N, E, C = self.batch_size[0], self._num_nodes, self._num_edges, self.num_classes
         mask = lambda: Binary(n=N, shape=(B, N), dtype=torch.bool, device=self.device)  # noqa: E731
         # ids are Categorical specs (values 0..n-1), not Bounded: TorchRL compares a Bounded spec's full low/high tensors
         obs = {
@@ -396,4 +396,5 @@ class SemanticMapEnv(EnvBase):
 
     @property
     def num_classes(self) -> int:
-        return len(self.ontology.classes)
+        """Rows of the class table ``node_class`` indexes: the ontology's classes, then a map's extra classes."""
+        return max(len(self.ontology.classes), int(self._layouts[K.NODE_CLASS].max()) + 1)

@@ -8,7 +8,10 @@ class of landmark :math:`l` and :math:`\mathcal{N}(i)` the landmarks seen from p
 :math:`i`:
 
 * landmark :math:`l` holds :math:`t` with probability :math:`p_l = P(t \mid c_l)`, poses
-  hold nothing (:func:`landmark_probs`);
+  hold nothing (:func:`landmark_probs`); so do landmarks of a map's *extra* classes (outside
+  the ontology, :mod:`keys_rl.world.maps`: ``P`` has no row for them) and, on fixed
+  layouts, landmarks that no pose sees (an object there could never be found, so an
+  episode whose only instances sat there would be unsolvable: :class:`SpawnSampler`);
 * the map holds at least one instance of :math:`t` with probability
   :math:`1 - \prod_l (1 - p_l)` (:func:`presence_probs`);
 * pose :math:`i` sees an instance with probability
@@ -53,6 +56,8 @@ __all__ = ["SpawnSampler", "draw_until_any", "landmark_probs", "oracle_paper", "
 def landmark_probs(node_class: Tensor, pose_mask: Tensor, models: Tensor, targets: Tensor) -> Tensor:
     """``P(target | class of node)`` of every target on every node: ``p_l`` on landmarks, 0 on poses.
 
+    Class ids beyond the models' ``C`` classes (a map's extra classes) are never spawn sites: 0.
+
     Args:
         node_class: ``[n, N]`` class ids of the nodes.
         pose_mask: ``[n, N]`` bool, the pose nodes.
@@ -62,7 +67,7 @@ def landmark_probs(node_class: Tensor, pose_mask: Tensor, models: Tensor, target
     Returns:
         ``[n, T, N]`` float.
     """
-    cls = torch.where(pose_mask, 0, node_class)  # class 0 never holds a target
+    cls = torch.where(pose_mask | (node_class >= models.shape[-1]), 0, node_class)  # class 0 never holds a target
     return models[:, targets].gather(2, cls[:, None].expand(-1, len(targets), -1))
 
 
@@ -101,10 +106,10 @@ def oracle_prob(log_miss: Tensor, pose: Tensor, num_nodes: int) -> Tensor:
         num_nodes: ``N``, the nodes of the result.
 
     Returns:
-        ``[..., N]`` float: 0 on nodes that are no edge's pose.
+        ``[..., N]`` float: 0 (never -0.0) on nodes that are no edge's pose.
     """
     miss = torch.zeros((*pose.shape[:-1], num_nodes), dtype=log_miss.dtype, device=log_miss.device)
-    return -torch.expm1(miss.scatter_add(-1, pose, log_miss))
+    return 0.0 - torch.expm1(miss.scatter_add(-1, pose, log_miss))  # (0 - x, not -x: no -0.0 where nothing is seen)
 
 
 def oracle_paper(prob: Tensor, pose: Tensor, num_nodes: int) -> Tensor:
@@ -122,6 +127,14 @@ def oracle_paper(prob: Tensor, pose: Tensor, num_nodes: int) -> Tensor:
     return best.scatter_reduce(-1, pose, prob, "amax")
 
 
+def _seen_landmarks(layouts: TensorDictBase) -> Tensor:
+    """``[M, N]`` bool: the landmarks of ``layouts`` that some pose sees (an end of a landmark–pose edge)."""
+    pose, (src, dst) = layouts[K.POSE_MASK], layouts[K.EDGE_INDEX].unbind(1)
+    link = layouts[K.EDGE_MASK] & (pose.gather(1, src) != pose.gather(1, dst))
+    seen = torch.zeros_like(pose).scatter_reduce(1, src, link, "amax").scatter_reduce(1, dst, link, "amax")
+    return seen & ~pose
+
+
 class SpawnSampler:
     """Draws episodes' targets and target objects by the hidden spawn models.
 
@@ -135,14 +148,16 @@ class SpawnSampler:
         models: ``[M, C, C]`` hidden spawn models, one per environment id of the bank.
         targets: ``[T]`` class ids of the target set.
         target_set: the target set's name, for messages (``"seen"`` or ``"unseen"``).
-        layouts: ``[M]`` the ids' fixed layouts (their probabilities are computed here, once,
-            and each layout is checked to hold some target), or ``None`` for fresh layouts
-            given at every draw.
+        layouts: ``[M]`` the ids' fixed layouts, or ``None`` for fresh layouts given at
+            every draw (the generator's, where every landmark is seen from its anchor pose).
+            Their probabilities are computed here, once: a landmark that no pose sees holds
+            nothing, and each layout is checked to hold some target.
         first_landmark: with fresh layouts, the slot of their first landmark (the
             generator's layouts hold their poses in slots ``[0, num_poses)``).
 
     Raises:
-        KeysRLError: a fixed layout (or, at a draw, a fresh one) cannot hold any target.
+        KeysRLError: a fixed layout has no visibility link at all, or it (or, at a draw, a
+            fresh one) cannot hold any target.
     """
 
     def __init__(self, models: Tensor, targets: Tensor, target_set: str, layouts: TensorDictBase | None = None,
@@ -150,7 +165,13 @@ class SpawnSampler:
         self.models, self.targets, self.target_set = models, targets, target_set
         self.fixed, self.first_landmark = layouts is not None, first_landmark
         if self.fixed:
-            lm_prob = landmark_probs(layouts[K.NODE_CLASS], layouts[K.POSE_MASK], models, targets)
+            seen = _seen_landmarks(layouts)
+            if not rows_any(seen).all():
+                raise KeysRLError(
+                    f"{int((~rows_any(seen)).sum())} of the {len(seen)} fixed layouts have no visibility link: no pose "
+                    "sees any landmark, so no target could ever be found. Fix: give the map 'visibility' records "
+                    "({\"landmark\": ..., \"pose\": ...}: which poses see which furniture).")
+            lm_prob = landmark_probs(layouts[K.NODE_CLASS], layouts[K.POSE_MASK], models, targets) * seen[:, None]
             self._bank_probs = (lm_prob, presence_probs(lm_prob))
             if not (self._bank_probs[1] > 0).any(-1).all():  # checked once here, not at every draw
                 raise self.no_target_error("target class")
@@ -198,6 +219,7 @@ class SpawnSampler:
     def no_target_error(self, what: str) -> KeysRLError:
         """The error for maps that cannot hold any ``what`` of the target set."""
         return KeysRLError(
-            f"some maps cannot hold any {self.target_set} {what}: none of their furniture appears in the "
-            "ontology's spawn rules. Use more landmarks (env.world.landmarks_min) or another ontology."
+            f"some maps cannot hold any {self.target_set} {what}: none of their furniture seen from a pose appears "
+            "in the ontology's spawn rules. Use more landmarks (env.world.landmarks_min), another ontology, or, "
+            "for a map file, furniture of the ontology's spawn rules seen from some pose."
         )
