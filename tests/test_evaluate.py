@@ -18,7 +18,8 @@ from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate, needs_privileged
 from keys_rl.evaluation import run_episodes, summarize
-from keys_rl.world import Ontology
+from keys_rl.nn import build_actor, policy_net
+from keys_rl.world import Ontology, WorldConfig, environment, landmark_probs, load_map
 
 ROOT = Path(__file__).resolve().parent.parent
 REQUIRED = ("policy", "env_set", "episodes", "success_rate", "success_std", "steps_to_target", "steps_std",
@@ -183,3 +184,90 @@ def test_episode_cache_gives_identical_evaluation(monkeypatch):
     import json  # NaN-aware: a class without successes has steps_to_target NaN, and NaN != NaN
 
     assert json.dumps(runs[0]["per_class"], sort_keys=True) == json.dumps(runs[1]["per_class"], sort_keys=True)
+
+
+# ------------------------------------------------------------------ real maps: extra classes, unseen landmarks
+APARTMENT = ROOT / "examples" / "apartment.json"
+PAPER_ENV = ROOT / "conf" / "env" / "paper.yaml"
+
+
+def _apartment(**change):
+    data = json.loads(APARTMENT.read_text())
+    for key, extra in change.items():
+        data[key] = extra(data[key]) if callable(extra) else extra
+    return data
+
+
+def _with_lamp(data=None):
+    """The apartment with one lamp (a class outside the ontology) seen from the first two poses."""
+    data = data or _apartment()
+    data["landmarks"].append({"id": "lamp-1", "class": "lamp"})
+    data["visibility"] += [{"landmark": "lamp-1", "pose": data["poses"][i]["id"]} for i in (0, 1)]
+    return data
+
+
+@pytest.mark.parametrize("policy", ["oracle", "oracle_paper", "random", "learned"])
+def test_a_map_with_a_class_outside_the_ontology_is_evaluated(policy, tmp_path):
+    """One lamp no longer makes evaluate refuse the map: it is an extra class, never a spawn site; a learned policy
+    reads its word vector (its table grows by one row, the caller's policy is untouched)."""
+    cfg = OmegaConf.load(PAPER_ENV)
+    smap = load_map(_with_lamp(), "paper")
+    module = policy
+    if policy == "learned":
+        module = build_actor({"gcn_channels": [16], "mlp_channels": [16]}, {"source": "bundled"}, Ontology.load("paper"))
+    out = evaluate(module, cfg, "train", 40, seed=0, batch_size=40, progress=False, map=smap)
+    assert out["extra_classes"] == ["lamp"] and out["episodes"] == 40 and 0 <= out["spl"] <= 1
+    if policy == "learned":
+        assert policy_net(module).class_vectors.shape[0] == len(Ontology.load("paper").classes)
+    with pytest.raises(ConfigError, match="eval.allow_extra_classes"):
+        evaluate(module, cfg, "train", 40, progress=False, map=smap, allow_extra_classes=False)
+
+
+def test_the_oracle_scores_extra_classes_zero_explicitly():
+    """landmark_probs: a class id beyond the spawn models' table is no spawn site (0), poses stay 0."""
+    onto = Ontology.load("paper")
+    smap = load_map(_with_lamp(), onto)
+    lay = smap.to_layout()
+    _, models = environment(0, WorldConfig(), onto)
+    prob = landmark_probs(lay[K.NODE_CLASS], lay[K.POSE_MASK], models, onto.target_ids("seen"))
+    lamp = smap.num_poses + smap.landmark_index("lamp-1")
+    assert int(lay[K.NODE_CLASS][0, lamp]) == len(onto.classes) and prob[0, :, lamp].eq(0).all()
+
+
+def test_cli_notes_extra_classes_and_refuses_them_on_request(tmp_path):
+    path = tmp_path / "lamp.json"
+    path.write_text(json.dumps(_with_lamp()))
+    proc = run_evaluate_cli("policy=oracle", f"eval.map={path}", tmp_path=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "note:" in proc.stdout and "['lamp']" in proc.stdout and "never spawn sites" in proc.stdout
+    proc = run_evaluate_cli("policy=oracle", f"eval.map={path}", "eval.allow_extra_classes=false", tmp_path=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "eval.allow_extra_classes" in proc.stderr
+
+
+def test_landmarks_seen_from_no_pose_are_never_an_episodes_only_spawn_site():
+    """The apartment's fridge and stove lose their visibility links: a target that only they could hold (milk,
+    butter, ...) would be unsolvable. Every episode is solvable (the oracle finds every target) and SPL is a number."""
+    unseen = {"fridge", "stove"}
+    data = _apartment()
+    ids = {lm["id"] for lm in data["landmarks"] if lm["class"] in unseen}
+    data["visibility"] = [v for v in data["visibility"] if v["landmark"] not in ids]
+    cfg = OmegaConf.load(PAPER_ENV)
+    out = evaluate("oracle", cfg, "train", 300, seed=0, batch_size=300, progress=False, map=load_map(data, "paper"))
+    assert out["success_rate"] == 1.0 and 0 < out["spl"] <= 1 and out["shortest_path_length"] < 100
+
+
+def test_a_map_without_visibility_links_is_refused_with_a_clear_message(tmp_path):
+    cfg = OmegaConf.load(PAPER_ENV)
+    blind = load_map(_apartment(visibility=[]), "paper")
+    with pytest.raises(KeysRLError, match="no visibility link.*'visibility' records"):
+        evaluate("oracle", cfg, "train", 10, progress=False, map=blind)
+    path = tmp_path / "blind.json"
+    path.write_text(json.dumps(_apartment(visibility=[])))
+    proc = run_evaluate_cli("policy=random", f"eval.map={path}", tmp_path=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "visibility" in proc.stderr
+
+
+def test_evaluate_takes_threads(tmp_path):
+    proc = run_evaluate_cli("policy=random", "threads=1", tmp_path=tmp_path, episodes=10)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "metrics.json").read_text())["config"]["threads"] == 1

@@ -243,7 +243,7 @@ def test_error_non_finite_numbers(onto, tmp_path):
         (lambda d: d["poses"][0].update(position=[1, "2"]), "expected 2 finite numbers"),
         (lambda d: d["poses"][1].update(position=[1, 2, 3]), "expected 2 coordinates like the first position (poses[0])"),
         (lambda d: d["edges"][1].update(length="3"), "edges[1], field 'length': expected a finite number, got the string '3'"),
-        (lambda d: d["edges"][1].update(length=-1), "expected a length >= 0"),
+        (lambda d: d["edges"][1].update(length=-1), "expected a length > 0"),
         (lambda d: d["landmarks"][0].update({"class": 7}), "field 'class': expected a class name"),
         (lambda d: d["landmarks"][0].update({"class": "<pose>"}), "'<pose>' is reserved for pose nodes"),
         (lambda d: d["poses"][2].update(room=5), "poses[2] (id 7), field 'room': expected a room name"),

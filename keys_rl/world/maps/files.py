@@ -62,11 +62,15 @@ def load_map(path_or_dict, ontology: Ontology | str = "paper", vocab=None, *,
         raise MapFormatError(source, "the file", "an existing keys_rl.map JSON file",
                              hint="Check the path (relative paths start at the current directory).")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # (a byte-order mark, as some Windows editors write, is skipped)
     except UnicodeDecodeError as err:
         raise MapFormatError(source, "the file", "UTF-8 encoded JSON text", hint=str(err)) from None
     try:
         data = json.loads(text, object_pairs_hook=_reject_duplicate_keys)
+    except RecursionError:
+        raise MapFormatError(source, "the file", "JSON nested a few levels deep (a map is an object of arrays of flat "
+                             "objects)", hint="It nests arrays or objects too deeply for Python's JSON reader. Fix: "
+                             "write the map in the keys_rl.map schema (docs/map_format.md).") from None
     except json.JSONDecodeError as err:
         raise MapFormatError(source, f"line {err.lineno}, column {err.colno}", "valid JSON", hint=f"({err.msg})") from None
     except ValueError as err:  # a repeated key

@@ -30,6 +30,8 @@ FIELDS = {
     "edges": ("source", "target", "length"),
     "visibility": ("landmark", "pose"),
 }
+#: how deep the free-form ``meta`` object may nest (it is kept verbatim, copied and written back)
+MAX_META_DEPTH = 32
 #: the fields a record must have
 REQUIRED_FIELDS = {"poses": ("id",), "landmarks": ("id", "class"), "edges": ("source", "target"),
                    "visibility": ("landmark", "pose")}
@@ -52,7 +54,10 @@ def json_kind(value) -> str:
         return f"the boolean {str(value).lower()}"
     if isinstance(value, numbers.Number):
         return f"the number {value!r}"
-    text = repr(value if not isinstance(value, tuple) else list(value))
+    try:
+        text = repr(value if not isinstance(value, tuple) else list(value))
+    except RecursionError:  # nested deeper than Python's recursion limit
+        text = "[[[[...]]]] (nested too deeply to print)" if isinstance(value, (list, tuple)) else "{...}"
     text = text if len(text) <= 60 else text[:57] + "..."
     if isinstance(value, str):
         return f"the string {text}"
@@ -92,6 +97,23 @@ class MapFormatError(KeysRLError, ValueError):
         super().__init__(msg)
         self.source, self.where, self.id, self.field = source, where, id, field
 
+
+
+def nesting_depth(value, limit: int) -> int:
+    """How deep JSON arrays and objects nest in ``value`` (0 for a scalar, 1 for ``[]``), counted up to ``limit + 1``.
+
+    Example:
+        >>> nesting_depth({"a": [1, {"b": []}]}, 32), nesting_depth([[[[]]]], 2), nesting_depth("x", 2)
+        (4, 3, 0)
+    """
+    def containers(items):
+        return [x for x in items if isinstance(x, (Mapping, list, tuple))]
+
+    depth, level = 0, containers([value])
+    while level and depth <= limit:
+        depth += 1
+        level = containers([v for x in level for v in (x.values() if isinstance(x, Mapping) else x)])
+    return depth
 
 
 def class_key(name: str) -> tuple:

@@ -23,14 +23,18 @@ from collections.abc import Mapping
 
 import torch
 
-from keys_rl.world.maps.format import (FIELDS, FORMAT, MISSING, REQUIRED_FIELDS, TOP_FIELDS, VERSION, MapFormatError,
-                                     class_key)
+from keys_rl.world.maps.format import (FIELDS, FORMAT, MAX_META_DEPTH, MISSING, REQUIRED_FIELDS, TOP_FIELDS, VERSION,
+                                       MapFormatError, class_key, nesting_depth)
 from keys_rl.world.maps.semantic_map import SemanticMap
 from keys_rl.world.ontology import POSE_TOKEN, Ontology
 from keys_rl.world.vector_sources import load_vectors
 from keys_rl.world.vocab import UnknownWordError, WordVectors, split_name
 
 __all__ = ["parse_map"]
+
+#: why an edge of length 0 is refused, and the fix
+ZERO_LENGTH_HINT = ("A move of length 0 would be free, and path lengths and SPL meaningless (two poses at one place "
+                    "are one pose). Fix: merge the two poses into one, or give the edge its travel distance.")
 
 
 def parse_map(data, ontology: Ontology, vocab, *, allow_extra_classes: bool, source: str) -> SemanticMap:
@@ -204,6 +208,9 @@ class _Parser:
         meta = data.get("meta")
         if meta is not None and not isinstance(meta, Mapping):
             raise self.error(top, "a JSON object or null", field="meta", got=meta)
+        if meta is not None and nesting_depth(meta, MAX_META_DEPTH) > MAX_META_DEPTH:
+            raise self.error(top, f"a JSON object nested at most {MAX_META_DEPTH} levels deep", field="meta",
+                             hint="It is kept verbatim with the map (copied, written back). Fix: flatten it.")
         sections = {}
         for section in ("poses", "landmarks", "edges", "visibility"):
             value = data.get(section, MISSING if section == "poses" else [])
@@ -265,8 +272,8 @@ class _Parser:
             length = None
             if rec.get("length") is not None:
                 length = self.number(rec["length"], where, None, "length")
-                if length < 0:
-                    raise self.error(where, "a length >= 0", field="length", got=rec["length"])
+                if length <= 0:
+                    raise self.error(where, "a length > 0", field="length", got=rec["length"], hint=ZERO_LENGTH_HINT)
             edges.append((a, b))
             given.append(length)
         return edges, given
@@ -299,6 +306,11 @@ class _Parser:
         for (a, b), length in zip(edges, given):
             if length is None and pose_pos[a] is not None and pose_pos[b] is not None:
                 length = math.dist(pose_pos[a], pose_pos[b])
+                if length == 0:
+                    k = len(lengths)
+                    raise self.error(f"edges[{k}]", "a 'length' > 0, or two poses at different positions", field="length",
+                                     missing=True, hint=f"Its poses {pose_ids[a]!r} and {pose_ids[b]!r} have the same "
+                                                        f"position, so it would be 0 long. {ZERO_LENGTH_HINT}")
             lengths.append(length)
         if all(x is None for x in lengths):
             return None
