@@ -68,8 +68,8 @@ from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import GCNPolicyNet, policy_net
 from keys_rl.query_plot import plot_file, plot_query
-from keys_rl.world import (Ontology, SemanticMap, WorldConfig, as_ontology, environment, landmark_probs, load_map,
-                           oracle_paper, oracle_prob)
+from keys_rl.world import (Ontology, SemanticMap, VectorFileNotFoundError, WorldConfig, as_ontology, environment,
+                           landmark_probs, load_map, oracle_paper, oracle_prob)
 
 __all__ = ["QueryResult", "format_ranking", "query", "rank", "main"]
 
@@ -170,7 +170,8 @@ def _learned(policy, ontology, vocab):
         payload = load_checkpoint(path)
         onto = as_ontology(ontology) if ontology is not None else _payload_ontology(payload, path)
         actor = load_policy(path, ontology=onto)
-        return policy_net(actor), str(policy), onto, vocab_spec(payload["vocab"]), list(payload["ontology"]["classes"])
+        spec = vocab_spec({**payload["vocab"], **({"source": vocab} if isinstance(vocab, str) else dict(vocab or {}))})
+        return policy_net(actor), str(policy), onto, spec, list(payload["ontology"]["classes"])
     try:
         net = policy if isinstance(policy, GCNPolicyNet) else policy_net(policy)
     except TypeError:
@@ -203,7 +204,9 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
             of a policy checkpoint, or an actor / :class:`~keys_rl.nn.GCNPolicyNet`.
         env_id: environment id of the hidden spawn model (oracles only).
         ontology: the ontology (default: the checkpoint's; ``"paper"`` otherwise).
-        vocab: vocabulary config for an actor without checkpoint metadata (default: bundled).
+        vocab: vocabulary config for an actor without checkpoint metadata (default: bundled); for a
+            checkpoint, fields that replace its stored ones, e.g. ``{"path": FILE}`` when its vector
+            file moved (only words new to the policy need the file).
 
     Returns:
         A :class:`QueryResult`.
@@ -227,7 +230,7 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         net, description, onto, vocab_cfg, ckpt_classes = _learned(policy, ontology, vocab)
     else:
         net, description, onto, vocab_cfg, ckpt_classes = None, kind, as_ontology(ontology), None, None
-    smap = _load(map, onto, vocab_cfg if kind == "learned" else False)
+    smap = _load(map, onto, False)  # (the vectors of classes new to a policy are checked when its table grows)
     extended = smap.with_classes([target])
     cid = extended.class_id(target)
     name = extended.classes[cid]
@@ -238,7 +241,7 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         if ckpt_classes is not None and list(extended.classes[:len(ckpt_classes)]) != ckpt_classes:
             raise KeysRLError("the map's class table does not start with the checkpoint's classes; load the map with "
                               "the checkpoint's ontology.")
-        table = extended_class_vectors(net.class_vectors, extended.classes, vocab_cfg)
+        table = _grown_table(net, extended.classes, vocab_cfg)
         if table.shape[0] != net.num_classes:
             net = copy.deepcopy(net)
             net.class_vectors = table
@@ -255,6 +258,21 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         probs = _oracle_scores(extended, onto, cid, name, kind, env_id)
     return QueryResult(extended, name, cid, kind, description, probs, logits,
                        env_id if kind in ("oracle", "oracle_paper") else None, status)
+
+
+def _grown_table(net: GCNPolicyNet, classes, vocab_cfg: dict) -> torch.Tensor:
+    """The net's class table grown by ``classes`` it lacks (:func:`~keys_rl.checkpoint.extended_class_vectors`): the
+    stored rows need no vector file, new words need the one the policy was trained with."""
+    try:
+        return extended_class_vectors(net.class_vectors, classes, vocab_cfg)
+    except VectorFileNotFoundError:
+        new = list(classes[net.num_classes:])
+        raise KeysRLError(
+            f"the words {new} are new to the policy (its own classes' vectors travel in the checkpoint), so their "
+            f"vectors must come from the vector file it was trained with, {vocab_cfg['path']!r}, which does not exist "
+            "here. Fix: pass that file with --vectors FILE (Python: query(..., vocab={'path': FILE})), or ask about "
+            "a class the policy knows (a map whose landmarks use the ontology's classes)."
+        ) from None
 
 
 def _load(map_, onto: Ontology, vocab) -> SemanticMap:
@@ -347,6 +365,9 @@ def main(argv=None) -> int:
     parser.add_argument("--env-id", type=int, default=0,
                         help="environment id whose hidden spawn model the oracles read (default 0)")
     parser.add_argument("--ontology", default=None, help="ontology name or file (default: the checkpoint's, or paper)")
+    parser.add_argument("--vectors", metavar="FILE", default=None,
+                        help="the word-vector file the checkpoint was trained with, if it moved (default: the path "
+                             "stored in the checkpoint; only words new to the policy need it)")
     parser.add_argument("--json", action="store_true", help="print the ranking as JSON")
     args = parser.parse_args(argv)
     if args.top < 0:
@@ -356,7 +377,7 @@ def main(argv=None) -> int:
     def body():
         plot = plot_file(args.plot) if args.plot else None  # a bad plot path fails before any work
         result = query(args.map, args.target, args.checkpoint or args.policy, env_id=args.env_id,
-                       ontology=args.ontology)
+                       ontology=args.ontology, vocab={"path": args.vectors} if args.vectors else None)
         rows = result.ranking(args.top or None)
         if args.json:
             print(json.dumps({"map": str(args.map), "target": result.target, "target_status": result.target_status,

@@ -13,9 +13,9 @@ from torchrl.modules import MaskedCategorical
 from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.checkpoint import extended_class_vectors, load_policy, save_checkpoint
 from keys_rl.errors import KeysRLError
-from keys_rl.world import load_map, Ontology, class_vectors
+from keys_rl.world import load_map, load_vectors, Ontology, class_vectors
 from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
-from keys_rl.query import main as query_main, query, rank
+from keys_rl.query import format_ranking, main as query_main, query, rank
 from keys_rl.query_plot import plot_file, plot_query
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -245,3 +245,35 @@ def test_plot_file_names_the_file_it_writes(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "access", lambda path, mode: Path(path) != read_only)
     with pytest.raises(KeysRLError, match="read-only"):
         plot_file(read_only)
+
+
+def test_a_checkpoint_whose_vector_file_moved_answers_from_its_stored_vectors(apartment, onto, tmp_path):
+    """The vectors of the policy's classes travel in its weights: with the fastText file it was trained with gone,
+    ontology words still work; a new word needs the file, and the error names the option query takes (--vectors)."""
+    wv = load_vectors()  # the bundled rows, written as a fastText .vec file: same vectors, another source
+    vec = tmp_path / "vectors.vec"
+    vec.write_text(f"{len(wv.words)} {wv.dim}\n" + "".join(
+        f"{w} {' '.join(f'{x:.6f}' for x in wv.vector(w).tolist())}\n" for w in wv.words if " " not in w))
+    vocab = {"source": "fasttext", "path": str(vec), "cache_dir": str(tmp_path / "cache")}
+    path = tmp_path / "policy.pt"
+    save_checkpoint(path, build_actor(MODEL, vocab, onto), model_cfg=MODEL, vocab_cfg=vocab, ontology=onto)
+    before = {w: query(apartment, w, path).probabilities for w in ("keys", "wallet", "passport")}
+    moved = vec.rename(tmp_path / "moved.vec")
+    for word in ("keys", "wallet"):  # a training target and an unseen ontology target
+        assert torch.equal(query(APARTMENT, word, path).probabilities, before[word])
+    with pytest.raises(KeysRLError, match=r"\['passport'\] are new to the policy.*--vectors FILE"):
+        query(APARTMENT, "passport", path)
+    assert torch.equal(query(APARTMENT, "passport", path, vocab={"path": str(moved)}).probabilities,
+                       before["passport"])
+    proc = _cli("--target", "passport", "--checkpoint", str(path), "--top", "1")
+    assert proc.returncode == 2 and "--vectors FILE" in proc.stderr and "Traceback" not in proc.stderr
+    proc = _cli("--target", "passport", "--checkpoint", str(path), "--top", "1", "--vectors", str(moved))
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_the_oracle_prints_zero_not_minus_zero(apartment):
+    """Poses that see nothing that can hold the target score 0.0, never -0.0 (printed as -0.0000)."""
+    res = query(apartment, "keys", "oracle")
+    zero = res.probabilities == 0
+    assert zero.any() and not torch.signbit(res.probabilities[zero]).any()
+    assert "-0.0000" not in format_ranking(res, res.ranking())
