@@ -142,8 +142,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     Returns:
         The metrics dict, plus ``seed``, ``batch_size``, ``deterministic``, ``budget``,
         ``mask_visited`` and ``env_id`` (the training id of ``env_cfg``); with ``path`` or
-        ``map`` also ``path``, ``start_pose``, ``map`` (the map's source, or None) and
-        ``extra_classes`` (the map's classes outside the ontology).
+        ``map`` also ``path``, ``start_pose`` and ``map`` (the map's source, or None); with ``map``
+        also ``extra_classes`` (the map's classes outside the ontology).
     """
     # ------------------------------------------------------------------ build
     onto = env_cfg["ontology"]
@@ -160,8 +160,9 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     extra = {"seed": seed, "batch_size": env.batch_size[0], "deterministic": deterministic,
              "budget": env.budget, "mask_visited": env.mask_visited, "env_id": env_cfg["id"]}
     if path or map is not None:
-        extra.update({"path": path, "start_pose": env.start_pose, "map": None if smap is None else smap.source,
-                      "extra_classes": [] if smap is None else list(smap.extra_classes)})
+        extra.update({"path": path, "start_pose": env.start_pose, "map": None if smap is None else smap.source})
+    if smap is not None:
+        extra["extra_classes"] = list(smap.extra_classes)
     return summarize(results, env.ontology, policy_name or name, env_set, extra)
 
 

@@ -18,8 +18,8 @@ Metrics (the paper's "Performance Metrics"):
 
 Path metrics (env built with ``track_path=True``; ``python -m keys_rl.evaluate`` does so
 unless ``eval.path=false``). The robot travels along pose–pose edges; a goal costs the
-geodesic distance from the pose it stands at (:mod:`keys_rl.envs.graph`: edge lengths, or
-hops on the generator's maps). Every episode then starts at a pose drawn uniformly at
+geodesic distance from the pose it stands at (:mod:`keys_rl.envs.geometry`: edge lengths,
+or hops on the generator's maps). Every episode then starts at a pose drawn uniformly at
 random (``env.start_pose`` if the env config sets one), from a generator of its own:
 maps, targets and spawns, hence success and steps, are exactly those of the same seed
 without path tracking. Beside them:
@@ -44,8 +44,11 @@ without path tracking. Beside them:
   not the search.
 
 The same fields appear per class and per environment. On the generator's maps the
-distances are chain coordinates (see :class:`~keys_rl.envs.SemanticMapEnv`), so path
-tracking adds little work; a map whose pose graph is not connected has no path lengths.
+distances are chain coordinates, on a map file single-source Dijkstra on its junction
+graph (:mod:`keys_rl.envs.paths`), so path tracking adds little work, also on SLAM maps of
+thousands of poses; a map whose pose graph is not connected has no path lengths. Every
+episode can be solved (targets never spawn only where no pose sees them), so ``l_i`` is
+finite and the SPL a number.
 
 :func:`run_episodes` plays the episodes, :func:`summarize` turns its per-episode results
 into the metrics of ``metrics.json``, :func:`format_summary` prints them as a table;
