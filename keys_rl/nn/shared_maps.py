@@ -3,24 +3,82 @@
 A fixed training layout repeats one map in every row; evaluation episodes repeat the
 held-out layouts. :func:`layout_groups` finds those groups exactly (entry by entry), and
 :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet` propagates each group's map once.
+
+The grouping is integer arithmetic only: rows are bucketed by an int64 hash (a random
+linear form modulo :math:`2^{64}`, exact and independent of the summation order, so every
+CPU and GPU computes the same value), and every row is compared with its bucket's first
+row, so a hash collision can never merge different maps (exact sort-based grouping then
+takes over).
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["layout_groups"]
 
 _HASH_WEIGHTS: dict = {}
+_SEED = 0x6B657973  # a fixed private generator: the global RNG is never touched
+_BLOCK_BYTES = 1 << 21  # rows compared at a time: a block and its gathered copy stay in cache
+_MIX = 0x9E3779B97F4A7C15 - 2**64  # odd 64-bit constant (as a signed int64) that chains the parts' hashes
 
 
 def _hash_weights(length: int, device) -> Tensor:
+    """``[length]`` fixed random odd int64 weights (the same on every machine)."""
     key = (length, str(device))
-    if key not in _HASH_WEIGHTS:  # a fixed private generator: the global RNG is never touched
-        gen = torch.Generator().manual_seed(0x6B657973)
-        _HASH_WEIGHTS[key] = torch.rand(length, generator=gen, dtype=torch.float64).to(device)
+    if key not in _HASH_WEIGHTS:
+        gen = torch.Generator().manual_seed(_SEED + length)
+        w = torch.randint(-2**63, 2**63 - 1, (length,), generator=gen, dtype=torch.int64) | 1
+        _HASH_WEIGHTS[key] = w.to(device)
     return _HASH_WEIGHTS[key]
+
+
+def _as_words(t: Tensor) -> Tensor:
+    """``t [B, L]`` as int64 ``[B, L']``: integers widened, 1-byte entries (masks) packed 8 per word."""
+    if t.shape[1] == 0:
+        return torch.zeros(t.shape[0], 0, dtype=torch.int64, device=t.device)
+    if t.element_size() == 1:  # bool / uint8 / int8: the raw bytes, 8 to a word (zero padded)
+        t = t.contiguous().view(torch.uint8)
+        t = F.pad(t, (0, (-t.shape[1]) % 8)).view(torch.int64)
+    elif t.dtype != torch.int64:
+        if t.is_floating_point() or t.is_complex():
+            raise TypeError(f"layout_groups hashes integer or bool map tensors, got {t.dtype}")
+        t = t.to(torch.int64)
+    return t
+
+
+def _row_hash(parts: tuple[Tensor, ...]) -> Tensor:
+    """``[B]`` int64 hash of each row of the ``[B, L_k]`` integer tensors ``parts``.
+
+    A sum of products modulo :math:`2^{64}` (int64 wrap-around): exact, so its value does
+    not depend on the order in which a kernel adds the terms.
+    """
+    h = None
+    for t in parts:
+        t = _as_words(t)
+        w = _hash_weights(t.shape[1], t.device)
+        x = torch.mv(t, w) if t.device.type == "cpu" else (t * w).sum(1)  # int mat-vec: CPU only
+        h = x if h is None else h * _MIX + x
+    return h
+
+
+def _rows_equal(t: Tensor, rep: Tensor) -> bool:
+    """Whether row ``b`` of ``t [B, L]`` equals row ``rep[b]`` for every ``b`` (in cache-sized blocks of rows)."""
+    step = max(1, _BLOCK_BYTES // max(1, t.shape[1] * t.element_size()))
+    return all(torch.equal(t[i:i + step], t[rep[i:i + step]]) for i in range(0, t.shape[0], step))
+
+
+def _first_occurrence(inverse: Tensor, B: int) -> tuple[Tensor, Tensor]:
+    """``(first, inverse)`` of a grouping ``inverse [B]`` (group ids ``0..U-1`` in any order),
+    renumbered so that groups come in the order of their first row."""
+    U = int(inverse.max()) + 1
+    first = torch.full((U,), B, dtype=torch.long, device=inverse.device).scatter_reduce(
+        0, inverse, torch.arange(B, device=inverse.device), "amin")
+    first, order = first.sort()
+    rank = torch.empty_like(order).index_put_((order,), torch.arange(U, device=order.device))
+    return first, rank[inverse]
 
 
 def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> tuple[Tensor, Tensor] | None:
@@ -28,26 +86,28 @@ def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> 
 
     Two rows are the same map when their ``node_class``, ``edge_index`` and ``edge_mask``
     are equal entry by entry. The common case (every row equal to row 0: a fixed training
-    layout) costs one comparison pass; otherwise rows are bucketed by a random linear hash
-    and every row is then compared with its bucket's first row, so a hash collision can
-    never merge different maps (the function then returns ``None``).
+    layout) costs one comparison pass; otherwise rows are bucketed by an integer hash
+    (exact, the same on every machine) and every row is then compared with its bucket's
+    first row; should a hash collision put different maps in one bucket, the rows are
+    grouped by sorting them instead. The groups are always exactly the sets of equal rows.
 
     Args:
-        node_class: ``[B, N]``; edge_index: ``[B, 2, E]``; edge_mask: ``[B, E]``.
+        node_class: ``[B, N]``; edge_index: ``[B, 2, E]``; edge_mask: ``[B, E]`` (integer
+            or bool tensors).
 
     Returns:
         ``(first, inverse)``: ``first [U]`` one row index per distinct map (the first row
-        holding it; maps in no particular order) and ``inverse [B]`` the position in ``first``
-        of every row's map, so ``node_class[first][inverse] == node_class``; ``None`` when
-        every row is its own map (nothing to share) or hashing could not separate them.
+        holding it, in increasing order) and ``inverse [B]`` the position in ``first`` of
+        every row's map, so ``node_class[first][inverse] == node_class``; ``None`` when
+        every row is its own map (nothing to share).
 
     Example:
         >>> import torch
-        >>> nc = torch.tensor([[0, 3], [0, 4], [0, 3]])
+        >>> nc = torch.tensor([[0, 4], [0, 3], [0, 4]])
         >>> ei, em = torch.zeros(3, 2, 1, dtype=torch.long), torch.zeros(3, 1, dtype=torch.bool)
         >>> first, inverse = layout_groups(nc, ei, em)
-        >>> torch.equal(nc[first][inverse], nc)
-        True
+        >>> first.tolist(), inverse.tolist()
+        ([0, 1], [0, 1, 0])
     """
     B = node_class.shape[0]
     if B < 2:
@@ -57,14 +117,12 @@ def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> 
     if all(torch.equal(t, t[:1].expand_as(t)) for t in parts):
         return torch.zeros(1, dtype=torch.long, device=node_class.device), torch.zeros(
             B, dtype=torch.long, device=node_class.device)
-    h = sum(t.to(torch.float64) @ _hash_weights(t.shape[1], t.device) for t in parts)
-    _, inverse = torch.unique(h, return_inverse=True)
-    U = int(inverse.max()) + 1
-    if U == B:
-        return None
-    first = torch.full((U,), B, dtype=torch.long, device=h.device).scatter_reduce(
-        0, inverse, torch.arange(B, device=h.device), "amin")
+    _, inverse = torch.unique(_row_hash(parts), return_inverse=True)
+    first, inverse = _first_occurrence(inverse, B)
     rep = first[inverse]
-    if not all(torch.equal(t, t[rep]) for t in parts):
-        return None  # a hash collision: do not share anything
+    if not all(_rows_equal(t, rep) for t in parts):  # a hash collision: group by sorting the rows
+        rows = torch.cat([_as_words(t) for t in parts], 1)
+        first, inverse = _first_occurrence(torch.unique(rows, dim=0, return_inverse=True)[1], B)
+    if first.numel() == B:
+        return None
     return first, inverse
