@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 from tensordict import TensorDictBase
 
+from keys_rl.envs.cache import layout_cache_dir
 from keys_rl.envs.semantic_map import SemanticMapEnv
 from keys_rl.errors import ConfigError, check_int
 
@@ -48,7 +49,9 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
     Args:
         env_cfg: mapping with ``id``, ``batch_size``, ``budget``, ``mask_visited``,
             ``fresh_layouts``, ``ontology``, ``unseen_ids``, ``world``, and optionally
-            ``start_pose`` (default None) and ``travel_cost`` (default 0).
+            ``start_pose`` (default None), ``travel_cost`` (default 0) and ``cache_dir``
+            (the file cache of the generated layouts, :mod:`keys_rl.envs.cache`; default
+            None: none, the in-process memo only).
         env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"`` (:data:`ENV_SETS`).
         batch_size, fresh_layouts, start_pose, travel_cost: override the config's values.
         layouts: fixed map layouts for the set's ids (:class:`SemanticMapEnv` ``layouts``).
@@ -70,20 +73,21 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
     if train_id in held:
         raise ConfigError("env.id", train_id, f"an id outside the held-out range {held[0]}..{held[-1]}",
                           "pick another env.id or move env.unseen_ids.start")
-    return SemanticMapEnv(
-        batch_size=env_cfg["batch_size"] if batch_size is None else batch_size,
-        env_id=train_id if ids == "train" else held,
-        targets=targets,
-        fresh_layouts=env_cfg["fresh_layouts"] if fresh_layouts is None else fresh_layouts,
-        budget=env_cfg["budget"],
-        mask_visited=env_cfg["mask_visited"],
-        privileged=privileged,
-        world=env_cfg["world"],
-        ontology=env_cfg["ontology"],
-        seed=seed,
-        device=device,
-        layouts=layouts,
-        start_pose=env_cfg.get("start_pose") if start_pose is _UNSET else start_pose,
-        travel_cost=(env_cfg.get("travel_cost") or 0.0) if travel_cost is None else travel_cost,
-        track_path=track_path,
-    )
+    with layout_cache_dir(env_cfg.get("cache_dir")):  # the layouts of its ids: read or written there once
+        return SemanticMapEnv(
+            batch_size=env_cfg["batch_size"] if batch_size is None else batch_size,
+            env_id=train_id if ids == "train" else held,
+            targets=targets,
+            fresh_layouts=env_cfg["fresh_layouts"] if fresh_layouts is None else fresh_layouts,
+            budget=env_cfg["budget"],
+            mask_visited=env_cfg["mask_visited"],
+            privileged=privileged,
+            world=env_cfg["world"],
+            ontology=env_cfg["ontology"],
+            seed=seed,
+            device=device,
+            layouts=layouts,
+            start_pose=env_cfg.get("start_pose") if start_pose is _UNSET else start_pose,
+            travel_cost=(env_cfg.get("travel_cost") or 0.0) if travel_cost is None else travel_cost,
+            track_path=track_path,
+        )

@@ -53,6 +53,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from keys_rl import keys as K
+from keys_rl.envs.cache import cached_environment
 from keys_rl.envs.checks import (LAYOUT_KEYS as _LAYOUT_KEYS, check_actions, check_path_args, check_sizes,
                                  checked_layouts, privileged_keys)
 from keys_rl.envs.geometry import landmark_edges, poses_seeing
@@ -60,7 +61,7 @@ from keys_rl.envs.partial_step import partial_step, steps_partially, takes_parti
 from keys_rl.envs.paths import PathLengths
 from keys_rl.errors import KeysRLError
 from keys_rl.masks import host_reads_are_cheap, uniform_choice
-from keys_rl.world import (Ontology, SpawnSampler, WorldConfig, as_ontology, environment, generate_layouts, oracle_paper,
+from keys_rl.world import (Ontology, SpawnSampler, WorldConfig, as_ontology, generate_layouts, oracle_paper,
                            oracle_prob)
 
 __all__ = ["EPISODE_STATIC_KEYS", "SemanticMapEnv"]
@@ -144,7 +145,7 @@ class SemanticMapEnv(EnvBase):
         self.mask_visited, self.validate_actions = mask_visited, validate_actions
         self.privileged_keys = privileged_keys(privileged)
         self.privileged = bool(self.privileged_keys)
-        generated, models = environment(self.env_ids, self.world, self.ontology)
+        generated, models = cached_environment(self.env_ids, self.world, self.ontology)
         layouts = generated if layouts is None else checked_layouts(layouts, self.env_ids, self.ontology,
                                                                         self.fresh_layouts)
         edge_length = layouts.get(K.EDGE_LENGTH) if K.EDGE_LENGTH in layouts.keys() else None
