@@ -13,12 +13,18 @@ env.id=<ids> seed=<seeds> variant=<variant>`` into a temporary sweep directory, 
 seconds per job (from each run's ``metrics.json``: total and training) and the estimate for
 the preset's whole grid: ``wall x grid jobs / slice jobs`` (the slice keeps the launcher's
 parallelism, so the estimate does too).
+
+On a machine that other processes share, wall times say more about the neighbours than about
+the code; the CPU seconds of the sweep's processes (``getrusage`` of the finished command and
+its workers) do not wait for a busy core, so the script also prints them per job, and the
+grid estimate they give on ``--n-jobs`` free cores: ``CPU x grid jobs / slice jobs / n-jobs``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -67,9 +73,9 @@ def main(argv=None) -> int:
         if args.launcher == "joblib":
             cmd.append(f"hydra.launcher.n_jobs={args.n_jobs}")
         print("$", " ".join(cmd[1:]), flush=True)
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), _children_cpu()
         proc = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, _children_cpu() - cpu0
         if proc.returncode != 0:
             print(proc.stderr[-3000:], file=sys.stderr)
             return 1
@@ -84,7 +90,16 @@ def main(argv=None) -> int:
           f"of which training {training[0]:.1f}-{training[-1]:.1f} s")
     print(f"+experiment={args.preset}: {total} jobs -> about {wall * total / len(runs) / 3600:.2f} h "
           f"({wall:.1f} s x {total} / {len(runs)}) with this launcher")
+    cores = args.n_jobs if args.launcher == "joblib" else 1
+    print(f"CPU time of the sweep's processes: {cpu:.1f} s, {cpu / len(runs):.1f} s per job -> {total} jobs on "
+          f"{cores} free core(s): about {cpu * total / len(runs) / cores / 3600:.2f} h")
     return 0
+
+
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's finished children (and the processes they waited for)."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 if __name__ == "__main__":
