@@ -85,9 +85,11 @@ def main(argv=None) -> int:
             return 1
         per_job = sorted(r.metrics["seconds_total"] for r in runs)
         training = sorted(r.metrics["training"]["seconds"] for r in runs)
+        rest = sorted(r.metrics["seconds_total"] - r.metrics["training"]["seconds"] for r in runs)
     total = grid_size(args.preset)
     print(f"{len(runs)} jobs finished in {wall:.1f} s (wall); per job {per_job[0]:.1f}-{per_job[-1]:.1f} s, "
-          f"of which training {training[0]:.1f}-{training[-1]:.1f} s")
+          f"of which training {training[0]:.1f}-{training[-1]:.1f} s, the rest (build, evaluation, files) "
+          f"{rest[0]:.1f}-{rest[-1]:.1f} s")
     print(f"+experiment={args.preset}: {total} jobs -> about {wall * total / len(runs) / 3600:.2f} h "
           f"({wall:.1f} s x {total} / {len(runs)}) with this launcher")
     cores = args.n_jobs if args.launcher == "joblib" else 1

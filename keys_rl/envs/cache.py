@@ -123,11 +123,12 @@ def cached_environment(env_ids, world: WorldConfig, ontology: Ontology, cache_di
     key = environment_key(ids, world, ontology)
     if key not in _MEMO:
         folder = _CACHE_DIR.get() if cache_dir is _FROM_CONTEXT else cache_dir
-        found = None if folder is None else _load(Path(str(folder)).expanduser() / f"{key}.pt", key, len(ids))
+        path = None if folder is None else Path(str(folder)).expanduser() / f"{key}.pt"
+        found = None if path is None else _load(path, key, len(ids))
         if found is None:
             found = environment(ids, world, ontology)
-            if folder is not None:
-                _store(Path(str(folder)).expanduser() / f"{key}.pt", key, *found)
+            if path is not None:
+                _store(path, key, *found)
         _MEMO[key] = found
         while len(_MEMO) > MEMO_SIZE:
             _MEMO.popitem(last=False)
