@@ -28,8 +28,7 @@ same seed without it), ``travel_cost`` charges ``travel_cost * d(u, v)`` per ste
 paper's future work, "reward the shortest path length"), ``track_path`` observes the path,
 and :attr:`SemanticMapEnv.optimal_path_length` is the ``l`` of SPL.
 
-When few rows of a large batch still play, a step computes only those
-(:mod:`keys_rl.envs.partial_step`, equal to the full step on them).
+When few rows of a large batch still play, a step computes only those (:mod:`keys_rl.envs.partial_step`).
 
 Example:
     >>> from keys_rl import SemanticMapEnv
