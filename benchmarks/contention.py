@@ -74,7 +74,7 @@ def main(argv=None) -> int:
                 burner = subprocess.Popen([sys.executable, "-c", BURNER]) if condition == "burner" else None
                 try:
                     for name, (overrides, env_changes) in grid.items():
-                        eps = train_speed(overrides, env_changes, args.episodes, Path(tmp) / f"{r}-{condition}-{name}")
+                        eps = train_speed(overrides, env_changes, args.episodes, Path(tmp) / f"{r}-{condition}-{name.replace('=', '')}")
                         speeds.setdefault((name, condition), []).append(eps)
                         print(f"repeat {r}  {condition:<6}  {name:<10}  {eps:8.0f} episodes/s", flush=True)
                 finally:
