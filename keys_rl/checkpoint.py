@@ -5,9 +5,9 @@ it loads with ``torch.load(weights_only=True)``, never unpickling code)::
 
     {
       "format": "keys_rl.policy", "version": 1,
-      "state_dict": {...},                 # GCNPolicyNet weights, incl. the class-vector buffer
+      "state_dict": {...},                 # the network's weights, incl. the class-vector buffer
       "model": {"name": "gcn", "gcn_channels": [64], "mlp_channels": [64, 32], "target_bias": False,
-                "target_blind": False},
+                "target_blind": False},  # the fields of conf/model/<name>.yaml (model=pyg: conv, layers, ...)
       "vocab": {"source": "bundled", "path": None, "preprocess": "center"},
       "ontology": {"name": "paper", "classes": ["<pose>", "kitchen-table", ...]},
       "config": {...},                     # the run's resolved config (or None)
@@ -47,7 +47,7 @@ from torch import nn
 from keys_rl.conf import group_defaults
 from keys_rl.errors import KeysRLError
 from keys_rl.jsonio import plain
-from keys_rl.nn import GCNPolicyNet, build_net, make_actor, policy_net
+from keys_rl.nn import MODELS, POLICY_NETS, build_net, make_actor, policy_net
 from keys_rl.world import VOCAB_DEFAULTS, UnknownWordError, class_vectors
 
 __all__ = [
@@ -61,7 +61,6 @@ __all__ = [
 ]
 
 FORMAT, VERSION = "keys_rl.policy", 1
-_MODEL_FIELDS = ("name", "gcn_channels", "mlp_channels", "target_bias", "target_blind")
 _VOCAB_FIELDS = ("source", "path", "preprocess")
 _VOCAB_CHECKED = ("source", "preprocess")  # the file path may differ between machines; the table is compared instead
 
@@ -71,9 +70,15 @@ class CheckpointMismatchError(KeysRLError, ValueError):
 
 
 def model_spec(model_cfg) -> dict:
-    """The architecture fields of a ``model`` config, with defaults filled in."""
-    cfg = {**group_defaults("model", "gcn"), **plain(model_cfg or {})}
-    return {k: cfg[k] for k in _MODEL_FIELDS}
+    """The architecture fields of a ``model`` config: those of ``conf/model/<name>.yaml``, its defaults filled in.
+
+    ``name`` defaults to ``gcn`` (checkpoints written before it was stored); a name that no
+    ``conf/model`` file has keeps only itself.
+    """
+    cfg = plain(model_cfg or {})
+    name = cfg.get("name", "gcn")
+    fields = group_defaults("model", name) if name in MODELS else {"name": name}
+    return {k: cfg.get(k, v) for k, v in fields.items()}
 
 
 def vocab_spec(vocab_cfg) -> dict:
@@ -89,8 +94,8 @@ def save_checkpoint(path, actor: nn.Module, *, model_cfg, vocab_cfg, ontology, c
 
     Args:
         path: destination file (parent folders are created).
-        actor: an actor from :func:`keys_rl.nn.make_actor`, or the
-            :class:`~keys_rl.nn.GCNPolicyNet` itself.
+        actor: an actor from :func:`keys_rl.nn.make_actor`, or the network itself (one of
+            :data:`keys_rl.nn.POLICY_NETS`).
         model_cfg, vocab_cfg: the ``model`` and ``vocab`` config nodes it was built from.
         ontology: the :class:`~keys_rl.world.Ontology` whose class ids it reads.
         config: the run's whole config (stored resolved, for reference).
@@ -99,7 +104,7 @@ def save_checkpoint(path, actor: nn.Module, *, model_cfg, vocab_cfg, ontology, c
     Returns:
         The path written.
     """
-    net = actor if isinstance(actor, GCNPolicyNet) else policy_net(actor)
+    net = policy_net(actor)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
@@ -157,14 +162,14 @@ def check_compatible(payload: dict, *, model_cfg=None, vocab_cfg=None, ontology=
 
     Args:
         payload: a dict from :func:`load_checkpoint`.
-        model_cfg: expected architecture (``model`` config): name, channels, target bias.
+        model_cfg: expected architecture (``model`` config): every field of its ``conf/model`` file.
         vocab_cfg: expected vector source and preprocessing (``vocab`` config).
         ontology: expected ontology; its class list (names and order) must be identical.
         class_vectors: expected ``[C, d]`` class table; must equal the stored one.
     """
     if model_cfg is not None:
         want, have = model_spec(model_cfg), model_spec(payload["model"])  # fields older files lack: defaults
-        for key in _MODEL_FIELDS:
+        for key in want:  # "name" first: the other fields belong to it
             if have.get(key) != want[key]:
                 raise _mismatch(path, f"the architecture field model.{key}", have.get(key), want[key],
                                 f"set model.{key}={have.get(key)} to use this checkpoint, or train a new one.")
@@ -190,11 +195,12 @@ def check_compatible(payload: dict, *, model_cfg=None, vocab_cfg=None, ontology=
                             f"{tuple(class_vectors.shape)} table", "use the vocab config the checkpoint was trained with.")
 
 
-def _net_from_payload(payload: dict, path) -> GCNPolicyNet:
+def _net_from_payload(payload: dict, path) -> nn.Module:
     state = payload["state_dict"]
     spec = payload["model"]
-    if spec.get("name") != "gcn":
-        raise _mismatch(path, "model.name", spec.get("name"), "gcn", "this keys_rl version only builds model=gcn.")
+    if spec.get("name", "gcn") not in MODELS:
+        raise _mismatch(path, "model.name", spec.get("name"), " or ".join(MODELS),
+                        "a newer keys_rl wrote it; upgrade keys_rl.")
     net = build_net(spec, state["class_vectors"])
     expected = net.state_dict()
     missing = sorted(set(expected) - set(state))
@@ -239,14 +245,14 @@ def load_weights(actor: nn.Module, path, *, model_cfg=None, vocab_cfg=None, onto
     Returns:
         The checkpoint's metadata (without the weights).
     """
-    net = actor if isinstance(actor, GCNPolicyNet) else policy_net(actor)
+    net = policy_net(actor)
     payload = load_checkpoint(path)
     check_compatible(payload, model_cfg=model_cfg, vocab_cfg=vocab_cfg, ontology=ontology,
                      class_vectors=net.class_vectors, path=path)
     src = _net_from_payload(payload, path)
     if [tuple(p.shape) for p in src.parameters()] != [tuple(p.shape) for p in net.parameters()]:
-        raise _mismatch(path, "the architecture", f"{src.gcn_channels}/{src.mlp_channels}",
-                        f"{net.gcn_channels}/{net.mlp_channels}", "use a model config with the checkpoint's layer sizes.")
+        raise _mismatch(path, "the architecture", payload["model"], f"{type(net).__name__} with other parameter shapes",
+                        "use a model config with the checkpoint's layer sizes.")
     net.load_state_dict(src.state_dict())
     return {k: v for k, v in payload.items() if k != "state_dict"}
 

@@ -47,7 +47,7 @@ from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.evaluation import format_summary, run_episodes, summarize
 from keys_rl.jsonio import plain
-from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet
+from keys_rl.nn import POLICY_NETS, EpisodeParamsCache
 from keys_rl.runtime import configure_process
 from keys_rl.world import SemanticMap, as_ontology, load_map
 
@@ -90,9 +90,10 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None):
 
 
 def episode_cached(policy):
-    """A GCN policy actor wrapped in :class:`~keys_rl.nn.EpisodeParamsCache` (logits once per
-    episode: same actions, about ``steps`` times less network work); other policies as they are."""
-    if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, GCNPolicyNet) for m in policy.modules()):
+    """A learned policy actor (one of :data:`~keys_rl.nn.POLICY_NETS` inside) wrapped in
+    :class:`~keys_rl.nn.EpisodeParamsCache` (logits once per episode: same actions, about
+    ``steps`` times less network work); other policies as they are."""
+    if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, POLICY_NETS) for m in policy.modules()):
         return policy
     return EpisodeParamsCache(policy)
 

@@ -48,6 +48,7 @@ from keys_rl.checkpoint import save_checkpoint
 from keys_rl.cli import check_overrides, run_cli
 from keys_rl.envs import landmark_edges, poses_seeing
 from keys_rl.errors import ConfigError, check_int
+from keys_rl.jsonio import plain
 from keys_rl.nn import build_actor, policy_net
 from keys_rl.objectives import ProxyLoss
 from keys_rl.runtime import configure_process
@@ -144,11 +145,20 @@ def default_checkpoint(cfg) -> Path:
     ``outputs/pretrained/``.
     """
     m, v, e = cfg.model, cfg.vocab, cfg.env
-    name = (f"{v.source}-{v.preprocess}_{Path(str(e.ontology)).stem}_gcn{'x'.join(map(str, m.gcn_channels))}"
+    name = (f"{v.source}-{v.preprocess}_{Path(str(e.ontology)).stem}_{_architecture_tag(m)}"
             f"_mlp{'x'.join(map(str, m.mlp_channels))}_P{e.world.num_poses}_seed{cfg.get('pretrain_seed', 0)}")
     if cfg.get("proxy") is not None:
         name += f"_proxy{_proxy_tag(cfg.proxy)}"
     return Path(cfg.get("pretrained_dir") or "outputs/pretrained") / name / "policy.pt"
+
+
+def _architecture_tag(m) -> str:
+    """``gcn64`` (``model=gcn``'s layer sizes), or ``pyg-SAGEConv-hetero2x64h1[-<hash of conv_kwargs>]``."""
+    if m.get("name", "gcn") == "gcn":
+        return f"gcn{'x'.join(map(str, m.gcn_channels))}"
+    kwargs = json.dumps(plain(m.conv_kwargs), sort_keys=True)
+    return (f"pyg-{m.conv}{'-hetero' if m.hetero else ''}{m.layers}x{m.channels}h{m.heads}"
+            + (f"-{hashlib.sha1(kwargs.encode()).hexdigest()[:6]}" if m.conv_kwargs else ""))
 
 
 def _proxy_tag(proxy) -> str:

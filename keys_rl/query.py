@@ -66,7 +66,7 @@ from keys_rl.baselines import BASELINES
 from keys_rl.checkpoint import extended_class_vectors, load_checkpoint, load_policy, vocab_spec
 from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
-from keys_rl.nn import GCNPolicyNet, policy_net
+from keys_rl.nn import policy_net
 from keys_rl.query_plot import plot_file, plot_query
 from keys_rl.world import Ontology, SemanticMap, WorldConfig, as_ontology, environment, load_map, oracle_paper, oracle_prob
 
@@ -171,11 +171,11 @@ def _learned(policy, ontology, vocab):
         actor = load_policy(path, ontology=onto)
         return policy_net(actor), str(policy), onto, vocab_spec(payload["vocab"]), list(payload["ontology"]["classes"])
     try:
-        net = policy if isinstance(policy, GCNPolicyNet) else policy_net(policy)
-    except TypeError:
+        net = policy_net(policy)
+    except (TypeError, AttributeError):
         raise KeysRLError(
             f"policy {type(policy).__name__} is neither a baseline name ({', '.join(BASELINES)}), a checkpoint "
-            "path, nor an actor holding a keys_rl GCNPolicyNet."
+            "path, nor an actor holding a keys_rl policy network (GCNPolicyNet or PyGPolicyNet)."
         ) from None
     meta = getattr(policy, "checkpoint", None) or {}
     spec = vocab_spec(vocab if vocab is not None else meta.get("vocab"))
@@ -199,7 +199,7 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
             or the path of a map file.
         target: the target word or phrase (``"keys"``, ``"wallet"``, ``"t-shirt"``).
         policy: a baseline name (``"oracle"``, ``"oracle_paper"``, ``"random"``), the path
-            of a policy checkpoint, or an actor / :class:`~keys_rl.nn.GCNPolicyNet`.
+            of a policy checkpoint, or an actor / network (:class:`~keys_rl.nn.GCNPolicyNet`, :class:`~keys_rl.nn.PyGPolicyNet`).
         env_id: environment id of the hidden spawn model (oracles only).
         ontology: the ontology (default: the checkpoint's; ``"paper"`` otherwise).
         vocab: vocabulary config for an actor without checkpoint metadata (default: bundled).

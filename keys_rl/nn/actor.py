@@ -14,12 +14,14 @@ from torch import Tensor, nn
 from torchrl.modules import ProbabilisticActor
 
 from keys_rl import keys as K
+from keys_rl.errors import ConfigError
 from keys_rl.nn.distributions import InverseCDFMaskedCategorical
 from keys_rl.nn.fast_gcn import FastGCNPolicyNet
 from keys_rl.nn.gcn import GCNPolicyNet
+from keys_rl.nn.pyg import PyGPolicyNet
 from keys_rl.world import class_vectors
 
-__all__ = ["POLICY_IN_KEYS", "build_actor", "build_net", "make_actor", "policy_net"]
+__all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "build_actor", "build_net", "make_actor", "policy_net"]
 
 #: observation keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`
 POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)
@@ -64,13 +66,23 @@ def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K
     )
 
 
-def build_net(model_cfg: Mapping, vectors: Tensor) -> GCNPolicyNet:
+#: the networks of the ``model`` config group (``model.name``), as :func:`build_net` builds them
+MODELS = {"gcn": FastGCNPolicyNet, "pyg": PyGPolicyNet}
+#: the network classes :func:`policy_net` finds inside an actor
+POLICY_NETS = (GCNPolicyNet, PyGPolicyNet)
+
+
+def build_net(model_cfg: Mapping, vectors: Tensor) -> GCNPolicyNet | PyGPolicyNet:
     """The policy network of a ``model`` config node on the class table ``vectors [C, d]``.
 
     The one place that picks the network's form for training, evaluation and checkpoints:
+    ``model.name`` ``gcn`` (the default when absent) gives
     :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet`, the reference
     :class:`~keys_rl.nn.gcn.GCNPolicyNet` (whose parameters and ``state_dict`` it has)
-    with exact shortcuts.
+    with exact shortcuts; ``pyg`` gives :class:`~keys_rl.nn.pyg.PyGPolicyNet`.
+
+    Raises:
+        ConfigError: an unknown ``model.name`` (the message names :data:`MODELS`).
 
     Example:
         >>> import torch
@@ -78,7 +90,10 @@ def build_net(model_cfg: Mapping, vectors: Tensor) -> GCNPolicyNet:
         >>> isinstance(net, GCNPolicyNet), [tuple(m.weight.shape) for m in net.mlp]
         (True, [(64, 128), (32, 64), (1, 32)])
     """
-    return FastGCNPolicyNet.from_config(model_cfg, vectors)
+    name = model_cfg.get("name", "gcn")
+    if name not in MODELS:
+        raise ConfigError("model.name", name, f"one of {', '.join(MODELS)} (conf/model/<name>.yaml)", "model=pyg")
+    return MODELS[name].from_config(model_cfg, vectors)
 
 
 def build_actor(model_cfg: Mapping, vocab_cfg, ontology) -> ProbabilisticActor:
@@ -93,10 +108,10 @@ def build_actor(model_cfg: Mapping, vocab_cfg, ontology) -> ProbabilisticActor:
     return make_actor(build_net(model_cfg, class_vectors(list(ontology.classes), vocab_cfg)))
 
 
-def policy_net(actor: nn.Module) -> GCNPolicyNet:
-    """The :class:`GCNPolicyNet` inside an actor built by :func:`make_actor`."""
+def policy_net(actor: nn.Module) -> GCNPolicyNet | PyGPolicyNet:
+    """The policy network (one of :data:`POLICY_NETS`) inside an actor built by :func:`make_actor`, or the network itself."""
     for m in actor.modules():
-        if isinstance(m, GCNPolicyNet):
+        if isinstance(m, POLICY_NETS):
             return m
-    raise TypeError(f"no GCNPolicyNet inside {type(actor).__name__}")
+    raise TypeError(f"no {' or '.join(c.__name__ for c in POLICY_NETS)} inside {type(actor).__name__}")
 
