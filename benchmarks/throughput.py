@@ -116,13 +116,14 @@ def compose(overrides):
         return hcompose("config", overrides=overrides)
 
 
-def bench_train(episodes: int, threads: int, agents: int = 1) -> dict:
+def bench_train(episodes: int, threads: int, agents: int = 1, overrides=()) -> dict:
+    """``train(cfg)`` episodes/s without the final evaluation; ``overrides`` are added (e.g. ``["model=pyg"]``)."""
     from keys_rl.train import train
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"threads={threads}", "eval.env_sets=[]",
                        "eval.baselines=[]", "log.plot=false", "log.logger=none", "train.progress=false",
-                       f"agents={agents}", "train.snapshot_every=0", f"malloc_reuse={_MALLOC_REUSE}"])
+                       f"agents={agents}", "train.snapshot_every=0", f"malloc_reuse={_MALLOC_REUSE}", *overrides])
         m = train(cfg)
     if agents > 1:
         return {"episodes_per_s": m["agents"][0]["training"]["stack_episodes_per_second"]}

@@ -4,7 +4,7 @@ from keys_rl.nn.gcn import GCNLayer, GCNPolicyNet, gcn_norm
 from keys_rl.nn.shared_maps import layout_groups
 from keys_rl.nn.fast_gcn import FastGCNPolicyNet
 from keys_rl.nn.pyg_data import graph_tensors, hetero_inputs, to_dense_logits, to_pyg_batch
-from keys_rl.nn.pyg import CONVS, PyGPolicyNet, make_conv
+from keys_rl.nn.pyg import CONVS, HETERO_CONVS, PyGPolicyNet, make_conv
 from keys_rl.nn.distributions import (InverseCDFMaskedCategorical, inverse_cdf_sample, masked_categorical_keys,
                                       masked_probs)
 from keys_rl.nn.wave_uniforms import WaveUniforms
@@ -12,7 +12,8 @@ from keys_rl.nn.actor import MODELS, POLICY_IN_KEYS, POLICY_NETS, build_actor, b
 from keys_rl.nn.episode_cache import EpisodeParamsCache
 from keys_rl.nn.stack import StackedPolicyNet
 
-__all__ = ['CONVS', 'EpisodeParamsCache', 'FastGCNPolicyNet', 'GCNLayer', 'GCNPolicyNet', 'InverseCDFMaskedCategorical',
+__all__ = ['CONVS', 'EpisodeParamsCache', 'FastGCNPolicyNet', 'GCNLayer', 'GCNPolicyNet', 'HETERO_CONVS',
+           'InverseCDFMaskedCategorical',
            'MODELS', 'POLICY_IN_KEYS', 'POLICY_NETS', 'PyGPolicyNet', 'StackedPolicyNet', 'WaveUniforms', 'build_actor',
            'build_net', 'gcn_norm', 'graph_tensors', 'hetero_inputs', 'inverse_cdf_sample', 'layout_groups',
            'make_actor', 'make_conv', 'masked_categorical_keys', 'masked_probs', 'policy_net', 'to_dense_logits',

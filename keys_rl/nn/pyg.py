@@ -31,9 +31,10 @@ for ``TransformerConv`` the skip weight, for ``GINConv`` the centred MLP
 **Heterogeneous variant** (``model.hetero=true``): every layer is turned into one layer per
 edge type of :data:`~keys_rl.world.maps.pyg.EDGE_TYPES` (pose–pose, pose → landmark,
 landmark → pose) by ``torch_geometric.nn.to_hetero``, summed per destination node type, so
-poses and landmarks get their own weights; the target is embedded as a landmark.
-Layers that cannot take (source, destination) feature pairs (``GCNConv``) are refused;
-``GATConv`` and ``GATv2Conv`` run without self-loops there (PyG's rule for bipartite graphs).
+poses and landmarks get their own weights; the target is embedded as a landmark. It takes
+the layers of :data:`HETERO_CONVS`: ``GCNConv`` takes no (source, destination) feature
+pairs, and ``GATConv`` / ``GATv2Conv`` on pairs run without self-loops (PyG's rule), which
+leaves a node without neighbours — the target — nothing but the bias.
 
 ``model=pyg model.conv=GCNConv`` with ``L`` layers of width ``c`` is
 ``model=gcn model.gcn_channels=[c, ..., c]``: the same parameters under the same names
@@ -76,12 +77,15 @@ from keys_rl.nn.pyg_data import graph_tensors, hetero_inputs
 from keys_rl.nn.shared_maps import layout_groups
 from keys_rl.world.maps.pyg import EDGE_TYPES, NODE_TYPES
 
-__all__ = ["CONVS", "PyGPolicyNet", "make_conv"]
+__all__ = ["CONVS", "HETERO_CONVS", "PyGPolicyNet", "make_conv"]
 
 #: the PyG layers ``model.conv`` may name (classes of ``torch_geometric.nn``)
 CONVS = ("GCNConv", "GraphConv", "SAGEConv", "GATConv", "GATv2Conv", "GINConv", "TransformerConv")
 _HEADED = ("GATConv", "GATv2Conv", "TransformerConv")  # model.heads applies
-_NO_PAIRS = ("GCNConv",)  # takes no (source, destination) feature pair: no to_hetero
+#: the layers ``model.hetero`` accepts: they take (source, destination) feature pairs and have a term for a node's
+#: own features (GCNConv takes no pairs; GATConv / GATv2Conv on pairs must drop their self-loops, which leaves a node
+#: without neighbours, such as the embedded target, nothing but the bias)
+HETERO_CONVS = ("GraphConv", "SAGEConv", "GINConv", "TransformerConv")
 
 
 def make_conv(name: str, in_channels: int, channels: int, heads: int = 1, kwargs: Mapping | None = None,
@@ -92,11 +96,13 @@ def make_conv(name: str, in_channels: int, channels: int, heads: int = 1, kwargs
     ``channels // heads`` features each, concatenated (``channels`` per head averaged with
     ``kwargs={"concat": False}``); ``GINConv`` gets the MLP ``in -> channels -> channels``
     (ReLU between). ``bipartite``: the layer will see (source, destination) feature pairs
-    (``to_hetero``). ``kwargs`` go to the class (``model.conv_kwargs``, e.g. ``{"aggr": "max"}``).
+    (``to_hetero``; one of :data:`HETERO_CONVS`). ``kwargs`` go to the class
+    (``model.conv_kwargs``, e.g. ``{"aggr": "max"}``).
 
     Raises:
-        ConfigError: an unknown layer (naming :data:`CONVS`), heads that do not apply or do
-            not divide ``channels``, or keyword arguments the class refuses.
+        ConfigError: an unknown layer (naming :data:`CONVS`), a layer that cannot be
+            heterogeneous, heads that do not apply or do not divide ``channels``, or keyword
+            arguments the class refuses.
 
     Example:
         >>> make_conv("SAGEConv", 50, 64)
@@ -107,9 +113,9 @@ def make_conv(name: str, in_channels: int, channels: int, heads: int = 1, kwargs
     if name not in CONVS:
         raise ConfigError("model.conv", name, f"one of {', '.join(CONVS)} (a torch_geometric.nn layer)",
                           "e.g. model.conv=GATConv")
-    if bipartite and name in _NO_PAIRS:
-        raise ConfigError("model.conv", name, "a layer that accepts (source, destination) feature pairs with "
-                          f"model.hetero=true: one of {', '.join(c for c in CONVS if c not in _NO_PAIRS)}",
+    if bipartite and name not in HETERO_CONVS:
+        raise ConfigError("model.conv", name, f"with model.hetero=true one of {', '.join(HETERO_CONVS)} (layers "
+                          "that take (source, destination) feature pairs and keep a node's own features)",
                           "model.conv=SAGEConv (or model.hetero=false)")
     kw = dict(kwargs or {})
     out = channels
@@ -120,8 +126,6 @@ def make_conv(name: str, in_channels: int, channels: int, heads: int = 1, kwargs
                 raise ConfigError("model.heads", kw["heads"], f"a divisor of model.channels={channels}",
                                   "e.g. model.heads=4 with model.channels=64")
             out = channels // kw["heads"]
-        if bipartite and name != "TransformerConv":
-            kw.setdefault("add_self_loops", False)
     elif heads != 1:
         raise ConfigError("model.heads", heads, f"1: {name} has no attention heads (they apply to "
                           f"{', '.join(_HEADED)})", "model.heads=1")
