@@ -1,5 +1,8 @@
 """The report's columns: the policies in table order, their titles and colours, the evaluation sets' titles.
 
+A learned column is a run's ``variant`` (``conf/variant``), or its ``architecture``
+(``conf/architecture``, the study of ``+experiment=architectures``) when it has one.
+
 Example:
     >>> from keys_rl.report.columns import learned_policies, policy_order
     >>> policy_order({"oracle", "scratch", "my_variant", "random"})
@@ -12,18 +15,24 @@ from __future__ import annotations
 
 from keys_rl.baselines import BASELINES
 
-__all__ = ["ENV_SET_TITLES", "POLICY_ORDER", "learned_policies", "policy_color", "policy_order", "policy_title"]
+__all__ = ["ARCHITECTURE_TITLES", "ENV_SET_TITLES", "POLICY_ORDER", "learned_policies", "policy_color", "policy_order", "policy_title"]
 
-#: columns of the tables, in order: baselines and the learned variants (``variant`` config group)
-POLICY_ORDER = ("random", "scratch", "pretrained", "target_blind", "oracle", "oracle_paper")
+#: the architectures of ``conf/architecture``, in table order, with their column titles
+ARCHITECTURE_TITLES = {
+    "gcn1": "GCN, 1 layer (paper)", "gcn2": "GCN, 2 layers", "gcn3": "GCN, 3 layers", "sage": "GraphSAGE",
+    "gat": "GAT, 4 heads", "gin": "GIN", "hetero_sage": "GraphSAGE, hetero",
+}
+#: columns of the tables, in order: baselines, the learned variants (``variant`` config group), the architectures
+POLICY_ORDER = ("random", "scratch", "pretrained", "target_blind", *ARCHITECTURE_TITLES, "oracle", "oracle_paper")
 POLICY_TITLES = {
     "random": "random", "scratch": "no pre-training", "pretrained": "pre-training", "target_blind": "target-blind",
-    "oracle": "oracle", "oracle_paper": "oracle_paper",
+    **ARCHITECTURE_TITLES, "oracle": "oracle", "oracle_paper": "oracle_paper",
 }
 ENV_SET_TITLES = {"train": "training environment", "unseen_env": "unseen environments",
                   "unseen_classes": "unseen environments, unseen classes"}
 COLORS = {"random": "#9e9e9e", "scratch": "#1f77b4", "pretrained": "#2ca02c", "target_blind": "#ff7f0e",
-          "oracle": "#4d4d4d", "oracle_paper": "#8c564b"}
+          "oracle": "#4d4d4d", "oracle_paper": "#8c564b", "gcn1": "#1f77b4", "gcn2": "#6baed6", "gcn3": "#08306b",
+          "sage": "#2ca02c", "gat": "#d62728", "gin": "#9467bd", "hetero_sage": "#e377c2"}
 #: the colour of a policy that :data:`COLORS` does not know
 OTHER_COLOR = "#17becf"
 
@@ -46,4 +55,4 @@ def policy_color(policy: str) -> str:
 
 def learned_policies(names) -> list[str]:
     """The learned, target-reading policies of ``names``: neither a baseline nor the target-blind variant."""
-    return [p for p in names if p not in BASELINES and p != "target_blind"]
+    return [p for p in names if p not in BASELINES and p != "target_blind" and not p.endswith("/target_blind")]

@@ -52,7 +52,12 @@ class Run:
 
     @property
     def variant(self) -> str:
-        """``variant`` from the config, else inferred (target-blind, pre-trained or scratch)."""
+        """The run's column: ``architecture`` (the architecture study; with ``/<variant>`` unless it is scratch),
+        else ``variant`` from the config, else inferred (target-blind, pre-trained or scratch)."""
+        arch = self.config.get("architecture")
+        if arch:
+            variant = self.config.get("variant") or "scratch"
+            return str(arch) if variant == "scratch" else f"{arch}/{variant}"
         if self.config.get("variant"):
             return str(self.config["variant"])
         if (self.config.get("model") or {}).get("target_blind"):

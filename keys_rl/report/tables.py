@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 
+from keys_rl.checkpoint import load_policy
+from keys_rl.errors import KeysRLError
 from keys_rl.report.columns import ENV_SET_TITLES, learned_policies, policy_order, policy_title
 from keys_rl.report.runs import Run, Sweep
 from keys_rl.report.stats import column_summaries, finite, pearson, pooled_summary
@@ -144,18 +146,30 @@ def status_section(sweep: Sweep) -> list[str]:
 
 
 def run_inventory(runs: list[Run]) -> str:
-    """One row per (training regime, variant): agents, env ids, seeds, episodes, mean training time."""
+    """One row per (training regime, variant): agents, env ids, seeds, episodes, mean training time and speed,
+    the network's trained parameters (from the first run's checkpoint)."""
     groups: dict[tuple, list[Run]] = defaultdict(list)
     for r in runs:
         groups[(r.regime, r.variant)].append(r)
     rows = []
     for (regime, variant), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], policy_order([kv[0][1]]))):
         eps = sorted({(r.metrics.get("training") or {}).get("episodes") for r in rs} - {None})
-        secs = [(r.metrics.get("training") or {}).get("seconds") for r in rs]
-        secs = [s for s in secs if finite(s)]
+        secs = [s for s in ((r.metrics.get("training") or {}).get("seconds") for r in rs) if finite(s)]
+        speed = [s for s in ((r.metrics.get("training") or {}).get("episodes_per_second") for r in rs) if finite(s)]
         ev = sorted({((r.config.get("eval") or {}).get("episodes")) for r in rs} - {None})
+        params = _parameters(rs[0])
         rows.append([regime, policy_title(variant), len(rs), ", ".join(map(str, sorted({r.env_id for r in rs}))),
                      ", ".join(map(str, sorted({r.seed for r in rs}))), ", ".join(map(str, eps)),
-                     ", ".join(map(str, ev)), f"{sum(secs) / len(secs):.0f}" if secs else "—"])
+                     ", ".join(map(str, ev)), f"{sum(secs) / len(secs):.0f}" if secs else "—",
+                     f"{sum(speed) / len(speed):.0f}" if speed else "—", f"{params:,}" if params else "—"])
     return markdown_table(["training regime", "variant", "agents", "env ids", "seeds", "training episodes",
-                   "eval episodes per set", "mean training s"], rows)
+                           "eval episodes per set", "mean training s", "mean episodes/s", "parameters"], rows)
+
+
+def _parameters(run: Run) -> int | None:
+    """The trained parameters of a run's network (its checkpoint rebuilt), or None without a readable one."""
+    try:
+        actor = load_policy(run.path / str(run.config.get("checkpoint") or "policy.pt"))
+    except (KeysRLError, OSError):
+        return None
+    return sum(p.numel() for p in actor.parameters())

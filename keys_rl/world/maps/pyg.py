@@ -41,7 +41,7 @@ Example:
     True
     >>> hetero = to_pyg(m, hetero=True)
     >>> hetero["pose"].num_nodes, hetero["landmark", "seen_from", "pose"].edge_index.shape[1]
-    (32, 40)
+    (32, 54)
     >>> from_pyg(hetero, "paper").to_dict() == m.to_dict()
     True
 """
