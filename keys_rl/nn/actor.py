@@ -109,7 +109,7 @@ def build_actor(model_cfg: Mapping, vocab_cfg, ontology) -> ProbabilisticActor:
 
 
 def policy_net(actor: nn.Module) -> GCNPolicyNet | PyGPolicyNet:
-    """The policy network (one of :data:`POLICY_NETS`) inside an actor built by :func:`make_actor`, or the network itself."""
+    """The policy network (one of :data:`POLICY_NETS`) inside an actor from :func:`make_actor` (or the network)."""
     for m in actor.modules():
         if isinstance(m, POLICY_NETS):
             return m

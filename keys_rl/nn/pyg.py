@@ -186,8 +186,8 @@ class PyGPolicyNet(nn.Module):
     """
 
     def __init__(self, class_vectors: Tensor, conv: str = "GCNConv", layers: int = 1, channels: int = 64,
-                 heads: int = 1, hetero: bool = False, mlp_channels: Sequence[int] = (64, 32), target_bias: bool = False,
-                 target_blind: bool = False, conv_kwargs: Mapping | None = None):
+                 heads: int = 1, hetero: bool = False, mlp_channels: Sequence[int] = (64, 32),
+                 target_bias: bool = False, target_blind: bool = False, conv_kwargs: Mapping | None = None):
         super().__init__()
         if class_vectors.ndim != 2:
             raise ConfigError("class_vectors", tuple(class_vectors.shape), "a [num_classes, dim] table")
@@ -238,11 +238,14 @@ class PyGPolicyNet(nn.Module):
         return h.view(-1, node_class.shape[1], h.shape[1])[inverse]
 
     def _embed_distinct(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> tuple[Tensor, Tensor]:
-        """``(h [U N, channels], inverse [B])``: each of the ``U`` distinct maps propagated once, row ``b``'s map ``inverse[b]``."""
+        """``(h [U N, channels], inverse [B])``: the ``U`` distinct maps propagated once each; row ``b`` holds map
+        ``inverse[b]``."""
         groups = layout_groups(node_class, edge_index, edge_mask)
-        first, inverse = groups if groups is not None else (torch.arange(node_class.shape[0], device=node_class.device),) * 2
-        return self.propagate(*graph_tensors(node_class[first], edge_index[first], edge_mask[first],
-                                             self.class_vectors)), inverse
+        if groups is None:
+            groups = (torch.arange(node_class.shape[0], device=node_class.device),) * 2
+        first, inverse = groups
+        maps = graph_tensors(node_class[first], edge_index[first], edge_mask[first], self.class_vectors)
+        return self.propagate(*maps), inverse
 
     def _isolated(self, conv: nn.Module, x: Tensor) -> Tensor:
         """``conv``'s output on the nodes ``x`` without edges (as landmarks, in the heterogeneous variant)."""
@@ -252,7 +255,7 @@ class PyGPolicyNet(nn.Module):
         return conv({"pose": x[:0], "landmark": x}, {t: empty for t in EDGE_TYPES})["landmark"]
 
     def embed_target(self, target: Tensor) -> Tensor:
-        r""":math:`\mathbf{z}_{\mathrm{target}}` ``[B, channels]`` of target class ids ``[B]`` (zeros if ``target_blind``)."""
+        r""":math:`\mathbf{z}_{\mathrm{target}}` ``[B, channels]`` of target ids ``[B]`` (zeros if ``target_blind``)."""
         z = self.class_vectors[target]
         for conv in self.convs:
             out = self._isolated(conv, torch.cat([z, z.new_zeros(1, z.shape[1])]))  # the targets and a zero node

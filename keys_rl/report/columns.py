@@ -15,7 +15,8 @@ from __future__ import annotations
 
 from keys_rl.baselines import BASELINES
 
-__all__ = ["ARCHITECTURE_TITLES", "ENV_SET_TITLES", "POLICY_ORDER", "learned_policies", "policy_color", "policy_order", "policy_title"]
+__all__ = ["ARCHITECTURE_TITLES", "ENV_SET_TITLES", "POLICY_ORDER", "learned_policies", "policy_color", "policy_order",
+           "policy_title"]
 
 #: the architectures of ``conf/architecture``, in table order, with their column titles
 ARCHITECTURE_TITLES = {
