@@ -151,8 +151,8 @@ def run_inventory(runs: list[Run]) -> str:
     groups: dict[tuple, list[Run]] = defaultdict(list)
     for r in runs:
         groups[(r.regime, r.variant)].append(r)
-    rows = []
-    for (regime, variant), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], policy_order([kv[0][1]]))):
+    rows, order = [], policy_order({v for _, v in groups})
+    for (regime, variant), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], order.index(kv[0][1]))):
         eps = sorted({(r.metrics.get("training") or {}).get("episodes") for r in rs} - {None})
         secs = [s for s in ((r.metrics.get("training") or {}).get("seconds") for r in rs) if finite(s)]
         speed = [s for s in ((r.metrics.get("training") or {}).get("episodes_per_second") for r in rs) if finite(s)]
