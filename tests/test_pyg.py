@@ -131,7 +131,7 @@ def test_a_pyg_actor_runs_inside_a_torchrl_collector(vectors, tiny_world, hetero
     twin = copy.deepcopy(actor)
     td = env.reset()
     assert torch.equal(twin(td.clone())["logits"], actor(td.clone())["logits"])
-    collector = Collector(env, actor, frames_per_batch=40, total_frames=80)
+    collector = Collector(env, actor, frames_per_batch=40, total_frames=80, auto_register_policy_transforms=True)
     batches = list(collector)
     collector.shutdown()
     assert len(batches) == 2 and batches[0].shape == torch.Size([4, 10])
