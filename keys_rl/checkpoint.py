@@ -47,7 +47,7 @@ from torch import nn
 from keys_rl.conf import group_defaults
 from keys_rl.errors import KeysRLError
 from keys_rl.jsonio import plain
-from keys_rl.nn import MODELS, POLICY_NETS, build_net, make_actor, policy_net
+from keys_rl.nn import MODELS, build_net, make_actor, policy_net
 from keys_rl.world import VOCAB_DEFAULTS, UnknownWordError, class_vectors
 
 __all__ = [

@@ -224,7 +224,7 @@ def extra_class_note(metrics: dict) -> str | None:
 def _with_map_classes(module, smap: SemanticMap | None):
     """``module``, or for a learned policy on a map with extra classes a copy whose class table also holds them
     (vectors from the checkpoint's vocabulary, :func:`~keys_rl.checkpoint.extended_class_vectors`)."""
-    nets = [m for m in module.modules() if isinstance(m, GCNPolicyNet)] if hasattr(module, "modules") else []
+    nets = [m for m in module.modules() if isinstance(m, POLICY_NETS)] if hasattr(module, "modules") else []
     if smap is None or not smap.extra_classes or not nets:
         return module
     vocab = vocab_spec((getattr(module, "checkpoint", None) or {}).get("vocab"))
@@ -235,7 +235,7 @@ def _with_map_classes(module, smap: SemanticMap | None):
                           f"{list(smap.extra_classes)}, which the policy reads as word vectors: {err}") from None
     module = copy.deepcopy(module)
     for net in module.modules():
-        if isinstance(net, GCNPolicyNet):
+        if isinstance(net, POLICY_NETS):
             net.class_vectors = table.to(net.class_vectors.device)
     return module
 

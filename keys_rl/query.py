@@ -260,7 +260,7 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
                        env_id if kind in ("oracle", "oracle_paper") else None, status)
 
 
-def _grown_table(net: GCNPolicyNet, classes, vocab_cfg: dict) -> torch.Tensor:
+def _grown_table(net: torch.nn.Module, classes, vocab_cfg: dict) -> torch.Tensor:
     """The net's class table grown by ``classes`` it lacks (:func:`~keys_rl.checkpoint.extended_class_vectors`): the
     stored rows need no vector file, new words need the one the policy was trained with."""
     try:
