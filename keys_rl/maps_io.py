@@ -1,6 +1,9 @@
-"""``python -m keys_rl.maps_io``: validate a map file, or export a generator environment as one.
+"""``python -m keys_rl.maps_io``: validate a map file, export a generator environment, convert a scene graph.
 
-The format, parser and converters live in :mod:`keys_rl.world.maps`.
+The format, parser and converters live in :mod:`keys_rl.world.maps`; ``convert`` reads a
+Hydra / Kimera 3D scene graph (:mod:`keys_rl.world.maps.dsg`, ``pip install 'keys_rl[dsg]'``)::
+
+    python -m keys_rl.maps_io convert dsg.json home.json --labels hydra --visibility-radius 2.0
 """
 
 from __future__ import annotations
@@ -9,12 +12,13 @@ import argparse
 
 from keys_rl.cli import run_cli
 from keys_rl.world import Ontology, WorldConfig, environment, from_generated, load_map, save_map
+from keys_rl.world.maps.dsg import from_scene_graph
 
 __all__ = ["main"]
 
 
 def main(argv=None) -> int:
-    """``python -m keys_rl.maps_io validate FILE`` | ``export-env ID OUT``."""
+    """``python -m keys_rl.maps_io validate FILE`` | ``export-env ID OUT`` | ``convert SCENE OUT``."""
     parser = argparse.ArgumentParser(prog="python -m keys_rl.maps_io", description="Check or export keys_rl.map files.")
     sub = parser.add_subparsers(dest="command", required=True)
     v = sub.add_parser("validate", help="validate a map file and print a summary")
@@ -26,6 +30,16 @@ def main(argv=None) -> int:
     e.add_argument("out")
     e.add_argument("--ontology", default="paper")
     e.add_argument("--compact", action="store_true", help="compact JSON (no whitespace)")
+    c = sub.add_parser("convert", help="convert a Hydra/Kimera 3D scene graph (dsg.json) into a map file")
+    c.add_argument("scene")
+    c.add_argument("out")
+    c.add_argument("--labels", default="hydra", help="label map: conf/labels/<name>.yaml or a YAML path (default hydra)")
+    c.add_argument("--places-layer", default="PLACES", help="the scene-graph layer whose nodes become poses")
+    c.add_argument("--visibility-radius", type=float, default=2.0,
+                   help="metres: objects without an object-place edge are seen from the places this close (default 2)")
+    c.add_argument("--ontology", default="paper")
+    c.add_argument("--vocab", default="bundled", help="vocab source name whose vectors the classes must have")
+    c.add_argument("--compact", action="store_true", help="compact JSON (no whitespace)")
     args = parser.parse_args(argv)
 
     @run_cli
@@ -33,6 +47,15 @@ def main(argv=None) -> int:
         if args.command == "validate":
             m = load_map(args.file, args.ontology, vocab=args.vocab)
             print(f"{args.file}: valid. {m!r}; rooms {list(m.rooms)}")
+        elif args.command == "convert":
+            m = from_scene_graph(args.scene, args.ontology, args.vocab, labels=args.labels,
+                                 places_layer=args.places_layer, visibility_radius=args.visibility_radius)
+            path = save_map(m, args.out, compact=args.compact)
+            meta = m.meta
+            print(f"wrote {path}: {m!r}; rooms {list(m.rooms)}; extra classes {list(m.extra_classes)}; "
+                  f"{meta['objects_without_place_edges']} objects without object-place edges (visibility within "
+                  f"{meta['visibility_radius']} m); labels kept unmapped {meta['labels_kept_unmapped']}, "
+                  f"dropped {meta['labels_dropped']}")
         else:
             onto = Ontology.load(args.ontology)
             world = WorldConfig()

@@ -68,9 +68,13 @@ from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import GCNPolicyNet, policy_net
 from keys_rl.query_plot import plot_file, plot_query
-from keys_rl.world import Ontology, SemanticMap, WorldConfig, as_ontology, environment, load_map, oracle_paper, oracle_prob
+from keys_rl.world import (Ontology, SemanticMap, WorldConfig, as_ontology, environment, format_plausibility, load_map,
+                           oracle_paper, oracle_prob, plausibility)
 
-__all__ = ["QueryResult", "format_ranking", "query", "rank", "main"]
+__all__ = ["DEFAULT_CHECKPOINT", "QueryResult", "format_ranking", "main", "plausibility_of", "query", "rank"]
+
+#: the policy a query uses when none is named: the shipped generalist (docs/real_maps_slam.md)
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "data" / "generalist.pt"
 
 #: what the score of each kind of policy means (shown by the CLI and the plot)
 MEANING = {
@@ -308,6 +312,22 @@ def rank(map, target: str, policy, *, top: int | None = None, env_id: int = 0, o
     return query(map, target, policy, env_id=env_id, ontology=ontology, vocab=vocab).ranking(top)
 
 
+def plausibility_of(map, policy=DEFAULT_CHECKPOINT, *, env_id: int = 0, ontology=None) -> dict:
+    """:func:`keys_rl.world.plausibility` of ``policy``'s :func:`query` rankings for every target of its ontology.
+
+    Example:
+        >>> plausibility_of("examples/apartment.json", "oracle")["rates"]["training"]
+        {'targets': 20, 'top1': 1.0, 'top3': 1.0}
+    """
+    onto = as_ontology(ontology)
+    if isinstance(policy, (str, Path)) and policy not in BASELINES:
+        payload = load_checkpoint(policy)
+        onto = onto if ontology is not None else _payload_ontology(payload, policy)
+        policy = load_policy(Path(policy).expanduser(), ontology=onto)
+    smap = _load(map, onto, False)
+    return plausibility(smap, onto, lambda t: query(smap, t, policy, env_id=env_id, ontology=onto).order())
+
+
 # ----------------------------------------------------------------------- CLI
 def _landmark_text(lms: list[dict]) -> str:
     parts = [str(l["class"]) if str(l["id"]) == str(l["class"]) else f"{l['id']} ({l['class']})" for l in lms]
@@ -337,9 +357,10 @@ def main(argv=None) -> int:
         description="Rank the pose nodes of a keys_rl.map file by where a policy would look for a target object.",
     )
     parser.add_argument("--map", required=True, help="a keys_rl.map JSON file (docs/map_format.md)")
-    parser.add_argument("--target", required=True, help="the object to find, any word the policy's vocabulary has")
-    who = parser.add_mutually_exclusive_group(required=True)
-    who.add_argument("--checkpoint", help="a policy checkpoint (policy.pt of python -m keys_rl.train)")
+    parser.add_argument("--target", help="the object to find, any word the policy's vocabulary has")
+    parser.add_argument("--all-targets", action="store_true", help="instead: top-1/3 plausibility for every target")
+    who = parser.add_mutually_exclusive_group()
+    who.add_argument("--checkpoint", help="a policy.pt of python -m keys_rl.train (default: the shipped generalist)")
     who.add_argument("--policy", choices=list(BASELINES), help="a baseline instead of a learned policy")
     parser.add_argument("--top", type=int, default=10, help="how many poses to list (default 10; 0: all)")
     parser.add_argument("--plot", metavar="FILE", help="also draw the map, poses coloured by probability: a PNG "
@@ -349,14 +370,19 @@ def main(argv=None) -> int:
     parser.add_argument("--ontology", default=None, help="ontology name or file (default: the checkpoint's, or paper)")
     parser.add_argument("--json", action="store_true", help="print the ranking as JSON")
     args = parser.parse_args(argv)
-    if args.top < 0:
-        parser.error(f"argument --top: expected a number >= 0, got {args.top}")
+    if args.top < 0 or (args.target is None) != args.all_targets:
+        parser.error(f"argument --top: expected a number >= 0, got {args.top}" if args.top < 0 else
+                     "give either --target WORD or --all-targets")
 
     @run_cli
     def body():
         plot = plot_file(args.plot) if args.plot else None  # a bad plot path fails before any work
-        result = query(args.map, args.target, args.checkpoint or args.policy, env_id=args.env_id,
-                       ontology=args.ontology)
+        policy = args.checkpoint or args.policy or DEFAULT_CHECKPOINT
+        if args.all_targets:
+            report = plausibility_of(args.map, policy, env_id=args.env_id, ontology=args.ontology)
+            print(json.dumps(report, indent=2) if args.json else format_plausibility(report, f"{args.map}: {policy}"))
+            return 0
+        result = query(args.map, args.target, policy, env_id=args.env_id, ontology=args.ontology)
         rows = result.ranking(args.top or None)
         if args.json:
             print(json.dumps({"map": str(args.map), "target": result.target, "target_status": result.target_status,

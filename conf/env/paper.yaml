@@ -1,5 +1,7 @@
 # The paper's world. An environment id fixes the map layout and the hidden spawn model P.
 id: 0                  # training environment (the paper trains on ids 0..19)
+train_ids: null        # {start, count}: train on ids start..start+count-1 instead of `id` (row b's k-th episode
+                       # plays id start + (b + k * batch_size) % count; +experiment=generalist)
 batch_size: 64         # parallel episodes per env step
 budget: 10             # goals per episode
 mask_visited: true     # never offer an already visited pose again

@@ -16,7 +16,7 @@ from tensordict import TensorDictBase
 from keys_rl.envs.semantic_map import SemanticMapEnv
 from keys_rl.errors import ConfigError, check_int
 
-__all__ = ["ENV_SETS", "held_out_ids", "make_env"]
+__all__ = ["ENV_SETS", "held_out_ids", "make_env", "train_ids"]
 
 #: evaluation sets: name -> (which ids, which targets)
 ENV_SETS = {
@@ -26,14 +26,22 @@ ENV_SETS = {
 }
 
 
-def held_out_ids(env_cfg) -> list[int]:
+def held_out_ids(env_cfg, field: str = "env.unseen_ids") -> list[int]:
     """The held-out environment ids of ``env_cfg.unseen_ids`` (``{start, count}``)."""
     u = env_cfg["unseen_ids"]
     start, count = u["start"], u["count"]
     for name, v in (("start", start), ("count", count)):
-        check_int(v, f"env.unseen_ids.{name}", minimum=1 if name == "count" else 0,
+        check_int(v, f"{field}.{name}", minimum=1 if name == "count" else 0,
                   expected="a non-negative integer (count >= 1)")
     return list(range(start, start + count))
+
+
+def train_ids(env_cfg) -> list[int]:
+    """The training environment ids: ``env_cfg.train_ids`` (``{start, count}``) if set, else ``[env_cfg.id]``."""
+    ids = env_cfg.get("train_ids")
+    if ids is None:
+        return [env_cfg["id"]]
+    return held_out_ids({"unseen_ids": ids}, "env.train_ids")
 
 
 _UNSET = object()
@@ -48,7 +56,8 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
     Args:
         env_cfg: mapping with ``id``, ``batch_size``, ``budget``, ``mask_visited``,
             ``fresh_layouts``, ``ontology``, ``unseen_ids``, ``world``, and optionally
-            ``start_pose`` (default None) and ``travel_cost`` (default 0).
+            ``start_pose`` (default None), ``travel_cost`` (default 0) and ``train_ids``
+            (default None: the ``train`` set is ``id`` alone, see :func:`train_ids`).
         env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"`` (:data:`ENV_SETS`).
         batch_size, fresh_layouts, start_pose, travel_cost: override the config's values.
         layouts: fixed map layouts for the set's ids (:class:`SemanticMapEnv` ``layouts``).
@@ -66,13 +75,14 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
     ids, targets = ENV_SETS[env_set]
     train_id = env_cfg["id"]
     check_int(train_id, "env.id", minimum=0, expected="a non-negative integer environment id", fix="e.g. env.id=7")
-    held = held_out_ids(env_cfg)
-    if train_id in held:
-        raise ConfigError("env.id", train_id, f"an id outside the held-out range {held[0]}..{held[-1]}",
-                          "pick another env.id or move env.unseen_ids.start")
+    held, train = held_out_ids(env_cfg), train_ids(env_cfg)
+    if set(train) & set(held):
+        raise ConfigError("env.train_ids" if env_cfg.get("train_ids") is not None else "env.id", train_id if len(train) == 1
+                          else train, f"ids outside the held-out range {held[0]}..{held[-1]}",
+                          "pick other training ids or move env.unseen_ids.start")
     return SemanticMapEnv(
         batch_size=env_cfg["batch_size"] if batch_size is None else batch_size,
-        env_id=train_id if ids == "train" else held,
+        env_id=(train[0] if len(train) == 1 else train) if ids == "train" else held,
         targets=targets,
         fresh_layouts=env_cfg["fresh_layouts"] if fresh_layouts is None else fresh_layouts,
         budget=env_cfg["budget"],

@@ -13,9 +13,10 @@ from keys_rl.world.generator import WorldConfig, environment, generate_layouts, 
 from keys_rl.world.spawn import SpawnSampler, draw_until_any, landmark_probs, oracle_paper, oracle_prob, presence_probs
 from keys_rl.world.maps import (FORMAT, VERSION, MapFormatError, SemanticMap, from_generated, from_networkx, load_map,
                                 save_map)
+from keys_rl.world.plausibility import format_plausibility, plausibility, plausible_poses
 
 __all__ = ["FORMAT", "MapFormatError", "ONTOLOGY_DIR", "Ontology", "OntologyError", "POSE_TOKEN", "SemanticMap",
            "SpawnSampler", "UnknownWordError", "VERSION", "VOCAB_DEFAULTS", "VectorFileNotFoundError", "WordVectors",
            "WorldConfig", "as_ontology", "class_vectors", "draw_until_any", "environment", "from_generated",
-           "from_networkx", "generate_layouts", "household_words", "landmark_probs", "load_map", "load_vectors",
-           "oracle_paper", "oracle_prob", "presence_probs", "read_vec", "sample_spawn_model", "save_map"]
+           "format_plausibility", "from_networkx", "generate_layouts", "household_words", "landmark_probs", "load_map", "load_vectors",
+           "oracle_paper", "oracle_prob", "plausibility", "plausible_poses", "presence_probs", "read_vec", "sample_spawn_model", "save_map"]

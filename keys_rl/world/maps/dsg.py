@@ -1,0 +1,271 @@
+"""Maps from a real SLAM system: Hydra / Kimera 3D scene graphs (``dsg.json``) through ``spark_dsg``.
+
+MIT-SPARK's Hydra builds a layered 3D scene graph of a home while the robot explores: a
+*places* layer (a graph of free-space positions the robot can move between), an *objects*
+layer (segmented objects with a semantic label), a *rooms* layer, and more. The
+``spark_dsg`` package (``pip install 'keys_rl[dsg]'``) reads and writes its files.
+:func:`from_scene_graph` turns one into a ``keys_rl.map``:
+
+=========================  ===========================================================
+scene graph                keys_rl map
+=========================  ===========================================================
+place node (``PLACES``)    pose: id ``str(NodeSymbol)`` (``"p(12)"``), 3-D ``position``,
+                           ``room`` = the name of its parent room node, if any
+place–place edge           traversable edge (length: Euclidean distance of the positions)
+object node (``OBJECTS``)  landmark: 3-D ``position``, ``class`` from its semantic label
+                           through the label map (:func:`load_label_map`)
+object–place edge          visibility link (either direction, any edge type)
+room node (``ROOMS``)      only as the ``room`` of the places under it
+=========================  ===========================================================
+
+An object with *no* object–place edge (some exports keep only object–room edges, or none)
+is made visible from every place within ``visibility_radius`` metres of it, or from its
+nearest place when none is that close; the map's ``meta`` counts such objects. Not carried
+over: the mesh, bounding boxes, colours and semantic features, object–object and
+object–room edges, edge weights (lengths come from the positions), the agent trajectory
+(``AGENTS``), buildings, 2-D places and layer partitions, and every attribute not named above.
+
+**Labels.** An object's label is the name the scene graph's labelspace for the objects
+layer gives its ``semantic_label``, else the integer label itself. The label map
+(``conf/labels/<name>.yaml``, or a path) maps labels to classes; a class may be an ontology
+class, any other word (an extra class) or ``null`` (the object is dropped); a label the
+map does not list is kept as a landmark class of its own name. The result is validated by
+the map parser like a file, so a kept label without a word vector is an error that names it.
+
+Example:
+    >>> import numpy as np, spark_dsg as dsg
+    >>> G = dsg.DynamicSceneGraph()
+    >>> for i in range(3):
+    ...     attrs = dsg.PlaceNodeAttributes(); attrs.position = np.array([float(i), 0.0, 0.0])
+    ...     _ = G.add_node(dsg.DsgLayers.PLACES, dsg.NodeSymbol("p", i), attrs)
+    >>> _ = G.insert_edge(dsg.NodeSymbol("p", 0), dsg.NodeSymbol("p", 1))
+    >>> _ = G.insert_edge(dsg.NodeSymbol("p", 1), dsg.NodeSymbol("p", 2))
+    >>> obj = dsg.ObjectNodeAttributes(); obj.position = np.array([2.0, 0.5, 0.8]); obj.semantic_label = 7
+    >>> _ = G.add_node(dsg.DsgLayers.OBJECTS, dsg.NodeSymbol("O", 0), obj)
+    >>> G.set_labelspace(dsg.Labelspace({7: "refrigerator"}), dsg.DsgLayers.OBJECTS)
+    >>> m = from_scene_graph(G, "paper", visibility_radius=1.0)  # no object-place edge: places within 1 m
+    >>> m.pose_ids, m.landmark_classes, m.visibility.tolist()
+    (('p(0)', 'p(1)', 'p(2)'), ('fridge',), [[0], [2]])
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from keys_rl.conf import CONF_DIR
+from keys_rl.errors import KeysRLError
+from keys_rl.world.maps.format import FORMAT, VERSION
+from keys_rl.world.maps.parse import parse_map
+from keys_rl.world.maps.semantic_map import SemanticMap
+from keys_rl.world.ontology import Ontology, as_ontology
+from keys_rl.world.vocab import split_name
+
+__all__ = ["LABELS_DIR", "LabelMap", "from_scene_graph", "import_spark_dsg", "load_label_map", "scene_graph_data"]
+
+LABELS_DIR = CONF_DIR / "labels"
+
+
+def import_spark_dsg():
+    """The ``spark_dsg`` module, or a :class:`KeysRLError` that says how to install it."""
+    try:
+        import spark_dsg  # optional extra: pip install 'keys_rl[dsg]'
+    except ImportError as err:
+        raise KeysRLError(f"reading 3D scene graphs needs the spark-dsg package ({err}). Fix: "
+                          "pip install 'keys_rl[dsg]' (or pip install spark-dsg).") from None
+    return spark_dsg
+
+
+def _key(label) -> str | int:
+    return label if isinstance(label, int) else " ".join(split_name(str(label)))
+
+
+@dataclass(frozen=True)
+class LabelMap:
+    """A validated label map (:func:`load_label_map`).
+
+    Attributes:
+        name: its name; source: where it was read from.
+        classes: ``{label key: class name or None (drop)}``; keys are token-normalised names or ints.
+        rooms: ``{room label key: room name}``.
+    """
+
+    name: str
+    source: str
+    classes: Mapping
+    rooms: Mapping
+
+    def object_class(self, label) -> str | None:
+        """The landmark class of ``label``: the mapped class, ``label`` itself if unlisted, or None (dropped)."""
+        mapped = self.classes.get(_key(label), label)
+        return None if mapped is None else str(mapped)
+
+    def room(self, label: str) -> str:
+        return str(self.rooms.get(_key(label), label))
+
+
+def load_label_map(labels: str | os.PathLike | Mapping | LabelMap = "hydra") -> LabelMap:
+    """Reads a label map: a name (``conf/labels/<name>.yaml``), a YAML path, or a mapping.
+
+    The file has ``classes`` (label -> class or null) and optionally ``name`` and ``rooms``
+    (room label -> room name); see ``conf/labels/hydra.yaml``.
+
+    Example:
+        >>> lm = load_label_map("hydra")
+        >>> lm.object_class("chest_of_drawers"), lm.object_class("wall"), lm.object_class("lamp")
+        ('drawers', None, 'lamp')
+    """
+    if isinstance(labels, LabelMap):
+        return labels
+    if isinstance(labels, Mapping):
+        data, source = labels, "<dict>"
+    else:
+        text = str(labels)
+        path = Path(text) if text.endswith((".yaml", ".yml")) or os.sep in text else LABELS_DIR / f"{text}.yaml"
+        if not path.is_file():
+            known = sorted(p.stem for p in LABELS_DIR.glob("*.yaml"))
+            raise KeysRLError(f"label map {text!r} not found (looked for {str(path)!r}). Fix: pass one of {known} "
+                              "or the path of a YAML file like conf/labels/hydra.yaml.")
+        source = str(path)
+        try:
+            data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        except yaml.YAMLError as err:
+            raise KeysRLError(f"label map {source!r} is not valid YAML ({err}).") from None
+    if not isinstance(data, Mapping) or not isinstance(data.get("classes"), Mapping):
+        raise KeysRLError(f"label map {source!r} must be a mapping with a 'classes' mapping (label -> class or null); "
+                          "see conf/labels/hydra.yaml.")
+    unknown = sorted(set(data) - {"name", "classes", "rooms"})
+    if unknown:
+        raise KeysRLError(f"label map {source!r}: unknown entries {unknown}; allowed: name, classes, rooms.")
+    rooms = data.get("rooms") or {}
+    for section, table, nullable in (("classes", data["classes"], True), ("rooms", rooms, False)):
+        if not isinstance(table, Mapping):
+            raise KeysRLError(f"label map {source!r}: '{section}' must be a mapping, got {type(table).__name__}.")
+        for k, v in table.items():
+            if not ((v is None and nullable) or (isinstance(v, str) and v.strip())):
+                raise KeysRLError(f"label map {source!r}: {section}.{k} = {v!r}; expected a class name"
+                                  + (" or null (drop the label)." if nullable else "."))
+    return LabelMap(str(data.get("name", Path(source).stem)), source, {_key(k): v for k, v in data["classes"].items()},
+                    {_key(k): v for k, v in rooms.items()})
+
+
+def _load_graph(scene):
+    dsg = import_spark_dsg()
+    if isinstance(scene, dsg.DynamicSceneGraph):
+        return dsg, scene, "scene graph"
+    path = Path(scene)
+    if not path.is_file():
+        raise KeysRLError(f"scene graph {str(path)!r} does not exist. Fix: pass the dsg.json that Hydra wrote.")
+    try:
+        return dsg, dsg.DynamicSceneGraph.load(str(path)), str(path)
+    except Exception as err:  # noqa: BLE001 - any reader failure is a bad file for the user
+        raise KeysRLError(f"{str(path)!r} could not be read as a spark_dsg scene graph ({err}). Fix: pass a "
+                          "dsg.json / .sparkdsg file written by Hydra or spark_dsg.") from None
+
+
+def _layer(G, name: str, source: str):
+    if not G.has_layer(name):
+        raise KeysRLError(f"scene graph {source!r} has no layer {name!r} (layers: {sorted(G.layer_names)}). "
+                          "Fix: name the layer that holds the places (places_layer=..., --places-layer).")
+    return G.get_layer(name)
+
+
+def _label_names(G, name: str) -> dict:
+    try:
+        return dict(G.get_labelspace(name).labels_to_names)
+    except Exception:  # noqa: BLE001 - no labelspace stored for this layer
+        return {}
+
+
+def _position(node) -> list[float]:
+    return [float(x) for x in node.attributes.position.reshape(-1)]
+
+
+def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", objects_layer: str = "OBJECTS",
+                     rooms_layer: str = "ROOMS", visibility_radius: float = 2.0) -> dict:
+    """The ``keys_rl.map`` mapping of a scene graph (the module docstring says what is carried over).
+
+    Args:
+        scene: a ``spark_dsg.DynamicSceneGraph`` or the path of a file it can load.
+        labels: the label map (:func:`load_label_map`).
+        places_layer, objects_layer, rooms_layer: the layer names to read.
+        visibility_radius: metres; objects without an object–place edge are seen from the
+            places this close (else from their nearest place).
+
+    Returns:
+        The map as a mapping (not yet validated: :func:`from_scene_graph` validates it).
+    """
+    if not isinstance(visibility_radius, (int, float)) or isinstance(visibility_radius, bool) \
+            or not visibility_radius >= 0 or math.isinf(visibility_radius):
+        raise KeysRLError(f"visibility_radius {visibility_radius!r} is invalid: expected metres >= 0, e.g. 2.0.")
+    lm_map = load_label_map(labels)
+    dsg, G, source = _load_graph(scene)
+    places = _layer(G, places_layer, source)
+    if places.num_nodes() == 0:
+        raise KeysRLError(f"scene graph {source!r} has no nodes in layer {places_layer!r}, so the map would have no "
+                          "poses. Fix: name the layer that holds the places (places_layer=..., --places-layer).")
+    room_names = _label_names(G, rooms_layer)
+    rooms = {n.id.value: n for n in G.get_layer(rooms_layer).nodes} if G.has_layer(rooms_layer) else {}
+    poses, pos = [], {}
+    for node in places.nodes:
+        rec = {"id": str(node.id), "position": _position(node)}
+        parent = node.get_parent()
+        if parent is not None and parent in rooms:
+            room = rooms[parent].attributes
+            rec["room"] = lm_map.room(room_names.get(room.semantic_label) or room.name or str(rooms[parent].id))
+        poses.append(rec)
+        pos[node.id.value] = rec["position"]
+    edges = [{"source": str(dsg.NodeSymbol(e.source)), "target": str(dsg.NodeSymbol(e.target))} for e in places.edges]
+    names = _label_names(G, objects_layer)
+    landmarks, vis, dropped, kept, derived = [], [], {}, set(), 0
+    objects = list(G.get_layer(objects_layer).nodes) if G.has_layer(objects_layer) else []
+    for node in objects:
+        label = names.get(node.attributes.semantic_label, node.attributes.semantic_label)
+        if isinstance(label, int) and label not in lm_map.classes:
+            raise KeysRLError(f"object {node.id} of {source!r} has semantic label {label}, which the scene graph's "
+                              f"labelspace does not name and label map {lm_map.source!r} does not list. Fix: add "
+                              f"`{label}: <class>` (or `{label}: null` to drop it) to the label map's classes.")
+        cls = lm_map.object_class(label)
+        if cls is None:
+            dropped[str(label)] = dropped.get(str(label), 0) + 1
+            continue
+        if _key(label) not in lm_map.classes:
+            kept.add(cls)
+        oid, p = str(node.id), _position(node)
+        landmarks.append({"id": oid, "class": cls, "position": p})
+        seen = sorted({s for s in (*node.parents(), *node.children(), *node.siblings()) if s in pos})
+        if not seen:
+            derived += 1
+            dist = {s: math.dist(p, q) for s, q in pos.items()}
+            seen = [s for s, d in dist.items() if d <= visibility_radius] or [min(dist, key=dist.get)]
+        vis += [{"landmark": oid, "pose": str(dsg.NodeSymbol(s))} for s in seen]
+    meta = {"source": "spark_dsg scene graph", "file": source, "label_map": lm_map.source, "units": "m",
+            "places_layer": places_layer, "objects_without_place_edges": derived, "visibility_radius": visibility_radius,
+            "labels_kept_unmapped": sorted(kept), "labels_dropped": dict(sorted(dropped.items()))}
+    name = Path(source).stem if source != "scene graph" else "scene graph"
+    return {"format": FORMAT, "version": VERSION, "name": name, "meta": meta, "poses": poses, "landmarks": landmarks,
+            "edges": edges, "visibility": vis}
+
+
+def from_scene_graph(scene, ontology: Ontology | str = "paper", vocab=None, *, labels="hydra",
+                     places_layer: str = "PLACES", visibility_radius: float = 2.0,
+                     allow_extra_classes: bool = True) -> SemanticMap:
+    """A Hydra / Kimera scene graph as a validated :class:`SemanticMap` (see the module docstring).
+
+    Args:
+        scene: a ``spark_dsg.DynamicSceneGraph`` or the path of a ``dsg.json``.
+        ontology, vocab, allow_extra_classes: as for :func:`~keys_rl.world.load_map`.
+        labels, places_layer, visibility_radius: as for :func:`scene_graph_data`.
+
+    Raises:
+        KeysRLError: spark_dsg missing, an unreadable file, a missing layer, a bad label
+            map; :class:`~keys_rl.world.MapFormatError` when the result breaks the format.
+    """
+    data = scene_graph_data(scene, labels, places_layer=places_layer, visibility_radius=visibility_radius)
+    return parse_map(data, as_ontology(ontology), vocab, allow_extra_classes=allow_extra_classes,
+                     source=data["meta"]["file"])
