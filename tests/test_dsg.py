@@ -83,7 +83,11 @@ def test_places_objects_rooms_and_labels(scene_file):
     # object-place edges are the visibility; O(4) has none: the places within 2 m (p(4) 1.85 m, p(5) 1.56 m)
     assert _vis(m) == [("O(0)", "p(0)"), ("O(0)", "p(1)"), ("O(1)", "p(1)"), ("O(1)", "p(2)"), ("O(3)", "p(4)"),
                        ("O(4)", "p(4)"), ("O(4)", "p(5)"), ("O(5)", "p(2)")]
-    assert m.meta["objects_without_place_edges"] == 1
+    assert m.meta["objects_without_place_edges"] == 1 and m.meta["place_components"] == 1
+    G = home()
+    G.remove_edge(dsg.NodeSymbol("p", 2), dsg.NodeSymbol("p", 3))
+    G.remove_edge(dsg.NodeSymbol("p", 5), dsg.NodeSymbol("p", 0))
+    assert from_scene_graph(G, "paper").meta["place_components"] == 2
 
 
 def test_no_object_place_edges_derives_visibility_by_radius():

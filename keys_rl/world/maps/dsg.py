@@ -18,7 +18,9 @@ object–place edge          visibility link (either direction, any edge type)
 room node (``ROOMS``)      only as the ``room`` of the places under it
 =========================  ===========================================================
 
-An object with *no* object–place edge (some exports keep only object–room edges, or none)
+Hydra's places graph may fall apart into several pieces (``meta.place_components``);
+queries and evaluation without path metrics work on any map, SPL and travel costs need one
+piece (``eval.path=false`` otherwise). An object with *no* object–place edge (some exports keep only object–room edges, or none)
 is made visible from every place within ``visibility_radius`` metres of it, or from its
 nearest place when none is that close; the map's ``meta`` counts such objects. Not carried
 over: the mesh, bounding boxes, colours and semantic features, object–object and
@@ -186,6 +188,21 @@ def _position(node) -> list[float]:
     return [float(x) for x in node.attributes.position.reshape(-1)]
 
 
+def _components(nodes: list, edges) -> int:
+    """Number of connected components of the places graph (path metrics need one)."""
+    root = {n: n for n in nodes}
+
+    def find(n):
+        while root[n] != n:
+            root[n] = root[root[n]]
+            n = root[n]
+        return n
+
+    for e in edges:
+        root[find(e.source)] = find(e.target)
+    return len({find(n) for n in nodes})
+
+
 def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", objects_layer: str = "OBJECTS",
                      rooms_layer: str = "ROOMS", visibility_radius: float = 2.0) -> dict:
     """The ``keys_rl.map`` mapping of a scene graph (the module docstring says what is carried over).
@@ -245,7 +262,8 @@ def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", obj
             seen = [s for s, d in dist.items() if d <= visibility_radius] or [min(dist, key=dist.get)]
         vis += [{"landmark": oid, "pose": str(dsg.NodeSymbol(s))} for s in seen]
     meta = {"source": "spark_dsg scene graph", "file": source, "label_map": lm_map.source, "units": "m",
-            "places_layer": places_layer, "objects_without_place_edges": derived, "visibility_radius": visibility_radius,
+            "places_layer": places_layer, "place_components": _components(list(pos), places.edges),
+            "objects_without_place_edges": derived, "visibility_radius": visibility_radius,
             "labels_kept_unmapped": sorted(kept), "labels_dropped": dict(sorted(dropped.items()))}
     name = Path(source).stem if source != "scene graph" else "scene graph"
     return {"format": FORMAT, "version": VERSION, "name": name, "meta": meta, "poses": poses, "landmarks": landmarks,
