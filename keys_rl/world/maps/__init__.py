@@ -35,6 +35,9 @@ policy only ever sees word vectors, so it can read such a landmark, but the hidd
 models of :mod:`keys_rl.world` know nothing about it. :meth:`SemanticMap.with_classes`
 appends more names (e.g. a query's target word) without changing any existing id.
 
+**Scene graphs.** :func:`from_scene_graph` reads a Hydra / Kimera 3D scene graph through
+``spark_dsg`` (an optional extra; :mod:`keys_rl.world.maps.dsg` says what is carried over).
+
 **Edge lengths.** An edge's length is its ``length`` field, else the Euclidean distance
 between the positions of its two poses. Either every pose–pose edge has a length
 (a metric map) or none has (distances count hops); a mix is an error.
@@ -53,6 +56,7 @@ from keys_rl.world.maps.format import FORMAT, VERSION, MapFormatError
 from keys_rl.world.maps.semantic_map import SemanticMap
 from keys_rl.world.maps.files import load_map, save_map
 from keys_rl.world.maps.convert import from_generated, from_networkx
+from keys_rl.world.maps.dsg import from_scene_graph, load_label_map
 
-__all__ = ["FORMAT", "VERSION", "MapFormatError", "SemanticMap", "from_generated", "from_networkx", "load_map",
-           "save_map"]
+__all__ = ["FORMAT", "VERSION", "MapFormatError", "SemanticMap", "from_generated", "from_networkx", "from_scene_graph",
+           "load_label_map", "load_map", "save_map"]
