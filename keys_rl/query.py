@@ -67,11 +67,14 @@ from keys_rl.checkpoint import extended_class_vectors, load_checkpoint, load_pol
 from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import policy_net
-from keys_rl.query_plot import plot_file, plot_query
-from keys_rl.world import (Ontology, SemanticMap, VectorFileNotFoundError, WorldConfig, as_ontology, environment,
-                           landmark_probs, load_map, oracle_paper, oracle_prob)
+from keys_rl.query_plot import format_ranking, plot_file, plot_query
+from keys_rl.world import (Ontology, SemanticMap, VectorFileNotFoundError, as_ontology, format_plausibility, load_map,
+                           map_oracle_scores, plausibility)
 
-__all__ = ["QueryResult", "format_ranking", "query", "rank", "main"]
+__all__ = ["DEFAULT_CHECKPOINT", "QueryResult", "format_ranking", "main", "plausibility_of", "query", "rank"]
+
+#: the policy a query uses when none is named: the shipped generalist (docs/real_maps_slam.md)
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "data" / "generalist.pt"
 
 #: what the score of each kind of policy means (shown by the CLI and the plot)
 MEANING = {
@@ -255,7 +258,7 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
     elif kind == "random":
         probs = torch.full((P,), 1.0 / P)
     else:
-        probs = _oracle_scores(extended, onto, cid, name, kind, env_id)
+        probs = map_oracle_scores(extended, onto, cid, name, kind, env_id)
     return QueryResult(extended, name, cid, kind, description, probs, logits,
                        env_id if kind in ("oracle", "oracle_paper") else None, status)
 
@@ -284,26 +287,6 @@ def _load(map_, onto: Ontology, vocab) -> SemanticMap:
     return load_map(str(map_), onto, vocab=vocab)
 
 
-def _oracle_scores(m: SemanticMap, onto: Ontology, cid: int, name: str, kind: str, env_id) -> torch.Tensor:
-    targets = [*onto.targets, *onto.unseen_targets]
-    if name not in targets:
-        raise KeysRLError(
-            f"--policy {kind} reads the hidden spawn model P(target | furniture) of a generator environment, which "
-            f"ontology {onto.name!r} defines only for its target classes ({', '.join(targets)}); {name!r} is not one "
-            "of them, so there is no oracle answer. Fix: ask for one of those, or use a learned policy "
-            "(--checkpoint), which reads any word with a vector."
-        )
-    check_int(env_id, "env id", minimum=0, expected="a non-negative integer", fix="e.g. --env-id 0")
-    _, models = environment(env_id, WorldConfig(), onto)
-    cls = m.landmark_class_ids[None]  # extra classes: never spawn sites (landmark_probs)
-    p_lm = landmark_probs(cls, torch.zeros_like(cls, dtype=torch.bool), models, torch.tensor([cid]))[0, 0]
-    lm, pose = m.visibility
-    p = p_lm[lm]
-    if kind == "oracle":
-        return oracle_prob(torch.log1p(-p), pose, m.num_poses)
-    return oracle_paper(p, pose, m.num_poses)
-
-
 def rank(map, target: str, policy, *, top: int | None = None, env_id: int = 0, ontology=None,
          vocab=None) -> list[dict]:
     """The poses of ``map`` ranked for ``target`` by ``policy``, best first.
@@ -326,28 +309,23 @@ def rank(map, target: str, policy, *, top: int | None = None, env_id: int = 0, o
     return query(map, target, policy, env_id=env_id, ontology=ontology, vocab=vocab).ranking(top)
 
 
+def plausibility_of(map, policy=DEFAULT_CHECKPOINT, *, env_id: int = 0, ontology=None, vocab=None) -> dict:
+    """:func:`keys_rl.world.plausibility` of ``policy``'s :func:`query` rankings for every target of its ontology.
+
+    Example:
+        >>> plausibility_of("examples/apartment.json", "oracle")["rates"]["training"]
+        {'targets': 20, 'top1': 1.0, 'top3': 1.0}
+    """
+    onto = as_ontology(ontology)
+    if isinstance(policy, (str, Path)) and policy not in BASELINES:
+        payload = load_checkpoint(policy)
+        onto = onto if ontology is not None else _payload_ontology(payload, policy)
+        policy = load_policy(Path(policy).expanduser(), ontology=onto)
+    smap = _load(map, onto, False)
+    return plausibility(smap, onto, lambda t: query(smap, t, policy, env_id=env_id, ontology=onto, vocab=vocab).order())
+
+
 # ----------------------------------------------------------------------- CLI
-def _landmark_text(lms: list[dict]) -> str:
-    parts = [str(l["class"]) if str(l["id"]) == str(l["class"]) else f"{l['id']} ({l['class']})" for l in lms]
-    return ", ".join(parts) or "-"
-
-
-def format_ranking(result: QueryResult, rows: list[dict]) -> str:
-    """The CLI's table: a header paragraph, then one line per pose."""
-    m = result.map
-    status = f" ({result.target_status})" if result.target_status else ""
-    head = [f"Where to look for: {result.target}{status}; map {m.name or m.source!r}: {m.num_poses} poses, "
-            f"{m.num_landmarks} landmarks",
-            f"policy {result.policy}: {result.meaning}"]
-    pw = max([4, *(len(str(r["pose"])) for r in rows)])
-    rw = max([4, *(len(str(r["room"] or "-")) for r in rows)])
-    lines = [f"{'rank':>4}  {'pose':<{pw}}  {'probability':>11}  {'room':<{rw}}  landmarks seen"]
-    for r in rows:
-        lines.append(f"{r['rank']:>4}  {str(r['pose']):<{pw}}  {r['probability']:>11.4f}  "
-                     f"{str(r['room'] or '-'):<{rw}}  {_landmark_text(r['landmarks'])}")
-    return "\n".join(head + lines)
-
-
 def main(argv=None) -> int:
     """``python -m keys_rl.query --map FILE --target WORD (--checkpoint FILE | --policy NAME) ...``."""
     parser = argparse.ArgumentParser(
@@ -355,9 +333,10 @@ def main(argv=None) -> int:
         description="Rank the pose nodes of a keys_rl.map file by where a policy would look for a target object.",
     )
     parser.add_argument("--map", required=True, help="a keys_rl.map JSON file (docs/map_format.md)")
-    parser.add_argument("--target", required=True, help="the object to find, any word the policy's vocabulary has")
-    who = parser.add_mutually_exclusive_group(required=True)
-    who.add_argument("--checkpoint", help="a policy checkpoint (policy.pt of python -m keys_rl.train)")
+    parser.add_argument("--target", help="the object to find, any word the policy's vocabulary has")
+    parser.add_argument("--all-targets", action="store_true", help="instead: top-1/3 plausibility for every target")
+    who = parser.add_mutually_exclusive_group()
+    who.add_argument("--checkpoint", help="a policy.pt of python -m keys_rl.train (default: the shipped generalist)")
     who.add_argument("--policy", choices=list(BASELINES), help="a baseline instead of a learned policy")
     parser.add_argument("--top", type=int, default=10, help="how many poses to list (default 10; 0: all)")
     parser.add_argument("--plot", metavar="FILE", help="also draw the map, poses coloured by probability: a PNG "
@@ -370,14 +349,20 @@ def main(argv=None) -> int:
                              "stored in the checkpoint; only words new to the policy need it)")
     parser.add_argument("--json", action="store_true", help="print the ranking as JSON")
     args = parser.parse_args(argv)
-    if args.top < 0:
-        parser.error(f"argument --top: expected a number >= 0, got {args.top}")
+    if args.top < 0 or (args.target is None) != args.all_targets:
+        parser.error(f"argument --top: expected a number >= 0, got {args.top}" if args.top < 0 else
+                     "give either --target WORD or --all-targets")
 
     @run_cli
     def body():
         plot = plot_file(args.plot) if args.plot else None  # a bad plot path fails before any work
-        result = query(args.map, args.target, args.checkpoint or args.policy, env_id=args.env_id,
-                       ontology=args.ontology, vocab={"path": args.vectors} if args.vectors else None)
+        policy = args.checkpoint or args.policy or DEFAULT_CHECKPOINT
+        vocab = {"path": args.vectors} if args.vectors else None
+        if args.all_targets:
+            report = plausibility_of(args.map, policy, env_id=args.env_id, ontology=args.ontology, vocab=vocab)
+            print(json.dumps(report, indent=2) if args.json else format_plausibility(report, f"{args.map}: {policy}"))
+            return 0
+        result = query(args.map, args.target, policy, env_id=args.env_id, ontology=args.ontology, vocab=vocab)
         rows = result.ranking(args.top or None)
         if args.json:
             print(json.dumps({"map": str(args.map), "target": result.target, "target_status": result.target_status,

@@ -1,4 +1,5 @@
-"""The picture of a query: a map with every pose coloured by its score (``--plot`` of ``python -m keys_rl.query``).
+"""What a query shows: the printed table (:func:`format_ranking`) and the picture, a map with every pose
+coloured by its score (``--plot`` of ``python -m keys_rl.query``).
 
 Node positions come from the map when every pose has one (landmarks without a position
 sit next to the poses that see them); otherwise a chain of poses is drawn as a snake and
@@ -36,7 +37,7 @@ from keys_rl.world import SemanticMap
 if TYPE_CHECKING:  # the query module imports this one for its command line
     from keys_rl.query import QueryResult
 
-__all__ = ["PLOT_FORMATS", "plot_file", "plot_query"]
+__all__ = ["PLOT_FORMATS", "plot_file", "plot_query", "format_ranking"]
 
 #: file types :func:`plot_query` writes, by extension (a name without one gets ``.png``)
 PLOT_FORMATS = ("png", "pdf", "svg")
@@ -259,3 +260,24 @@ def _legend(fig, marked: int) -> None:
         Line2D([], [], color="#d9a05b", lw=0.8, ls=(0, (3, 3)), label="visibility"),
     ]
     fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8, frameon=False)
+
+
+def _landmark_text(lms: list[dict]) -> str:
+    parts = [str(l["class"]) if str(l["id"]) == str(l["class"]) else f"{l['id']} ({l['class']})" for l in lms]
+    return ", ".join(parts) or "-"
+
+
+def format_ranking(result: QueryResult, rows: list[dict]) -> str:
+    """The CLI's table: a header paragraph, then one line per pose."""
+    m = result.map
+    status = f" ({result.target_status})" if result.target_status else ""
+    head = [f"Where to look for: {result.target}{status}; map {m.name or m.source!r}: {m.num_poses} poses, "
+            f"{m.num_landmarks} landmarks",
+            f"policy {result.policy}: {result.meaning}"]
+    pw = max([4, *(len(str(r["pose"])) for r in rows)])
+    rw = max([4, *(len(str(r["room"] or "-")) for r in rows)])
+    lines = [f"{'rank':>4}  {'pose':<{pw}}  {'probability':>11}  {'room':<{rw}}  landmarks seen"]
+    for r in rows:
+        lines.append(f"{r['rank']:>4}  {str(r['pose']):<{pw}}  {r['probability']:>11.4f}  "
+                     f"{str(r['room'] or '-'):<{rw}}  {_landmark_text(r['landmarks'])}")
+    return "\n".join(head + lines)

@@ -9,8 +9,7 @@ from omegaconf import OmegaConf
 from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.envs import AgentStackEnv, make_env
 from keys_rl.evaluate import evaluate
-from keys_rl.nn import FastGCNPolicyNet, StackedPolicyNet, build_net, layout_groups, make_actor
-from keys_rl.nn import shared_maps
+from keys_rl.nn import FastGCNPolicyNet, StackedPolicyNet, build_net, layout_groups, make_actor, shared_maps
 
 ROWS = (0, 1, 0, 2, 1, 0)  # a batch repeating three distinct maps: row b holds map ROWS[b]
 SMALL_NET = {"gcn_channels": [8], "mlp_channels": [8]}

@@ -47,10 +47,13 @@ from tensordict import TensorDictBase
 from torch import Tensor
 
 from keys_rl import keys as K
-from keys_rl.errors import KeysRLError
+from keys_rl.errors import KeysRLError, check_int
 from keys_rl.masks import rows_any
+from keys_rl.world.generator import WorldConfig, environment
+from keys_rl.world.maps.semantic_map import SemanticMap
+from keys_rl.world.ontology import Ontology
 
-__all__ = ["SpawnSampler", "draw_until_any", "landmark_probs", "oracle_paper", "oracle_prob", "presence_probs"]
+__all__ = ["SpawnSampler", "draw_until_any", "landmark_probs", "oracle_paper", "oracle_prob", "presence_probs", "map_oracle_scores"]
 
 
 def landmark_probs(node_class: Tensor, pose_mask: Tensor, models: Tensor, targets: Tensor) -> Tensor:
@@ -223,3 +226,29 @@ class SpawnSampler:
             "in the ontology's spawn rules. Use more landmarks (env.world.landmarks_min), another ontology, or, "
             "for a map file, furniture of the ontology's spawn rules seen from some pose."
         )
+
+
+def map_oracle_scores(m: SemanticMap, onto: Ontology, cid: int, name: str, kind: str, env_id) -> torch.Tensor:
+    """``[P]`` scores of a map's poses for target class ``cid`` (``name``) under environment ``env_id``'s hidden model.
+
+    ``kind``: ``"oracle"`` (:func:`oracle_prob`, the exact probability that the pose sees an
+    instance) or ``"oracle_paper"`` (:func:`oracle_paper`). Classes outside the ontology are
+    never spawn sites. Refuses a target the ontology gives no spawn rules.
+    """
+    targets = [*onto.targets, *onto.unseen_targets]
+    if name not in targets:
+        raise KeysRLError(
+            f"--policy {kind} reads the hidden spawn model P(target | furniture) of a generator environment, which "
+            f"ontology {onto.name!r} defines only for its target classes ({', '.join(targets)}); {name!r} is not one "
+            "of them, so there is no oracle answer. Fix: ask for one of those, or use a learned policy "
+            "(--checkpoint), which reads any word with a vector."
+        )
+    check_int(env_id, "env id", minimum=0, expected="a non-negative integer", fix="e.g. --env-id 0")
+    _, models = environment(env_id, WorldConfig(), onto)
+    cls = m.landmark_class_ids[None]  # extra classes: never spawn sites (landmark_probs)
+    p_lm = landmark_probs(cls, torch.zeros_like(cls, dtype=torch.bool), models, torch.tensor([cid]))[0, 0]
+    lm, pose = m.visibility
+    p = p_lm[lm]
+    if kind == "oracle":
+        return oracle_prob(torch.log1p(-p), pose, m.num_poses)
+    return oracle_paper(p, pose, m.num_poses)
