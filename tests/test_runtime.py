@@ -8,11 +8,12 @@ from pathlib import Path
 import pytest
 
 from keys_rl.errors import ConfigError
-from keys_rl.runtime import set_threads, keep_freed_memory
+from keys_rl.runtime import set_threads
 
 # In a fresh interpreter: how many blocks glibc serves by mmap (mallinfo2().hblks) while a 4 MB tensor is alive.
 _PROBE = """
 import ctypes, sys, torch
+from keys_rl.runtime import keep_freed_memory
 
 class MallInfo2(ctypes.Structure):
     _fields_ = [(n, ctypes.c_size_t) for n in
