@@ -67,3 +67,5 @@ PRIVILEGED_KEYS = (ORACLE_PROB, ORACLE_PAPER)
 
 #: proxy pre-training labels ``[B, N]`` bool: the pose sees an instance of the query class
 PROXY_LABEL = "proxy_label"
+#: proxy pre-training weights ``[B, N]`` float (optional): how many poses each scored pose stands for (0: not scored)
+PROXY_WEIGHT = "proxy_weight"

@@ -62,6 +62,8 @@ __all__ = ["default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels
            "pretrain", "proxy_metrics"]
 
 _SETS = ("furniture", "targets")
+#: proxy settings added after the first checkpoints, with the value that reproduces those
+_LATER_SETTINGS = {"queries_per_map": None, "merge_blank_poses": False}
 
 
 def proxy_classes(ontology: Ontology, sets=_SETS) -> torch.Tensor:
@@ -90,21 +92,75 @@ def proxy_labels(layouts: TensorDict, query: torch.Tensor) -> torch.Tensor:
     return poses_seeing(layouts, is_query)
 
 
-def proxy_batch(n: int, world: WorldConfig, ontology: Ontology, generator: torch.Generator, sets=_SETS) -> TensorDict:
-    """One minibatch: ``n`` fresh proxy maps and one query class (``target``) for all of them.
+def _check_queries_per_map(value, num_classes: int) -> int | None:
+    """``proxy.queries_per_map``: None, or an int in ``1..num_classes``; else a :class:`ConfigError`."""
+    if value is None:
+        return None
+    fix = "proxy.queries_per_map=null (one class per minibatch, the paper's protocol) or e.g. 8"
+    check_int(value, "proxy.queries_per_map", expected="null or a positive number of query classes per map", fix=fix)
+    if value > num_classes:
+        raise ConfigError("proxy.queries_per_map", value, f"at most the {num_classes} proxy classes", fix)
+    return value
 
-    The class is drawn among the proxy classes that occur in the batch, so every batch
-    has positives.
+
+def proxy_batch(n: int, world: WorldConfig, ontology: Ontology, generator: torch.Generator, sets=_SETS,
+                queries_per_map: int | None = None, merge_blank_poses: bool = False) -> TensorDict:
+    r"""One minibatch: ``n`` fresh proxy maps and their query classes (``target``).
+
+    Args:
+        n: maps in the minibatch.
+        world, ontology, generator, sets: as in :func:`proxy_layouts`.
+        queries_per_map: ``None`` (the paper's protocol): one class for the whole
+            minibatch, drawn among the proxy classes that occur in it (so every batch has
+            positives); batch size ``[n]``. ``k``: ``k`` distinct classes per map, drawn
+            uniformly among the classes present in *that* map (absent ones only where fewer
+            than ``k`` are present); batch size ``[n * k]``, row ``b * k + j`` holds map ``b``
+            with its ``j``-th class. Rows that hold the same map share one GCN pass and the
+            node half of the first MLP layer in :class:`~keys_rl.nn.FastGCNPolicyNet`.
+        merge_blank_poses: add ``proxy_weight`` ``[B, N]``: the poses of a row that see no
+            landmark ("blank", about half of them) are scored once, by the first of them with
+            their count as weight (the others get 0); every other pose has weight 1. Exact for a
+            one-layer GCN: pose nodes carry the zero vector, so every blank pose embeds as
+            :math:`\mathrm{ReLU}(\mathbf{b})`, has the same logit and the label 0, and
+            :class:`~keys_rl.objectives.ProxyLoss`'s weighted mean is the mean over all poses.
+            Not for deeper GCNs (a blank pose's embedding then depends on poses farther away).
+
+    Example:
+        >>> import torch
+        >>> from keys_rl.world import Ontology, WorldConfig
+        >>> onto, world = Ontology.load("paper"), WorldConfig(num_poses=50, landmarks_min=10, landmarks_max=20)
+        >>> td = proxy_batch(2, world, onto, torch.Generator().manual_seed(0), queries_per_map=3)
+        >>> td.batch_size, torch.equal(td["node_class"][0], td["node_class"][2]), len(set(td["target"][:3].tolist()))
+        (torch.Size([6]), True, 3)
+        >>> merged = proxy_batch(2, world, onto, torch.Generator().manual_seed(0), merge_blank_poses=True)
+        >>> w = merged["proxy_weight"]
+        >>> w.sum(1).tolist(), bool((w > 0).sum() < merged["pose_mask"].sum())  # counts every pose, scores fewer
+        ([50.0, 50.0], True)
     """
     maps = proxy_layouts(n, world, ontology, generator, sets)
     classes = proxy_classes(ontology, sets).to(maps.device)
-    present = (maps[K.NODE_CLASS][..., None] == classes).any(1).any(0)
-    c = classes[present][torch.randint(int(present.sum()), (1,), generator=generator, device=maps.device)]
-    query = c.expand(n)
+    landmark = maps[K.NODE_MASK] & ~maps[K.POSE_MASK]
+    count = torch.zeros(n, len(ontology.classes), dtype=torch.long, device=maps.device).scatter_add_(
+        1, maps[K.NODE_CLASS], landmark.long())[:, classes]  # [n, len(classes)] landmarks of each proxy class
+    if merge_blank_poses:
+        pose = maps[K.POSE_MASK]
+        blank = pose & ~poses_seeing(maps, landmark)
+        first = blank & (blank.cumsum(1) == 1)
+        maps[K.PROXY_WEIGHT] = (pose & ~blank).float() + first * blank.sum(1, keepdim=True).float()
+    if queries_per_map is None:
+        present = count.sum(0) > 0
+        c = classes[present][torch.randint(int(present.sum()), (1,), generator=generator, device=maps.device)]
+        query = c.expand(n)
+    else:
+        per_map = _check_queries_per_map(queries_per_map, len(classes))
+        rank = torch.rand(n, len(classes), generator=generator, device=maps.device) + (count > 0)  # present first
+        query = classes[rank.topk(per_map, 1).indices].reshape(-1)
+        maps = maps[torch.arange(n, device=maps.device).repeat_interleave(per_map)]
+    keep = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK, *((K.PROXY_WEIGHT,) * merge_blank_poses))
     return TensorDict(
-        {**{k: maps[k] for k in (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)},
+        {**{k: maps[k] for k in keep},
          K.TARGET: query, K.ACTION_MASK: maps[K.POSE_MASK], K.PROXY_LABEL: proxy_labels(maps, query)},
-        batch_size=[n], device=maps.device,
+        batch_size=[query.numel()], device=maps.device,
     )
 
 
@@ -155,7 +211,11 @@ def _proxy_tag(proxy) -> str:
     """``<steps>-<hash>`` of the proxy settings that change the pre-trained weights."""
     p = OmegaConf.to_container(proxy, resolve=True) if OmegaConf.is_config(proxy) else dict(proxy)
     keys = ("steps", "batch_size", "lr", "pos_weight", "classes")
-    blob = json.dumps({k: p.get(k) for k in keys}, sort_keys=True)
+    settings = {k: p.get(k) for k in keys}
+    # settings added later count only away from the value that gives the earlier weights, so the paper's
+    # protocol keeps the location (and checkpoint) it had before they existed
+    settings.update({k: p.get(k) for k, old in _LATER_SETTINGS.items() if p.get(k, old) != old})
+    blob = json.dumps(settings, sort_keys=True)
     return f"{p.get('steps')}-{hashlib.sha1(blob.encode()).hexdigest()[:6]}"
 
 
@@ -168,7 +228,7 @@ def pretrain(cfg) -> dict:
     """
     # ------------------------------------------------------------------ build
     p = cfg.proxy
-    for field in ("steps", "batch_size", "eval_batches"):
+    for field in ("steps", "batch_size", "eval_batches", "eval_maps"):
         check_int(p[field], f"proxy.{field}")
     configure_process(cfg)
     torch.manual_seed(cfg.seed)
@@ -181,13 +241,18 @@ def pretrain(cfg) -> dict:
     optim = torch.optim.Adam(loss_fn.parameters(), lr=p.lr)
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     held_gen = torch.Generator(device=device).manual_seed(cfg.seed + 7_777_777)  # held-out proxy maps
-    held = [proxy_batch(p.batch_size, world, ontology, held_gen, p.classes) for _ in range(p.eval_batches)]
+    # held-out minibatches of the paper's protocol whatever the recipe, so every recipe is scored on the same poses
+    held = [proxy_batch(p.eval_maps, world, ontology, held_gen, p.classes) for _ in range(p.eval_batches)]
+    per_map = _check_queries_per_map(p.queries_per_map, len(proxy_classes(ontology, p.classes)))
+    if p.merge_blank_poses and len(net.convs) != 1:
+        raise ConfigError("proxy.merge_blank_poses", p.merge_blank_poses,
+                          f"false with {len(net.convs)} GCN layers (exact for one layer only)", "proxy.merge_blank_poses=false")
     before = proxy_metrics(net, held)
     # ------------------------------------------------------------------ loop
     curve, t0 = [], time.perf_counter()
     bar = tqdm(range(p.steps), desc="pretrain", disable=not p.progress, mininterval=1.0)
     for step in bar:
-        batch = proxy_batch(p.batch_size, world, ontology, gen, p.classes)
+        batch = proxy_batch(p.batch_size, world, ontology, gen, p.classes, per_map, bool(p.merge_blank_poses))
         loss = loss_fn(batch)["loss_proxy"]
         optim.zero_grad()
         loss.backward()

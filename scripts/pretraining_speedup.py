@@ -5,8 +5,9 @@
 Trains every agent with ``keys_rl.train.train`` on environment ``--env-id`` (the default
 config, ``+experiment=pretrained`` for the pre-trained variant, which pre-trains once into
 ``<out>/pretrained``), then prints per variant the episodes needed to first reach a
-smoothed success rate of ``--threshold`` (moving mean over 3 curve points) and the final
-evaluation, and writes ``<out>/pretraining_speedup.png`` (mean and 5-95 % band over seeds)
+smoothed success rate of ``--threshold`` (moving mean over 3 curve points), the training
+time that took (episodes / the run's training speed), the proxy pre-training's own time and
+the final evaluation, and writes ``<out>/pretraining_speedup.png`` (mean and 5-95 % band over seeds)
 and ``<out>/summary.json``. Runs that already have a ``metrics.json`` are reused, whatever
 their settings: use a new ``--out`` when you change a setting.
 
@@ -87,13 +88,18 @@ def main():
             ax.grid(alpha=0.3)
         reach = [first_reach(m["curve"], args.threshold) for m in ms]
         mean = lambda s, k: float(np.mean([m[s][k] for m in ms]))  # noqa: E731
+        secs = [None if r is None else r / m["training"]["episodes_per_second"] for r, m in zip(reach, ms)]
         summary[variant] = {
             "episodes_to_threshold": reach,
+            "seconds_to_threshold": secs,
+            "training_seconds": [m["training"]["seconds"] for m in ms],
             "train": {"success_rate": mean("train", "success_rate"), "steps_to_target": mean("train", "steps_to_target")},
             "unseen_env": {"success_rate": mean("unseen_env", "success_rate"),
                            "steps_to_target": mean("unseen_env", "steps_to_target")},
         }
-        print(f"{label:<18} episodes to {args.threshold:.2f} success: {reach}   "
+        reached = [x for x in secs if x is not None]
+        print(f"{label:<18} episodes to {args.threshold:.2f} success: {reach} "
+              f"(training time {np.mean(reached) if reached else float('nan'):.1f} s, mean of those that reached it)   "
               f"train {summary[variant]['train']}   unseen_env {summary[variant]['unseen_env']}")
     for f in sorted((args.out / "pretrained").glob("*/pretrain_metrics.json")):
         pm = json.loads(f.read_text())

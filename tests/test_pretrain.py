@@ -1,15 +1,29 @@
+from pathlib import Path
+
+import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from keys_rl import keys as K
 from keys_rl.envs import landmark_edges
+from keys_rl.errors import ConfigError
 from keys_rl.nn import build_actor
 from keys_rl.objectives import ProxyLoss
 from keys_rl.world import Ontology, WorldConfig
-from keys_rl.pretrain import proxy_batch, proxy_classes, proxy_labels, proxy_layouts, proxy_metrics
+from keys_rl.pretrain import pretrain, proxy_batch, proxy_classes, proxy_labels, proxy_layouts, proxy_metrics
 
 ONTO = Ontology.load("paper")
 MODEL = {"gcn_channels": [64], "mlp_channels": [64, 32]}
+CONF = Path(__file__).resolve().parent.parent / "conf"
+SMALL = WorldConfig(num_poses=40, landmarks_min=8, landmarks_max=20, edges_per_landmark=8)
+TINY = ["env.world.num_poses=40", "env.world.landmarks_min=8", "env.world.landmarks_max=20",
+        "env.world.edges_per_landmark=8", "proxy.progress=false", "proxy.eval_batches=2", "threads=1"]
+
+
+def compose_pretrain(*overrides):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose("pretrain", overrides=[*TINY, *overrides])
 
 
 def hand_map():
@@ -116,11 +130,16 @@ def test_pretrained_preset_fine_tunes_with_entropy_bonus_scratch_does_not():
         pre = compose("config", overrides=["+experiment=pretrained"])
         grid = compose("config", overrides=["+experiment=paper", "variant=pretrained"])
         standalone = compose("pretrain")
+        fast, paper = compose("pretrain", overrides=["proxy=fast"]), compose("pretrain", overrides=["proxy=paper"])
     assert scratch.loss.entropy_coeff == 0.0 and "proxy" not in scratch and not scratch.pretrained
     for cfg in (pre, grid):
-        assert cfg.pretrained == "auto" and cfg.loss.entropy_coeff == 0.01 and cfg.proxy.steps == 3000
+        assert cfg.pretrained == "auto" and cfg.loss.entropy_coeff == 0.01 and cfg.proxy == fast.proxy
     # python -m keys_rl.pretrain writes the same default checkpoint the preset reads: same proxy settings
     assert standalone.proxy == pre.proxy
+    # the fast recipe is the paper's task with several query classes per map; proxy=paper is the paper's protocol
+    assert fast.proxy.queries_per_map > 1 and paper.proxy.queries_per_map is None and paper.proxy.steps == 3000
+    assert {k: v for k, v in fast.proxy.items() if k not in ("steps", "batch_size", "queries_per_map", "lr")} == {
+        k: v for k, v in paper.proxy.items() if k not in ("steps", "batch_size", "queries_per_map", "lr")}
 
 
 def test_default_checkpoint_changes_with_the_proxy_settings():
@@ -135,9 +154,74 @@ def test_default_checkpoint_changes_with_the_proxy_settings():
         base = compose("config", overrides=["+experiment=pretrained"])
         paths = {default_checkpoint(base)}
         for ov in ("proxy.steps=100", "proxy.lr=1e-3", "proxy.classes=[furniture]", "proxy.pos_weight=2.0",
-                   "proxy.batch_size=8"):
+                   "proxy.batch_size=8", "proxy.queries_per_map=4", "proxy=paper"):
             paths.add(default_checkpoint(compose("config", overrides=["+experiment=pretrained", ov])))
-        same = default_checkpoint(compose("config", overrides=["+experiment=pretrained", "proxy.progress=false"]))
-    assert len(paths) == 6  # every setting that changes the weights changes the file
-    assert same == default_checkpoint(base)  # the progress bar does not
-    assert "_proxy3000-" in str(default_checkpoint(base))
+        same = [default_checkpoint(compose("config", overrides=["+experiment=pretrained", ov]))
+                for ov in ("proxy.progress=false", "proxy.eval_batches=2", "proxy.eval_maps=4")]
+        paper = default_checkpoint(compose("config", overrides=["+experiment=pretrained", "proxy=paper"]))
+    assert len(paths) == 8  # every setting that changes the weights changes the file
+    assert set(same) == {default_checkpoint(base)}  # the progress bar and the held-out batches do not
+    assert f"_proxy{base.proxy.steps}-" in str(default_checkpoint(base))
+    # the paper's protocol keeps the location it had before proxy.queries_per_map existed (same weights)
+    assert str(paper).endswith("_proxy3000-ba6e64/policy.pt")
+
+
+def test_per_map_queries_share_each_map_and_draw_distinct_present_classes():
+    td = proxy_batch(3, WorldConfig(num_poses=50), ONTO, torch.Generator().manual_seed(0), queries_per_map=5)
+    assert td.batch_size == torch.Size([15])
+    for key in (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.POSE_MASK):  # row b * 5 + j: map b
+        rows = td[key].view(3, 5, *td[key].shape[1:])
+        assert torch.equal(rows, rows[:, :1].expand_as(rows))
+    query, node_class = td[K.TARGET].view(3, 5), td[K.NODE_CLASS].view(3, 5, -1)[:, 0]
+    landmark = (td[K.NODE_MASK] & ~td[K.POSE_MASK]).view(3, 5, -1)[:, 0]
+    for b in range(3):
+        assert len(set(query[b].tolist())) == 5
+        assert set(query[b].tolist()) <= set(node_class[b][landmark[b]].tolist())
+    assert torch.equal(td[K.PROXY_LABEL], proxy_labels(td.clone().update(landmark_edges(td)), td[K.TARGET]))
+    assert td[K.PROXY_LABEL].any(1).all()  # a present class: every row has positives
+
+
+def test_per_map_queries_take_the_present_classes_first_when_there_are_too_few():
+    world = WorldConfig(num_poses=30, landmarks_min=3, landmarks_max=3)
+    td = proxy_batch(4, world, ONTO, torch.Generator().manual_seed(1), queries_per_map=6)
+    query, nc = td[K.TARGET].view(4, 6), td[K.NODE_CLASS].view(4, 6, -1)[:, 0, world.num_poses:]
+    for b in range(4):
+        present = set(nc[b].tolist())
+        assert set(query[b, :len(present)].tolist()) == present and len(set(query[b].tolist())) == 6
+        assert torch.isin(query[b], proxy_classes(ONTO)).all()
+
+
+@pytest.mark.parametrize("bad", [0, -1, True, 2.0, "8", 38])
+def test_queries_per_map_must_be_null_or_a_count_of_proxy_classes(bad):
+    with pytest.raises(ConfigError, match="proxy.queries_per_map"):
+        proxy_batch(2, SMALL, ONTO, torch.Generator().manual_seed(0), queries_per_map=bad)
+
+
+def test_the_paper_protocol_draws_the_same_minibatches_as_before_the_fast_recipe():
+    """Integer fingerprint (query class, positives) of the first minibatches of seed 0, recorded with the code
+    before ``queries_per_map`` existed: proxy=paper reproduces its checkpoints."""
+    g = torch.Generator().manual_seed(0)
+    batches = [proxy_batch(4, SMALL, ONTO, g) for _ in range(4)]
+    assert [(int(td[K.TARGET][0]), int(td[K.PROXY_LABEL].sum())) for td in batches] == [(8, 3), (25, 8), (1, 3), (37, 4)]
+    assert all(bool((td[K.TARGET] == td[K.TARGET][0]).all()) for td in batches)
+
+
+def test_same_seed_same_checkpoint_and_the_held_out_batches_do_not_depend_on_the_recipe(tmp_path):
+    runs = {}
+    for name, ov in (("a", ["proxy=fast"]), ("b", ["proxy=fast"]), ("seed1", ["proxy=fast", "seed=1"]),
+                     ("paper", ["proxy=paper", "proxy.batch_size=3"])):
+        metrics = pretrain(compose_pretrain(*ov, "proxy.steps=15", f"output={tmp_path / name / 'policy.pt'}"))
+        runs[name] = (metrics, torch.load(tmp_path / name / "policy.pt", weights_only=False)["state_dict"])
+    (ma, a), (mb, b), (_, c) = runs["a"], runs["b"], runs["seed1"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert ma["after"] == mb["after"]
+    assert not all(torch.equal(a[k], c[k]) for k in a if k != "class_vectors")
+    # the same initial network scored on the same held-out poses, whatever the training recipe's batch size
+    assert runs["paper"][0]["before"] == ma["before"]
+
+
+def test_merging_blank_poses_is_refused_for_a_deeper_gcn(tmp_path):
+    cfg = compose_pretrain("proxy=fast", "proxy.merge_blank_poses=true", "model.gcn_channels=[32,32]",
+                           f"output={tmp_path / 'p.pt'}")
+    with pytest.raises(ConfigError, match="proxy.merge_blank_poses"):
+        pretrain(cfg)

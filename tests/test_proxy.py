@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from keys_rl import keys as K
-from keys_rl.nn import build_actor, make_actor, policy_net
+from keys_rl.nn import GCNPolicyNet, build_actor, make_actor, policy_net
 from keys_rl.objectives import ProxyLoss
 from keys_rl.pretrain import proxy_batch
 from keys_rl.world import Ontology, WorldConfig
@@ -27,9 +27,9 @@ class ClassScores(nn.Module):
         return torch.where(mask, self.score(node_class).squeeze(-1), 0.0)
 
 
-def batch(seed=0):
-    return proxy_batch(8, WorldConfig(num_poses=40, landmarks_min=8, landmarks_max=20), ONTO,
-                       torch.Generator().manual_seed(seed))
+def batch(seed=0, n=8, queries_per_map=None):
+    return proxy_batch(n, WorldConfig(num_poses=40, landmarks_min=8, landmarks_max=20), ONTO,
+                       torch.Generator().manual_seed(seed), queries_per_map=queries_per_map)
 
 
 def test_the_actor_and_its_network_give_the_same_logits_loss_and_gradients():
@@ -70,3 +70,56 @@ def test_the_objectives_do_not_import_the_gcn():
                 if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("keys_rl.nn")
                 for alias in node.names}
     assert imported and imported <= {"masked_categorical_keys", "masked_probs"}
+
+
+def test_rows_with_several_queries_per_map_propagate_each_map_once(monkeypatch):
+    """Per-map queries (``proxy.queries_per_map``): 2 maps x 6 classes are 12 rows but 2 GCN passes."""
+    actor = build_actor(MODEL, None, ONTO)
+    net, passes = policy_net(actor), []
+    embed = net._embed
+    monkeypatch.setattr(net, "_embed", lambda node_class, *a: passes.append(node_class.shape[0]) or embed(node_class, *a))
+    td = batch(n=2, queries_per_map=6)
+    ProxyLoss(actor)(td)["loss_proxy"].backward()
+    assert td.batch_size == torch.Size([12]) and passes == [2]
+
+
+def test_per_map_queries_give_the_reference_networks_loss_and_gradients():
+    """The shared GCN pass is the same computation as the reference network row by row."""
+    actor = build_actor(MODEL, None, ONTO)
+    fast = policy_net(actor)
+    ref = GCNPolicyNet(fast.class_vectors, gcn_channels=fast.gcn_channels, mlp_channels=fast.mlp_channels)
+    ref.load_state_dict(fast.state_dict())
+    td = batch(seed=3, n=3, queries_per_map=4)
+    losses, grads = [], []
+    for network in (fast, ref):
+        network.zero_grad()
+        loss = ProxyLoss(network)(td)["loss_proxy"]
+        loss.backward()
+        losses.append(loss.detach())
+        grads.append([p.grad.clone() for p in network.parameters()])
+    torch.testing.assert_close(losses[0], losses[1])
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_merged_blank_poses_give_the_loss_and_gradients_of_all_poses():
+    """``merge_blank_poses``: a pose that sees no landmark embeds as ReLU(b) in the one-layer GCN, so scoring one
+    of them per row with their count as weight is the mean over all poses (the same draws: merging takes no RNG)."""
+    actor = build_actor(MODEL, None, ONTO)
+    world = WorldConfig(num_poses=40, landmarks_min=8, landmarks_max=20)
+    full, merged = (proxy_batch(3, world, ONTO, torch.Generator().manual_seed(5), queries_per_map=4, merge_blank_poses=m)
+                    for m in (False, True))
+    assert torch.equal(full[K.PROXY_LABEL], merged[K.PROXY_LABEL])
+    weight = merged[K.PROXY_WEIGHT]
+    assert torch.equal(weight.sum(1), full[K.POSE_MASK].sum(1).float())
+    assert (weight > 0).sum() < 0.8 * full[K.POSE_MASK].sum()  # a fifth of the poses or more see no landmark here
+    losses, grads = [], []
+    for td in (full, merged):
+        actor.zero_grad()
+        loss = ProxyLoss(actor, pos_weight=3.0)(td)["loss_proxy"]
+        loss.backward()
+        losses.append(loss.detach())
+        grads.append([p.grad.clone() for p in actor.parameters()])
+    torch.testing.assert_close(losses[0], losses[1])
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)

@@ -41,7 +41,11 @@ class ProxyLoss(LossModule):
             w\, y_i \log \sigma(p_i) + (1 - y_i) \log(1 - \sigma(p_i))
 
     over the pose nodes :math:`\mathcal{X}` only, with ``pos_weight`` :math:`w` (1 in
-    the paper). Landmark nodes never enter the loss.
+    the paper). Landmark nodes never enter the loss. With a ``proxy_weight`` entry
+    :math:`m_i` (optional; :func:`keys_rl.pretrain.proxy_batch` writes it when it merges
+    poses that have the same logits) only the poses with :math:`m_i > 0` are scored and the
+    mean is weighted, :math:`\sum_i m_i \ell_i / \sum_i m_i`: a pose that stands for
+    :math:`m_i` poses with the same logit and label counts :math:`m_i` times.
 
     Args:
         actor_network: the network to train, the same weights the navigation task uses: an
@@ -54,7 +58,8 @@ class ProxyLoss(LossModule):
         pos_weight: weight of positive poses (positives are rare: a few percent).
 
     Input keys (rename with :meth:`set_keys`): ``proxy_label`` (``[B, N]`` bool),
-    ``pose_mask`` and the network's observation keys (``target`` holds the query class).
+    ``pose_mask``, optionally ``proxy_weight`` (``[B, N]`` float) and the network's
+    observation keys (``target`` holds the query class).
 
     Returns:
         a TensorDict with ``loss_proxy`` (scalar).
@@ -80,10 +85,12 @@ class ProxyLoss(LossModule):
         Attributes:
             label: per-node proxy labels. Defaults to ``"proxy_label"``.
             pose_mask: which nodes are poses. Defaults to ``"pose_mask"``.
+            weight: optional per-pose weights of the mean. Defaults to ``"proxy_weight"``.
         """
 
         label: NestedKey = K.PROXY_LABEL
         pose_mask: NestedKey = K.POSE_MASK
+        weight: NestedKey = K.PROXY_WEIGHT
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -99,28 +106,38 @@ class ProxyLoss(LossModule):
         pass
 
     @staticmethod
-    def pose_logits(network, tensordict: TensorDictBase) -> torch.Tensor:
+    def pose_logits(network, tensordict: TensorDictBase, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Per-node logits ``[B, N]`` of ``network`` with the poses (``pose_mask``) as the nodes to score.
 
         Args:
             network: an actor whose last module samples a ``MaskedCategorical`` from
                 ``(logits, mask)`` entries (run by ``get_dist_params`` on a copy of
-                ``tensordict`` whose mask entry is ``pose_mask``), or a logits network, called as
-                ``network(*(tensordict[k] for k in NETWORK_IN_KEYS))``.
+                ``tensordict`` whose mask entry is ``mask``), or a logits network, called as
+                ``network(*(tensordict[k] for k in NETWORK_IN_KEYS[:-1]), mask)``.
             tensordict: the batch (the map, ``target`` and ``pose_mask``).
+            mask: ``[B, N]`` the nodes to score (default: ``pose_mask``); logits elsewhere are
+                whatever the network gives there (0 for :class:`~keys_rl.nn.FastGCNPolicyNet`).
         """
+        mask = tensordict.get(K.POSE_MASK) if mask is None else mask
         keys = masked_categorical_keys(network)
         if keys is None:
-            return network(*(tensordict.get(k) for k in NETWORK_IN_KEYS))
+            return network(*(tensordict.get(k) for k in NETWORK_IN_KEYS[:-1]), mask)
         logits_key, mask_key = keys
         inputs = tensordict.select(*network.in_keys, strict=False)
-        inputs.set(mask_key, tensordict.get(K.POSE_MASK))
+        inputs.set(mask_key, mask)
         return network.get_dist_params(inputs).get(logits_key)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """``loss_proxy`` of a ``[B]`` batch of proxy maps."""
-        logits = self.pose_logits(self.actor_network, tensordict)
         pose = tensordict.get(self.tensor_keys.pose_mask)
-        label = tensordict.get(self.tensor_keys.label)[pose].to(logits.dtype)
-        loss = torch.nn.functional.binary_cross_entropy_with_logits(logits[pose], label, pos_weight=self.pos_weight)
+        weight = tensordict.get(self.tensor_keys.weight, None)
+        scored = pose if weight is None else pose & (weight > 0)
+        logits = self.pose_logits(self.actor_network, tensordict, scored)[scored]
+        label = tensordict.get(self.tensor_keys.label)[scored].to(logits.dtype)
+        bce = torch.nn.functional.binary_cross_entropy_with_logits
+        if weight is None:
+            loss = bce(logits, label, pos_weight=self.pos_weight)
+        else:
+            w = weight[scored].to(logits.dtype)
+            loss = bce(logits, label, weight=w, pos_weight=self.pos_weight, reduction="sum") / w.sum()
         return TensorDict({"loss_proxy": loss}, batch_size=[])
