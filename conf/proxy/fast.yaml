@@ -1,9 +1,12 @@
-# Fast proxy pre-training: the task of proxy/paper.yaml (same maps, labels, loss and held-out
-# batches) with 8 query classes per map, so one GCN pass serves 8 rows; fewer, larger steps.
+# Fast proxy pre-training (the default): the task of proxy/paper.yaml (same maps, labels, loss and
+# held-out batches) on one fresh map per step with 32 query classes, so one GCN pass serves 32 rows,
+# the poses that see no landmark scored once (weighted), and 500 steps at a higher learning rate.
+# Same held-out AUC / R-precision as proxy=paper in ~1/18 of the time (docs/pretraining.md).
 defaults:
   - paper
   - _self_
 steps: 500
-batch_size: 2          # maps per minibatch (x queries_per_map rows)
-queries_per_map: 8
+batch_size: 1            # maps per minibatch (x queries_per_map rows)
+queries_per_map: 32      # of the 37 proxy classes, drawn among those present in the map
+merge_blank_poses: true
 lr: 2.0e-2
