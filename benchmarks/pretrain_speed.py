@@ -4,9 +4,10 @@ Runs :func:`keys_rl.pretrain.pretrain` with ``proxy=paper`` and ``proxy=fast`` i
 interleaved (paper, fast, fast, paper, ...), each on ``--fraction`` of its ``proxy.steps``, and
 prints per recipe the time per step, the share of it spent drawing minibatches (map
 generation and labels, timed on their own right after), the estimated time of the full run
-(time per step x ``proxy.steps``) and the ratio paper / fast per round and its median. Wall
-and CPU time of the process are both reported (CPU time is less disturbed by other jobs on a
-shared machine). With ``--fraction 1`` the runs are the real pre-trainings and their held-out
+(time per step x ``proxy.steps``; the held-out batches, their scoring and the checkpoint,
+the same for both recipes, are reported apart as "other") and the ratio paper / fast per round
+and its median. Wall and CPU time of the loop are both reported (CPU time is less disturbed by
+other jobs on a shared machine). With ``--fraction 1`` the runs are the real pre-trainings and their held-out
 AUC / R-precision are printed too::
 
     python benchmarks/pretrain_speed.py                              # 3 rounds, 10 % of the steps
@@ -52,13 +53,13 @@ def run(recipe: str, fraction: float, overrides: list[str], tmp: Path) -> dict:
     steps = max(1, round(full.proxy.steps * fraction))
     cfg = recipe_config(recipe, [*overrides, f"proxy.steps={steps}", "proxy.progress=false",
                                  f"output={tmp / recipe / 'policy.pt'}"])
-    cpu0, wall0 = time.process_time(), time.perf_counter()
+    wall0 = time.perf_counter()
     m = pretrain(cfg)
-    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    wall = time.perf_counter() - wall0
     loop_ms = m["seconds"] / steps * 1e3
     return {"steps": steps, "full_steps": full.proxy.steps, "loop_ms": loop_ms, "batch_ms": batch_ms(cfg, min(steps, 50)),
-            "est_full_s": loop_ms * full.proxy.steps / 1e3, "wall_s": wall, "cpu_s": cpu,
-            "est_full_cpu_s": cpu * full.proxy.steps / steps, "auc": m["after"]["auc"],
+            "est_full_s": loop_ms * full.proxy.steps / 1e3, "other_s": wall - m["seconds"],
+            "est_full_cpu_s": m["cpu_seconds"] * full.proxy.steps / steps, "auc": m["after"]["auc"],
             "r_precision": m["after"]["r_precision"], "rows": cfg.proxy.batch_size * (cfg.proxy.queries_per_map or 1)}
 
 
@@ -78,20 +79,20 @@ def main():
                 res = run(recipe, args.fraction, overrides, Path(tmp))
                 results[recipe].append(res)
                 print(f"round {k}: {recipe:<5} {res['steps']:>5} steps x {res['rows']:>2} rows: {res['loop_ms']:6.1f} ms/step "
-                      f"(minibatch {res['batch_ms']:5.1f}), full run ~{res['est_full_s']:6.1f} s wall / "
-                      f"~{res['est_full_cpu_s']:6.1f} s CPU", flush=True)
-    print(f"\n{'recipe':<8}{'steps':>7}{'ms/step':>10}{'minibatch':>11}{'full run s':>12}{'CPU s':>9}"
+                      f"(minibatch {res['batch_ms']:5.1f}), full loop ~{res['est_full_s']:6.1f} s wall / "
+                      f"~{res['est_full_cpu_s']:6.1f} s CPU, other {res['other_s']:4.1f} s", flush=True)
+    print(f"\n{'recipe':<8}{'steps':>7}{'ms/step':>10}{'minibatch':>11}{'loop s':>9}{'CPU s':>9}{'other s':>9}"
           + ("{:>9}{:>8}".format("AUC", "R-prec") if args.fraction >= 1 else ""))
     for recipe, rs in results.items():
         med = lambda key: statistics.median(r[key] for r in rs)  # noqa: E731
         line = (f"{recipe:<8}{rs[0]['full_steps']:>7}{med('loop_ms'):>10.1f}{med('batch_ms'):>11.1f}"
-                f"{med('est_full_s'):>12.1f}{med('est_full_cpu_s'):>9.1f}")
+                f"{med('est_full_s'):>9.1f}{med('est_full_cpu_s'):>9.1f}{med('other_s'):>9.1f}")
         if args.fraction >= 1:
             line += f"{med('auc'):>9.4f}{med('r_precision'):>8.3f}"
         print(line)
     for key, what in (("est_full_s", "wall"), ("est_full_cpu_s", "CPU")):
         ratios = [a[key] / b[key] for a, b in zip(results["paper"], results["fast"])]
-        print(f"paper / fast, full-run {what} time: median {statistics.median(ratios):.1f}x "
+        print(f"paper / fast, {what} time of the loop: median {statistics.median(ratios):.1f}x "
               f"(per round: {', '.join(f'{r:.1f}' for r in ratios)})")
 
 

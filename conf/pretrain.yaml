@@ -6,7 +6,7 @@ defaults:
   - env: paper           # only env.world (map sizes) and env.ontology (class list) are used
   - vocab: bundled
   - model: gcn
-  - proxy: paper
+  - proxy: fast          # proxy=paper: the paper's protocol (3,000 minibatches of 16 maps, one class each)
   - _self_
 
 seed: 0

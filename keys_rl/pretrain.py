@@ -249,7 +249,7 @@ def pretrain(cfg) -> dict:
                           f"false with {len(net.convs)} GCN layers (exact for one layer only)", "proxy.merge_blank_poses=false")
     before = proxy_metrics(net, held)
     # ------------------------------------------------------------------ loop
-    curve, t0 = [], time.perf_counter()
+    curve, t0, cpu0 = [], time.perf_counter(), time.process_time()
     bar = tqdm(range(p.steps), desc="pretrain", disable=not p.progress, mininterval=1.0)
     for step in bar:
         batch = proxy_batch(p.batch_size, world, ontology, gen, p.classes, per_map, bool(p.merge_blank_poses))
@@ -260,11 +260,12 @@ def pretrain(cfg) -> dict:
         curve.append(loss.item())
         if step % 50 == 0:
             bar.set_postfix(bce=f"{sum(curve[-50:]) / len(curve[-50:]):.4f}")
-    seconds = time.perf_counter() - t0
+    seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - cpu0
     # ------------------------------------------------------------------ finish
     after = proxy_metrics(net, held)
     out = Path(cfg.output) if cfg.get("output") else default_checkpoint(cfg)
-    metrics = {"before": before, "after": after, "steps": p.steps, "seconds": seconds, "checkpoint": str(out),
+    metrics = {"before": before, "after": after, "steps": p.steps, "seconds": seconds, "cpu_seconds": cpu_seconds,
+               "checkpoint": str(out),
                "loss_curve": curve[:: max(1, len(curve) // 200)]}
     save_checkpoint(out, actor, model_cfg=cfg.model, vocab_cfg=cfg.vocab, ontology=ontology, config=cfg,
                     extra={"kind": "proxy_pretraining", "metrics": {"before": before, "after": after}})

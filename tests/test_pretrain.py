@@ -138,8 +138,10 @@ def test_pretrained_preset_fine_tunes_with_entropy_bonus_scratch_does_not():
     assert standalone.proxy == pre.proxy
     # the fast recipe is the paper's task with several query classes per map; proxy=paper is the paper's protocol
     assert fast.proxy.queries_per_map > 1 and paper.proxy.queries_per_map is None and paper.proxy.steps == 3000
-    assert {k: v for k, v in fast.proxy.items() if k not in ("steps", "batch_size", "queries_per_map", "lr")} == {
-        k: v for k, v in paper.proxy.items() if k not in ("steps", "batch_size", "queries_per_map", "lr")}
+    assert not paper.proxy.merge_blank_poses
+    recipe = ("steps", "batch_size", "queries_per_map", "merge_blank_poses", "lr")
+    assert {k: v for k, v in fast.proxy.items() if k not in recipe} == {
+        k: v for k, v in paper.proxy.items() if k not in recipe}  # same task, classes and held-out batches
 
 
 def test_default_checkpoint_changes_with_the_proxy_settings():
