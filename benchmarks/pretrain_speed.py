@@ -13,6 +13,10 @@ AUC / R-precision are printed too::
     python benchmarks/pretrain_speed.py                              # 3 rounds, 10 % of the steps
     python benchmarks/pretrain_speed.py --fraction 1 --rounds 1      # full runs, with proxy quality
     python benchmarks/pretrain_speed.py --override env.world.num_poses=200   # any pretrain override
+    python benchmarks/pretrain_speed.py --breakdown 100              # ms per step in each phase instead
+
+``--breakdown N`` times N steps of each recipe (interleaved in blocks of 10) phase by phase:
+drawing the minibatch (map generation, labels), the loss forward pass, backward, Adam.
 """
 
 from __future__ import annotations
@@ -26,7 +30,10 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
+from keys_rl.nn import build_actor
+from keys_rl.objectives import ProxyLoss
 from keys_rl.pretrain import pretrain, proxy_batch
+from keys_rl.runtime import configure_process
 from keys_rl.world import Ontology, WorldConfig
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -46,6 +53,41 @@ def batch_ms(cfg, steps: int) -> float:
     for _ in range(steps):
         proxy_batch(p.batch_size, world, onto, gen, p.classes, p.queries_per_map)
     return (time.perf_counter() - t0) / steps * 1e3
+
+
+def breakdown(steps: int, overrides: list[str]) -> None:
+    """Prints ms per step of each phase of :func:`pretrain`'s loop for both recipes."""
+    phases = ("minibatch", "forward", "backward", "adam")
+    state, total = {}, {r: dict.fromkeys(phases, 0.0) for r in RECIPES}
+    for recipe in RECIPES:
+        cfg = recipe_config(recipe, overrides)
+        configure_process(cfg)
+        onto = Ontology.load(cfg.env.ontology)
+        loss_fn = ProxyLoss(build_actor(cfg.model, cfg.vocab, onto), pos_weight=cfg.proxy.pos_weight)
+        state[recipe] = (cfg.proxy, WorldConfig.from_config(cfg.env.world), onto, torch.Generator().manual_seed(0),
+                         loss_fn, torch.optim.Adam(loss_fn.parameters(), lr=cfg.proxy.lr))
+    for block in range(-(-steps // 10)):
+        for recipe in RECIPES if block % 2 == 0 else RECIPES[::-1]:
+            p, world, onto, gen, loss_fn, optim = state[recipe]
+            for _ in range(min(10, steps - 10 * block)):
+                t = [time.perf_counter()]
+                batch = proxy_batch(p.batch_size, world, onto, gen, p.classes, p.queries_per_map, p.merge_blank_poses)
+                t.append(time.perf_counter())
+                loss = loss_fn(batch)["loss_proxy"]
+                t.append(time.perf_counter())
+                optim.zero_grad()
+                loss.backward()
+                t.append(time.perf_counter())
+                optim.step()
+                t.append(time.perf_counter())
+                for name, a, b in zip(phases, t, t[1:]):
+                    total[recipe][name] += b - a
+    print(f"{'ms per step':<12}" + "".join(f"{ph:>11}" for ph in (*phases, "total")) + f"{'x steps = s':>13}")
+    for recipe in RECIPES:
+        ms = {k: v / steps * 1e3 for k, v in total[recipe].items()}
+        full = state[recipe][0].steps
+        print(f"{recipe:<12}" + "".join(f"{ms[ph]:>11.1f}" for ph in phases) + f"{sum(ms.values()):>11.1f}"
+              + f"{sum(ms.values()) * full / 1e3:>13.1f}")
 
 
 def run(recipe: str, fraction: float, overrides: list[str], tmp: Path) -> dict:
@@ -70,8 +112,11 @@ def main():
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
                     help="Hydra override for both recipes (repeatable)")
+    ap.add_argument("--breakdown", type=int, default=0, metavar="STEPS", help="time STEPS steps phase by phase")
     args = ap.parse_args()
     overrides = [f"threads={args.threads}", *args.override]
+    if args.breakdown:
+        return breakdown(args.breakdown, overrides)
     results = {r: [] for r in RECIPES}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.rounds):

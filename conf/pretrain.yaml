@@ -6,7 +6,7 @@ defaults:
   - env: paper           # only env.world (map sizes) and env.ontology (class list) are used
   - vocab: bundled
   - model: gcn
-  - proxy: fast          # proxy=paper: the paper's protocol (3,000 minibatches of 16 maps, one class each)
+  - proxy: paper         # proxy=fast: the same task much faster, but its checkpoints fine-tune worse (docs/pretraining.md)
   - _self_
 
 seed: 0

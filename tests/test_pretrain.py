@@ -132,8 +132,8 @@ def test_pretrained_preset_fine_tunes_with_entropy_bonus_scratch_does_not():
         standalone = compose("pretrain")
         fast, paper = compose("pretrain", overrides=["proxy=fast"]), compose("pretrain", overrides=["proxy=paper"])
     assert scratch.loss.entropy_coeff == 0.0 and "proxy" not in scratch and not scratch.pretrained
-    for cfg in (pre, grid):
-        assert cfg.pretrained == "auto" and cfg.loss.entropy_coeff == 0.01 and cfg.proxy == fast.proxy
+    for cfg in (pre, grid):  # the paper's protocol: proxy=fast's checkpoints fine-tune worse (docs/pretraining.md)
+        assert cfg.pretrained == "auto" and cfg.loss.entropy_coeff == 0.01 and cfg.proxy == paper.proxy
     # python -m keys_rl.pretrain writes the same default checkpoint the preset reads: same proxy settings
     assert standalone.proxy == pre.proxy
     # the fast recipe is the paper's task with several query classes per map; proxy=paper is the paper's protocol
@@ -156,16 +156,14 @@ def test_default_checkpoint_changes_with_the_proxy_settings():
         base = compose("config", overrides=["+experiment=pretrained"])
         paths = {default_checkpoint(base)}
         for ov in ("proxy.steps=100", "proxy.lr=1e-3", "proxy.classes=[furniture]", "proxy.pos_weight=2.0",
-                   "proxy.batch_size=8", "proxy.queries_per_map=4", "proxy=paper"):
+                   "proxy.batch_size=8", "proxy.queries_per_map=4", "proxy.merge_blank_poses=true", "proxy=fast"):
             paths.add(default_checkpoint(compose("config", overrides=["+experiment=pretrained", ov])))
         same = [default_checkpoint(compose("config", overrides=["+experiment=pretrained", ov]))
                 for ov in ("proxy.progress=false", "proxy.eval_batches=2", "proxy.eval_maps=4")]
-        paper = default_checkpoint(compose("config", overrides=["+experiment=pretrained", "proxy=paper"]))
-    assert len(paths) == 8  # every setting that changes the weights changes the file
+    assert len(paths) == 9  # every setting that changes the weights changes the file
     assert set(same) == {default_checkpoint(base)}  # the progress bar and the held-out batches do not
-    assert f"_proxy{base.proxy.steps}-" in str(default_checkpoint(base))
     # the paper's protocol keeps the location it had before proxy.queries_per_map existed (same weights)
-    assert str(paper).endswith("_proxy3000-ba6e64/policy.pt")
+    assert str(default_checkpoint(base)).endswith("_proxy3000-ba6e64/policy.pt")
 
 
 def test_per_map_queries_share_each_map_and_draw_distinct_present_classes():

@@ -6,12 +6,12 @@
 # proxy settings below) if it is missing. All training seeds share it unless pretrain_seed
 # is set per run (e.g. pretrain_seed='${seed}').
 defaults:
-  - /proxy: fast         # proxy=paper: the paper's protocol, ~18x slower, the same proxy quality (docs/pretraining.md)
+  - /proxy: paper        # not proxy=fast: same proxy quality, but its checkpoints fine-tune worse (docs/pretraining.md)
 pretrained: auto
 pretrain_seed: 0
 # Fine-tuning from the pre-trained network: an entropy bonus (scratch runs: 0). unseen_env after
 # 50k episodes, env 0, with it and proxy=paper (3000 steps) vs without (1500 steps): 0.963 / 1.95 vs
 # 0.951 / 2.03 on seeds 0-4 (the seeds it was chosen on), 0.954 / 1.99 vs 0.951 / 1.98 on
-# seeds 5-9 (README "Pre-training with the proxy task"); with proxy=fast: docs/pretraining.md.
+# seeds 5-9 (README "Pre-training with the proxy task").
 loss:
   entropy_coeff: 0.01

@@ -1,7 +1,8 @@
-# Fast proxy pre-training (the default): the task of proxy/paper.yaml (same maps, labels, loss and
-# held-out batches) on one fresh map per step with 32 query classes, so one GCN pass serves 32 rows,
-# the poses that see no landmark scored once (weighted), and 500 steps at a higher learning rate.
-# Same held-out AUC / R-precision as proxy=paper in ~1/18 of the time (docs/pretraining.md).
+# Fast proxy pre-training (opt-in: proxy=fast): the task of proxy/paper.yaml (same maps, labels, loss
+# and held-out batches) on one fresh map per step with 32 query classes, so one GCN pass serves 32
+# rows, the poses that see no landmark scored once (weighted), and 500 steps at a higher learning rate.
+# Same held-out AUC / R-precision as proxy=paper, much faster, BUT its checkpoints are sharper and
+# fine-tune worse and less reliably (+experiment=pretrained): not the default (docs/pretraining.md).
 defaults:
   - paper
   - _self_
