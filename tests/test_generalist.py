@@ -1,24 +1,14 @@
 """Training across many environment ids (``env.train_ids``) and the ``+experiment=generalist`` preset."""
 
-from pathlib import Path
-
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
+from test_train import ROOT, TINY, compose_cfg
 
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError
 from keys_rl.train import train
 
-ROOT = Path(__file__).resolve().parent.parent
-TINY = ["env.world.num_poses=60", "env.world.landmarks_min=8", "env.world.landmarks_max=24",
-        "env.world.max_visibility=8", "env.world.edges_per_landmark=8"]
-
-
-def compose_cfg(*overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose("config", overrides=list(overrides))
 
 
 def test_train_ids_give_every_row_episode_its_id():
