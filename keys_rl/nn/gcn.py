@@ -158,7 +158,34 @@ class GCNLayer(nn.Module):
         return f"{self.in_channels}, {self.out_channels}"
 
 
-class GCNPolicyNet(nn.Module):
+class ClassTablePolicy(nn.Module):
+    """What every policy network of keys_rl shares: the frozen ``[C, d]`` class table and the paper's MLP head.
+
+    Subclasses call :meth:`_set_class_table` first and :meth:`_mlp_head` after their graph layers
+    (the order in which parameters are created fixes a seeded initialisation).
+    """
+
+    def _set_class_table(self, class_vectors: Tensor) -> None:
+        if class_vectors.ndim != 2:
+            raise ConfigError("class_vectors", tuple(class_vectors.shape), "a [num_classes, dim] table")
+        self.register_buffer("class_vectors", class_vectors.detach().to(torch.float32).clone())
+
+    @staticmethod
+    def _mlp_head(node_width: int, mlp_channels: Sequence[int]) -> nn.ModuleList:
+        """Linear layers ``2 * node_width -> *mlp_channels -> 1`` over ``[z_i || z_target]``."""
+        dims = [2 * node_width, *mlp_channels, 1]
+        return nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
+
+    @property
+    def num_classes(self) -> int:
+        return self.class_vectors.shape[0]
+
+    @property
+    def embedding_dim(self) -> int:
+        return self.class_vectors.shape[1]
+
+
+class GCNPolicyNet(ClassTablePolicy):
     r"""GCN policy network of the paper: logits over the nodes of padded map batches.
 
     :meth:`forward` is the paper's network written out (see the module docstring):
@@ -205,28 +232,17 @@ class GCNPolicyNet(nn.Module):
         target_blind: bool = False,
     ):
         super().__init__()
-        if class_vectors.ndim != 2:
-            raise ConfigError("class_vectors", tuple(class_vectors.shape), "a [num_classes, dim] table")
         gcn_channels, mlp_channels = list(gcn_channels), list(mlp_channels)
         for name, chans, low in (("model.gcn_channels", gcn_channels, 1), ("model.mlp_channels", mlp_channels, 0)):
             if len(chans) < low or any(isinstance(c, bool) or not isinstance(c, int) or c < 1 for c in chans):
                 raise ConfigError(name, chans, f"a list of {'at least one ' if low else ''}positive layer sizes",
                                   "the paper uses model.gcn_channels=[64] model.mlp_channels=[64,32]")
-        self.register_buffer("class_vectors", class_vectors.detach().to(torch.float32).clone())
+        self._set_class_table(class_vectors)
         self.gcn_channels, self.mlp_channels, self.target_bias = gcn_channels, mlp_channels, bool(target_bias)
         self.target_blind = bool(target_blind)
         dims = [class_vectors.shape[1], *gcn_channels]
         self.convs = nn.ModuleList(GCNLayer(a, b) for a, b in zip(dims[:-1], dims[1:]))
-        dims = [2 * gcn_channels[-1], *mlp_channels, 1]
-        self.mlp = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
-
-    @property
-    def num_classes(self) -> int:
-        return self.class_vectors.shape[0]
-
-    @property
-    def embedding_dim(self) -> int:
-        return self.class_vectors.shape[1]
+        self.mlp = self._mlp_head(gcn_channels[-1], mlp_channels)
 
     def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> Tensor:
         r"""The GCN embeddings :math:`\mathbf{Z}` ``[B, N, F]`` (after the last ReLU) of maps ``[B, N]``."""

@@ -73,6 +73,7 @@ from torch.nn import functional as F
 from keys_rl.conf import group_defaults
 from keys_rl.errors import ConfigError, check_int
 from keys_rl.jsonio import plain
+from keys_rl.nn.gcn import ClassTablePolicy
 from keys_rl.nn.pyg_data import graph_tensors, hetero_inputs
 from keys_rl.nn.shared_maps import layout_groups
 from keys_rl.world.maps.pyg import EDGE_TYPES, NODE_TYPES
@@ -150,7 +151,7 @@ class _Layer(nn.Module):
         return self.conv(x, edge_index)
 
 
-class PyGPolicyNet(nn.Module):
+class PyGPolicyNet(ClassTablePolicy):
     r"""The paper's policy with PyG graph layers: logits over the nodes of padded map batches.
 
     Args:
@@ -189,8 +190,6 @@ class PyGPolicyNet(nn.Module):
                  heads: int = 1, hetero: bool = False, mlp_channels: Sequence[int] = (64, 32),
                  target_bias: bool = False, target_blind: bool = False, conv_kwargs: Mapping | None = None):
         super().__init__()
-        if class_vectors.ndim != 2:
-            raise ConfigError("class_vectors", tuple(class_vectors.shape), "a [num_classes, dim] table")
         check_int(layers, "model.layers", fix="e.g. model.layers=2")
         check_int(channels, "model.channels", fix="e.g. model.channels=64")
         check_int(heads, "model.heads", fix="e.g. model.heads=4")
@@ -198,7 +197,7 @@ class PyGPolicyNet(nn.Module):
         if any(isinstance(c, bool) or not isinstance(c, int) or c < 1 for c in mlp_channels):
             raise ConfigError("model.mlp_channels", mlp_channels, "a list of positive layer sizes",
                               "the paper uses model.mlp_channels=[64,32]")
-        self.register_buffer("class_vectors", class_vectors.detach().to(torch.float32).clone())
+        self._set_class_table(class_vectors)
         self.conv, self.layers, self.channels, self.heads, self.hetero = conv, layers, channels, heads, bool(hetero)
         self.mlp_channels, self.target_bias, self.target_blind = mlp_channels, bool(target_bias), bool(target_blind)
         self.conv_kwargs = dict(plain(conv_kwargs) or {})
@@ -207,16 +206,7 @@ class PyGPolicyNet(nn.Module):
         if self.hetero:
             convs = [pyg_nn.to_hetero(_Layer(c), (list(NODE_TYPES), list(EDGE_TYPES)), aggr="sum") for c in convs]
         self.convs = nn.ModuleList(convs)
-        dims = [2 * channels, *mlp_channels, 1]
-        self.mlp = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
-
-    @property
-    def num_classes(self) -> int:
-        return self.class_vectors.shape[0]
-
-    @property
-    def embedding_dim(self) -> int:
-        return self.class_vectors.shape[1]
+        self.mlp = self._mlp_head(channels, mlp_channels)
 
     def propagate(self, x: Tensor, edge_index: Tensor, node_type: Tensor) -> Tensor:
         r""":math:`\mathbf{Z}` ``[n, channels]`` of a PyG graph (:func:`~keys_rl.nn.pyg_data.graph_tensors`)."""
