@@ -37,13 +37,13 @@ Example:
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from keys_rl.atomic import atomic_write
 from keys_rl.conf import group_defaults
 from keys_rl.errors import KeysRLError
 from keys_rl.jsonio import plain
@@ -117,10 +117,7 @@ def save_checkpoint(path, actor: nn.Module, *, model_cfg, vocab_cfg, ontology, c
         "config": plain(config),
         "extra": plain(extra or {}),
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
 def load_checkpoint(path, map_location="cpu") -> dict:

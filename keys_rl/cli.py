@@ -29,7 +29,6 @@ from __future__ import annotations
 import difflib
 import functools
 import json
-import os
 import sys
 import textwrap
 import time
@@ -43,6 +42,7 @@ from hydra.core.override_parser.types import OverrideType
 from hydra.types import RunMode
 from omegaconf import OmegaConf
 
+from keys_rl.atomic import atomic_write
 from keys_rl.conf import CONF_DIR
 from keys_rl.errors import KeysRLError
 
@@ -95,11 +95,7 @@ def write_failure(run_dir, err: BaseException, overrides=None) -> Path:
         "overrides": list(overrides or []),
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    path = run_dir / FAILED_FILE
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n")
-    os.replace(tmp, path)
-    return path
+    return atomic_write(run_dir / FAILED_FILE, lambda tmp: tmp.write_text(json.dumps(record, indent=2) + "\n"))
 
 
 def run_cli(main_fn):

@@ -13,12 +13,12 @@ write leaves the previous snapshot intact; they load with ``torch.load(weights_o
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from pathlib import Path
 
 import torch
 
+from keys_rl.atomic import atomic_write
 from keys_rl.errors import KeysRLError
 
 SNAPSHOT = "resume.pt"
@@ -26,11 +26,7 @@ SNAPSHOT = "resume.pt"
 
 def atomic_save(obj, path: Path) -> Path:
     """``torch.save`` to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update: int, done_eps: int,

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from hydra.types import RunMode
 from omegaconf import OmegaConf
 from torchrl.record.loggers import get_logger
 
+from keys_rl.atomic import atomic_write
 from keys_rl.errors import ConfigError, check_int
 from keys_rl.jsonio import plain
 from keys_rl.objectives import ReinforceLoss
@@ -266,10 +266,8 @@ def plot_curves(curve: list[dict], path: Path, title: str = "", references: dict
 
 def write_metrics(run_dir: Path, metrics: dict) -> Path:
     """Writes ``<run_dir>/metrics.json`` atomically (a temporary file and a rename): a reader never sees half of it."""
-    tmp = run_dir / "metrics.json.tmp"
-    tmp.write_text(json.dumps(plain(metrics), indent=2) + "\n")
-    os.replace(tmp, run_dir / "metrics.json")
-    return run_dir / "metrics.json"
+    text = json.dumps(plain(metrics), indent=2) + "\n"
+    return atomic_write(run_dir / "metrics.json", lambda tmp: tmp.write_text(text))
 
 
 def _trained(t: dict) -> str:

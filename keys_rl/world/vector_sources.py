@@ -28,12 +28,12 @@ from __future__ import annotations
 import hashlib
 import itertools
 import os
-import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
 
+from keys_rl.atomic import atomic_write
 from keys_rl.conf import group_defaults
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.world.ontology import POSE_TOKEN
@@ -127,10 +127,11 @@ def _load_text_file(path, tokens: set[str], cache_dir, kind: str) -> WordVectors
     words, vectors = read_vec(path, tokens)
     if not words:
         raise ValueError(f"{label}: none of the {len(tokens)} requested words is in it; is it a word-vector file?")
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cache.with_name(f"{cache.stem}.{os.getpid()}.{time.monotonic_ns()}.tmp.npz")
-    np.savez(tmp, words=np.array(words), vectors=vectors)
-    os.replace(tmp, cache)
+    def write(tmp):
+        with open(tmp, "wb") as f:  # a file object: np.savez would add ".npz" to the temporary name
+            np.savez(f, words=np.array(words), vectors=vectors)
+
+    atomic_write(cache, write)
     return WordVectors(words, vectors, label)
 
 
