@@ -5,11 +5,15 @@ map of a batch once (stacks, multi-env batches, evaluation on held-out layouts).
 import pytest
 import torch
 from omegaconf import OmegaConf
+from tensordict.nn import TensorDictModule
+from torchrl.collectors import Collector
+from torchrl.objectives.value import GAE
 
 from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.envs import AgentStackEnv, make_env
 from keys_rl.evaluate import evaluate
-from keys_rl.nn import FastGCNPolicyNet, StackedPolicyNet, build_net, layout_groups, make_actor, shared_maps
+from keys_rl.nn import (FastGCNPolicyNet, GCNPolicyNet, StackedPolicyNet, build_net, layout_groups, make_actor,
+                        shared_maps)
 
 ROWS = (0, 1, 0, 2, 1, 0)  # a batch repeating three distinct maps: row b holds map ROWS[b]
 SMALL_NET = {"gcn_channels": [8], "mlp_channels": [8]}
@@ -145,3 +149,51 @@ def test_evaluation_on_held_out_layouts_propagates_each_layout_once(tiny_world, 
     propagated.clear()  # the whole protocol: every network pass of an evaluation shares the held-out maps
     evaluate(make_actor(build_net(SMALL_NET, vectors)), cfg, "unseen_env", 3 * U, batch_size=3 * U, progress=False)
     assert propagated and propagated[0] == U and max(propagated) <= U
+
+
+# ---------------------------------------------------------------- under torch.vmap (TorchRL's value estimators)
+
+
+def test_vmap_over_stacked_observations_gives_the_loop_s_logits_and_embeddings(tiny_world, vectors):
+    td = mixed_batch(tiny_world)  # repeated maps: the loop shares them, vmap takes the plain form
+    td[K.DONE][4] = True  # a done row: 0 logits in both forms
+    net = build_net(SMALL_NET, vectors)
+    args = (*obs(td), td[K.TARGET], td[K.ACTION_MASK], td[K.DONE])
+    stacked = [a.view(2, 3, *a.shape[1:]) for a in args]
+    loop = torch.stack([net(*(a[k] for a in stacked)) for k in range(2)])
+    vmapped = torch.vmap(net)(*stacked)
+    torch.testing.assert_close(vmapped, loop, rtol=1e-5, atol=1e-6)
+    assert bool((vmapped[1, 1] == 0).all()) and bool((vmapped[~stacked[4]] == 0).all())
+    embed = torch.vmap(net.embed)(*stacked[:3])
+    torch.testing.assert_close(embed, torch.stack([net.embed(*(a[k] for a in stacked[:3])) for k in range(2)]))
+    assert torch.vmap(lambda *m: torch.tensor(layout_groups(*m) is None))(*stacked[:3]).all()
+
+
+class _LogSumExpValue(torch.nn.Module):
+    """A throwaway critic on the policy network: the logsumexp of the allowed nodes' logits."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, node_class, edge_index, edge_mask, target, action_mask):
+        logits = self.net(node_class, edge_index, edge_mask, target, action_mask)
+        return logits.masked_fill(~action_mask, float("-inf")).logsumexp(-1, keepdim=True)
+
+
+def test_stock_gae_with_vmap_on_runs_a_critic_on_the_gcn(tiny_world, vectors):
+    net = build_net(SMALL_NET, vectors)
+    assert isinstance(net, FastGCNPolicyNet) and isinstance(net, GCNPolicyNet)
+    value = TensorDictModule(_LogSumExpValue(net), in_keys=[K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET,
+                                                           K.ACTION_MASK], out_keys=["state_value"])
+    env = SemanticMapEnv(batch_size=2, seed=0, world=tiny_world)
+    collector = Collector(env, make_actor(net), frames_per_batch=16, total_frames=16,
+                          auto_register_policy_transforms=False)
+    batch = next(iter(collector))
+    collector.shutdown()
+    assert batch.shape == (2, 8)
+    out = GAE(gamma=0.9, lmbda=0.95, value_network=value)(batch.clone())  # vmap on: TorchRL's default
+    loop = GAE(gamma=0.9, lmbda=0.95, value_network=value, deactivate_vmap=True)(batch.clone())
+    assert out["advantage"].shape == (2, 8, 1) and bool(out["advantage"].isfinite().all())
+    torch.testing.assert_close(out["advantage"], loop["advantage"], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(out["state_value"], loop["state_value"], rtol=1e-5, atol=1e-5)

@@ -24,6 +24,14 @@ builds for training, evaluation and checkpoints. The shortcuts:
   inside a batched rollout they get placeholder logits 0, and their action is never used.
   The first MLP layer on :math:`[\mathbf{z}_i \,\|\, \mathbf{z}_{\mathrm{target}}]` is split
   into a node half, computed once per distinct (map, node), and a target half, once per row.
+
+Under ``torch.vmap`` (TorchRL's value estimators vmap the value network by default) the
+shortcuts cannot run: they read tensors on the host to find shared maps and the nodes
+that need a logit. There (:func:`~keys_rl.nn.shared_maps.under_vmap`) :meth:`~FastGCNPolicyNet.forward`
+and :meth:`~FastGCNPolicyNet.embed` take the reference forms of
+:class:`~keys_rl.nn.gcn.GCNPolicyNet`, which have no data-dependent shapes, with the same
+0 outside ``action_mask`` and on done rows: the same outputs up to float rounding
+(``tests/test_shared_maps.py``).
 """
 
 from __future__ import annotations
@@ -32,7 +40,7 @@ import torch
 from torch import Tensor
 
 from keys_rl.nn.gcn import GCNPolicyNet, gcn_norm
-from keys_rl.nn.shared_maps import layout_groups
+from keys_rl.nn.shared_maps import layout_groups, under_vmap
 
 __all__ = ["FastGCNPolicyNet"]
 
@@ -92,6 +100,9 @@ class FastGCNPolicyNet(GCNPolicyNet):
             ``[len(rows), F]`` (or ``[B, N, F]`` when ``rows`` is None).
         """
         B, N = node_class.shape
+        if under_vmap():  # the reference form: no host reads, no data-dependent shapes
+            z = GCNPolicyNet.embed(self, node_class, edge_index, edge_mask)
+            return z if rows is None else z.reshape(B * N, -1).index_select(0, rows)
         if rows is None:
             groups = layout_groups(node_class, edge_index, edge_mask) if (
                 self.dedup_layouts if dedup is None else dedup) else None
@@ -108,8 +119,11 @@ class FastGCNPolicyNet(GCNPolicyNet):
         """:meth:`embed` of ``rows`` as ``(x [R, F], index [len(rows)])`` with ``embed(...) == x[index]``.
 
         ``x`` holds each distinct (map, node) once, so per-node work after the GCN (the
-        node half of the first MLP layer) can run on ``x`` before the gather.
+        node half of the first MLP layer) can run on ``x`` before the gather (under
+        ``torch.vmap``: ``x`` is ``embed(...)`` itself and ``index`` the identity).
         """
+        if under_vmap():
+            return self.embed(node_class, edge_index, edge_mask, rows), torch.arange(rows.numel(), device=rows.device)
         groups = layout_groups(node_class, edge_index, edge_mask) if (
             self.dedup_layouts if dedup is None else dedup) else None
         return self._embed_grouped((node_class, edge_index, edge_mask), groups, rows, used)
@@ -187,6 +201,10 @@ class FastGCNPolicyNet(GCNPolicyNet):
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor, action_mask: Tensor,
                 done: Tensor | None = None) -> Tensor:
+        if under_vmap():  # the reference forward (no host reads), with the fast form's zeros
+            logits = super().forward(node_class, edge_index, edge_mask, target)
+            keep = action_mask if done is None else action_mask & ~done.reshape(*action_mask.shape[:-1], 1)
+            return torch.where(keep, logits, 0.0)
         batch_shape, N = node_class.shape[:-1], node_class.shape[-1]
         node_class = node_class.reshape(-1, N)
         edge_index = edge_index.reshape(-1, 2, edge_index.shape[-1])

@@ -60,24 +60,30 @@ from keys_rl.errors import ConfigError
 __all__ = ["GCNLayer", "GCNPolicyNet", "gcn_norm"]
 
 
-def gcn_norm(edge_index: Tensor, edge_mask: Tensor, num_nodes: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+def gcn_norm(edge_index: Tensor, edge_mask: Tensor, num_nodes: int, *, padded: bool = False
+             ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     r"""Kipf's normalisation of a padded batch of undirected graphs, flattened into one graph.
 
     Row ``b``'s node ``i`` becomes node ``b * N + i``. Each stored edge ``(u, v)`` stands
     for both directions; self-loops given in ``edge_index`` are ignored (one self-loop per
     node is always added, as PyG's ``add_remaining_self_loops`` does); padding edges
-    (``edge_mask`` False) are dropped.
+    (``edge_mask`` False) are dropped, or with ``padded`` kept with weight 0.
 
     Args:
         edge_index: ``[B, 2, E]`` node indices within each row.
         edge_mask: ``[B, E]`` which edge slots hold an edge.
         num_nodes: ``N``, the node slots per row.
+        padded: keep every edge slot (a padding slot or stored self-loop becomes an edge
+            from its row's node 0 to itself with weight 0), so the output's shapes do not
+            depend on the data: the form that works under ``torch.vmap``. Adding its zero
+            terms leaves every propagated sum as it is.
 
     Returns:
         ``(target, source, weight, self_weight)``: for every *directed* edge
-        ``source -> target`` (flat node ids, ``2 E'`` of them) its weight
-        :math:`1/\sqrt{\hat d_s \hat d_t}`, and ``self_weight [B * N]`` :math:`= 1/\hat d_i`,
-        with :math:`\hat d_i` the degree of node :math:`i` plus one (its self-loop).
+        ``source -> target`` (flat node ids, ``2 E'`` of them, ``2 B E`` with ``padded``)
+        its weight :math:`1/\sqrt{\hat d_s \hat d_t}`, and ``self_weight [B * N]``
+        :math:`= 1/\hat d_i`, with :math:`\hat d_i` the degree of node :math:`i` plus one
+        (its self-loop).
 
     Shapes:
         - **input:** ``[B, 2, E]``, ``[B, E]``
@@ -90,15 +96,26 @@ def gcn_norm(edge_index: Tensor, edge_mask: Tensor, num_nodes: int) -> tuple[Ten
         ([1, 0], [0, 1])
         >>> [round(w, 4) for w in weight.tolist()], [round(w, 4) for w in self_weight.tolist()]
         ([0.5, 0.5], [0.5, 0.5, 1.0])
+        >>> w = gcn_norm(torch.tensor([[[0, 2], [1, 2]]]), torch.tensor([[True, True]]), 3, padded=True)[2]
+        >>> [round(x, 4) for x in w.tolist()]  # the stored self-loop 2 - 2 kept, with weight 0
+        [0.5, 0.0, 0.5, 0.0]
     """
     B = edge_index.shape[0]
     offset = (torch.arange(B, device=edge_index.device) * num_nodes)[:, None]
     u, v = edge_index[:, 0], edge_index[:, 1]
     keep = edge_mask & (u != v)
-    u, v = (u + offset)[keep], (v + offset)[keep]
-    count = torch.bincount(u, minlength=B * num_nodes) + torch.bincount(v, minlength=B * num_nodes)
+    if padded:
+        u, v = (torch.where(keep, u, 0) + offset).reshape(-1), (torch.where(keep, v, 0) + offset).reshape(-1)
+        ones = keep.reshape(-1).to(torch.long)
+        count = torch.zeros(B * num_nodes, dtype=torch.long, device=u.device)
+        count = count.index_add(0, u, ones).index_add(0, v, ones)
+    else:
+        u, v = (u + offset)[keep], (v + offset)[keep]
+        count = torch.bincount(u, minlength=B * num_nodes) + torch.bincount(v, minlength=B * num_nodes)
     inv_sqrt = (count + 1).to(torch.float32).rsqrt()
     w = inv_sqrt[u] * inv_sqrt[v]
+    if padded:
+        w = torch.where(keep.reshape(-1), w, 0.0)
     return torch.cat([v, u]), torch.cat([u, v]), torch.cat([w, w]), inv_sqrt.square()
 
 
@@ -149,7 +166,7 @@ class GCNLayer(nn.Module):
 
     def forward(self, x: Tensor, edge_index: Tensor, edge_mask: Tensor) -> Tensor:
         B, N, _ = x.shape
-        target, source, weight, self_weight = gcn_norm(edge_index, edge_mask, N)
+        target, source, weight, self_weight = gcn_norm(edge_index, edge_mask, N, padded=True)  # works under vmap
         h = self.lin(x).reshape(B * N, self.out_channels)  # X Theta, one row per flat node
         out = (h * self_weight[:, None]).index_add(0, target, h[source] * weight[:, None])  # sum over j of A_ij h_j
         return out.view(B, N, self.out_channels) + self.bias

@@ -9,6 +9,10 @@ linear form modulo :math:`2^{64}`, exact and independent of the summation order,
 CPU and GPU computes the same value), and every row is compared with its bucket's first
 row, so a hash collision can never merge different maps (exact sort-based grouping then
 takes over).
+
+All of this reads tensors on the host (``torch.equal``, ``torch.unique``), which
+``torch.vmap`` cannot batch (TorchRL's value estimators vmap the value network by
+default): :func:`under_vmap` tells the fast path to take the plain form there instead.
 """
 
 from __future__ import annotations
@@ -16,13 +20,29 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+from torch._C._functorch import TransformType, get_interpreter_stack
 
-__all__ = ["layout_groups"]
+__all__ = ["layout_groups", "under_vmap"]
 
 _HASH_WEIGHTS: dict = {}
 _SEED = 0x6B657973  # a fixed private generator: the global RNG is never touched
 _BLOCK_BYTES = 1 << 21  # rows compared at a time: a block and its gathered copy stay in cache
 _MIX = 0x9E3779B97F4A7C15 - 2**64  # odd 64-bit constant (as a signed int64) that chains the parts' hashes
+
+
+def under_vmap() -> bool:
+    """Whether the code runs inside ``torch.vmap`` (at any depth of ``torch.func`` transforms).
+
+    Under ``vmap`` a tensor's values cannot be read on the host (``torch.equal``,
+    ``.item()``, data-dependent shapes): the fast paths that do (:func:`layout_groups`,
+    :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet`) check this and take their plain form.
+
+    Example:
+        >>> import torch
+        >>> under_vmap(), torch.vmap(lambda x: x + under_vmap())(torch.zeros(2)).tolist()
+        (False, [1.0, 1.0])
+    """
+    return any(level.key() == TransformType.Vmap for level in get_interpreter_stack() or ())
 
 
 def _hash_weights(length: int, device) -> Tensor:
@@ -99,7 +119,8 @@ def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> 
         ``(first, inverse)``: ``first [U]`` one row index per distinct map (the first row
         holding it, in increasing order) and ``inverse [B]`` the position in ``first`` of
         every row's map, so ``node_class[first][inverse] == node_class``; ``None`` when
-        every row is its own map (nothing to share).
+        every row is its own map (nothing to share), and always under ``torch.vmap``
+        (:func:`under_vmap`: the search reads the host, which ``vmap`` cannot batch).
 
     Example:
         >>> import torch
@@ -110,7 +131,7 @@ def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> 
         ([0, 1], [0, 1, 0])
     """
     B = node_class.shape[0]
-    if B < 2:
+    if B < 2 or under_vmap():
         return None
     parts = (node_class.reshape(B, -1), edge_index.reshape(B, -1), edge_mask.reshape(B, -1))
     # every row equal to row 0: one fused comparison per tensor (free for the broadcast views of a fixed layout)
