@@ -69,3 +69,7 @@ PRIVILEGED_KEYS = (ORACLE_PROB, ORACLE_PAPER)
 PROXY_LABEL = "proxy_label"
 #: proxy pre-training weights ``[B, N]`` float (optional): how many poses each scored pose stands for (0: not scored)
 PROXY_WEIGHT = "proxy_weight"
+
+#: TorchRL's entries that mark trajectories: ``InitTracker``'s first-step flag, a collector's trajectory ids
+IS_INIT = "is_init"
+TRAJ_IDS = ("collector", "traj_ids")

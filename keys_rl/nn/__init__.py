@@ -1,7 +1,7 @@
 """keys_rl.nn: the policy network (reference and fast form, PyG-built variants), its sampling distribution and actor wrappers."""
 
 from keys_rl.nn.gcn import GCNLayer, GCNPolicyNet, gcn_norm
-from keys_rl.nn.shared_maps import layout_groups
+from keys_rl.nn.shared_maps import layout_groups, under_vmap
 from keys_rl.nn.fast_gcn import FastGCNPolicyNet
 from keys_rl.nn.pyg_data import graph_tensors, hetero_inputs, to_dense_logits, to_pyg_batch
 from keys_rl.nn.pyg import CONVS, HETERO_CONVS, PyGPolicyNet, make_conv
@@ -17,4 +17,4 @@ __all__ = ['CONVS', 'EpisodeParamsCache', 'FastGCNPolicyNet', 'GCNLayer', 'GCNPo
            'MODELS', 'POLICY_IN_KEYS', 'POLICY_NETS', 'PyGPolicyNet', 'StackedPolicyNet', 'WaveUniforms', 'build_actor',
            'build_net', 'gcn_norm', 'graph_tensors', 'hetero_inputs', 'inverse_cdf_sample', 'layout_groups',
            'make_actor', 'make_conv', 'masked_categorical_keys', 'masked_probs', 'policy_net', 'to_dense_logits',
-           'to_pyg_batch']
+           'to_pyg_batch', 'under_vmap']

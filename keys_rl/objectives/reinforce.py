@@ -16,10 +16,11 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from keys_rl import keys as K
-from keys_rl.errors import ConfigError, check_int
+from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.objectives.log_prob import (broadcast_params, episode_params, per_step_params, static_log_prob_entropy,
                                          step_log_prob_entropy)
 from keys_rl.objectives.returns import reward_to_go, valid_steps
+from keys_rl.objectives.trajectories import check_episode_rows, split_episodes
 
 __all__ = ["ADVANTAGE_BASELINES", "ReinforceLoss"]
 
@@ -32,7 +33,9 @@ class ReinforceLoss(LossModule):
 
     On a batch of ``B`` episodes stored as a rollout ``[B, T]`` (row ``b`` holds one
     episode from its first step; the steps after its first ``done`` are padding and carry
-    no weight), with the reward-to-go :math:`G_{b,t} = \sum_{k \ge t} \gamma^{k-t} r_{b,k}`
+    no weight; a TorchRL collector's batch, whose rows hold several episodes or start
+    mid-episode, is first cut into such rows: see *Collector batches* below), with the
+    reward-to-go :math:`G_{b,t} = \sum_{k \ge t} \gamma^{k-t} r_{b,k}`
     and a baseline :math:`\beta_{b,t}`,
 
     .. math::
@@ -85,13 +88,28 @@ class ReinforceLoss(LossModule):
             become ``[groups]`` vectors, with ``group_loss`` (each agent's own loss, logged only)
             beside them.
 
+    Collector batches: a batch holding ``("collector", "traj_ids")`` (what every TorchRL
+    collector writes) is split into episodes by
+    :func:`~keys_rl.objectives.trajectories.split_episodes`: every frame of every episode
+    that starts in the batch and ends with ``done`` is used (``B`` above is then their
+    number ``E``: the objective and ``batch_mean`` average over episodes, not rows); the
+    frames of the others (the unfinished end of a row, the end of an episode begun in an
+    earlier batch) are dropped and counted in ``frames_dropped``. A batch without them must
+    hold whole-episode rows, and is refused where it shows otherwise
+    (:func:`~keys_rl.objectives.trajectories.check_episode_rows`). A replay buffer's flat
+    sample ``[M]`` has no rows of consecutive steps: store each collected ``[B, T]`` batch as
+    one item (``rb.add(batch)``) and pass ``rb.sample(k).reshape(-1, T)``.
+
     Input keys (rename with :meth:`set_keys`): ``action``, ``("next", "reward")``,
-    ``("next", "done")`` and the actor's ``in_keys`` (observations and ``action_mask``).
+    ``("next", "done")``, the actor's ``in_keys`` (observations and ``action_mask``) and, to
+    find episodes, ``("collector", "traj_ids")``, ``is_init`` and ``step_count`` where present.
 
     Returns:
         a TensorDict with ``loss_objective``, ``loss_entropy`` (if ``entropy_coeff > 0``)
         and, for logging, ``entropy``, ``return`` (mean :math:`G_0`) and ``baseline``
-        (mean :math:`\beta` over valid steps), all scalars.
+        (mean :math:`\beta` over valid steps), all scalars, and ``episodes`` (the
+        episodes used) and ``frames_dropped`` (the frames of a collector batch in none of
+        them; 0 for whole-episode rows), two int64 scalars.
 
     Example:
         >>> import torch
@@ -115,11 +133,20 @@ class ReinforceLoss(LossModule):
             action: the stored action. Defaults to ``"action"``.
             reward: the reward, read under ``"next"``. Defaults to ``"reward"``.
             done: the done flag, read under ``"next"``. Defaults to ``"done"``.
+            traj_ids: a collector's trajectory ids: the batch holds several episodes per
+                row. Defaults to ``("collector", "traj_ids")``.
+            is_init: TorchRL's ``InitTracker`` flag of an episode's first step. Defaults
+                to ``"is_init"``.
+            step_count: the env's step counter, 0 at an episode's first step (read where
+                ``is_init`` is absent). Defaults to ``"step_count"``.
         """
 
         action: NestedKey = K.ACTION
         reward: NestedKey = K.REWARD
         done: NestedKey = K.DONE
+        traj_ids: NestedKey = K.TRAJ_IDS
+        is_init: NestedKey = K.IS_INIT
+        step_count: NestedKey = K.STEP_COUNT
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -169,7 +196,8 @@ class ReinforceLoss(LossModule):
     @property
     def out_keys(self):
         keys = ["loss_objective"] + (["loss_entropy"] if self.entropy_coeff > 0 else [])
-        return keys + ["entropy", "return", "baseline"] + (["group_loss"] if self.groups > 1 else [])
+        return keys + ["entropy", "return", "baseline", "episodes", "frames_dropped"] + (
+            ["group_loss"] if self.groups > 1 else [])
 
     # ------------------------------------------------------------- the loss
     def forward(self, tensordict: TensorDictBase, episode_params: TensorDictBase | None = None) -> TensorDictBase:
@@ -185,6 +213,7 @@ class ReinforceLoss(LossModule):
         """
         self._check(tensordict, episode_params)
         keys = self.tensor_keys
+        tensordict, dropped = self._episodes(tensordict, episode_params)
         B = tensordict.shape[0] // self.groups  # rows per agent
         # returns: reward-to-go over each episode's own steps
         valid = valid_steps(self._get(tensordict, ("next", keys.done), "done"))
@@ -201,6 +230,8 @@ class ReinforceLoss(LossModule):
         if self.entropy_coeff > 0:
             out["loss_entropy"] = -self.entropy_coeff * entropy.sum() / B
         out.update(self._statistics(terms, entropy, returns, baseline, valid))
+        out["episodes"] = torch.tensor(tensordict.shape[0])
+        out["frames_dropped"] = torch.tensor(dropped)
         if self.baseline == "running_mean" and self.training:
             self._update_running(self._per_agent(returns), self._per_agent(valid))
         return TensorDict(out, batch_size=[])
@@ -209,10 +240,30 @@ class ReinforceLoss(LossModule):
         if episode_params is not None and not self.episode_static:
             raise ValueError("ReinforceLoss: episode_params need episode_static=True.")
         if tensordict.ndim != 2:
-            raise ValueError(f"ReinforceLoss expects a rollout of batch size [B, T], got {list(tensordict.batch_size)}.")
+            raise ValueError(
+                f"ReinforceLoss expects a rollout of batch size [B, T] (rows of consecutive steps), got "
+                f"{list(tensordict.batch_size)}. A replay buffer's flat sample [M] loses the rows: store each collected "
+                "[B, T] batch as one item (ReplayBuffer(storage=LazyTensorStorage(n)); rb.add(batch)) and pass "
+                "rb.sample(k).reshape(-1, T); or pass the collector's batches as they come.")
         if tensordict.shape[0] % self.groups:
             raise ValueError(f"ReinforceLoss(groups={self.groups}) needs a multiple of {self.groups} rows, "
                              f"got {tensordict.shape[0]}.")
+
+    def _episodes(self, tensordict: TensorDictBase, episode_params: TensorDictBase | None
+                  ) -> tuple[TensorDictBase, int]:
+        """``(rows, dropped)``: whole-episode rows (checked), or a collector batch's episodes and its frames in none."""
+        keys = self.tensor_keys
+        done_key = ("next", keys.done)
+        self._get(tensordict, done_key, "done")
+        if tensordict.get(keys.traj_ids, None) is None:
+            check_episode_rows(tensordict, done_key=done_key, init_key=keys.is_init, step_key=keys.step_count)
+            return tensordict, 0
+        if self.groups > 1 or episode_params is not None:
+            raise KeysRLError(f"ReinforceLoss: a collector batch (it holds {keys.traj_ids!r}) is split into episodes, "
+                              "so it takes neither groups > 1 (a stack's rows per agent) nor episode_params (one per "
+                              "row). Fix: pass whole-episode rows (keys_rl.rollout.rollout_episodes) for those.")
+        return split_episodes(tensordict, done_key=done_key, traj_key=keys.traj_ids, init_key=keys.is_init,
+                              step_key=keys.step_count)
 
     @staticmethod
     def _get(tensordict: TensorDictBase, key, name: str) -> torch.Tensor:
