@@ -78,6 +78,7 @@ def test_a_collector_batch_uses_every_frame_of_its_complete_episodes(tiny_world,
     for k, batch in enumerate(batches):
         episodes = reference_episodes(batch)
         used = sum(len(e) for e in episodes)
+        assert not bool(batch[K.DONE].any())  # the policy's done input: a collector resets done rows first
         assert episodes and used < batch.numel()  # something is dropped: an unfinished end, an earlier episode's end
         if k:  # a later batch: some row starts mid-episode
             assert bool((batch[K.STEP_COUNT][:, 0] > 0).any())

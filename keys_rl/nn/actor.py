@@ -23,7 +23,8 @@ from keys_rl.world import class_vectors
 
 __all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "build_actor", "build_net", "make_actor", "policy_net"]
 
-#: observation keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`
+#: the keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`: the observations and ``done``
+#: (not an observation, only which rows to skip: see :func:`make_actor`)
 POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)
 
 
@@ -37,6 +38,17 @@ def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K
     writes its log-probability to ``action_log_prob``. It samples by default (the paper
     samples goals from the policy, also at evaluation); under
     ``set_exploration_type(ExplorationType.DETERMINISTIC)`` it takes the mode.
+
+    The default ``in_keys`` (:data:`POLICY_IN_KEYS`) end with the root ``done``. It is no
+    observation: a row that is done has ended its episode and waits for the other rows of
+    its batch (a wave of :func:`keys_rl.rollout.rollout_episodes`, or ``env.rollout(...,
+    break_when_all_done=True)``); its action is never used, since the env does not step it.
+    :class:`~keys_rl.nn.FastGCNPolicyNet` skips such rows (logits 0), so a wave's last steps
+    cost only the rows still playing; on every row that is not done the logits are the same
+    with or without it. Neither TorchRL's ``is_init`` (an episode's *first* step) nor the
+    env's ``step_count`` (an episode that succeeds ends below the budget) tells that a row
+    has ended. A TorchRL collector resets a done row before the policy sees it, so there
+    ``done`` is False on every row and nothing is skipped.
 
     Args:
         net: a module mapping ``in_keys`` (positionally) to logits ``[*, N]``.
