@@ -85,6 +85,8 @@ def test_a_collector_batch_uses_every_frame_of_its_complete_episodes(tiny_world,
         out = loss(batch)
         assert out["episodes"].item() == len(episodes) and out["frames_dropped"].item() == batch.numel() - used
         torch.testing.assert_close(out["loss_objective"], reference_loss(actor, batch, episodes, 0.9, baseline))
+        static = ReinforceLoss(actor, gamma=0.9, baseline=baseline, horizon=BUDGET, episode_static=True)(batch)
+        torch.testing.assert_close(static["loss_objective"], out["loss_objective"])  # each episode's first step
 
 
 def test_init_tracker_marks_the_starts_as_the_step_counter_does(tiny_world, vectors):
