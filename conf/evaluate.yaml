@@ -20,6 +20,7 @@ eval:
   path: true            # random start pose; also report path length and SPL (cheap; keys_rl.evaluate docstring)
   map: null             # a keys_rl.map file to play on instead of the generated layouts (examples/apartment.json)
   allow_extra_classes: true  # keep the map's landmark classes outside the ontology (never spawn sites); false: refuse
+  vectors: null         # the vector file a checkpoint was trained with, if it moved (only classes new to it read it)
   progress: true
 
 hydra:

@@ -15,9 +15,11 @@ it loads with ``torch.load(weights_only=True)``, never unpickling code)::
     }
 
 The word vectors travel inside the weights (``class_vectors`` buffer), so loading needs
-neither the vector files nor network access. To ask a policy about a word outside its class table
-(:mod:`keys_rl.query`), :func:`extended_class_vectors` appends the word's vector from the
-checkpoint's own vocabulary config, which must reproduce the stored rows. Loading refuses a checkpoint whose
+neither the vector files nor network access. To evaluate or query a policy on other classes
+(a user's ontology with new unseen targets or furniture, a map's extra landmarks, any word),
+:func:`match_policy_classes` rebuilds its class table by class name: known classes keep their
+stored vectors, new ones come from the checkpoint's own vocabulary config, which must reproduce
+the stored rows. Training-time loading (:func:`load_weights`, resume) refuses a checkpoint whose
 architecture, word vectors or ontology classes differ from what the caller expects, with
 a :class:`CheckpointMismatchError` naming the field, both values and a fix.
 
@@ -37,6 +39,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -47,16 +50,16 @@ from keys_rl.atomic import atomic_write
 from keys_rl.conf import group_defaults
 from keys_rl.errors import KeysRLError
 from keys_rl.jsonio import plain
-from keys_rl.nn import MODELS, build_net, make_actor, policy_net
-from keys_rl.world import VOCAB_DEFAULTS, UnknownWordError, class_vectors
+from keys_rl.nn import MODELS, POLICY_NETS, build_net, make_actor, policy_net
+from keys_rl.world import VOCAB_DEFAULTS, VectorFileNotFoundError, match_class_vectors
 
 __all__ = [
     "CheckpointMismatchError",
     "check_compatible",
-    "extended_class_vectors",
     "load_checkpoint",
     "load_policy",
     "load_weights",
+    "match_policy_classes",
     "save_checkpoint",
 ]
 
@@ -224,12 +227,14 @@ def load_policy(path, device="cpu", *, model_cfg=None, vocab_cfg=None, ontology=
     Returns:
         A :func:`~keys_rl.nn.make_actor` actor in eval mode that samples goals (use
         ``set_exploration_type(ExplorationType.DETERMINISTIC)`` for the mode). Its
-        ``checkpoint`` attribute holds the stored metadata (without the weights).
+        ``checkpoint`` attribute holds the stored metadata (without the weights), ``class_names``
+        the names of its class-table rows (for :func:`match_policy_classes`).
     """
     payload = load_checkpoint(path)
     check_compatible(payload, model_cfg=model_cfg, vocab_cfg=vocab_cfg, ontology=ontology, path=path)
     actor = make_actor(_net_from_payload(payload, path)).to(device).eval()
     actor.checkpoint = {k: v for k, v in payload.items() if k != "state_dict"}
+    actor.class_names = tuple(payload["ontology"]["classes"])
     return actor
 
 
@@ -254,50 +259,63 @@ def load_weights(actor: nn.Module, path, *, model_cfg=None, vocab_cfg=None, onto
     return {k: v for k, v in payload.items() if k != "state_dict"}
 
 
-def extended_class_vectors(stored: torch.Tensor, classes: Sequence[str], vocab) -> torch.Tensor:
-    """The network's class table ``stored [C, d]`` followed by the vectors of ``classes[C:]``.
+def match_policy_classes(policy, classes: Sequence[str], vocab=None):
+    """``policy`` with its frozen class table rebuilt for ``classes`` by class name (evaluation, queries).
 
-    The new rows come from ``vocab`` (the checkpoint's ``vocab`` config: source, path,
-    preprocessing), which must reproduce the stored rows, so that the new words live in
-    the space the policy was trained in.
+    Classes the policy knows keep their stored vectors bit for bit (in ``classes``' order, so a
+    reordered ontology scores a same-named class the same); new classes (unseen targets, furniture,
+    a map's extra landmarks, a query word) get vectors from the checkpoint's own vocabulary
+    (:func:`~keys_rl.world.match_class_vectors`). Training-time loads (:func:`load_weights`, resume)
+    stay strict: they never call this.
 
     Args:
-        stored: ``[C, d]`` the network's ``class_vectors`` buffer.
-        classes: the full class table; its first ``C`` names are the stored rows.
-        vocab: a ``vocab`` config (mapping or source name) or ``None`` (bundled).
+        policy: an actor holding one of :data:`~keys_rl.nn.POLICY_NETS` (e.g. from :func:`load_policy`,
+            whose ``class_names`` attribute names its rows); anything else is returned as is. An actor
+            without ``class_names`` is taken to have the first ``C`` names of ``classes``.
+        classes: the class list of the ontology (or map) the policy will read.
+        vocab: fields replacing the checkpoint's stored ``vocab`` config, e.g. ``{"path": FILE}`` when its
+            vector file moved (for an actor without one: its vocab config; a bare string is a source name).
 
     Returns:
-        ``[len(classes), d]`` float32.
+        ``policy`` itself if nothing changes, else a copy whose ``class_names`` are ``classes`` and whose
+        ``new_classes`` attribute names the classes new to the checkpoint.
 
     Raises:
-        KeysRLError: a new word has no vector (the message names it and the closest known
-            words), or the vocabulary does not reproduce the stored rows.
+        KeysRLError: a new class has no word vector (named, with the closest known words), or its
+            vocabulary's vector file is missing or gives other vectors for the stored classes.
 
     Example:
-        >>> from keys_rl.world import class_vectors
-        >>> base = class_vectors(["<pose>", "sofa", "keys"])
-        >>> extended_class_vectors(base, ["<pose>", "sofa", "keys", "wallet"], None).shape
-        torch.Size([4, 50])
+        >>> from keys_rl.nn import build_actor
+        >>> from keys_rl.world import Ontology
+        >>> onto = Ontology.load("paper")
+        >>> actor = build_actor({}, None, onto)
+        >>> mine = [*onto.classes, "passport"]
+        >>> match_policy_classes(actor, mine).new_classes
+        ('passport',)
     """
-    C = stored.shape[0]
+    nets = [m for m in policy.modules() if isinstance(m, POLICY_NETS)] if isinstance(policy, nn.Module) else []
+    if not nets:
+        return policy
     classes = list(classes)
-    if len(classes) <= C:
-        return stored
+    known = list(getattr(policy, "class_names", None) or classes[:nets[0].num_classes])
+    if known == classes:
+        return policy
+    meta = getattr(policy, "checkpoint", None) or {}
+    override = {"source": vocab} if isinstance(vocab, str) else plain(vocab or {})
+    spec = vocab_spec({**(meta.get("vocab") or {}), **override})
     try:
-        table = class_vectors(classes, vocab).to(stored.device)
-    except UnknownWordError as err:
-        word = classes[-1] if err.name is None else err.name
-        token = f" (its token {err.word!r} has none)" if err.word != word else ""
+        table, _ = match_class_vectors(nets[0].class_vectors, known, classes, spec)
+    except VectorFileNotFoundError:
         raise KeysRLError(
-            f"the word {word!r} has no word vector in the {err.source}{token}, the vocabulary the policy reads, "
-            f"so the policy cannot be asked about it. Closest known words: {', '.join(err.suggestions) or '(none)'}. "
-            "Fix: ask for one of them or for a synonym the vocabulary knows (vocab=glove or vocab=fasttext "
-            "checkpoints know many more words)."
+            f"the classes {[c for c in classes if c not in known]} are new to the policy (its own classes' vectors "
+            "travel in the checkpoint), so their vectors must come from the vector file it was trained with, "
+            f"{spec['path']!r}, which does not exist here. Fix: pass that file (keys_rl.evaluate eval.vectors=FILE, "
+            "keys_rl.query --vectors FILE), or use only classes the policy knows."
         ) from None
-    if table.shape[1] != stored.shape[1] or not torch.allclose(table[:C], stored, atol=1e-5, rtol=1e-4):
-        raise KeysRLError(
-            f"the vocabulary {vocab!r} gives different vectors for the policy's own classes than the ones stored in "
-            "its checkpoint, so a new word would be embedded in another space. Fix: make vocab.path point to the "
-            "vector file the policy was trained with."
-        )
-    return torch.cat([stored, table[C:]])
+    original = (meta.get("ontology") or {}).get("classes") or [c for c in known if c not in getattr(policy, "new_classes", ())]
+    out = copy.deepcopy(policy)
+    for net in out.modules():
+        if isinstance(net, POLICY_NETS):
+            net.class_vectors = table.to(net.class_vectors.device)
+    out.class_names, out.new_classes = tuple(classes), tuple(c for c in classes if c not in set(original))
+    return out

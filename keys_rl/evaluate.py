@@ -23,6 +23,13 @@ names them): never spawn sites, so the oracles score them 0, and a learned polic
 their word vectors from its checkpoint's vocabulary. The summary is printed and written
 to ``metrics.json`` in the Hydra run directory (``outputs/evaluate/<date>/<time>/``).
 
+**Another ontology** (``env.ontology=mine.yaml``, e.g. new unseen targets and furniture;
+docs/ontologies.md): a learned policy's class table is rebuilt by class name
+(:func:`~keys_rl.checkpoint.match_policy_classes`): classes the checkpoint knows keep their
+stored vectors, new ones get vectors from its vocabulary (``eval.vectors=FILE`` if its vector
+file moved), and only classes it cannot embed are refused. ``metrics.json`` lists them under
+``new_classes`` and a note names them.
+
 Example:
     >>> from omegaconf import OmegaConf
     >>> from keys_rl.baselines import make_baseline
@@ -34,7 +41,6 @@ Example:
 
 from __future__ import annotations
 
-import copy
 import json
 from pathlib import Path
 
@@ -45,7 +51,7 @@ from omegaconf import OmegaConf
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
-from keys_rl.checkpoint import extended_class_vectors, load_policy, vocab_spec
+from keys_rl.checkpoint import load_policy, match_policy_classes
 from keys_rl.cli import check_overrides, run_cli
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
@@ -56,25 +62,30 @@ from keys_rl.runtime import configure_process
 from keys_rl.world import SemanticMap, as_ontology, load_map
 
 __all__ = ["episode_cached", "evaluate", "extra_class_note", "load_policy_checkpoint", "main", "needs_privileged",
-           "resolve_policy"]
+           "new_class_note", "resolve_policy"]
 
 
-def load_policy_checkpoint(path, device="cpu", ontology=None):
+def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None):
     """Loads a learned policy from a checkpoint file (:func:`keys_rl.checkpoint.load_policy`).
 
     Args:
         path: the checkpoint file.
         device: where to put the policy.
-        ontology: if given, the checkpoint's classes must be this ontology's.
+        ontology: if given, the policy's class table is rebuilt for its classes by name
+            (:func:`~keys_rl.checkpoint.match_policy_classes`; new classes need word vectors).
+        vectors: the vector file the checkpoint was trained with, if it moved (only classes
+            new to the checkpoint read it).
     """
-    kwargs = {} if ontology is None else {"ontology": ontology}
-    return load_policy(path, device=device, **kwargs)
+    actor = load_policy(path, device=device)
+    if ontology is None:
+        return actor
+    return _with_classes(actor, as_ontology(ontology).classes, vectors, f"ontology {as_ontology(ontology).name!r}")
 
 
-def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None):
+def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vectors=None):
     """A policy module from a baseline name, a checkpoint path, or a module (returned as is).
 
-    ``ontology`` is handed to :func:`load_policy_checkpoint` for its compatibility check.
+    ``ontology`` and ``vectors`` are handed to :func:`load_policy_checkpoint` (class table matched by name).
 
     Returns:
         ``(module, name)``.
@@ -86,7 +97,7 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None):
         return make_baseline(text, seed=seed), text
     path = Path(text).expanduser()
     if path.is_file():
-        return load_policy_checkpoint(path, device, ontology), text
+        return load_policy_checkpoint(path, device, ontology, vectors), text
     if path.suffix or "/" in text or "\\" in text:
         raise ConfigError("policy", text, "a baseline name or the path of an existing checkpoint file",
                           f"no file {path.resolve()} exists; check the path")
@@ -117,7 +128,7 @@ def needs_privileged(policy) -> tuple[str, ...] | bool:
 def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, seed: int = 0,
              batch_size: int = 1000, device="cpu", fresh_layouts: bool | None = None, progress: bool = True,
              deterministic: bool = False, policy_name: str | None = None, path: bool = True,
-             map=None, allow_extra_classes: bool = True) -> dict:
+             map=None, allow_extra_classes: bool = True, vectors=None) -> dict:
     """Evaluates ``policy`` on one evaluation set; returns :func:`~keys_rl.evaluation.summarize`'s metrics.
 
     Args:
@@ -139,20 +150,25 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
             still pick the hidden spawn models.
         allow_extra_classes: keep the map's landmark classes that the ontology lacks (never
             spawn sites; a learned policy gets their word vectors); False refuses such a map.
+        vectors: the word-vector file a checkpoint was trained with, if it moved (classes new to
+            the checkpoint read their vectors from it; default: the path stored in the checkpoint).
 
     Returns:
         The metrics dict, plus ``seed``, ``batch_size``, ``deterministic``, ``budget``,
         ``mask_visited`` and ``env_id`` (the training id of ``env_cfg``); with ``path`` or
         ``map`` also ``path``, ``start_pose`` and ``map`` (the map's source, or None); with ``map``
-        also ``extra_classes`` (the map's classes outside the ontology).
+        also ``extra_classes`` (the map's classes outside the ontology); for a learned policy
+        ``new_classes`` (the classes its checkpoint did not know, embedded with its vocabulary).
     """
     # ------------------------------------------------------------------ build
-    onto = env_cfg["ontology"]
-    module, name = resolve_policy(policy, seed=seed, device=device,
-                                  ontology=as_ontology(onto))
+    onto = as_ontology(env_cfg["ontology"])
+    module, name = resolve_policy(policy, seed=seed, device=device, ontology=onto, vectors=vectors)
+    module = _with_classes(module, onto.classes, vectors, f"ontology {onto.name!r}")  # (an actor passed in)
     env, smap = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
                           fresh_layouts=fresh_layouts, path=path, map_=map, allow_extra_classes=allow_extra_classes)
-    module = _with_map_classes(module, smap)
+    if smap is not None and smap.extra_classes:
+        module = _with_classes(module, smap.classes, vectors, f"map {smap.source!r} (landmark classes outside the "
+                               f"ontology: {list(smap.extra_classes)})")
     if hasattr(module, "to"):
         module = module.to(device)
     # ------------------------------------------------------------------ play
@@ -164,6 +180,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         extra.update({"path": path, "start_pose": env.start_pose, "map": None if smap is None else smap.source})
     if smap is not None:
         extra["extra_classes"] = list(smap.extra_classes)
+    if _nets(module):
+        extra["new_classes"] = list(getattr(module, "new_classes", ()))
     return summarize(results, env.ontology, policy_name or name, env_set, extra)
 
 
@@ -221,23 +239,31 @@ def extra_class_note(metrics: dict) -> str | None:
             "reads their word vectors (eval.allow_extra_classes=false refuses such a map).")
 
 
-def _with_map_classes(module, smap: SemanticMap | None):
-    """``module``, or for a learned policy on a map with extra classes a copy whose class table also holds them
-    (vectors from the checkpoint's vocabulary, :func:`~keys_rl.checkpoint.extended_class_vectors`)."""
-    nets = [m for m in module.modules() if isinstance(m, POLICY_NETS)] if hasattr(module, "modules") else []
-    if smap is None or not smap.extra_classes or not nets:
-        return module
-    vocab = vocab_spec((getattr(module, "checkpoint", None) or {}).get("vocab"))
+def new_class_note(metrics: dict) -> str | None:
+    """The note printed when a learned policy met classes new to its checkpoint (``None`` without any).
+
+    Example:
+        >>> new_class_note({"new_classes": ["passport"]})[:53]
+        'note: classes new to the checkpoint, embedded with it'
+    """
+    if not metrics.get("new_classes"):
+        return None
+    return (f"note: classes new to the checkpoint, embedded with its own vocabulary (known classes keep their "
+            f"stored vectors): {metrics['new_classes']}.")
+
+
+def _nets(module) -> list:
+    return [m for m in module.modules() if isinstance(m, POLICY_NETS)] if hasattr(module, "modules") else []
+
+
+def _with_classes(module, classes, vectors, what: str):
+    """``module``, or for a learned policy a copy whose class table is matched to ``classes`` by name
+    (:func:`~keys_rl.checkpoint.match_policy_classes`); an error says that ``what`` brought the new classes."""
     try:
-        table = extended_class_vectors(nets[0].class_vectors, smap.classes, vocab)
+        return match_policy_classes(module, classes, None if vectors is None else {"path": vectors})
     except KeysRLError as err:
-        raise KeysRLError(f"map {smap.source!r} has landmark classes outside the ontology "
-                          f"{list(smap.extra_classes)}, which the policy reads as word vectors: {err}") from None
-    module = copy.deepcopy(module)
-    for net in module.modules():
-        if isinstance(net, POLICY_NETS):
-            net.class_vectors = table.to(net.class_vectors.device)
-    return module
+        raise KeysRLError(f"{what} has classes the policy's checkpoint does not know, which it reads as word "
+                          f"vectors: {err}") from None
 
 
 @hydra.main(version_base=None, config_path="../conf", config_name="evaluate")
@@ -252,14 +278,15 @@ def main(cfg) -> dict:
     metrics = evaluate(
         cfg.policy, cfg.env, e.env_set, e.episodes, seed=cfg.seed, batch_size=e.batch_size, device=cfg.device,
         fresh_layouts=e.fresh_layouts, progress=e.progress, deterministic=e.deterministic,
-        path=e.path, map=e.map, allow_extra_classes=e.allow_extra_classes,
+        path=e.path, map=e.map, allow_extra_classes=e.allow_extra_classes, vectors=e.vectors,
     )
     # ------------------------------------------------------------------ finish
     metrics["config"] = OmegaConf.to_container(cfg, resolve=True)
     path = Path(HydraConfig.get().runtime.output_dir) / "metrics.json"
     path.write_text(json.dumps(plain(metrics), indent=2) + "\n")
-    if extra_class_note(metrics):
-        print(extra_class_note(metrics))
+    for note in (extra_class_note(metrics), new_class_note(metrics)):
+        if note:
+            print(note)
     print(format_summary(metrics))
     print(f"metrics: {path}")
     return metrics

@@ -20,14 +20,15 @@ every pose node of the map:
 
 **Any word.** The GCN reads word vectors only, so a learned policy can be asked about
 any word its vocabulary has — an ontology target, an unseen target of the ontology
-(``wallet``), or a word that is no class at all (``passport``). The map's class table
-is extended with the word (:meth:`SemanticMap.with_classes
-<keys_rl.world.maps.SemanticMap.with_classes>`) and the network's frozen class table
-with the word's vector, taken from the checkpoint's own vocabulary config
-(``payload["vocab"]``: source, file, preprocessing) and checked to reproduce the stored
-rows (:func:`keys_rl.checkpoint.extended_class_vectors`). A word without a vector is an error that names the closest known words. The
-oracles need the hidden spawn model, which exists only for the ontology's target
-classes.
+(``wallet``), or a word that is no class at all (``passport``), and on a map of another
+ontology (``--ontology mine.yaml``). The map's class table is extended with the word
+(:meth:`SemanticMap.with_classes <keys_rl.world.maps.SemanticMap.with_classes>`) and the
+network's frozen class table is rebuilt for it by class name, as evaluation does
+(:func:`keys_rl.checkpoint.match_policy_classes`): known classes keep their stored vectors,
+new ones come from the checkpoint's own vocabulary config (``payload["vocab"]``: source,
+file, preprocessing), checked to reproduce the stored rows. A word without a vector is an
+error that names the closest known words. The oracles need the hidden spawn model, which
+exists only for the ontology's target classes.
 
 Command line::
 
@@ -52,7 +53,6 @@ Example:
 from __future__ import annotations
 
 import argparse
-import copy
 import difflib
 import json
 import sys
@@ -63,13 +63,13 @@ import torch
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES
-from keys_rl.checkpoint import extended_class_vectors, load_checkpoint, load_policy, vocab_spec
+from keys_rl.checkpoint import load_checkpoint, load_policy, match_policy_classes
 from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import policy_net
 from keys_rl.query_plot import format_ranking, plot_file, plot_query
-from keys_rl.world import (Ontology, SemanticMap, VectorFileNotFoundError, as_ontology, format_plausibility, load_map,
-                           map_oracle_scores, plausibility)
+from keys_rl.world import (Ontology, SemanticMap, as_ontology, format_plausibility, load_map, map_oracle_scores,
+                           plausibility)
 
 __all__ = ["DEFAULT_CHECKPOINT", "QueryResult", "format_ranking", "main", "plausibility_of", "query", "rank"]
 
@@ -166,26 +166,21 @@ def _payload_ontology(payload: dict, path) -> Ontology:
     return onto
 
 
-def _learned(policy, ontology, vocab):
-    """``(net, description, ontology, vocab spec, checkpoint classes or None)`` for a learned policy."""
+def _learned(policy, ontology):
+    """``(actor, description, ontology)`` for a learned policy (a checkpoint: its own ontology unless one is given)."""
     if isinstance(policy, (str, Path)):
         path = Path(policy).expanduser()
         payload = load_checkpoint(path)
         onto = as_ontology(ontology) if ontology is not None else _payload_ontology(payload, path)
-        actor = load_policy(path, ontology=onto)
-        spec = vocab_spec({**payload["vocab"], **({"source": vocab} if isinstance(vocab, str) else dict(vocab or {}))})
-        return policy_net(actor), str(policy), onto, spec, list(payload["ontology"]["classes"])
+        return load_policy(path), str(policy), onto
     try:
-        net = policy_net(policy)
+        policy_net(policy)
     except (TypeError, AttributeError):
         raise KeysRLError(
             f"policy {type(policy).__name__} is neither a baseline name ({', '.join(BASELINES)}), a checkpoint "
             "path, nor an actor holding a keys_rl policy network (GCNPolicyNet or PyGPolicyNet)."
         ) from None
-    meta = getattr(policy, "checkpoint", None) or {}
-    spec = vocab_spec(vocab if vocab is not None else meta.get("vocab"))
-    classes = list(meta["ontology"]["classes"]) if "ontology" in meta else None
-    return net, type(policy).__name__, as_ontology(ontology), spec, classes
+    return policy, type(policy).__name__, as_ontology(ontology)
 
 
 def _target_status(onto: Ontology, name: str, cid: int) -> str:
@@ -206,10 +201,11 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         policy: a baseline name (``"oracle"``, ``"oracle_paper"``, ``"random"``), the path
             of a policy checkpoint, or an actor / network (:class:`~keys_rl.nn.GCNPolicyNet`, :class:`~keys_rl.nn.PyGPolicyNet`).
         env_id: environment id of the hidden spawn model (oracles only).
-        ontology: the ontology (default: the checkpoint's; ``"paper"`` otherwise).
+        ontology: the ontology of the map (default: the checkpoint's; ``"paper"`` otherwise); another
+            one than the checkpoint's is matched by class name (module docstring).
         vocab: vocabulary config for an actor without checkpoint metadata (default: bundled); for a
             checkpoint, fields that replace its stored ones, e.g. ``{"path": FILE}`` when its vector
-            file moved (only words new to the policy need the file).
+            file moved (only classes new to the policy need the file).
 
     Returns:
         A :class:`QueryResult`.
@@ -230,9 +226,9 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         raise KeysRLError(f"policy {text!r} is neither a baseline ({', '.join(BASELINES)}) nor a checkpoint file. "
                           + (f"Did you mean {close[0]!r}?" if close else "Fix: --policy oracle or --checkpoint FILE."))
     if kind == "learned":
-        net, description, onto, vocab_cfg, ckpt_classes = _learned(policy, ontology, vocab)
+        actor, description, onto = _learned(policy, ontology)
     else:
-        net, description, onto, vocab_cfg, ckpt_classes = None, kind, as_ontology(ontology), None, None
+        actor, description, onto = None, kind, as_ontology(ontology)
     smap = _load(map, onto, False)  # (the vectors of classes new to a policy are checked when its table grows)
     extended = smap.with_classes([target])
     cid = extended.class_id(target)
@@ -241,13 +237,7 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
     P = smap.num_poses
     logits = None
     if kind == "learned":
-        if ckpt_classes is not None and list(extended.classes[:len(ckpt_classes)]) != ckpt_classes:
-            raise KeysRLError("the map's class table does not start with the checkpoint's classes; load the map with "
-                              "the checkpoint's ontology.")
-        table = _grown_table(net, extended.classes, vocab_cfg)
-        if table.shape[0] != net.num_classes:
-            net = copy.deepcopy(net)
-            net.class_vectors = table
+        net = policy_net(match_policy_classes(actor, extended.classes, vocab))
         lay = extended.to_layout().to(net.class_vectors.device)
         pose = lay[K.POSE_MASK]
         with torch.no_grad():
@@ -261,21 +251,6 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         probs = map_oracle_scores(extended, onto, cid, name, kind, env_id)
     return QueryResult(extended, name, cid, kind, description, probs, logits,
                        env_id if kind in ("oracle", "oracle_paper") else None, status)
-
-
-def _grown_table(net: torch.nn.Module, classes, vocab_cfg: dict) -> torch.Tensor:
-    """The net's class table grown by ``classes`` it lacks (:func:`~keys_rl.checkpoint.extended_class_vectors`): the
-    stored rows need no vector file, new words need the one the policy was trained with."""
-    try:
-        return extended_class_vectors(net.class_vectors, classes, vocab_cfg)
-    except VectorFileNotFoundError:
-        new = list(classes[net.num_classes:])
-        raise KeysRLError(
-            f"the words {new} are new to the policy (its own classes' vectors travel in the checkpoint), so their "
-            f"vectors must come from the vector file it was trained with, {vocab_cfg['path']!r}, which does not exist "
-            "here. Fix: pass that file with --vectors FILE (Python: query(..., vocab={'path': FILE})), or ask about "
-            "a class the policy knows (a map whose landmarks use the ontology's classes)."
-        ) from None
 
 
 def _load(map_, onto: Ontology, vocab) -> SemanticMap:
@@ -320,7 +295,7 @@ def plausibility_of(map, policy=DEFAULT_CHECKPOINT, *, env_id: int = 0, ontology
     if isinstance(policy, (str, Path)) and policy not in BASELINES:
         payload = load_checkpoint(policy)
         onto = onto if ontology is not None else _payload_ontology(payload, policy)
-        policy = load_policy(Path(policy).expanduser(), ontology=onto)
+        policy = match_policy_classes(load_policy(Path(policy).expanduser()), onto.classes, vocab)
     smap = _load(map, onto, False)
     return plausibility(smap, onto, lambda t: query(smap, t, policy, env_id=env_id, ontology=onto, vocab=vocab).order())
 

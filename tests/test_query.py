@@ -11,9 +11,9 @@ import torch
 from torchrl.modules import MaskedCategorical
 
 from keys_rl import SemanticMapEnv, keys as K
-from keys_rl.checkpoint import extended_class_vectors, load_policy, save_checkpoint
+from keys_rl.checkpoint import load_policy, save_checkpoint
 from keys_rl.errors import KeysRLError
-from keys_rl.world import load_map, load_vectors, Ontology, class_vectors
+from keys_rl.world import load_map, load_vectors, Ontology, class_vectors, match_class_vectors
 from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
 from keys_rl.query import format_ranking, main as query_main, query, rank
 from keys_rl.query_plot import plot_file, plot_query
@@ -114,11 +114,13 @@ def test_vocabulary_that_does_not_reproduce_the_checkpoint(apartment, tmp_path, 
         query(apartment, "passport", path)
 
 
-def test_extended_class_vectors_keep_the_stored_rows():
-    stored = class_vectors(["<pose>", "sofa", "keys"])
-    out = extended_class_vectors(stored, ["<pose>", "sofa", "keys", "wallet", "dining table"], None)
+def test_matched_class_vectors_keep_the_stored_rows():
+    known = ["<pose>", "sofa", "keys"]
+    stored = class_vectors(known)
+    out, new = match_class_vectors(stored, known, [*known, "wallet", "dining table"], None)
     assert torch.equal(out[:3], stored) and torch.allclose(out[3:], class_vectors(["wallet", "dining table"]))
-    assert extended_class_vectors(stored, ["<pose>", "sofa", "keys"], None) is stored
+    assert new == ("wallet", "dining table")
+    assert match_class_vectors(stored, known, known, None)[0] is stored
 
 
 def test_oracles_equal_the_env_scores(apartment, onto):

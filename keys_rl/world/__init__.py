@@ -8,7 +8,7 @@ spawn law and its exact posteriors, and map files (format, parser, converters).
 from keys_rl.world.ontology import ONTOLOGY_DIR, POSE_TOKEN, Ontology, OntologyError, as_ontology
 from keys_rl.world.vocab import UnknownWordError, WordVectors, household_words
 from keys_rl.world.vector_sources import VOCAB_DEFAULTS, VectorFileNotFoundError, load_vectors, read_vec
-from keys_rl.world.class_table import class_vectors
+from keys_rl.world.class_table import class_vectors, match_class_vectors
 from keys_rl.world.generator import WorldConfig, environment, generate_layouts, sample_spawn_model
 from keys_rl.world.spawn import (SpawnSampler, draw_until_any, landmark_probs, map_oracle_scores, oracle_paper, oracle_prob,
                                 presence_probs)
@@ -20,5 +20,5 @@ __all__ = ["FORMAT", "MapFormatError", "ONTOLOGY_DIR", "Ontology", "OntologyErro
            "SpawnSampler", "UnknownWordError", "VERSION", "VOCAB_DEFAULTS", "VectorFileNotFoundError",
            "WordVectors", "WorldConfig", "as_ontology", "class_vectors", "draw_until_any", "environment",
            "format_plausibility", "from_generated", "from_networkx", "generate_layouts", "household_words",
-           "landmark_probs", "load_map", "load_vectors", "map_oracle_scores", "oracle_paper", "oracle_prob",
+           "landmark_probs", "load_map", "load_vectors", "map_oracle_scores", "match_class_vectors", "oracle_paper", "oracle_prob",
            "plausibility", "plausible_poses", "presence_probs", "read_vec", "sample_spawn_model", "save_map"]
