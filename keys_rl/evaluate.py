@@ -27,8 +27,8 @@ to ``metrics.json`` in the Hydra run directory (``outputs/evaluate/<date>/<time>
 docs/ontologies.md): a learned policy's class table is rebuilt by class name
 (:func:`~keys_rl.checkpoint.match_policy_classes`): classes the checkpoint knows keep their
 stored vectors, new ones get vectors from its vocabulary (``eval.vectors=FILE`` if its vector
-file moved), and only classes it cannot embed are refused. ``metrics.json`` lists them under
-``new_classes`` and a note names them.
+file moved), and only classes it cannot embed are refused. ``metrics.json`` lists the new
+ones under ``new_classes`` and a note names them.
 
 Example:
     >>> from omegaconf import OmegaConf
@@ -157,8 +157,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         The metrics dict, plus ``seed``, ``batch_size``, ``deterministic``, ``budget``,
         ``mask_visited`` and ``env_id`` (the training id of ``env_cfg``); with ``path`` or
         ``map`` also ``path``, ``start_pose`` and ``map`` (the map's source, or None); with ``map``
-        also ``extra_classes`` (the map's classes outside the ontology); for a learned policy
-        ``new_classes`` (the classes its checkpoint did not know, embedded with its vocabulary).
+        also ``extra_classes`` (the map's classes outside the ontology); for a learned policy that met
+        classes its checkpoint did not know (embedded with its vocabulary) ``new_classes``.
     """
     # ------------------------------------------------------------------ build
     onto = as_ontology(env_cfg["ontology"])
@@ -180,8 +180,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         extra.update({"path": path, "start_pose": env.start_pose, "map": None if smap is None else smap.source})
     if smap is not None:
         extra["extra_classes"] = list(smap.extra_classes)
-    if _nets(module):
-        extra["new_classes"] = list(getattr(module, "new_classes", ()))
+    if getattr(module, "new_classes", ()):
+        extra["new_classes"] = list(module.new_classes)
     return summarize(results, env.ontology, policy_name or name, env_set, extra)
 
 
@@ -250,10 +250,6 @@ def new_class_note(metrics: dict) -> str | None:
         return None
     return (f"note: classes new to the checkpoint, embedded with its own vocabulary (known classes keep their "
             f"stored vectors): {metrics['new_classes']}.")
-
-
-def _nets(module) -> list:
-    return [m for m in module.modules() if isinstance(m, POLICY_NETS)] if hasattr(module, "modules") else []
 
 
 def _with_classes(module, classes, vectors, what: str):

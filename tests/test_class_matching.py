@@ -126,7 +126,7 @@ def test_evaluate_on_the_example_ontology_names_the_new_classes(tiny_world, tmp_
 def test_baselines_and_the_training_ontology_report_no_new_classes(tiny_world, ckpt):
     cfg = OmegaConf.load(ROOT / "conf" / "env" / "paper.yaml")
     cfg.world = OmegaConf.merge(cfg.world, tiny_world)
-    assert evaluate(str(ckpt), cfg, "train", 20, batch_size=20, progress=False)["new_classes"] == []
+    assert "new_classes" not in evaluate(str(ckpt), cfg, "train", 20, batch_size=20, progress=False)
     cfg.ontology = str(MINE)
     assert "new_classes" not in evaluate("oracle", cfg, "unseen_classes", 20, batch_size=20, progress=False)
 
