@@ -312,7 +312,8 @@ def match_policy_classes(policy, classes: Sequence[str], vocab=None):
             f"{spec['path']!r}, which does not exist here. Fix: pass that file (keys_rl.evaluate eval.vectors=FILE, "
             "keys_rl.query --vectors FILE), or use only classes the policy knows."
         ) from None
-    original = (meta.get("ontology") or {}).get("classes") or [c for c in known if c not in getattr(policy, "new_classes", ())]
+    earlier = getattr(policy, "new_classes", ())  # a policy matched before: its checkpoint's classes are known - earlier
+    original = (meta.get("ontology") or {}).get("classes") or [c for c in known if c not in earlier]
     out = copy.deepcopy(policy)
     for net in out.modules():
         if isinstance(net, POLICY_NETS):

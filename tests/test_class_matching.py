@@ -152,7 +152,8 @@ def test_a_class_without_a_vector_is_refused_by_name(tiny_world, ckpt, tmp_path)
 def test_a_missing_vector_file_names_the_new_classes_and_the_option(paper, tmp_path):
     vec = tmp_path / "tiny.vec"
     words = sorted({w for c in paper.classes[1:] for w in c.lower().replace("-", " ").split()} | {"passport", "table"})
-    vec.write_text("".join(f"{w} {' '.join(str((i * 7 + j) % 5 - 2) for j in range(4))}\n" for i, w in enumerate(words)))
+    rows = [f"{w} {' '.join(str((i * 7 + j) % 5 - 2) for j in range(4))}\n" for i, w in enumerate(words)]
+    vec.write_text("".join(rows))
     vocab = {"source": "fasttext", "path": str(vec), "preprocess": "raw", "cache_dir": str(tmp_path / "cache")}
     path = save_checkpoint(tmp_path / "p.pt", build_actor(MODEL, vocab, paper), model_cfg=MODEL, vocab_cfg=vocab,
                            ontology=paper)

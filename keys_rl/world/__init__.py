@@ -20,5 +20,6 @@ __all__ = ["FORMAT", "MapFormatError", "ONTOLOGY_DIR", "Ontology", "OntologyErro
            "SpawnSampler", "UnknownWordError", "VERSION", "VOCAB_DEFAULTS", "VectorFileNotFoundError",
            "WordVectors", "WorldConfig", "as_ontology", "class_vectors", "draw_until_any", "environment",
            "format_plausibility", "from_generated", "from_networkx", "generate_layouts", "household_words",
-           "landmark_probs", "load_map", "load_vectors", "map_oracle_scores", "match_class_vectors", "oracle_paper", "oracle_prob",
+           "landmark_probs", "load_map", "load_vectors", "map_oracle_scores", "match_class_vectors", "oracle_paper",
+           "oracle_prob",
            "plausibility", "plausible_poses", "presence_probs", "read_vec", "sample_spawn_model", "save_map"]

@@ -136,7 +136,7 @@ def _check_embeddable(names: Sequence[str], wv: WordVectors) -> None:
             wv.vector(name)
         except UnknownWordError as err:
             token = f" (its token {err.word!r} has none)" if err.word != normalize(name) else ""
-            missing[name] = f"{name!r}{token}: closest known words {', '.join(err.suggestions) or '(none)'}"
+            missing[name] = f"{name!r}{token}: {', '.join(err.suggestions) or '(none)'}"
     if missing:
         raise KeysRLError(
             f"the classes {list(missing)} have no word vector in the {wv.source}, the vocabulary the policy reads, "
