@@ -1,4 +1,4 @@
-r"""Baseline policies: random and two oracles, as TensorDict modules.
+r"""Baseline policies: random and five oracles, as TensorDict modules.
 
 Every baseline reads ``action_mask`` (poses that may be chosen) and writes ``action``
 (a node index). None of them touches the environment's random generator: each one
@@ -22,8 +22,22 @@ or spawns an environment draws.
   largest :math:`P(c_t \mid c_l)` of a single landmark seen from the pose — the
   paper's wording ("the probability of finding the target object at any pose node")
   read as the most likely landmark. It does not update after a failed visit.
+* :class:`OracleStaticPolicy` (``"oracle_static"``): greedy on the *first step's*
+  ``oracle_prob``, kept for the whole episode (visited poses masked): the exact oracle
+  without posterior updates, the ceiling of a memoryless policy (one whose scores depend
+  on the map and the target only, as the paper's GCN).
+* :class:`OraclePriorPolicy` (``"oracle_prior"``): the Bayes-optimal greedy searcher that
+  knows the ontology (which furniture the target may spawn near) and the prior of ``P``
+  (``U(spawn_low, spawn_high)`` per allowed pair), not ``P``: the ceiling on environments
+  whose hidden model no policy has seen (:func:`keys_rl.world.search.prior_scores`). It reads
+  no privileged key: the map, the target and ``action_mask`` (visited poses masked, the
+  env's default ``mask_visited=True``) are all it needs.
+* :class:`OracleBlindPolicy` (``"oracle_blind"``): knows ``P`` but not the target; greedy
+  on the posterior of the episode's target marginalised over the env's target law
+  (:func:`keys_rl.world.search.blind_scores`), so ``oracle`` minus ``oracle_blind`` is what
+  knowing the target can earn.
 
-Both oracles need the privileged keys of ``SemanticMapEnv(privileged=True)`` and
+The oracles except ``oracle_prior`` need the privileged keys of ``SemanticMapEnv(privileged=True)``; all
 break ties (e.g. the poses that see the same landmark) uniformly at random.
 
 Example:
@@ -44,10 +58,14 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from keys_rl import keys as K
-from keys_rl.errors import ConfigError
+from keys_rl.envs import landmark_edges
+from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.masks import masked_max, uniform_choice
+from keys_rl.world import WorldConfig, as_ontology
+from keys_rl.world.search import prior_log_moments, prior_scores
 
-__all__ = ["BASELINES", "OraclePaperPolicy", "OraclePolicy", "RandomPolicy", "make_baseline"]
+__all__ = ["BASELINES", "OracleBlindPolicy", "OraclePaperPolicy", "OraclePolicy", "OraclePriorPolicy",
+           "OracleStaticPolicy", "RandomPolicy", "make_baseline"]
 
 
 class _GreedyMaskedPolicy(TensorDictModuleBase):
@@ -87,17 +105,22 @@ class _GreedyMaskedPolicy(TensorDictModuleBase):
             gen = self._generators[device] = torch.Generator(device=device).manual_seed(self.seed)
         return gen
 
-    def candidates(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``[*B, N]`` bool: the allowed entries with the best score (ties included)."""
-        mask = tensordict.get(K.ACTION_MASK)
-        if self.score_key is None:
-            return mask
+    def scores(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``[*B, N]`` float: the score the policy is greedy on (here: the entry ``score_key``)."""
         score = tensordict.get(self.score_key)
         if score is None:
             raise KeyError(
                 f"{type(self).__name__} reads {self.score_key!r}, which the tensordict lacks: build the env "
                 "with privileged=True (make_env(..., privileged=True) or SemanticMapEnv(privileged=True))."
             )
+        return score
+
+    def candidates(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``[*B, N]`` bool: the allowed entries with the best score (ties included)."""
+        mask = tensordict.get(K.ACTION_MASK)
+        if self.score_key is None:
+            return mask
+        score = self.scores(tensordict)
         best = masked_max(score, mask)
         return mask & (score >= best - self.atol)
 
@@ -167,17 +190,115 @@ class OraclePaperPolicy(_GreedyMaskedPolicy):
         super().__init__(K.ORACLE_PAPER, seed, atol)
 
 
-_REGISTRY = {cls.name: cls for cls in (RandomPolicy, OraclePolicy, OraclePaperPolicy)}
+class OracleStaticPolicy(_GreedyMaskedPolicy):
+    """Greedy on ``oracle_static`` (the first step's exact posterior, never updated) over
+    ``action_mask``; random tie-breaking.
+
+    Args:
+        seed: seed of the tie-breaking generator.
+        atol: scores within ``atol`` of the best count as ties.
+    """
+
+    name = "oracle_static"
+
+    def __init__(self, seed: int = 0, atol: float = 1e-6):
+        super().__init__(K.ORACLE_STATIC, seed, atol)
+
+
+class OracleBlindPolicy(_GreedyMaskedPolicy):
+    """Greedy on ``oracle_blind`` (the exact posterior of a searcher that does not know the
+    target) over ``action_mask``; random tie-breaking.
+
+    Args:
+        seed: seed of the tie-breaking generator.
+        atol: scores within ``atol`` of the best count as ties.
+    """
+
+    name = "oracle_blind"
+
+    def __init__(self, seed: int = 0, atol: float = 1e-6):
+        super().__init__(K.ORACLE_BLIND, seed, atol)
+
+
+class OraclePriorPolicy(_GreedyMaskedPolicy):
+    """Greedy on the posterior of a searcher that knows the ontology and the prior of ``P``, not ``P``.
+
+    The scores (:func:`keys_rl.world.search.prior_scores`) come from the observation alone:
+    the landmarks seen from a visited pose (``pose_mask & ~action_mask``) are known empty, so
+    the env must mask visited poses (``mask_visited=True``, its default).
+
+    Args:
+        ontology: the env's :class:`~keys_rl.world.Ontology` (or a name/path; default ``"paper"``):
+            which furniture each target may spawn near.
+        world: the env's :class:`~keys_rl.world.WorldConfig` (or a mapping): the prior's range
+            ``spawn_low``, ``spawn_high``.
+        seed: seed of the tie-breaking generator.
+        atol: scores within ``atol`` of the best count as ties.
+
+    Example:
+        >>> from keys_rl import SemanticMapEnv
+        >>> env = SemanticMapEnv(batch_size=4, seed=0)
+        >>> td = env.rollout(3, OraclePriorPolicy(), break_when_any_done=False)
+        >>> td["action"].shape
+        torch.Size([4, 3])
+    """
+
+    name = "oracle_prior"
+
+    def __init__(self, ontology=None, world=None, seed: int = 0, atol: float = 1e-6):
+        super().__init__(self.name, seed, atol)  # (no entry of that name is read: scores() computes the score)
+        self.in_keys = [K.ACTION_MASK, K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET,
+                        K.STEP_COUNT]
+        self.ontology, self.world = as_ontology(ontology), WorldConfig.from_config(world)
+        self._allowed = self.ontology.allowed
+        self._log_moments = torch.zeros(0, dtype=torch.float64)
+
+    def scores(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``[B, N]`` :func:`~keys_rl.world.search.prior_scores` of the observation."""
+        cls, pose, mask = tensordict.get(K.NODE_CLASS), tensordict.get(K.POSE_MASK), tensordict.get(K.ACTION_MASK)
+        batch = cls.shape[:-1]
+        cls, pose, mask = cls.reshape(-1, cls.shape[-1]), pose.reshape(cls.shape), mask.reshape(cls.shape)
+        visited = pose & ~mask
+        steps = tensordict.get(K.STEP_COUNT).reshape(-1)
+        if bool(((steps > 0) & (steps < pose.sum(-1)) & ~visited.any(-1)).any()):
+            raise KeysRLError(
+                "oracle_prior infers the visited poses from action_mask, but the env offers visited poses again "
+                "(mask_visited=false). Fix: set env.mask_visited=true (the default) for oracle_prior.")
+        td = tensordict.select(K.EDGE_INDEX, K.EDGE_MASK, K.POSE_MASK).reshape(-1)
+        edges = landmark_edges(td)
+        src, dst, emask = edges["lm_src"], edges["lm_dst"], edges["lm_edge_mask"]
+        allowed = self._allowed.to(cls.device)
+        C = allowed.shape[-1]
+        lm = tensordict.get(K.NODE_MASK).reshape(cls.shape) & ~pose & (cls < C)  # extra classes never hold one
+        target = tensordict.get(K.TARGET).reshape(-1)
+        seen = torch.zeros_like(lm).scatter_reduce(1, src, emask, "amax")
+        relevant = lm & seen & allowed[target].gather(1, cls.clamp_max(C - 1))
+        checked = torch.zeros_like(lm).scatter_reduce(1, src, visited.gather(1, dst) & emask, "amax")
+        if len(self._log_moments) < cls.shape[-1] + 2:
+            self._log_moments = prior_log_moments(cls.shape[-1] + 1, self.world.spawn_low, self.world.spawn_high)
+        score = prior_scores(src, dst, emask, cls, relevant, checked, self._log_moments)
+        return score.to(torch.float32).reshape(*batch, -1)
+
+    def extra_repr(self) -> str:
+        return (f"ontology={self.ontology.name!r}, prior=U({self.world.spawn_low}, {self.world.spawn_high}), "
+                f"seed={self.seed}")
+
+
+_REGISTRY = {cls.name: cls for cls in (RandomPolicy, OraclePolicy, OraclePaperPolicy, OracleStaticPolicy,
+                                       OraclePriorPolicy, OracleBlindPolicy)}
 #: names accepted by :func:`make_baseline` (and by ``policy=`` on the CLIs)
 BASELINES: tuple[str, ...] = tuple(_REGISTRY)
 
 
-def make_baseline(name: str, seed: int = 0) -> _GreedyMaskedPolicy:
+def make_baseline(name: str, seed: int = 0, *, ontology=None, world=None) -> _GreedyMaskedPolicy:
     """Builds a baseline policy by name.
 
     Args:
-        name: one of :data:`BASELINES` (``"random"``, ``"oracle"``, ``"oracle_paper"``).
+        name: one of :data:`BASELINES` (``"random"``, ``"oracle"``, ``"oracle_paper"``,
+            ``"oracle_static"``, ``"oracle_prior"``, ``"oracle_blind"``).
         seed: seed of the policy's own generator.
+        ontology, world: the env's ontology and world config, for ``oracle_prior`` (which
+            knows the allowed pairs and the prior of ``P``); ignored by the others.
 
     Raises:
         ConfigError: for an unknown name (names the closest match).
@@ -193,4 +314,6 @@ def make_baseline(name: str, seed: int = 0) -> _GreedyMaskedPolicy:
         raise ConfigError(
             "policy", name, f"a baseline name ({', '.join(BASELINES)}) or the path of a policy checkpoint file", fix
         )
+    if cls is OraclePriorPolicy:
+        return cls(ontology, world, seed=seed)
     return cls(seed=seed)

@@ -71,10 +71,11 @@ def load_policy_checkpoint(path, device="cpu", ontology=None):
     return load_policy(path, device=device, **kwargs)
 
 
-def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None):
+def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, world=None):
     """A policy module from a baseline name, a checkpoint path, or a module (returned as is).
 
-    ``ontology`` is handed to :func:`load_policy_checkpoint` for its compatibility check.
+    ``ontology`` is handed to :func:`load_policy_checkpoint` for its compatibility check, and with
+    ``world`` (the env's world config) to :func:`~keys_rl.baselines.make_baseline` (``oracle_prior``).
 
     Returns:
         ``(module, name)``.
@@ -83,7 +84,7 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None):
         return policy, getattr(policy, "name", None) or type(policy).__name__
     text = str(policy)
     if text in BASELINES:
-        return make_baseline(text, seed=seed), text
+        return make_baseline(text, seed=seed, ontology=ontology, world=world), text
     path = Path(text).expanduser()
     if path.is_file():
         return load_policy_checkpoint(path, device, ontology), text
@@ -149,7 +150,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     # ------------------------------------------------------------------ build
     onto = env_cfg["ontology"]
     module, name = resolve_policy(policy, seed=seed, device=device,
-                                  ontology=as_ontology(onto))
+                                  ontology=as_ontology(onto), world=env_cfg["world"])
     env, smap = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
                           fresh_layouts=fresh_layouts, path=path, map_=map, allow_extra_classes=allow_extra_classes)
     module = _with_map_classes(module, smap)

@@ -20,6 +20,11 @@ key                shape         meaning
                                  probability that the pose sees the target
 ``oracle_paper``   [B, N] float  privileged: probability of the single most likely
                                  landmark seen from the pose (the paper's wording)
+``oracle_static``  [B, N] float  privileged: ``oracle_prob`` of the episode's first step,
+                                 kept for the whole episode (no posterior update)
+``oracle_blind``   [B, N] float  privileged: posterior that the pose sees the episode's
+                                 target for a searcher that knows ``P`` but not the target
+                                 (:func:`keys_rl.world.search.blind_scores`)
 ``current_pose``   [B] int64     path tracking (``track_path=True``) only: the pose the
                                  robot is at (its last goal, or the start pose); -1
                                  before the first goal when there is no start pose
@@ -51,6 +56,8 @@ ROOM = "room"
 EDGE_LENGTH = "edge_length"
 CURRENT_POSE = "current_pose"
 DISTANCE = "distance"
+ORACLE_STATIC = "oracle_static"
+ORACLE_BLIND = "oracle_blind"
 
 ACTION = "action"
 LOGITS = "logits"
@@ -63,7 +70,7 @@ TRUNCATED = "truncated"
 #: observation keys a policy may read (no privileged information)
 POLICY_KEYS = (NODE_CLASS, NODE_MASK, POSE_MASK, EDGE_INDEX, EDGE_MASK, TARGET, ACTION_MASK)
 #: privileged keys, written only by ``SemanticMapEnv(privileged=True)`` for the oracles
-PRIVILEGED_KEYS = (ORACLE_PROB, ORACLE_PAPER)
+PRIVILEGED_KEYS = (ORACLE_PROB, ORACLE_PAPER, ORACLE_STATIC, ORACLE_BLIND)
 
 #: proxy pre-training labels ``[B, N]`` bool: the pose sees an instance of the query class
 PROXY_LABEL = "proxy_label"

@@ -81,8 +81,9 @@ def train(cfg) -> dict:
     Returns:
         The content of ``metrics.json``: ``{"train": {...}, "unseen_env": {...}}`` (one entry
         per ``eval.env_sets``, each the dict of :func:`keys_rl.evaluate.evaluate`),
-        ``"baselines": {name: {env_set: {...}}}``, ``"steps_ratio_to_oracle"``
-        ``{env_set: learned steps / oracle steps}``, ``"training"`` (episodes, updates,
+        ``"baselines": {name: {env_set: {...}}}``, ``"steps_ratio_to_<name>"`` for each of them
+        (``steps_ratio_to_oracle``, ``steps_ratio_to_oracle_prior``, ...) ``{env_set: learned steps /
+        baseline steps}``, ``"training"`` (episodes, updates,
         seconds, episodes per second, the pre-trained checkpoint used, final window),
         ``"curve"`` (the logged points), ``"checkpoint"`` and ``"run_dir"``. With
         ``agents=K > 1``: ``{"agents": [one such dict per agent], "run_dir": ...}``.
@@ -343,9 +344,9 @@ def _evaluate_all(cfg, actor, name: str, baseline_cache: dict) -> dict:
                 baseline_cache[key] = evaluate(baseline, cfg.env, env_set, ev.episodes, seed=ev.seed,
                                                batch_size=ev.batch_size, device=device, progress=False)
             metrics["baselines"][baseline][env_set] = baseline_cache[key]
-    if "oracle" in metrics["baselines"]:
-        metrics["steps_ratio_to_oracle"] = {
-            s: metrics[s]["steps_to_target"] / metrics["baselines"]["oracle"][s]["steps_to_target"] for s in ev.env_sets
+    for baseline, per_set in metrics["baselines"].items():  # steps_ratio_to_oracle, steps_ratio_to_oracle_prior, ...
+        metrics[f"steps_ratio_to_{baseline}"] = {
+            s: metrics[s]["steps_to_target"] / per_set[s]["steps_to_target"] for s in ev.env_sets
         }
     return metrics
 

@@ -56,20 +56,20 @@ from keys_rl.envs.cache import cached_environment
 from keys_rl.envs.checks import (LAYOUT_KEYS as _LAYOUT_KEYS, check_actions, check_path_args, check_sizes,
                                  checked_layouts, privileged_keys)
 from keys_rl.envs.geometry import landmark_edges, poses_seeing
+from keys_rl.envs.oracles import ORACLE_STATE, blind_state, oracle_scores, oracle_state
 from keys_rl.envs.partial_step import partial_step, steps_partially, takes_partial_step
 from keys_rl.envs.paths import PathLengths
 from keys_rl.errors import KeysRLError
 from keys_rl.masks import host_reads_are_cheap, uniform_choice
-from keys_rl.world import (Ontology, SpawnSampler, WorldConfig, as_ontology, generate_layouts, oracle_paper,
-                           oracle_prob)
+from keys_rl.world import Ontology, SpawnSampler, WorldConfig, as_ontology, generate_layouts
 
 __all__ = ["EPISODE_STATIC_KEYS", "SemanticMapEnv"]
 
 #: observation entries the env never changes within an episode (the map and the target)
 EPISODE_STATIC_KEYS = (*_LAYOUT_KEYS, K.TARGET, K.ROOM, K.EDGE_LENGTH)
 # state entries no step changes (the layout, the episode's draw): a partial step leaves them as they are
-_EPISODE_STATIC_STATE = frozenset((*EPISODE_STATIC_KEYS, "found", "lm_src", "lm_dst", "lm_edge_mask", "edge_prob",
-                                   "edge_log_miss", "paper_score", "pose_coord", "optimal", "bank"))
+_EPISODE_STATIC_STATE = frozenset((*EPISODE_STATIC_KEYS, "found", "lm_src", "lm_dst", "lm_edge_mask", *ORACLE_STATE,
+                                   "pose_coord", "optimal", "bank"))
 _START_SEED_MIX = 0x9E3779B97F4A7C15  # seed of the start-pose generator: a mix of the env seed
 
 
@@ -83,8 +83,8 @@ class SemanticMapEnv(EnvBase):
         fresh_layouts: draw a new layout every episode instead of the id's fixed one.
         budget: goals per episode (paper: 10).
         mask_visited: mask already visited poses in ``action_mask``.
-        privileged: also write ``oracle_prob`` / ``oracle_paper`` (for the oracles): True
-            for both, or a sequence of the ones wanted (each costs compute every step).
+        privileged: also write the oracles' scores (:mod:`keys_rl.envs.oracles`): True for
+            all, or a sequence of the ones wanted (each costs compute; ``oracle_blind`` most).
         world: a :class:`~keys_rl.world.WorldConfig` or mapping of its fields.
         ontology: an :class:`~keys_rl.world.Ontology`, or a name/path for
             :meth:`Ontology.load` (default ``"paper"``).
@@ -216,6 +216,8 @@ class SemanticMapEnv(EnvBase):
             rows = tensordict.get("_reset").reshape(B)
         idx, layouts, draws = self._new_episodes(rows)
         episode = self._episode_state(layouts, *draws)
+        if K.ORACLE_BLIND in self.privileged_keys:
+            episode.update(blind_state(self._spawner, self._row_bank[idx], layouts))
         if self._paths:
             episode.update(self._lengths.new_paths(layouts, self._row_bank[idx], episode["found"],
                                                    self.start_pose, self._start_rng))
@@ -269,12 +271,8 @@ class SemanticMapEnv(EnvBase):
                 K.STEP_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
             }
         )
-        if self.privileged:  # per landmark -> pose edge: P(target at its landmark), and log(1 - P)
-            edge_prob = prob.gather(1, layouts["lm_src"]) * layouts["lm_edge_mask"]
-            state["edge_prob"], state["edge_log_miss"] = edge_prob, torch.log1p(-edge_prob)
-            state["checked"] = torch.zeros(n, N, dtype=torch.bool, device=self.device)
-            if K.ORACLE_PAPER in self.privileged_keys:  # fixed within the episode (no posterior update)
-                state["paper_score"] = oracle_paper(edge_prob, layouts["lm_dst"], N)
+        if self.privileged:
+            state.update(oracle_state(self.privileged_keys, layouts, prob))
         return state
 
     # ------------------------------------------------------------------ step
@@ -344,19 +342,9 @@ class SemanticMapEnv(EnvBase):
         s[K.ACTION_MASK] = mask = self._action_mask(s)  # kept in the state: validation and rand_action reuse it
         out.update({K.ACTION_MASK: mask, K.DONE: done, K.TERMINATED: terminated, K.TRUNCATED: truncated})
         if self.privileged:
-            out.update(self._oracle_scores(s))
+            out.update(oracle_scores(self.privileged_keys, s))
         if self.track_path:
             out.update({K.CURRENT_POSE: s["position"], K.DISTANCE: s["moved"]})
-        return out
-
-    def _oracle_scores(self, s: TensorDict) -> dict:
-        """Exact posterior per pose (landmarks seen from visited poses are known empty) and the paper's max."""
-        out = {}
-        if K.ORACLE_PROB in self.privileged_keys:  # (every edge ends at a pose: landmarks get 0)
-            open_ = (~s["checked"]).gather(1, s["lm_src"]).view(torch.uint8)
-            out[K.ORACLE_PROB] = oracle_prob(s["edge_log_miss"] * open_, s["lm_dst"], s["checked"].shape[-1])
-        if K.ORACLE_PAPER in self.privileged_keys:
-            out[K.ORACLE_PAPER] = s["paper_score"]
         return out
 
     # ------------------------------------------------------------- utilities

@@ -219,6 +219,14 @@ class SpawnSampler:
             spawned[:, cols] = draw_until_any(prob[:, cols], generator)
         return choice, spawned, prob
 
+    def target_probs(self, bank: Tensor, layouts: TensorDictBase) -> tuple[Tensor, Tensor]:
+        """``(prob [n, T, N], presence [n, T])``: every target's ``P(target | node)`` on the rows' maps, as
+        :meth:`draw` spawns them (0 on landmarks no pose sees of fixed layouts), and its presence probability."""
+        if self.fixed:
+            return self._bank_probs[0][bank], self._bank_probs[1][bank]
+        prob = landmark_probs(layouts[K.NODE_CLASS], layouts[K.POSE_MASK], self.models[bank], self.targets)
+        return prob, presence_probs(prob)
+
     def no_target_error(self, what: str) -> KeysRLError:
         """The error for maps that cannot hold any ``what`` of the target set."""
         return KeysRLError(
