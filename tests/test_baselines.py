@@ -5,8 +5,10 @@ import torch
 from tensordict import TensorDict
 
 from keys_rl import SemanticMapEnv, keys as K
-from keys_rl.baselines import BASELINES, OraclePaperPolicy, OraclePolicy, RandomPolicy, make_baseline
-from keys_rl.errors import ConfigError
+from keys_rl.baselines import (BASELINES, OracleBlindPolicy, OraclePaperPolicy, OraclePolicy, OraclePriorPolicy,
+                               OracleStaticPolicy, RandomPolicy, make_baseline)
+from keys_rl.errors import ConfigError, KeysRLError
+from keys_rl.evaluation import run_episodes
 from keys_rl.world import WorldConfig, environment
 
 # A hand-built map: 5 poses, 3 landmarks with known P(target | landmark) and visibility.
@@ -99,8 +101,9 @@ def test_policies_are_seeded_and_leave_global_rng_alone():
 
 
 def test_make_baseline_names_and_errors():
-    assert BASELINES == ("random", "oracle", "oracle_paper")
-    assert [type(make_baseline(n)) for n in BASELINES] == [RandomPolicy, OraclePolicy, OraclePaperPolicy]
+    assert BASELINES == ("random", "oracle", "oracle_paper", "oracle_static", "oracle_prior", "oracle_blind")
+    assert [type(make_baseline(n)) for n in BASELINES] == [RandomPolicy, OraclePolicy, OraclePaperPolicy,
+                                                           OracleStaticPolicy, OraclePriorPolicy, OracleBlindPolicy]
     with pytest.raises(ConfigError) as err:
         make_baseline("orcale")
     msg = str(err.value)
@@ -206,7 +209,7 @@ def test_random_never_repeats_and_never_picks_landmarks(tiny_world):
     assert max(len(c) for c in chosen) == env.budget
 
 
-def _hand_env(batch_size, seed=0):
+def _hand_env(batch_size, seed=0, privileged=True):
     """The hand-built map in the env: one target class ('keys') so P is two known numbers."""
     from keys_rl.world import Ontology
 
@@ -225,7 +228,8 @@ def _hand_env(batch_size, seed=0):
         },
         batch_size=[1],
     )
-    env = SemanticMapEnv(batch_size=batch_size, env_id=3, privileged=True, ontology=onto, layouts=layout, seed=seed)
+    env = SemanticMapEnv(batch_size=batch_size, env_id=3, privileged=privileged, ontology=onto, layouts=layout,
+                         seed=seed)
     P = environment(3, WorldConfig(), onto)[1][0]
     keys = onto.class_id("keys")
     return env, float(P[keys, table]), float(P[keys, shelf])
@@ -272,3 +276,154 @@ def test_oracle_paper_and_random_on_hand_built_map():
         picks = [a for a in row if a >= 0]
         assert len(picks) == len(set(picks)) <= 5  # never twice; the episode ends when poses run out
     assert not alive.any()
+
+
+# ------------------------------------------------------- oracle_static, oracle_prior, oracle_blind
+def test_oracle_static_equals_oracle_at_step_one_then_keeps_its_scores():
+    env, pt, ps = _hand_env(400, privileged=[K.ORACLE_PROB, K.ORACLE_STATIC])
+    td = env.reset()
+    torch.testing.assert_close(td[K.ORACLE_STATIC], td[K.ORACLE_PROB], atol=0, rtol=0)
+    static, oracle = OracleStaticPolicy(seed=0), OraclePolicy(seed=0)
+    assert torch.equal(static(td.clone())[K.ACTION], oracle(td.clone())[K.ACTION])  # both: pose 1
+    nxt = env.step(oracle(td))["next"]
+    failed = ~nxt[K.DONE].squeeze(-1)
+    torch.testing.assert_close(nxt[K.ORACLE_STATIC], td[K.ORACLE_STATIC], atol=0, rtol=0)  # never updated
+    assert (oracle(nxt.clone())[K.ACTION][failed] == 3).all()  # the only landmark not yet ruled out
+    # the static oracle still believes in the landmarks pose 1 ruled out: poses 0 or 2 (or 3 on a tie with 0)
+    second = static(nxt.clone())[K.ACTION][failed]
+    assert (second != 3).any() and set(second.tolist()) <= {0, 2, 3}
+
+
+def test_oracle_static_is_no_better_than_oracle_on_the_same_episodes(tiny_world):
+    world = {**tiny_world, "num_poses": 120, "landmarks_min": 40, "landmarks_max": 60}  # (searches of a few steps)
+
+    def play(name):
+        env = SemanticMapEnv(batch_size=200, env_id=2, world=world, seed=7, privileged=[K.ORACLE_PROB,
+                                                                                          K.ORACLE_STATIC])
+        r = run_episodes(env, make_baseline(name, seed=7), 600, progress=False)
+        return r["steps"].double().mean().item(), r["success"].double().mean().item()
+
+    (steps_o, succ_o), (steps_s, succ_s) = play("oracle"), play("oracle_static")
+    assert steps_s > steps_o + 0.05 and succ_s <= succ_o + 0.01
+
+
+def _prior_td(visited=()):
+    """An observation of the two-class hand map below for the 'keys' target, ``visited`` poses masked."""
+    from keys_rl.world import Ontology
+
+    onto = Ontology.from_dict({"name": "hand2", "rooms": {"room": ["table", "shelf", "lamp"]},
+                               "targets": {"keys": ["table", "shelf"]}})
+    table, shelf, lamp = (onto.class_id(c) for c in ("table", "shelf", "lamp"))
+    # poses 0..4; 5 = table (seen from 0, 1), 6 = shelf (1, 2), 7 = table (3), 8 = shelf (3, 4), 9 = lamp (4),
+    # 10 = table that no pose sees (never holds an object)
+    edges = [(0, 1), (1, 2), (2, 3), (3, 4), (5, 0), (5, 1), (6, 1), (6, 2), (7, 3), (8, 3), (8, 4), (9, 4)]
+    mask = torch.tensor([[True] * 5 + [False] * 6])
+    mask[0, list(visited)] = False
+    td = TensorDict({
+        K.NODE_CLASS: torch.tensor([[0] * 5 + [table, shelf, table, shelf, lamp, table]]),
+        K.NODE_MASK: torch.ones(1, 11, dtype=torch.bool), K.POSE_MASK: torch.tensor([[True] * 5 + [False] * 6]),
+        K.EDGE_INDEX: torch.tensor(edges).T[None], K.EDGE_MASK: torch.ones(1, len(edges), dtype=torch.bool),
+        K.TARGET: torch.tensor([onto.class_id("keys")]), K.ACTION_MASK: mask,
+        K.STEP_COUNT: torch.tensor([[len(visited)]]),
+    }, batch_size=[1])
+    return td, onto
+
+
+def _prior_monte_carlo(checked, samples=400_000, low=0.1, high=0.9):
+    """P(pose sees keys | landmarks ``checked`` empty, at least one keys), theta ~ U(low, high) per class."""
+    g = torch.Generator().manual_seed(0)
+    theta = low + (high - low) * torch.rand(samples, 2, generator=g, dtype=torch.float64)  # table, shelf
+    p = theta[:, [0, 1, 0, 1]]  # landmarks 5, 6, 7, 8
+    obj = torch.rand(samples, 4, generator=g, dtype=torch.float64) < p
+    keep = obj.any(1)
+    for lm in checked:
+        keep &= ~obj[:, lm - 5]
+    o5, o6, o7, o8 = obj.unbind(1)
+    sees = torch.stack([o5, o5 | o6, o6, o7 | o8, o8], 1)
+    return sees[keep].double().mean(0)
+
+
+@pytest.mark.parametrize("visited, checked", [((), ()), ((0,), (5,)), ((2,), (6,)), ((0, 4), (5, 8))])
+def test_oracle_prior_posterior_matches_monte_carlo(visited, checked):
+    td, onto = _prior_td(visited)
+    score = OraclePriorPolicy(onto).scores(td)[0]
+    mc = _prior_monte_carlo(checked)
+    torch.testing.assert_close(score[:5].double(), mc, atol=4e-3, rtol=0)
+    assert (score[5:] == 0).all()
+    # a failed table lowers the belief in every table: pose 3 (table 7 + shelf 8) drops against pose 2 (shelf 6),
+    # where the exact oracle, which knows P, keeps their ratio
+    if visited == (0,):
+        before = OraclePriorPolicy(onto).scores(_prior_td()[0])[0]
+        assert score[3] / score[2] < before[3] / before[2] - 0.01
+
+
+def test_oracle_prior_with_a_point_prior_ranks_as_the_exact_oracle(tiny_world):
+    """With spawn_low == spawn_high the prior is P itself: the prior searcher's scores are the exact
+    oracle's, up to the normalisation by P(at least one instance | checked landmarks empty)."""
+    world = {**tiny_world, "spawn_low": 0.4, "spawn_high": 0.4}
+    env = SemanticMapEnv(batch_size=16, env_id=1, world=world, seed=0, privileged=[K.ORACLE_PROB])
+    prior, walker = OraclePriorPolicy(env.ontology, world), RandomPolicy(seed=0)
+    td = env.reset()
+    for _ in range(4):
+        score, exact = prior.scores(td), td[K.ORACLE_PROB]
+        scale = score.amax(-1, keepdim=True) / exact.amax(-1, keepdim=True)
+        torch.testing.assert_close(score, exact * scale, atol=1e-5, rtol=1e-4)
+        td = env.step(walker(td))["next"]
+
+
+def test_oracle_prior_never_beats_oracle_in_expectation(tiny_world):
+    def play(name):
+        env = SemanticMapEnv(batch_size=200, env_id=[3, 4], world=tiny_world, seed=11, privileged=[K.ORACLE_PROB])
+        policy = make_baseline(name, seed=11, ontology=env.ontology, world=tiny_world)
+        r = run_episodes(env, policy, 800, progress=False)
+        return r["steps"].double().mean().item(), r["success"].double().mean().item()
+
+    (steps_o, succ_o), (steps_p, succ_p), (steps_r, _) = play("oracle"), play("oracle_prior"), play("random")
+    assert steps_o <= steps_p + 0.02 and succ_p <= succ_o + 0.01  # the exact oracle knows more
+    assert steps_p < steps_r - 0.5  # and the prior searcher is far better than chance
+
+
+def test_oracle_prior_refuses_an_env_that_offers_visited_poses():
+    td, onto = _prior_td(visited=())
+    td[K.STEP_COUNT] = torch.tensor([[2]])  # two goals chosen, yet every pose offered: mask_visited=false
+    with pytest.raises(KeysRLError, match="mask_visited"):
+        OraclePriorPolicy(onto)(td)
+
+
+def _blind_env(batch_size):
+    """The hand-built map of ``_hand_env`` with two targets that like different furniture."""
+    from keys_rl.world import Ontology
+
+    onto = Ontology.from_dict({"name": "hand3", "rooms": {"room": ["table", "shelf", "lamp"]},
+                               "targets": {"keys": ["table", "shelf"], "wallet": ["shelf", "lamp"]}})
+    env, _, _ = _hand_env(1)
+    layout = env._layouts.select(*(K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK))[:1].clone()
+    table, shelf, lamp = (onto.class_id(c) for c in ("table", "shelf", "lamp"))
+    layout[K.NODE_CLASS] = torch.tensor([[0] * 5 + [table, shelf, table, lamp]])
+    return SemanticMapEnv(batch_size=batch_size, env_id=5, privileged=[K.ORACLE_PROB, K.ORACLE_BLIND],
+                          ontology=onto, layouts=layout, seed=1)
+
+
+def test_oracle_blind_is_the_target_marginal_and_ignores_the_target():
+    env = _blind_env(40_000)
+    td = env.reset()
+    assert len(set(td[K.TARGET].tolist())) == 2
+    blind = td[K.ORACLE_BLIND]
+    assert torch.equal(blind, blind[:1].expand_as(blind))  # the same for every row, whatever its target
+    # Monte-Carlo over the env's own draws: the fraction of episodes whose target pose i sees
+    found = env._state["found"].double().mean(0)
+    torch.testing.assert_close(blind[0, :5].double(), found[:5], atol=0.01, rtol=0)
+    # after a failed visit of pose 1 (for every row): the posterior among the rows still searching
+    td[K.ACTION] = torch.full((40_000,), 1)
+    nxt = env.step(td)["next"]
+    alive = ~nxt[K.DONE].squeeze(-1)
+    found = env._state["found"][alive].double().mean(0)
+    torch.testing.assert_close(nxt[K.ORACLE_BLIND][alive][0, :5].double(), found[:5], atol=0.015, rtol=0)
+    # permuting the targets of the rows changes no action
+    policy = OracleBlindPolicy(seed=3)
+    a = policy(nxt.clone())[K.ACTION]
+    shuffled = nxt.clone()
+    shuffled[K.TARGET] = shuffled[K.TARGET][torch.randperm(40_000, generator=torch.Generator().manual_seed(0))]
+    policy.set_seed(3)
+    assert torch.equal(policy(shuffled)[K.ACTION], a)
+    assert K.TARGET not in policy.in_keys
