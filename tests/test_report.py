@@ -24,7 +24,9 @@ SETS = ["train", "unseen_env", "unseen_classes"]
 GRID = {"env.id": "0,1", "variant": "scratch,pretrained,target_blind"}
 TASK = ["+experiment=paper_small"]
 #: success probability per (policy, env set); baselines share each env's episodes
-SKILL = {"scratch": 0.8, "pretrained": 0.9, "target_blind": 0.5, "random": 0.3, "oracle": 0.99, "oracle_paper": 0.97}
+SKILL = {"scratch": 0.8, "pretrained": 0.9, "target_blind": 0.5, "random": 0.3, "oracle": 0.99, "oracle_paper": 0.97,
+         "oracle_prior": 0.95, "oracle_blind": 0.7}
+BASELINES = ("random", "oracle", "oracle_paper", "oracle_prior", "oracle_blind")
 
 
 def episodes(rng, p, n, env_set):
@@ -51,7 +53,7 @@ def write_run(root, env_id, variant, rng, n=200, raw=None):
 
 def complete_run(root, env_id, variant, rng, raw, base_cache, n=200):
     run, cfg = write_run(root, env_id, variant, rng, n)
-    m = {"baselines": {b: {} for b in ("random", "oracle", "oracle_paper")}, "training": {"episodes": 4000, "seconds": 10.0}}
+    m = {"baselines": {b: {} for b in BASELINES}, "training": {"episodes": 4000, "seconds": 10.0}}
     for s in SETS:
         ep = episodes(rng, SKILL[variant], n, s)
         raw.setdefault((variant, s), []).append(ep)
@@ -157,6 +159,35 @@ def test_tables_pool_episodes_like_the_paper(sweep):
     # held-out baselines are one episode set shared by every agent: counted once
     t2_counts = [c.strip() for c in next(ln for ln in t2.splitlines() if "agents / episodes" in ln).split("|")[1:-1]]
     assert t2_counts[header.index("oracle")] == "1 / 200"
+
+
+def _pooled(raw, policy, env_set):
+    success, steps = concat(raw[(policy, env_set)])
+    return success.double().mean().item(), steps.double().mean().item()
+
+
+def test_steps_ratios_to_the_ceilings_and_what_the_target_earns(sweep):
+    root, raw = sweep
+    text = (root.parent / "report_out" / "report.md").read_text()
+    t1 = text.split("### Table 1")[1].split("### Table 2")[0]
+    header = [c.strip() for c in t1.strip().splitlines()[2].split("|")[1:-1]]
+    for b, title in (("oracle", "oracle"), ("oracle_prior", "prior oracle")):
+        row = next(ln for ln in t1.splitlines() if f"steps ÷ {title} |" in ln)  # the first set's row: train
+        cells = [c.strip() for c in row.split("|")[1:-1]]
+        expect = _pooled(raw, "scratch", "train")[1] / _pooled(raw, b, "train")[1]
+        assert cells[header.index("no pre-training")] == f"{expect:.2f}"
+        assert cells[header.index(title)] == "—"
+    earns = text.split("### What the target earns")[1].split("###")[0]
+    for s, title in (("train", "training environment"), ("unseen_classes", "unseen environments, unseen classes")):
+        row = next(ln for ln in earns.splitlines() if ln.startswith(f"| **{title}** |"))
+        (ls, lst), (bs, bst) = _pooled(raw, "scratch", s), _pooled(raw, "target_blind", s)
+        (os_, ost), (obs, obst) = _pooled(raw, "oracle", s), _pooled(raw, "oracle_blind", s)
+        fmt = lambda a, b: f"{a:+.2f} / {b:+.2f}".replace("-", "−")  # noqa: E731
+        cells = [c.strip() for c in row.split("|")[1:-1]]
+        assert cells[1] == fmt(ls - bs, lst - bst)  # no pre-training − target-blind
+        assert fmt(os_ - obs, ost - obst) in cells
+        if ost < obst:
+            assert cells[-1] == f"{(bst - lst) / (obst - ost):.2f}"
 
 
 def test_unseen_class_table_names_nearest_training_class(sweep):

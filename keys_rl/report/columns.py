@@ -15,8 +15,8 @@ from __future__ import annotations
 
 from keys_rl.baselines import BASELINES
 
-__all__ = ["ARCHITECTURE_TITLES", "ENV_SET_TITLES", "POLICY_ORDER", "learned_policies", "policy_color", "policy_order",
-           "policy_title"]
+__all__ = ["ARCHITECTURE_TITLES", "ENV_SET_TITLES", "POLICY_ORDER", "RATIO_BASELINES", "learned_policies",
+           "policy_color", "policy_order", "policy_title"]
 
 #: the architectures of ``conf/architecture``, in table order, with their column titles
 ARCHITECTURE_TITLES = {
@@ -24,16 +24,21 @@ ARCHITECTURE_TITLES = {
     "gat": "GAT, 4 heads", "gin": "GIN", "hetero_sage": "GraphSAGE, hetero",
 }
 #: columns of the tables, in order: baselines, the learned variants (``variant`` config group), the architectures
-POLICY_ORDER = ("random", "scratch", "pretrained", "target_blind", *ARCHITECTURE_TITLES, "oracle", "oracle_paper")
+POLICY_ORDER = ("random", "scratch", "pretrained", "target_blind", *ARCHITECTURE_TITLES, "oracle_blind",
+                "oracle_static", "oracle_prior", "oracle", "oracle_paper")
 POLICY_TITLES = {
     "random": "random", "scratch": "no pre-training", "pretrained": "pre-training", "target_blind": "target-blind",
-    **ARCHITECTURE_TITLES, "oracle": "oracle", "oracle_paper": "oracle_paper",
+    **ARCHITECTURE_TITLES, "oracle": "oracle", "oracle_paper": "oracle_paper", "oracle_static": "oracle, no update",
+    "oracle_prior": "prior oracle", "oracle_blind": "target-blind oracle",
 }
+#: the ceilings the learned policies' steps are divided by in the tables (when the runs evaluated them)
+RATIO_BASELINES = ("oracle", "oracle_prior")
 ENV_SET_TITLES = {"train": "training environment", "unseen_env": "unseen environments",
                   "unseen_classes": "unseen environments, unseen classes"}
 COLORS = {"random": "#9e9e9e", "scratch": "#1f77b4", "pretrained": "#2ca02c", "target_blind": "#ff7f0e",
           "oracle": "#4d4d4d", "oracle_paper": "#8c564b", "gcn1": "#1f77b4", "gcn2": "#6baed6", "gcn3": "#08306b",
-          "sage": "#2ca02c", "gat": "#d62728", "gin": "#9467bd", "hetero_sage": "#e377c2"}
+          "sage": "#2ca02c", "gat": "#d62728", "gin": "#9467bd", "hetero_sage": "#e377c2", "oracle_static": "#7f7f7f",
+          "oracle_prior": "#bcbd22", "oracle_blind": "#c49c94"}
 #: the colour of a policy that :data:`COLORS` does not know
 OTHER_COLOR = "#17becf"
 

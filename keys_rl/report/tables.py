@@ -15,12 +15,12 @@ from collections import defaultdict
 
 from keys_rl.checkpoint import load_policy
 from keys_rl.errors import KeysRLError
-from keys_rl.report.columns import ENV_SET_TITLES, learned_policies, policy_order, policy_title
+from keys_rl.report.columns import ENV_SET_TITLES, RATIO_BASELINES, learned_policies, policy_order, policy_title
 from keys_rl.report.runs import Run, Sweep
 from keys_rl.report.stats import column_summaries, finite, pearson, pooled_summary
 
 __all__ = ["classwise_table", "gain_line", "markdown_table", "results_table", "run_inventory", "similarity_table",
-           "status_section"]
+           "status_section", "target_earns_table"]
 
 
 def _fmt(mean, std, agent_std, digits=2) -> str:
@@ -54,9 +54,54 @@ def results_table(runs: list[Run], env_sets: list[str]) -> tuple[str, dict]:
         rows.append(["", "steps to target",
                      *(_fmt(cols[p]["steps_to_target"], cols[p]["steps_std"], cols[p]["steps_agent_std"])
                        if p in cols else "—" for p in policies)])
+        for b in (b for b in RATIO_BASELINES if b in cols):  # the same episodes: a paired ratio of the means
+            rows.append(["", f"steps ÷ {policy_title(b)}", *(_ratio(cols[p]["steps_to_target"], cols[b]["steps_to_target"])
+                                                              if p in cols and p != b else "—" for p in policies)])
         rows.append(["", "agents / episodes",
                      *(f"{cols[p]['n']} / {cols[p]['episodes']}" if p in cols else "—" for p in policies)])
     return markdown_table(header, rows), pooled
+
+
+def _ratio(a, b) -> str:
+    return f"{a / b:.2f}" if finite(a) and finite(b) and b > 0 else "—"
+
+
+def target_earns_table(pooled_all: dict) -> str | None:
+    """What knowing the target earns, per evaluation set: each learned policy minus the target-blind variant,
+    beside the exact oracle minus the target-blind oracle, and the fraction of the oracle's steps gain the
+    policy captures. ``pooled_all``: ``{env_set: {policy: pooled_summary}}``; None without either blind column.
+
+    Example:
+        >>> cols = {"scratch": {"success_rate": 0.9, "steps_to_target": 2.0},
+        ...         "target_blind": {"success_rate": 0.8, "steps_to_target": 2.5},
+        ...         "oracle": {"success_rate": 1.0, "steps_to_target": 1.4},
+        ...         "oracle_blind": {"success_rate": 0.95, "steps_to_target": 2.4}}
+        >>> print(target_earns_table({"train": cols}).splitlines()[2])
+        | **training environment** | +0.10 / −0.50 | +0.05 / −1.00 | 0.50 |
+    """
+    sets = [s for s, cols in pooled_all.items() if "target_blind" in cols or "oracle_blind" in cols]
+    if not sets:
+        return None
+    learned = policy_order({p for s in sets for p in learned_policies(pooled_all[s])
+                            if "target_blind" in pooled_all[s]})
+    header = ["evaluation set", *(f"{policy_title(p)} − target-blind (success / steps)" for p in learned),
+              "oracle − target-blind oracle (success / steps)", *(f"{policy_title(p)}: captured" for p in learned)]
+
+    def gap(cols, a, b):
+        if a not in cols or b not in cols:
+            return math.nan, math.nan
+        return (cols[a]["success_rate"] - cols[b]["success_rate"], cols[a]["steps_to_target"]
+                - cols[b]["steps_to_target"])
+
+    rows = []
+    for s in sets:
+        cols = pooled_all[s]
+        gaps = [gap(cols, p, "target_blind") for p in learned]
+        ref = gap(cols, "oracle", "oracle_blind")
+        rows.append([f"**{ENV_SET_TITLES.get(s, s)}**", *(_pair(*g, signed=True).replace("-", "−") for g in gaps),
+                     _pair(*ref, signed=True).replace("-", "−"),
+                     *(_ratio(-g[1], -ref[1]) if finite(ref[1]) and ref[1] < 0 else "—" for g in gaps)])
+    return markdown_table(header, rows)
 
 
 def classwise_table(pooled: dict, classes: list[str]) -> str:

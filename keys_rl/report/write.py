@@ -18,7 +18,7 @@ from keys_rl.report.figures import classwise_figure, curves_figure, similarity_f
 from keys_rl.report.runs import Run, Sweep, collect, config_ontology
 from keys_rl.report.stats import unseen_class_similarity
 from keys_rl.report.tables import (classwise_table, gain_line, results_table, run_inventory, similarity_table,
-                                   status_section)
+                                   status_section, target_earns_table)
 
 __all__ = ["main", "write_report"]
 
@@ -117,6 +117,14 @@ def _result_tables(runs: list[Run], sets: list[str], sim: dict) -> tuple[dict, l
         lines += ["### Table 2: unseen environments with unseen target classes", "", text, ""]
         if sim:
             lines += _similarity_section(pooled["unseen_classes"], sim, runs[0].config.get("vocab") or {})
+    earns = target_earns_table(pooled_all)
+    if earns:
+        lines += ["### What the target earns", "", earns, "",
+                  "Success / steps differences on the same episodes: a learned policy minus its target-blind "
+                  "variant (`variant=target_blind`), beside the exact oracle minus the target-blind oracle "
+                  "(`oracle_blind`: it knows the hidden model but searches for the target marginalised over the "
+                  "env's target law), the most that knowing the target can earn. `captured`: the learned "
+                  "policy's steps saved by the target as a fraction of the oracle's.", ""]
     return pooled_all, lines
 
 
