@@ -47,7 +47,7 @@ eval:
   env_sets: [train, unseen_env]
   seed: 100000          # env seed of the evaluation episodes: the same for every run, apart from training seeds
   batch_size: 1000
-  baselines: [oracle]   # also evaluated on the same episodes; metrics.json gets the steps ratio to them
+  baselines: [oracle, oracle_prior]   # also evaluated on the same episodes; metrics.json gets the steps ratio to each
   progress: false
 
 checkpoint: policy.pt   # file name in the run directory

@@ -1,10 +1,10 @@
-# python -m keys_rl.evaluate policy=<random|oracle|oracle_paper|CHECKPOINT> eval.env_set=<train|unseen_env|unseen_classes>
+# python -m keys_rl.evaluate policy=<random|oracle|oracle_paper|oracle_static|oracle_prior|oracle_blind|CHECKPOINT> eval.env_set=<train|unseen_env|unseen_classes>
 defaults:
   - env: paper
   - vocab: bundled
   - _self_
 
-policy: random          # a baseline name (random | oracle | oracle_paper) or a policy checkpoint file
+policy: random          # a baseline name (keys_rl.baselines.BASELINES: random, oracle, oracle_prior, ...) or a checkpoint file
 seed: 0                 # env generator seed (and the baselines' own generator): same seed, same episodes
 device: cpu
 threads: null          # torch.set_num_threads; null: all cores available to the process

@@ -150,7 +150,7 @@ def test_cli_unknown_policy_is_one_paragraph_exit_2(tmp_path):
     proc = _cli("policy=orakle", tmp_path=tmp_path)
     assert proc.returncode == 2
     err = proc.stderr.strip()
-    assert "Traceback" not in proc.stderr and "orakle" in err and "did you mean policy=oracle" in err
+    assert "Traceback" not in proc.stderr and "orakle" in err and "did you mean policy=oracle" in " ".join(err.split())
     assert "\n\n" not in err and err.startswith("error:")
 
 
