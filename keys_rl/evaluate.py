@@ -82,10 +82,11 @@ def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None):
     return _with_classes(actor, as_ontology(ontology).classes, vectors, f"ontology {as_ontology(ontology).name!r}")
 
 
-def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vectors=None):
+def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vectors=None, world=None):
     """A policy module from a baseline name, a checkpoint path, or a module (returned as is).
 
-    ``ontology`` and ``vectors`` are handed to :func:`load_policy_checkpoint` (class table matched by name).
+    ``ontology`` and ``vectors`` are handed to :func:`load_policy_checkpoint` (class table matched by name);
+    ``ontology`` with ``world`` (the env's world config) to :func:`~keys_rl.baselines.make_baseline` (``oracle_prior``).
 
     Returns:
         ``(module, name)``.
@@ -94,7 +95,7 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vector
         return policy, getattr(policy, "name", None) or type(policy).__name__
     text = str(policy)
     if text in BASELINES:
-        return make_baseline(text, seed=seed), text
+        return make_baseline(text, seed=seed, ontology=ontology, world=world), text
     path = Path(text).expanduser()
     if path.is_file():
         return load_policy_checkpoint(path, device, ontology, vectors), text
@@ -162,7 +163,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     """
     # ------------------------------------------------------------------ build
     onto = as_ontology(env_cfg["ontology"])
-    module, name = resolve_policy(policy, seed=seed, device=device, ontology=onto, vectors=vectors)
+    module, name = resolve_policy(policy, seed=seed, device=device, ontology=onto, vectors=vectors,
+                                  world=env_cfg["world"])
     module = _with_classes(module, onto.classes, vectors, f"ontology {onto.name!r}")  # (an actor passed in)
     env, smap = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
                           fresh_layouts=fresh_layouts, path=path, map_=map, allow_extra_classes=allow_extra_classes)
