@@ -159,7 +159,7 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
                     travelled = travelled + torch.where(finished, 0.0, nxt.get(K.DISTANCE).reshape(B))
                 new = done & ~finished
                 success = torch.where(new, nxt.get(K.TERMINATED).reshape(B), success)
-                steps = torch.where(new, nxt.get(K.STEP_COUNT).reshape(B), steps)
+                steps = torch.where(new, nxt.get(K.GOAL_COUNT).reshape(B), steps)
                 finished = finished | done
                 if finished.all():
                     break

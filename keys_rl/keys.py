@@ -15,7 +15,10 @@ key                shape         meaning
 ``target``         [B] int64     class id of the episode's target object
 ``action_mask``    [B, N] bool   poses that may be chosen (landmarks and, by default,
                                  visited poses are masked); never all False
-``step_count``     [B, 1] int64  goals already chosen in this episode
+``goal_count``     [B, 1] int64  goals already chosen in this episode (not ``step_count``:
+                                 TorchRL's ``StepCounter`` owns that name)
+``map_id``         [B] int64     compact observations (``compact=True``) only, instead of
+                                 the five map entries: the row of ``env.map_bank``
 ``oracle_prob``    [B, N] float  privileged (``privileged=True`` only): exact posterior
                                  probability that the pose sees the target
 ``oracle_paper``   [B, N] float  privileged: probability of the single most likely
@@ -44,13 +47,14 @@ EDGE_INDEX = "edge_index"
 EDGE_MASK = "edge_mask"
 TARGET = "target"
 ACTION_MASK = "action_mask"
-STEP_COUNT = "step_count"
+GOAL_COUNT = "goal_count"
 ORACLE_PROB = "oracle_prob"
 ORACLE_PAPER = "oracle_paper"
 ROOM = "room"
 EDGE_LENGTH = "edge_length"
 CURRENT_POSE = "current_pose"
 DISTANCE = "distance"
+MAP_ID = "map_id"
 
 ACTION = "action"
 LOGITS = "logits"

@@ -44,7 +44,7 @@ def test_episode_semantics(tiny_world):
         assert torch.equal(out[K.TERMINATED], found)
         assert torch.equal(out[K.TRUNCATED][live], (~found & torch.tensor(step == 4))[live])
         assert torch.equal(out[K.DONE], out[K.TERMINATED] | out[K.TRUNCATED])
-        assert (out[K.STEP_COUNT] == step + 1).all()
+        assert (out[K.GOAL_COUNT] == step + 1).all()
         done |= out[K.DONE]
         td = out
     assert done.all()
@@ -59,7 +59,7 @@ def test_masks_never_violated(tiny_world):
     assert (mask & ~td[K.POSE_MASK]).sum() == 0  # landmarks never allowed
     assert mask.any(-1).all()  # never an empty row
     # visited poses are masked within an episode
-    steps = td[K.STEP_COUNT].squeeze(-1)
+    steps = td[K.GOAL_COUNT].squeeze(-1)
     for b in range(8):
         for t in range(1, 40):
             if steps[b, t] > 0:
@@ -81,7 +81,7 @@ def test_partial_reset_keeps_other_rows(tiny_world):
     target_before = out[K.TARGET].clone()
     out.set("_reset", torch.tensor([[True], [False]]))
     td2 = env.reset(out)
-    assert td2[K.STEP_COUNT].squeeze(-1).tolist() == [0, 1]
+    assert td2[K.GOAL_COUNT].squeeze(-1).tolist() == [0, 1]
     assert td2[K.TARGET][1] == target_before[1]
     assert td2[K.ACTION_MASK][0].sum() == tiny_world["num_poses"]  # row 0 starts over
     assert td2[K.ACTION_MASK][1].sum() == tiny_world["num_poses"] - 1
@@ -297,8 +297,8 @@ def test_rollout_episodes_refuses_steps_whose_entries_differ_from_the_first(tiny
     class Drifting(SemanticMapEnv):  # from the second step on, the observation gains or loses an entry
         def _step(self, tensordict):
             out = super()._step(tensordict)
-            if int(self._state[K.STEP_COUNT].max()) >= 2:
-                out = out.exclude(K.STEP_COUNT) if change == "missing" else out.set("debug", out.get(K.DONE).clone())
+            if int(self._state[K.GOAL_COUNT].max()) >= 2:
+                out = out.exclude(K.GOAL_COUNT) if change == "missing" else out.set("debug", out.get(K.DONE).clone())
             return out
 
     env = Drifting(batch_size=4, seed=0, world=tiny_world, mask_visited=True)

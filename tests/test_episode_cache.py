@@ -105,7 +105,7 @@ def fixed_logits_sampler(logits):
 
     R = logits.shape[0]
     step = lambda mask, t: TensorDict({"x": torch.zeros(R), K.ACTION_MASK: mask,  # noqa: E731
-                                       K.STEP_COUNT: torch.full((R, 1), t)}, [R])
+                                       K.GOAL_COUNT: torch.full((R, 1), t)}, [R])
     return EpisodeParamsCache(make_actor(Fixed(), in_keys=["x"])), step
 
 

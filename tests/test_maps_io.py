@@ -383,7 +383,7 @@ def test_generator_round_trip_gives_identical_env_observations(onto, env0, tmp_p
     a, b = ref.reset(), env.reset()
     torch.manual_seed(0)
     for _ in range(6):
-        for key in (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.TARGET, K.ACTION_MASK, K.STEP_COUNT):
+        for key in (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.TARGET, K.ACTION_MASK, K.GOAL_COUNT):
             assert torch.equal(a[key], b[key]), key
         assert torch.allclose(a[K.ORACLE_PROB], b[K.ORACLE_PROB], atol=1e-6)
         assert torch.equal(a[K.ORACLE_PAPER], b[K.ORACLE_PAPER])

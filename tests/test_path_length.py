@@ -272,7 +272,7 @@ class _Recorder:
         self.env, self.moves, self.found = env, [], []
 
     def __call__(self, td):
-        if int(td[K.STEP_COUNT].max()) == 0:  # a new wave: the poses that see a target instance, per row
+        if int(td[K.GOAL_COUNT].max()) == 0:  # a new wave: the poses that see a target instance, per row
             self.found.append(self.env._state["found"].clone())
             self.moves.append([])
         td = self.env.rand_action(td)

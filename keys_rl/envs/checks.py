@@ -14,16 +14,49 @@ from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.masks import host_reads_are_cheap
 from keys_rl.world import Ontology
 
-__all__ = ["check_actions", "check_path_args", "check_sizes", "checked_layouts", "privileged_keys"]
+__all__ = ["check_actions", "check_compact", "check_path_args", "check_sizes", "checked_layouts", "privileged_keys"]
 
 #: the map entries a layout must have
 LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
+_ONE_DIM = "a positive integer B, or [B] (the env's batch has one dimension)"
 
 
-def check_sizes(batch_size, budget) -> None:
-    """Raises a :class:`~keys_rl.errors.ConfigError` unless ``batch_size`` and ``budget`` are positive integers."""
-    check_int(batch_size, "env.batch_size", fix="e.g. env.batch_size=64")
+def check_sizes(batch_size, budget) -> int:
+    """The number of rows ``B`` of ``batch_size``, checked with ``budget``.
+
+    ``batch_size`` is given as TorchRL accepts it: ``8``, ``[8]``, ``(8,)`` or ``torch.Size([8])`` (the env's
+    batch is one-dimensional); ``budget`` is a positive integer.
+
+    Raises:
+        ConfigError: a batch size of another shape or not positive, or a budget that is not a positive integer.
+
+    Example:
+        >>> check_sizes(8, 10), check_sizes([8], 10), check_sizes(torch.Size([8]), 10)
+        (8, 8, 8)
+        >>> check_sizes([2, 3], 10)
+        Traceback (most recent call last):
+        ...
+        keys_rl.errors.ConfigError: env.batch_size=[2, 3] is invalid: expected a positive integer B, or [B] (the env's batch has one dimension). Fix: e.g. env.batch_size=64; for B x K episodes use batch_size=B*K, or a SerialEnv/ParallelEnv of K envs
+    """
+    fix = "e.g. env.batch_size=64; for B x K episodes use batch_size=B*K, or a SerialEnv/ParallelEnv of K envs"
+    rows = batch_size
+    if isinstance(batch_size, Sequence) and not isinstance(batch_size, str):
+        if len(batch_size) != 1:
+            raise ConfigError("env.batch_size", list(batch_size), _ONE_DIM, fix)
+        rows = batch_size[0]
+    check_int(rows, "env.batch_size", expected=_ONE_DIM, fix=fix)
     check_int(budget, "env.budget", expected="a positive integer number of goals", fix="the paper uses env.budget=10")
+    return rows
+
+
+def check_compact(compact, fresh_layouts: bool) -> bool:
+    """``compact``, checked: a bool, and only with fixed layouts (a ``map_id`` indexes the env's map bank)."""
+    if not isinstance(compact, bool):
+        raise ConfigError("env.compact", compact, "true or false")
+    if compact and fresh_layouts:
+        raise ConfigError("env.compact", True, "false with fresh_layouts=True (every episode draws a new map, so "
+                          "there is no bank of maps to index)", "set env.fresh_layouts=false or env.compact=false")
+    return compact
 
 
 def privileged_keys(privileged: bool | Sequence[str]) -> tuple[str, ...]:

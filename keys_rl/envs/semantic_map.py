@@ -48,18 +48,18 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from keys_rl import keys as K
 from keys_rl.envs.cache import cached_environment
-from keys_rl.envs.checks import (LAYOUT_KEYS as _LAYOUT_KEYS, check_actions, check_path_args, check_sizes,
-                                 checked_layouts, privileged_keys)
+from keys_rl.envs.checks import (LAYOUT_KEYS as _LAYOUT_KEYS, check_actions, check_compact, check_path_args,
+                                 check_sizes, checked_layouts, privileged_keys)
 from keys_rl.envs.geometry import landmark_edges, poses_seeing
 from keys_rl.envs.partial_step import partial_step, steps_partially, takes_partial_step
 from keys_rl.envs.paths import PathLengths
+from keys_rl.envs.specs import env_specs
 from keys_rl.errors import KeysRLError
-from keys_rl.masks import host_reads_are_cheap, uniform_choice
+from keys_rl.masks import host_reads_are_cheap
 from keys_rl.world import (Ontology, SpawnSampler, WorldConfig, as_ontology, generate_layouts, oracle_paper,
                            oracle_prob)
 
@@ -69,7 +69,7 @@ __all__ = ["EPISODE_STATIC_KEYS", "SemanticMapEnv"]
 EPISODE_STATIC_KEYS = (*_LAYOUT_KEYS, K.TARGET, K.ROOM, K.EDGE_LENGTH)
 # state entries no step changes (the layout, the episode's draw): a partial step leaves them as they are
 _EPISODE_STATIC_STATE = frozenset((*EPISODE_STATIC_KEYS, "found", "lm_src", "lm_dst", "lm_edge_mask", "edge_prob",
-                                   "edge_log_miss", "paper_score", "pose_coord", "optimal", "bank"))
+                                   "edge_log_miss", "paper_score", "pose_coord", "optimal", "bank", K.MAP_ID))
 _START_SEED_MIX = 0x9E3779B97F4A7C15  # seed of the start-pose generator: a mix of the env seed
 
 
@@ -77,7 +77,8 @@ class SemanticMapEnv(EnvBase):
     """Find a target object on a semantic graph map within a budget of goals.
 
     Args:
-        batch_size: number of parallel episodes ``B`` (default 1).
+        batch_size: number of parallel episodes ``B`` (default 1), as TorchRL accepts it (``8``, ``[8]``,
+            ``torch.Size([8])``).
         env_id: environment id, or a sequence of ids (rows cycle through them).
         targets: ``"seen"`` (the ontology's training targets) or ``"unseen"``.
         fresh_layouts: draw a new layout every episode instead of the id's fixed one.
@@ -103,6 +104,16 @@ class SemanticMapEnv(EnvBase):
             (default 0: rewards are exactly the success indicator).
         track_path: add the observations ``current_pose`` and ``distance`` (length of
             the last move) and enable :attr:`optimal_path_length`.
+        compact: observe ``map_id`` (the row of :attr:`map_bank`) instead of the five map entries, for
+            replay buffers (:class:`~keys_rl.envs.specs.MapBank` puts them back); fixed layouts only.
+
+    Specs are TorchRL's (:mod:`keys_rl.envs.specs`): the action spec carries the current ``action_mask``, so
+    ``rand_action``, ``check_env_specs`` and ``ActionMask`` draw allowed nodes. Random actions come from torch's
+    global generator, as everywhere in TorchRL (``torch.manual_seed``, ``check_env_specs(env, seed=...)``); the
+    env's own draws (maps, spawns, targets, start poses) come from its generators, seeded by ``seed`` /
+    :meth:`set_seed`. A copy of the spec taken earlier (a ``RandomPolicy``, a ``SerialEnv``) does not follow the
+    mask: put ``ActionMask()`` outermost, or pass ``validate_actions=False`` (a masked-out action is then a wasted
+    goal: it counts, finds nothing and changes nothing else).
 
     ``SemanticMapEnv()`` is the paper's environment 0 with batch size 1.
 
@@ -133,8 +144,9 @@ class SemanticMapEnv(EnvBase):
         start_pose: int | str | None = None,
         travel_cost: float = 0.0,
         track_path: bool = False,
+        compact: bool = False,
     ):
-        check_sizes(batch_size, budget)
+        batch_size = check_sizes(batch_size, budget)
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.ontology = as_ontology(ontology)
         self.world = WorldConfig.from_config(world)
@@ -168,40 +180,22 @@ class SemanticMapEnv(EnvBase):
         if self._paths:
             self._lengths = PathLengths() if self.fresh_layouts else PathLengths(
                 self._layouts, None if edge_length is None else edge_length.to(self.device), self.env_ids)
+        self.compact = check_compact(compact, self.fresh_layouts)
         self._make_spec()
         self.set_seed(seed)
 
     # ------------------------------------------------------------------ specs
     def _make_spec(self):
-        B, N, E, C = self.batch_size[0], self._num_nodes, self._num_edges, self.num_classes
-        mask = lambda: Binary(n=N, shape=(B, N), dtype=torch.bool, device=self.device)  # noqa: E731
-        # ids are Categorical specs (values 0..n-1), not Bounded: TorchRL compares a Bounded spec's full low/high tensors
-        obs = {
-            K.NODE_CLASS: Categorical(C, shape=(B, N), dtype=torch.long, device=self.device),
-            K.NODE_MASK: mask(),
-            K.POSE_MASK: mask(),
-            K.EDGE_INDEX: Categorical(N, shape=(B, 2, E), dtype=torch.long, device=self.device),
-            K.EDGE_MASK: Binary(n=E, shape=(B, E), dtype=torch.bool, device=self.device),
-            K.TARGET: Categorical(C, shape=(B,), dtype=torch.long, device=self.device),
-            K.ACTION_MASK: mask(),
-            K.STEP_COUNT: Categorical(self.budget + 1, shape=(B, 1), dtype=torch.long, device=self.device),
-        }
-        if self.privileged:
-            for key in self.privileged_keys:
-                obs[key] = Bounded(0.0, 1.0, shape=(B, N), dtype=torch.float32, device=self.device)
-        if self.track_path:
-            obs[K.CURRENT_POSE] = Bounded(-1, N - 1, shape=(B,), dtype=torch.long, device=self.device)
-            obs[K.DISTANCE] = Unbounded(shape=(B, 1), dtype=torch.float32, device=self.device)
-        self.observation_spec = Composite(obs, shape=(B,), device=self.device)
-        self.action_spec = Categorical(N, shape=(B,), dtype=torch.long, device=self.device)
-        self.reward_spec = Unbounded(shape=(B, 1), dtype=torch.float32, device=self.device)
-        done = lambda: Categorical(2, shape=(B, 1), dtype=torch.bool, device=self.device)  # noqa: E731
-        self.done_spec = Composite(
-            {K.DONE: done(), K.TERMINATED: done(), K.TRUNCATED: done()}, shape=(B,), device=self.device
-        )
+        specs = env_specs(self.batch_size[0], self._num_nodes, self._num_edges, self.num_classes, budget=self.budget,
+                          privileged_keys=self.privileged_keys, track_path=self.track_path, device=self.device,
+                          banked=self._layouts.batch_size[0] if self.compact else None)
+        self.observation_spec, self.action_spec, self.reward_spec, self.done_spec = specs
+        self._action_leaf = self.action_spec  # carries the mask of the last observation (_shown)
 
     def _set_seed(self, seed: int | None):
-        seed = int(seed) if seed is not None else torch.seed()
+        """Reseeds the env's generators; the next reset starts every row anew (as a fresh env with ``seed``)."""
+        seed = int(seed) if seed is not None else int(torch.randint(2**62, ()))  # (torch.seed() would reseed torch)
+        self._state, self._episodes = None, torch.zeros_like(self._episodes)
         self._rng = torch.Generator(device=self.device)
         self._rng.manual_seed(seed)
         self._start_rng = torch.Generator(device=self.device)
@@ -216,6 +210,8 @@ class SemanticMapEnv(EnvBase):
             rows = tensordict.get("_reset").reshape(B)
         idx, layouts, draws = self._new_episodes(rows)
         episode = self._episode_state(layouts, *draws)
+        if self.compact:
+            episode.set(K.MAP_ID, self._row_bank[idx])
         if self._paths:
             episode.update(self._lengths.new_paths(layouts, self._row_bank[idx], episode["found"],
                                                    self.start_pose, self._start_rng))
@@ -225,7 +221,12 @@ class SemanticMapEnv(EnvBase):
             self._state = self._state.clone(False)
             for key, value in episode.items():
                 self._state.set(key, self._state.get(key).index_put((idx,), value))
-        return self._observation(self._state, torch.zeros(B, 1, dtype=torch.bool, device=self.device))
+        return self._shown(self._observation(self._state, torch.zeros(B, 1, dtype=torch.bool, device=self.device)))
+
+    def _shown(self, out: TensorDictBase) -> TensorDictBase:
+        """``out``, once the action spec carries its ``action_mask`` (TorchRL's ``rand_action`` respects it)."""
+        self._action_leaf.update_mask(out.get(K.ACTION_MASK))
+        return out
 
     def _new_episodes(self, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, TensorDict, tuple]:
         """The random part of a reset of the rows ``rows`` marks (None: every row): ``(row ids, layouts, draws)``.
@@ -266,7 +267,7 @@ class SemanticMapEnv(EnvBase):
                 "found": poses_seeing(layouts, spawned),
                 "visited": torch.zeros(n, N, dtype=torch.bool, device=self.device),
                 "unvisited": pose.sum(-1, keepdim=True),  # poses not visited yet (a count)
-                K.STEP_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
+                K.GOAL_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
             }
         )
         if self.privileged:  # per landmark -> pose edge: P(target at its landmark), and log(1 - P)
@@ -283,8 +284,8 @@ class SemanticMapEnv(EnvBase):
         if played is not None:
             played = played.reshape(-1)
             if takes_partial_step(played):  # few rows still play (and counting them costs no device wait)
-                return self._partial_step(tensordict, played)
-        return self._full_step(self._state, tensordict, played)
+                return self._shown(self._partial_step(tensordict, played))
+        return self._shown(self._full_step(self._state, tensordict, played))
 
     def steps_partially(self, playing: int) -> bool:
         """Whether a step with ``playing`` of the batch's rows in ``"_step"`` computes only those rows (on CPU)."""
@@ -308,7 +309,7 @@ class SemanticMapEnv(EnvBase):
         first_visit = s[K.POSE_MASK].gather(1, action) & ~s["visited"].gather(1, action)
         s["unvisited"] = s["unvisited"] - first_visit.long()
         s["visited"] = s["visited"].scatter(1, action, True)
-        s[K.STEP_COUNT] = s[K.STEP_COUNT] + 1
+        s[K.GOAL_COUNT] = s[K.GOAL_COUNT] + 1
         if self._paths:  # travel from the current pose (none yet: the first goal is free)
             pos = s["position"]
             length = self._lengths.move_length(s["pose_coord"], s["bank"], pos.clamp_min(0), action.squeeze(1))
@@ -318,7 +319,7 @@ class SemanticMapEnv(EnvBase):
             seen = (s["lm_dst"] == action) & s["lm_edge_mask"]
             s["checked"] = s["checked"].scatter_reduce(1, s["lm_src"], seen, "amax")
         exhausted = s["unvisited"] == 0
-        truncated = ~hit & ((s[K.STEP_COUNT] >= self.budget) | exhausted)
+        truncated = ~hit & ((s[K.GOAL_COUNT] >= self.budget) | exhausted)
         out = self._observation(s, hit | truncated, hit, truncated)
         reward = hit.float()
         if self.travel_cost != 0.0:
@@ -340,8 +341,8 @@ class SemanticMapEnv(EnvBase):
     def _observation(self, s, done, terminated=None, truncated=None) -> TensorDict:
         terminated = done if terminated is None else terminated
         truncated = done if truncated is None else truncated
-        out = s.select(*_LAYOUT_KEYS, K.TARGET, K.STEP_COUNT)
-        s[K.ACTION_MASK] = mask = self._action_mask(s)  # kept in the state: validation and rand_action reuse it
+        out = s.select(*((K.MAP_ID,) if self.compact else _LAYOUT_KEYS), K.TARGET, K.GOAL_COUNT)
+        s[K.ACTION_MASK] = mask = self._action_mask(s)  # kept in the state: validation reuses it
         out.update({K.ACTION_MASK: mask, K.DONE: done, K.TERMINATED: terminated, K.TRUNCATED: truncated})
         if self.privileged:
             out.update(self._oracle_scores(s))
@@ -360,19 +361,13 @@ class SemanticMapEnv(EnvBase):
         return out
 
     # ------------------------------------------------------------- utilities
-    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
-        """A uniformly random allowed action (respects ``action_mask``)."""
-        if tensordict is None or K.ACTION_MASK not in tensordict.keys():
-            mask = self._state[K.ACTION_MASK] if self._state is not None else None
-        else:
-            mask = tensordict.get(K.ACTION_MASK)
-        if mask is None:
-            return super().rand_action(tensordict)
-        action = uniform_choice(mask)
-        if tensordict is None:
-            return TensorDict({K.ACTION: action}, batch_size=self.batch_size, device=self.device)
-        tensordict.set(K.ACTION, action)
-        return tensordict
+    @property
+    def map_bank(self) -> TensorDict:
+        """``[M]`` the env's fixed maps (its ids' layouts, or ``layouts``): ``map_id`` of compact observations
+        indexes them (:class:`~keys_rl.envs.specs.MapBank`)."""
+        if self.fresh_layouts:
+            raise KeysRLError("fresh_layouts=True draws a new map every episode: there is no map bank.")
+        return self._layouts.select(*_LAYOUT_KEYS)
 
     @property
     def current_env_ids(self) -> torch.Tensor:

@@ -120,7 +120,13 @@ class AgentStackEnv(SemanticMapEnv):
         parts = [m._new_episodes() for m in self.members]
         draws = [torch.cat(d) for d in zip(*(p[2] for p in parts))]
         self._state = self._episode_state(self._stacked_layouts([p[1] for p in parts]), *draws)
-        return self._observation(self._state, torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device))
+        return self._shown(self._observation(self._state, torch.zeros(self.batch_size[0], 1, dtype=torch.bool,
+                                                                       device=self.device)))
+
+    @property
+    def current_env_ids(self) -> torch.Tensor:
+        """``[K B]`` int64: the environment id of the episode each row plays now (agent ``k``'s rows: its member's)."""
+        return torch.cat([m.current_env_ids for m in self.members])
 
     def _stacked_layouts(self, layouts: list[TensorDictBase]) -> TensorDictBase:
         """The members' layouts of a reset, one after the other (see :func:`_stack_states`).

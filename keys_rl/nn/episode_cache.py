@@ -18,7 +18,7 @@ from keys_rl.nn.distributions import InverseCDFMaskedCategorical, _draw_from_cdf
 __all__ = ["EpisodeParamsCache"]
 
 _WAVES_BROKEN = ("EpisodeParamsCache(waves=True): a call after reset_cache() must start every row's episode "
-                 "(step_count 0), and later calls must start none; call reset_cache() before each env.reset(), or "
+                 "(goal_count 0), and later calls must start none; call reset_cache() before each env.reset(), or "
                  "use waves=False for partial resets.")
 
 
@@ -29,7 +29,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
     during an episode — :class:`~keys_rl.nn.GCNPolicyNet` reads the map and the target,
     which the env never changes within an episode, and the shrinking ``action_mask`` only
     removes nodes. Each call recomputes the parameters of the rows that start an episode
-    (``step_count == 0``) and samples every row from its cached parameters and its
+    (``goal_count == 0``) and samples every row from its cached parameters and its
     *current* mask, so the actions have exactly the plain actor's distribution. This is
     the collection-side twin of ``ReinforceLoss(episode_static=True)``.
 
@@ -62,7 +62,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
         4
     """
 
-    def __init__(self, actor: ProbabilisticTensorDictSequential, step_key=K.STEP_COUNT, keep_graph: bool = False,
+    def __init__(self, actor: ProbabilisticTensorDictSequential, step_key=K.GOAL_COUNT, keep_graph: bool = False,
                  fast_sample: bool = True, waves: bool = False):
         super().__init__()
         self.actor, self.step_key, self.keep_graph = actor, step_key, bool(keep_graph)

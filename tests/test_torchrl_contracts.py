@@ -1,0 +1,191 @@
+"""SemanticMapEnv with TorchRL's stock parts: specs, batched envs, ActionMask, collectors, seeding, transforms."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import ActionMask, ParallelEnv, SerialEnv, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from keys_rl import SemanticMapEnv, keys as K
+from keys_rl.envs import AgentStackEnv
+from keys_rl.envs.specs import MapBank
+from keys_rl.errors import ConfigError
+
+
+class Factory:
+    """A picklable env factory (ParallelEnv sends it to its workers)."""
+
+    def __init__(self, world, **kw):
+        self.world, self.kw = world, kw
+
+    def __call__(self):
+        return SemanticMapEnv(world=self.world, **self.kw)
+
+
+def test_action_spec_carries_the_mask(tiny_world):
+    env = SemanticMapEnv(batch_size=3, world=tiny_world)
+    td = env.reset()
+    for _ in range(4):
+        assert torch.equal(env.action_spec.mask, td[K.ACTION_MASK])
+        td = env.step(env.rand_action(td))["next"]
+
+
+def test_no_rand_action_override():
+    assert "rand_action" not in vars(SemanticMapEnv)  # TorchRL's own, from the masked spec
+
+
+@pytest.mark.parametrize("form", ["env", "serial+mask", "lenient serial", "action_mask"])
+def test_check_env_specs_forms(tiny_world, form):
+    f = Factory(tiny_world, batch_size=2, env_id=[0, 1])
+    env = {"env": f, "action_mask": lambda: TransformedEnv(f(), ActionMask()),
+           "serial+mask": lambda: TransformedEnv(SerialEnv(2, f), ActionMask()),
+           "lenient serial": lambda: SerialEnv(2, Factory(tiny_world, batch_size=2, validate_actions=False))}[form]()
+    check_env_specs(env, seed=0)
+    td = env.rollout(12, break_when_any_done=False)
+    if form != "lenient serial":  # the mask is followed: every random action is allowed
+        assert td[K.ACTION_MASK].gather(-1, td[K.ACTION][..., None]).all()
+
+
+@pytest.mark.slow
+def test_parallel_env(tiny_world):
+    env = TransformedEnv(ParallelEnv(2, Factory(tiny_world, batch_size=2), mp_start_method="spawn"), ActionMask())
+    try:
+        env.set_seed(3)
+        check_env_specs(env)
+        td = env.rollout(6, break_when_any_done=False)
+        assert td[K.ACTION_MASK].gather(-1, td[K.ACTION][..., None]).all()
+        assert not torch.equal(td[0, :, 0][K.TARGET], td[1, :, 0][K.TARGET]) or not torch.equal(
+            td[0, 0, "next", "reward"], td[1, 0, "next", "reward"])
+    finally:
+        env.close()
+
+
+def test_collector_random_policy(tiny_world):
+    """``Collector(env, None)``: TorchRL's RandomPolicy draws from a copy of the spec, taken once (it cannot follow
+    the mask), so the env takes a masked-out action as a wasted goal (validate_actions=False)."""
+    env = SemanticMapEnv(batch_size=4, world=tiny_world, validate_actions=False)
+    collector = Collector(env, None, frames_per_batch=40, total_frames=80)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and batches[0].shape == (4, 10)
+    counts = batches[0]["next", K.GOAL_COUNT]
+    assert (counts >= 1).all() and (counts <= env.budget).all()
+
+
+def test_masked_out_action_is_a_wasted_goal(tiny_world):
+    env = SemanticMapEnv(batch_size=1, world=tiny_world, validate_actions=False)
+    td = env.reset()
+    landmark = int((~td[K.POSE_MASK][0]).nonzero()[0])
+    out = env.step(td.set(K.ACTION, torch.tensor([landmark])))["next"]
+    assert float(out[K.REWARD]) == 0 and int(out[K.GOAL_COUNT]) == 1
+    assert torch.equal(out[K.ACTION_MASK], td[K.ACTION_MASK])
+
+
+@pytest.mark.parametrize("batch_size", [8, [8], (8,), torch.Size([8])])
+def test_batch_size_forms(tiny_world, batch_size):
+    env = SemanticMapEnv(batch_size=batch_size, world=tiny_world)
+    assert env.batch_size == torch.Size([8]) and env.reset()[K.TARGET].shape == (8,)
+
+
+@pytest.mark.parametrize("batch_size", [[2, 3], 0, [0], True, 2.0])
+def test_bad_batch_sizes(tiny_world, batch_size):
+    with pytest.raises(ConfigError, match="env.batch_size"):
+        SemanticMapEnv(batch_size=batch_size, world=tiny_world)
+
+
+def _first(env):
+    td = env.reset()
+    return td[K.TARGET].clone(), env.step(env.rand_action(td))["next", K.REWARD].clone()
+
+
+def test_serial_env_seeds_each_sub_env(tiny_world):
+    """Sub-envs of one factory play distinct episodes after set_seed; the same seed gives the same numbers."""
+    def targets(seed):
+        env = SerialEnv(2, Factory(tiny_world, batch_size=16, seed=0))
+        env.set_seed(seed)
+        td = env.reset()
+        return td[K.TARGET], td[K.ACTION_MASK]
+
+    a, b = targets(3), targets(3)
+    assert torch.equal(a[0], b[0])
+    assert not torch.equal(a[0][0], a[0][1])  # the two workers drew different targets
+    assert not torch.equal(targets(4)[0], a[0])
+
+
+def test_set_seed_draws_anew(tiny_world):
+    """After set_seed(s), the env plays what a fresh env of seed s plays (also after earlier episodes)."""
+    used = SemanticMapEnv(batch_size=4, env_id=[0, 1, 2], world=tiny_world, seed=0)
+    for _ in range(3):
+        used.reset()
+    used.set_seed(7)
+    fresh = SemanticMapEnv(batch_size=4, env_id=[0, 1, 2], world=tiny_world, seed=7)
+    for _ in range(3):
+        x, y = used.reset(), fresh.reset()
+        assert torch.equal(x[K.TARGET], y[K.TARGET]) and torch.equal(x[K.NODE_CLASS], y[K.NODE_CLASS])
+        assert torch.equal(used.current_env_ids, fresh.current_env_ids)
+    assert torch.equal(used._rng.get_state(), fresh._rng.get_state())
+
+
+def test_set_seed_none_leaves_torch_rng(tiny_world):
+    env = SemanticMapEnv(batch_size=2, world=tiny_world)
+    torch.manual_seed(0)
+    env.set_seed(None)
+    after = torch.rand(3)
+    torch.manual_seed(0)
+    torch.randint(2**62, ())  # the one number set_seed(None) draws
+    assert torch.equal(after, torch.rand(3))
+
+
+def test_step_counter_composes(tiny_world):
+    """TorchRL's StepCounter owns "step_count"; the env's own count is "goal_count", and both stay right."""
+    env = TransformedEnv(SemanticMapEnv(batch_size=3, world=tiny_world, budget=4), StepCounter())
+    assert K.GOAL_COUNT in env.observation_spec.keys() and "step_count" in env.observation_spec.keys()
+    td = env.rollout(4, break_when_any_done=False)
+    goals, steps = td["next", K.GOAL_COUNT], td["next", "step_count"]
+    live = ~torch.cat([torch.zeros_like(td["next", K.DONE][:, :1]), td["next", K.DONE][:, :-1]], 1).cumsum(1).bool()
+    assert torch.equal(goals[live], steps[live])  # the same count while an episode runs
+    assert torch.equal(goals[:, 0], torch.ones(3, 1, dtype=torch.long))
+
+
+def test_compact_round_trip(tiny_world):
+    """Compact observations + MapBank equal the full observations, root and "next", also from a replay buffer."""
+    kw = dict(batch_size=4, env_id=[0, 1, 2], world=tiny_world, seed=5)
+    full, compact = SemanticMapEnv(**kw), SemanticMapEnv(compact=True, **kw)
+    assert K.MAP_ID in compact.observation_spec.keys() and K.EDGE_INDEX not in compact.observation_spec.keys()
+    check_env_specs(compact)
+    torch.manual_seed(0)
+    a = full.rollout(25, break_when_any_done=False)
+    torch.manual_seed(0)
+    b = compact.rollout(25, break_when_any_done=False)
+    assert K.EDGE_INDEX not in b.keys()
+    rb = ReplayBuffer(storage=LazyTensorStorage(200))
+    rb.extend(b.reshape(-1))
+    stored = rb[:]
+    MapBank(compact.map_bank)(stored)
+    MapBank(compact.map_bank, ("next", K.MAP_ID))(stored)
+    flat = a.reshape(-1)
+    for key in (*K.POLICY_KEYS, K.GOAL_COUNT, ("next", K.EDGE_INDEX), ("next", K.NODE_CLASS), ("next", K.TARGET)):
+        assert torch.equal(stored[key], flat[key]), key
+
+
+def test_compact_needs_fixed_layouts(tiny_world):
+    with pytest.raises(ConfigError, match="env.compact"):
+        SemanticMapEnv(world=tiny_world, fresh_layouts=True, compact=True)
+
+
+def test_stack_current_env_ids(tiny_world):
+    members = [SemanticMapEnv(batch_size=2, env_id=[i, i + 3], world=tiny_world, seed=i) for i in (0, 1)]
+    stack = AgentStackEnv(members)
+    for _ in range(2):
+        stack.reset()
+        assert stack.current_env_ids.tolist() == [i for m in members for i in m.current_env_ids.tolist()]
+        assert stack.current_env_ids.tolist()[:2] != stack.current_env_ids.tolist()[2:]
+
+
+def test_map_bank_module_moves_and_indexes(tiny_world):
+    env = SemanticMapEnv(batch_size=2, env_id=[0, 1], world=tiny_world, compact=True)
+    td = TensorDict({K.MAP_ID: torch.tensor([[1, 0, 1]])}, [1, 3])
+    out = MapBank(env.map_bank)(td)
+    assert out[K.EDGE_INDEX].shape[:2] == (1, 3) and torch.equal(out[K.NODE_CLASS][0, 1], env.map_bank[K.NODE_CLASS][0])
