@@ -18,8 +18,8 @@ Example:
     >>> "edge_index" in td.keys(), td["map_id"].tolist()
     (False, [0, 1])
     >>> full = MapBank(env.map_bank)(td)
-    >>> full["edge_index"].shape
-    torch.Size([2, 2, 79])
+    >>> full["edge_index"].shape[:2], bool((full["node_class"] == env.map_bank["node_class"]).all())
+    (torch.Size([2, 2]), True)
 """
 
 from __future__ import annotations
