@@ -3,6 +3,7 @@
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import ActionMask, ParallelEnv, SerialEnv, StepCounter, TransformedEnv
@@ -12,6 +13,7 @@ from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.envs import AgentStackEnv
 from keys_rl.envs.specs import MapBank
 from keys_rl.errors import ConfigError
+from keys_rl.nn import build_actor
 
 
 class Factory:
@@ -192,3 +194,12 @@ def test_map_bank_module_moves_and_indexes(tiny_world):
     td = TensorDict({K.MAP_ID: torch.tensor([[1, 0, 1]])}, [1, 3])
     out = MapBank(env.map_bank)(td)
     assert out[K.EDGE_INDEX].shape[:2] == (1, 3) and torch.equal(out[K.NODE_CLASS][0, 1], env.map_bank[K.NODE_CLASS][0])
+
+
+def test_compact_policy_keeps_frames_compact(tiny_world):
+    env = SemanticMapEnv(batch_size=3, env_id=[0, 1], world=tiny_world, compact=True)
+    actor = build_actor({"gcn_channels": [16], "mlp_channels": [16]}, None, env.ontology)
+    policy = TensorDictSequential(MapBank(env.map_bank), actor, selected_out_keys=[K.ACTION, K.SAMPLE_LOG_PROB])
+    td = env.rollout(10, policy, break_when_any_done=False)
+    assert K.EDGE_INDEX not in td.keys(True) and ("next", K.EDGE_INDEX) not in td.keys(True)
+    assert td[K.ACTION_MASK].gather(-1, td[K.ACTION][..., None]).all()

@@ -78,8 +78,9 @@ def env_specs(B: int, N: int, E: int, C: int, *, budget: int, privileged_keys=()
 class MapBank(TensorDictModuleBase):
     """Writes the map entries of compact observations: ``bank[map_id]`` for every :data:`LAYOUT_KEYS` entry.
 
-    Put it before a policy that reads maps (``TensorDictSequential(MapBank(env.map_bank), actor)``)
-    or apply it to a replay-buffer sample; the result equals the env's non-compact observations.
+    Put it before a policy that reads maps (``TensorDictSequential(MapBank(env.map_bank), actor,
+    selected_out_keys=["action", "action_log_prob"])`` keeps the maps out of the collected frames) or apply
+    it to a replay-buffer sample; the result equals the env's non-compact observations.
     The bank's tensors are buffers (``.to(device)`` moves them).
 
     Args:
