@@ -188,7 +188,8 @@ class SemanticMapEnv(EnvBase):
     def _make_spec(self):
         specs = env_specs(self.batch_size[0], self._num_nodes, self._num_edges, self.num_classes, budget=self.budget,
                           privileged_keys=self.privileged_keys, track_path=self.track_path, device=self.device,
-                          banked=self._layouts.batch_size[0] if self.compact else None)
+                          banked=self._layouts.batch_size[0] if self.compact else None,
+                          generator=torch.Generator(device=self.device))
         self.observation_spec, self.action_spec, self.reward_spec, self.done_spec = specs
         self._action_leaf = self.action_spec  # carries the mask of the last observation (_shown)
 
@@ -200,6 +201,8 @@ class SemanticMapEnv(EnvBase):
         self._rng.manual_seed(seed)
         self._start_rng = torch.Generator(device=self.device)
         self._start_rng.manual_seed((seed * _START_SEED_MIX + 1) % (2**63 - 1))
+        # reseeded in place: copies of the action spec taken earlier (a RandomPolicy's) draw from it too
+        self._action_leaf.generator.manual_seed((seed * _START_SEED_MIX + 2) % (2**63 - 1))
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:

@@ -2,7 +2,9 @@
 
 The action spec is a ``Categorical(N, shape=(B,))`` that carries the current ``action_mask``
 (:meth:`Categorical.update_mask <torchrl.data.Categorical.update_mask>`, at every reset and step),
-so TorchRL's own ``env.rand_action()``, ``check_env_specs`` and ``ActionMask`` draw allowed nodes.
+so TorchRL's own ``env.rand_action()``, ``check_env_specs`` and ``ActionMask`` draw allowed nodes. It is a
+:class:`NodeActionSpec`: its draws come from a generator of the env's own (seeded by the env's seed), with
+:func:`keys_rl.masks.uniform_choice`, not from torch's global generator.
 
 Compact observations (``SemanticMapEnv(compact=True)``) hold a ``map_id [B]`` (the row of the env's
 layout bank, :attr:`SemanticMapEnv.map_bank <keys_rl.envs.SemanticMapEnv.map_bank>`) instead of the
@@ -28,15 +30,128 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import ActionMask
 
 from keys_rl import keys as K
 from keys_rl.envs.checks import LAYOUT_KEYS
+from keys_rl.errors import KeysRLError
+from keys_rl.masks import rows_any, uniform_choice
 
-__all__ = ["MapBank", "env_specs"]
+__all__ = ["MapBank", "NodeActionSpec", "PartialResetActionMask", "env_specs"]
+
+
+class NodeActionSpec(Categorical):
+    """TorchRL's ``Categorical`` over nodes, drawing with a ``torch.Generator`` of its own and shared by its clones.
+
+    :meth:`rand` draws a uniformly random allowed value per row of the mask (:meth:`update_mask
+    <torchrl.data.Categorical.update_mask>`) with :func:`keys_rl.masks.uniform_choice` (one uniform number per
+    row) and ``generator``; :meth:`project <torchrl.data.TensorSpec.project>` replaces values outside the mask
+    the same way. ``generator=None`` draws from torch's global generator. Everything else is TorchRL's
+    ``Categorical`` (``is_in``, ``==``, which operations keep the mask).
+
+    The spec stands for the env's *current* choice set. Its clones share it: ``clone()`` (what
+    ``RandomPolicy``, ``Collector(env, None)`` and ``TransformedEnv`` take) follows every later
+    ``update_mask`` of the original or of another clone, and draws from the same generator, so a
+    ``RandomPolicy`` of the env draws allowed nodes from the env's generator. Indexing, ``expand`` and
+    reshapes keep the generator and take the mask as TorchRL does (a batched env's ``expand``-ed spec
+    starts without one); pickling (``ParallelEnv``) copies the generator with its state; :meth:`to` another
+    device gives a generator there, seeded from this one. ``NodeActionSpec(n, shape, mask=spec.mask.clone())``
+    is a frozen copy.
+
+    Args:
+        n, shape, device, dtype, mask: as TorchRL's ``Categorical``.
+        generator: where random values come from (on ``device``).
+
+    Example:
+        >>> spec = NodeActionSpec(4, shape=(2,), generator=torch.Generator().manual_seed(0))
+        >>> copy = spec.clone()
+        >>> spec.update_mask(torch.tensor([[False, True, False, True], [True, False, False, False]]))
+        >>> a = copy.rand()
+        >>> bool(spec.is_in(a)), a[1].item(), copy.generator is spec.generator
+        (True, 0, True)
+    """
+
+    def __init__(self, n: int, shape=None, device=None, dtype=torch.long, mask=None,
+                 generator: torch.Generator | None = None):
+        self._current = [None]  # the mask, in a cell clones share (Categorical.__init__ sets it)
+        super().__init__(n, shape, device, dtype, mask)
+        self.generator = generator
+
+    @property
+    def mask(self) -> torch.Tensor | None:
+        return self._current[0]
+
+    @mask.setter
+    def mask(self, value: torch.Tensor | None):
+        self._current[0] = value
+
+    def rand(self, shape: torch.Size | None = None) -> torch.Tensor:
+        shape = torch.Size(() if shape is None else shape)
+        if self.mask is None:
+            return torch.randint(0, self.n, (*shape, *self.shape), generator=self.generator, device=self.device,
+                                 dtype=self.dtype)
+        return self._choice(self.mask.expand(*shape, *self.mask.shape))
+
+    def _choice(self, mask: torch.Tensor) -> torch.Tensor:
+        if not bool(rows_any(mask).all()):
+            raise KeysRLError("NodeActionSpec: a row of the action mask allows no action; an env's action_mask "
+                              "must allow at least one node per row (update_mask with the current mask).")
+        return uniform_choice(mask, self.generator).to(self.dtype)
+
+    def _project(self, val: torch.Tensor) -> torch.Tensor:
+        if self.mask is None:
+            return super()._project(val)
+        mask = self.mask.expand(*torch.broadcast_shapes(self.mask.shape[:-1], val.shape), self.mask.shape[-1])
+        out = ~mask.gather(-1, val.long().unsqueeze(-1)).squeeze(-1)
+        return val.masked_scatter(out, self._choice(mask[out]).to(val.dtype)) if bool(out.any()) else val
+
+    def _carry(self, spec):
+        """``spec`` (a spec made from this one by TorchRL's code), drawing from this one's generator."""
+        if isinstance(spec, tuple):
+            return tuple(self._carry(s) for s in spec)
+        spec.generator = self.generator
+        return spec
+
+    def clone(self) -> NodeActionSpec:
+        out = self._carry(super().clone())
+        out._current = self._current
+        return out
+
+    def __getitem__(self, idx) -> NodeActionSpec:
+        return self._carry(super().__getitem__(idx))
+
+    def expand(self, *shape) -> NodeActionSpec:
+        return self._carry(super().expand(*shape))
+
+    def _reshape(self, shape) -> NodeActionSpec:
+        return self._carry(super()._reshape(shape))
+
+    def _unflatten(self, dim, sizes) -> NodeActionSpec:
+        return self._carry(super()._unflatten(dim, sizes))
+
+    def squeeze(self, dim=None) -> NodeActionSpec:
+        return self._carry(super().squeeze(dim))
+
+    def unsqueeze(self, dim: int) -> NodeActionSpec:
+        return self._carry(super().unsqueeze(dim))
+
+    def unbind(self, dim: int = 0) -> tuple[NodeActionSpec, ...]:
+        return self._carry(super().unbind(dim))
+
+    def to(self, dest) -> NodeActionSpec:
+        out = super().to(dest)
+        if out is self:
+            return self
+        out.generator = self.generator
+        if self.generator is not None and self.generator.device != out.device:  # a generator there
+            out.generator = torch.Generator(device=out.device)
+            out.generator.manual_seed(int(torch.randint(2**62, (), generator=self.generator)))
+        return out
 
 
 def env_specs(B: int, N: int, E: int, C: int, *, budget: int, privileged_keys=(), track_path: bool = False,
-              banked: int | None = None, device=None) -> tuple[Composite, Categorical, Unbounded, Composite]:
+              banked: int | None = None, device=None, generator: torch.Generator | None = None
+              ) -> tuple[Composite, NodeActionSpec, Unbounded, Composite]:
     """``(observation, action, reward, done)`` specs of a ``B``-row env on maps of ``N`` nodes and ``E`` edge slots.
 
     Args:
@@ -46,6 +161,7 @@ def env_specs(B: int, N: int, E: int, C: int, *, budget: int, privileged_keys=()
         track_path: add ``current_pose`` and ``distance``.
         banked: ``M`` for compact observations (a ``map_id`` into ``M`` maps instead of the map entries).
         device: of every spec.
+        generator: of the action spec's random values (:class:`NodeActionSpec`).
     """
     mask = lambda: Binary(n=N, shape=(B, N), dtype=torch.bool, device=device)  # noqa: E731
     # ids are Categorical specs (values 0..n-1), not Bounded: TorchRL compares a Bounded spec's full low/high tensors
@@ -70,7 +186,7 @@ def env_specs(B: int, N: int, E: int, C: int, *, budget: int, privileged_keys=()
         obs[K.DISTANCE] = Unbounded(shape=(B, 1), dtype=torch.float32, device=device)
     done = lambda: Categorical(2, shape=(B, 1), dtype=torch.bool, device=device)  # noqa: E731
     return (Composite(obs, shape=(B,), device=device),
-            Categorical(N, shape=(B,), dtype=torch.long, device=device),
+            NodeActionSpec(N, shape=(B,), dtype=torch.long, device=device, generator=generator),
             Unbounded(shape=(B, 1), dtype=torch.float32, device=device),
             Composite({K.DONE: done(), K.TERMINATED: done(), K.TRUNCATED: done()}, shape=(B,), device=device))
 
@@ -107,3 +223,38 @@ class MapBank(TensorDictModuleBase):
         for i, out_key in enumerate(self.out_keys):
             tensordict.set(out_key, getattr(self, f"bank_{i}")[map_id])
         return tensordict
+
+
+class PartialResetActionMask(ActionMask):
+    """TorchRL's ``ActionMask`` that also keeps the right mask across partial resets of batched envs.
+
+    At a reset TorchRL's ``ActionMask`` copies the whole ``action_mask`` of the reset's raw output into the
+    action spec, but at a partial reset (``"_reset"`` marks some rows) the rows that were not reset hold
+    placeholders there: in a ``SerialEnv`` / ``ParallelEnv`` the workers that were not reset show their
+    buffer's observation of *their* last reset, and the other rows of a reset worker zeros (TorchRL's
+    ``EnvBase.reset`` pads what the reset did not write). Its next random action then takes a visited pose
+    or finds an all-False row. This transform keeps the spec's mask (the one of the last step, which
+    ``ActionMask`` set) in the rows ``"_reset"`` leaves alone (``docs/env.md``, "TorchRL's stock parts").
+
+    Args:
+        action_key, mask_key: as ``ActionMask``.
+
+    Example:
+        >>> from torchrl.envs import SerialEnv, TransformedEnv
+        >>> from keys_rl import SemanticMapEnv
+        >>> world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
+        >>> env = TransformedEnv(SerialEnv(2, lambda: SemanticMapEnv(batch_size=2, world=world)),
+        ...                      PartialResetActionMask())
+        >>> td = env.rollout(30, break_when_any_done=False)  # several partial resets
+        >>> bool(td["action_mask"].gather(-1, td["action"][..., None]).all())
+        True
+    """
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        spec = self.action_spec
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        if reset is None or spec.mask is None:  # a full reset (or the first one): every row is new
+            return self._call(tensordict_reset)
+        mask = tensordict_reset.get(self.in_keys[1]).to(spec.device)
+        spec.update_mask(torch.where(reset.reshape(*mask.shape[:-1], 1).to(spec.device), mask, spec.mask))
+        return tensordict_reset
