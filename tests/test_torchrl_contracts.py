@@ -1,5 +1,7 @@
 """SemanticMapEnv with TorchRL's stock parts: specs, batched envs, ActionMask, collectors, seeding, transforms."""
 
+import pickle
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -11,8 +13,8 @@ from torchrl.envs.utils import check_env_specs
 
 from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.envs import AgentStackEnv
-from keys_rl.envs.specs import MapBank
-from keys_rl.errors import ConfigError
+from keys_rl.envs.specs import MapBank, NodeActionSpec, PartialResetActionMask
+from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.nn import build_actor
 
 
@@ -38,45 +40,151 @@ def test_no_rand_action_override():
     assert "rand_action" not in vars(SemanticMapEnv)  # TorchRL's own, from the masked spec
 
 
-@pytest.mark.parametrize("form", ["env", "serial+mask", "lenient serial", "action_mask"])
+def _allowed(td):
+    return bool(td[K.ACTION_MASK].gather(-1, td[K.ACTION][..., None]).all())
+
+
+@pytest.mark.parametrize("form", ["env", "action_mask", "serial+mask", "lenient serial"])
 def test_check_env_specs_forms(tiny_world, form):
     f = Factory(tiny_world, batch_size=2, env_id=[0, 1])
     env = {"env": f, "action_mask": lambda: TransformedEnv(f(), ActionMask()),
-           "serial+mask": lambda: TransformedEnv(SerialEnv(2, f), ActionMask()),
+           "serial+mask": lambda: TransformedEnv(SerialEnv(2, f), PartialResetActionMask()),
            "lenient serial": lambda: SerialEnv(2, Factory(tiny_world, batch_size=2, validate_actions=False))}[form]()
-    # TorchRL's ActionMask reads a batched env's partial-reset output raw (its rows that were not reset hold stale
-    # or zero masks), so outside a batched env it is checked up to the first done
-    until_done = form == "serial+mask"
-    check_env_specs(env, seed=0, break_when_any_done=until_done)
-    td = env.rollout(12, break_when_any_done=until_done)
+    check_env_specs(env, seed=0, break_when_any_done=False)
+    td = env.rollout(40, break_when_any_done=False)  # past several (partial) resets
+    assert td["next", K.DONE].sum() > 4
     if form != "lenient serial":  # the mask is followed: every random action is allowed
-        assert td[K.ACTION_MASK].gather(-1, td[K.ACTION][..., None]).all()
+        assert _allowed(td)
+
+
+def test_stock_action_mask_on_batched_env_stops_at_partial_reset(tiny_world):
+    """TorchRL's ActionMask copies a batched env's partial-reset output whole: the rows that were not reset hold
+    zeros (or their worker's last reset), so a random action fails after the first done (docs/env.md). If this
+    test fails, TorchRL fixed it: update docs/env.md."""
+    env = TransformedEnv(SerialEnv(2, Factory(tiny_world, batch_size=2)), ActionMask())
+    assert _allowed(env.rollout(40, break_when_any_done=True))  # fine up to the first done
+    with pytest.raises(KeysRLError, match="masked out|allows no action"):
+        env.rollout(40, break_when_any_done=False)
+
+
+def test_bare_batched_env_spec_has_no_mask(tiny_world):
+    """A batched env's own action spec is expanded from its sub-envs' (mask dropped) and no step updates it."""
+    env = SerialEnv(2, Factory(tiny_world, batch_size=2))
+    assert isinstance(env.action_spec, NodeActionSpec) and env.action_spec.mask is None
+    with pytest.raises(KeysRLError, match="masked out"):
+        env.rollout(12, break_when_any_done=False)
+
+
+def test_partial_reset_action_mask_keeps_rows(tiny_world):
+    """After a partial reset the spec holds each row's current mask: the reset rows' new one, the others' last."""
+    env = TransformedEnv(SerialEnv(2, Factory(tiny_world, batch_size=2)), PartialResetActionMask())
+    td = env.reset()
+    partial = 0
+    for _ in range(40):
+        td, td_next = env.step_and_maybe_reset(env.rand_action(td))
+        done = td["next", K.DONE].squeeze(-1)
+        partial += int(done.any() and not done.all())
+        assert torch.equal(env.action_spec.mask, td_next[K.ACTION_MASK])
+        td = td_next
+    assert partial > 0
 
 
 @pytest.mark.slow
 def test_parallel_env(tiny_world):
-    env = TransformedEnv(ParallelEnv(2, Factory(tiny_world, batch_size=2), mp_start_method="spawn"), ActionMask())
+    env = TransformedEnv(ParallelEnv(2, Factory(tiny_world, batch_size=2), mp_start_method="spawn"),
+                         PartialResetActionMask())
     try:
         env.set_seed(3)
-        check_env_specs(env, break_when_any_done=True)  # (see test_check_env_specs_forms)
-        td = env.rollout(6, break_when_any_done=True)
-        assert td[K.ACTION_MASK].gather(-1, td[K.ACTION][..., None]).all()
+        check_env_specs(env, break_when_any_done=False)
+        td = env.rollout(30, break_when_any_done=False)
+        assert _allowed(td) and td["next", K.DONE].sum() > 4
         assert not torch.equal(td[0, :, 0][K.TARGET], td[1, :, 0][K.TARGET]) or not torch.equal(
             td[0, 0, "next", "reward"], td[1, 0, "next", "reward"])
+        collector = Collector(env, None, frames_per_batch=40, total_frames=80)
+        assert all(_allowed(batch) for batch in collector)
+        collector.shutdown()
     finally:
-        env.close()
+        env.close(raise_if_closed=False)
 
 
-def test_collector_random_policy(tiny_world):
-    """``Collector(env, None)``: TorchRL's RandomPolicy draws from a copy of the spec, taken once (it cannot follow
-    the mask), so the env takes a masked-out action as a wasted goal (validate_actions=False)."""
-    env = SemanticMapEnv(batch_size=4, world=tiny_world, validate_actions=False)
-    collector = Collector(env, None, frames_per_batch=40, total_frames=80)
+@pytest.mark.parametrize("batched", [False, True])
+def test_collector_random_policy(tiny_world, batched):
+    """``Collector(env, None)``: TorchRL's RandomPolicy clones the action spec once; the clone follows the env's
+    mask (NodeActionSpec), so every action is allowed (validate_actions stays on)."""
+    f = Factory(tiny_world, batch_size=4)
+    env = TransformedEnv(SerialEnv(2, f), PartialResetActionMask()) if batched else f()
+    collector = Collector(env, None, frames_per_batch=80, total_frames=240)
     batches = list(collector)
     collector.shutdown()
-    assert len(batches) == 2 and batches[0].shape == (4, 10)
-    counts = batches[0]["next", K.GOAL_COUNT]
-    assert (counts >= 1).all() and (counts <= env.budget).all()
+    assert len(batches) == 3 and all(_allowed(b) for b in batches)
+    counts = torch.cat([b["next", K.GOAL_COUNT] for b in batches])
+    assert (counts >= 1).all() and (counts <= 10).all() and torch.cat([b["next", K.DONE] for b in batches]).any()
+
+
+def _actions(env, steps=12):
+    return env.rollout(steps, break_when_any_done=False)[K.ACTION]
+
+
+def test_rand_action_uses_the_env_generator(tiny_world):
+    """Random actions come from the env's own generator: the seed fixes them, torch's global RNG is untouched."""
+    kw = dict(batch_size=3, env_id=[0, 1], world=tiny_world)
+    torch.manual_seed(0)
+    state = torch.get_rng_state()
+    a = _actions(SemanticMapEnv(seed=4, **kw))
+    assert torch.equal(torch.get_rng_state(), state)  # the global generator drew nothing
+    torch.manual_seed(123)  # (it does not matter)
+    assert torch.equal(_actions(SemanticMapEnv(seed=4, **kw)), a)
+    assert not torch.equal(_actions(SemanticMapEnv(seed=5, **kw)), a)
+    used = SemanticMapEnv(seed=0, **kw)
+    _actions(used)
+    used.set_seed(4)  # reseeds the action generator in place (copies of the spec follow)
+    assert torch.equal(_actions(used), a)
+    batched = [_actions(TransformedEnv(SerialEnv(2, Factory(**kw, seed=4)), PartialResetActionMask()))
+               for _ in range(2)]
+    assert torch.equal(*batched)  # a batched env draws from its factory's env's generator (docs/env.md)
+
+
+def test_rand_is_uniform_over_allowed_actions():
+    mask = torch.zeros(2, 30, dtype=torch.bool)
+    mask[0, [1, 5, 6, 29]] = True
+    mask[1, :20] = True
+    spec = NodeActionSpec(30, shape=(2,), mask=mask, generator=torch.Generator().manual_seed(0))
+    draws = spec.rand((4000,))
+    assert draws.shape == (4000, 2) and draws.dtype == torch.long
+    for row in range(2):
+        counts = torch.bincount(draws[:, row], minlength=30)
+        assert torch.equal(counts > 0, mask[row])  # every allowed action appears, masked ones never
+        allowed = counts[mask[row]].float()
+        assert allowed.min() > 0.75 * allowed.mean()  # (4000 / 20 = 200 per action: far from the bound)
+    with pytest.raises(KeysRLError, match="allows no action"):
+        NodeActionSpec(3, shape=(1,), mask=torch.zeros(1, 3, dtype=torch.bool)).rand()
+
+
+def test_node_action_spec_survives_torchrl_operations():
+    g = torch.Generator().manual_seed(1)
+    mask = torch.tensor([[True, False, True, False], [False, False, False, True]])
+    spec = NodeActionSpec(4, shape=(2,), mask=mask, generator=g)
+    clone = spec.clone()
+    assert clone == spec and clone.generator is g
+    spec.update_mask(~mask)
+    assert torch.equal(clone.mask, ~mask)  # the clone follows (what RandomPolicy and TransformedEnv hold)
+    for other in (spec.expand(3, 2), spec[0], spec.unsqueeze(0), spec.to(torch.int32), spec.unbind(0)[1],
+                  spec.expand(3, 2).reshape(6)):
+        assert isinstance(other, NodeActionSpec) and other.generator is g, other
+    copy = pickle.loads(pickle.dumps(spec))  # (ParallelEnv) a copy with the generator's state
+    assert isinstance(copy, NodeActionSpec) and copy == spec and copy.generator is not g
+    assert torch.equal(copy.rand((50,)), spec.rand((50,)))
+    free = NodeActionSpec(4, shape=(2,), generator=torch.Generator().manual_seed(0))
+    assert torch.equal(free.rand(), NodeActionSpec(4, shape=(2,), generator=torch.Generator().manual_seed(0)).rand())
+
+
+def test_project_uses_the_generator():
+    mask = torch.tensor([[True, False, True, False], [False, False, False, True]])
+    spec = NodeActionSpec(4, shape=(2,), mask=mask, generator=torch.Generator().manual_seed(0))
+    state = torch.get_rng_state()
+    out = spec.project(torch.tensor([1, 3]))
+    assert torch.equal(torch.get_rng_state(), state)
+    assert out[0].item() in (0, 2) and out[1].item() == 3 and bool(spec.is_in(out))
 
 
 def test_masked_out_action_is_a_wasted_goal(tiny_world):
