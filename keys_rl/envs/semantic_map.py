@@ -107,13 +107,14 @@ class SemanticMapEnv(EnvBase):
         compact: observe ``map_id`` (the row of :attr:`map_bank`) instead of the five map entries, for
             replay buffers (:class:`~keys_rl.envs.specs.MapBank` puts them back); fixed layouts only.
 
-    Specs are TorchRL's (:mod:`keys_rl.envs.specs`): the action spec carries the current ``action_mask``, so
-    ``rand_action``, ``check_env_specs`` and ``ActionMask`` draw allowed nodes. Random actions come from torch's
-    global generator, as everywhere in TorchRL (``torch.manual_seed``, ``check_env_specs(env, seed=...)``); the
-    env's own draws (maps, spawns, targets, start poses) come from its generators, seeded by ``seed`` /
-    :meth:`set_seed`. A copy of the spec taken earlier (a ``RandomPolicy``, a ``SerialEnv``) does not follow the
-    mask: put ``ActionMask()`` outermost, or pass ``validate_actions=False`` (a masked-out action is then a wasted
-    goal: it counts, finds nothing and changes nothing else).
+    Specs are TorchRL's (:mod:`keys_rl.envs.specs`): the action spec (a :class:`~keys_rl.envs.specs.NodeActionSpec`)
+    carries the current ``action_mask``, so ``rand_action``, ``check_env_specs``, ``ActionMask`` and
+    ``Collector(env, None)`` (its ``RandomPolicy`` holds a clone, which follows the mask) draw allowed nodes,
+    from a generator of the env's own; every draw of the env (maps, spawns, targets, start poses, random
+    actions) comes from its generators, seeded by ``seed`` / :meth:`set_seed`. A batched env's own spec
+    (``SerialEnv``, ``ParallelEnv``) has no mask: put
+    :class:`~keys_rl.envs.specs.PartialResetActionMask` outermost (``validate_actions=False`` instead makes a
+    masked-out action a wasted goal: it counts, finds nothing and changes nothing else).
 
     ``SemanticMapEnv()`` is the paper's environment 0 with batch size 1.
 

@@ -35,7 +35,7 @@ from torchrl.envs import ActionMask
 from keys_rl import keys as K
 from keys_rl.envs.checks import LAYOUT_KEYS
 from keys_rl.errors import KeysRLError
-from keys_rl.masks import rows_any, uniform_choice
+from keys_rl.masks import uniform_choice
 
 __all__ = ["MapBank", "NodeActionSpec", "PartialResetActionMask", "env_specs"]
 
@@ -93,10 +93,11 @@ class NodeActionSpec(Categorical):
         return self._choice(self.mask.expand(*shape, *self.mask.shape))
 
     def _choice(self, mask: torch.Tensor) -> torch.Tensor:
-        if not bool(rows_any(mask).all()):
+        out = uniform_choice(mask, self.generator)
+        if not bool(mask.gather(-1, out.unsqueeze(-1)).all()):  # (a row without candidates gives 0)
             raise KeysRLError("NodeActionSpec: a row of the action mask allows no action; an env's action_mask "
                               "must allow at least one node per row (update_mask with the current mask).")
-        return uniform_choice(mask, self.generator).to(self.dtype)
+        return out.to(self.dtype)
 
     def _project(self, val: torch.Tensor) -> torch.Tensor:
         if self.mask is None:
