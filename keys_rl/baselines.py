@@ -248,7 +248,7 @@ class OraclePriorPolicy(_GreedyMaskedPolicy):
     def __init__(self, ontology=None, world=None, seed: int = 0, atol: float = 1e-6):
         super().__init__(self.name, seed, atol)  # (no entry of that name is read: scores() computes the score)
         self.in_keys = [K.ACTION_MASK, K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET,
-                        K.STEP_COUNT]
+                        K.GOAL_COUNT]
         self.ontology, self.world = as_ontology(ontology), WorldConfig.from_config(world)
         self._allowed = self.ontology.allowed
         self._log_moments = torch.zeros(0, dtype=torch.float64)
@@ -259,7 +259,7 @@ class OraclePriorPolicy(_GreedyMaskedPolicy):
         batch = cls.shape[:-1]
         cls, pose, mask = cls.reshape(-1, cls.shape[-1]), pose.reshape(cls.shape), mask.reshape(cls.shape)
         visited = pose & ~mask
-        steps = tensordict.get(K.STEP_COUNT).reshape(-1)
+        steps = tensordict.get(K.GOAL_COUNT).reshape(-1)
         if bool(((steps > 0) & (steps < pose.sum(-1)) & ~visited.any(-1)).any()):
             raise KeysRLError(
                 "oracle_prior infers the visited poses from action_mask, but the env offers visited poses again "

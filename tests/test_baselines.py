@@ -324,7 +324,7 @@ def _prior_td(visited=()):
         K.NODE_MASK: torch.ones(1, 11, dtype=torch.bool), K.POSE_MASK: torch.tensor([[True] * 5 + [False] * 6]),
         K.EDGE_INDEX: torch.tensor(edges).T[None], K.EDGE_MASK: torch.ones(1, len(edges), dtype=torch.bool),
         K.TARGET: torch.tensor([onto.class_id("keys")]), K.ACTION_MASK: mask,
-        K.STEP_COUNT: torch.tensor([[len(visited)]]),
+        K.GOAL_COUNT: torch.tensor([[len(visited)]]),
     }, batch_size=[1])
     return td, onto
 
@@ -385,7 +385,7 @@ def test_oracle_prior_never_beats_oracle_in_expectation(tiny_world):
 
 def test_oracle_prior_refuses_an_env_that_offers_visited_poses():
     td, onto = _prior_td(visited=())
-    td[K.STEP_COUNT] = torch.tensor([[2]])  # two goals chosen, yet every pose offered: mask_visited=false
+    td[K.GOAL_COUNT] = torch.tensor([[2]])  # two goals chosen, yet every pose offered: mask_visited=false
     with pytest.raises(KeysRLError, match="mask_visited"):
         OraclePriorPolicy(onto)(td)
 

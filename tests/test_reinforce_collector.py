@@ -36,7 +36,7 @@ def collect(tiny_world, vectors, batches=2, init_tracker=False, seed=0):
 def reference_episodes(batch):
     """By hand, frame by frame: the flat frame ids of each episode of the batch that starts in it and ends with done."""
     B, T_ = batch.shape
-    done, step = batch["next", K.DONE].reshape(B, T_), batch[K.STEP_COUNT].reshape(B, T_)
+    done, step = batch["next", K.DONE].reshape(B, T_), batch[K.GOAL_COUNT].reshape(B, T_)
     episodes = []
     for b in range(B):
         current = None
@@ -81,7 +81,7 @@ def test_a_collector_batch_uses_every_frame_of_its_complete_episodes(tiny_world,
         assert not bool(batch[K.DONE].any())  # the policy's done input: a collector resets done rows first
         assert episodes and used < batch.numel()  # something is dropped: an unfinished end, an earlier episode's end
         if k:  # a later batch: some row starts mid-episode
-            assert bool((batch[K.STEP_COUNT][:, 0] > 0).any())
+            assert bool((batch[K.GOAL_COUNT][:, 0] > 0).any())
         out = loss(batch)
         assert out["episodes"].item() == len(episodes) and out["frames_dropped"].item() == batch.numel() - used
         torch.testing.assert_close(out["loss_objective"], reference_loss(actor, batch, episodes, 0.9, baseline))
@@ -94,7 +94,7 @@ def test_init_tracker_marks_the_starts_as_the_step_counter_does(tiny_world, vect
     assert K.IS_INIT in batch.keys()
     loss = ReinforceLoss(actor, horizon=BUDGET)
     out = loss(batch)
-    no_counter = loss(batch.exclude(K.STEP_COUNT, ("next", K.STEP_COUNT)))
+    no_counter = loss(batch.exclude(K.GOAL_COUNT, ("next", K.GOAL_COUNT)))
     assert out["episodes"].item() == len(reference_episodes(batch)) == no_counter["episodes"].item()
     torch.testing.assert_close(out["loss_objective"], no_counter["loss_objective"])
 
@@ -106,7 +106,7 @@ def test_split_episodes_finds_torchrl_s_split_trajectories(tiny_world, vectors):
         theirs = split_trajectories(batch, trajectory_key=K.TRAJ_IDS)
         mask = theirs[K.TRAJ_IDS[0], "mask"]
         # theirs: every piece; the kept ones start with step 0 and end with done
-        whole = [i for i in range(theirs.shape[0]) if theirs[K.STEP_COUNT][i, 0].item() == 0
+        whole = [i for i in range(theirs.shape[0]) if theirs[K.GOAL_COUNT][i, 0].item() == 0
                  and theirs["next", K.DONE][i][mask[i]][-1].item()]
         assert len(whole) == mine.shape[0]
         for e, i in enumerate(whole):
@@ -125,15 +125,15 @@ def test_rows_that_are_not_whole_episodes_are_refused_without_trajectory_ids(tin
         loss(second.exclude(K.TRAJ_IDS))
     # without any mark of an episode's first step, a row's first steps may continue an earlier episode: refused
     with pytest.raises(KeysRLError, match="InitTracker"):
-        loss(second.exclude(K.STEP_COUNT, ("next", K.STEP_COUNT)))
+        loss(second.exclude(K.GOAL_COUNT, ("next", K.GOAL_COUNT)))
 
 
 def test_a_batch_with_no_whole_episode_is_refused():
     done = torch.tensor([[False, True, False]])
-    batch = TensorDict({K.STEP_COUNT: torch.tensor([[3, 4, 0]]), "next": {K.DONE: done}}, batch_size=[1, 3])
+    batch = TensorDict({K.GOAL_COUNT: torch.tensor([[3, 4, 0]]), "next": {K.DONE: done}}, batch_size=[1, 3])
     with pytest.raises(KeysRLError, match="frames_per_batch"):
         split_episodes(batch)
-    check_episode_rows(TensorDict({K.STEP_COUNT: torch.tensor([[0, 1, 1]]), "next": {K.DONE: torch.tensor(
+    check_episode_rows(TensorDict({K.GOAL_COUNT: torch.tensor([[0, 1, 1]]), "next": {K.DONE: torch.tensor(
         [[False, True, True]])}}, batch_size=[1, 3]))  # whole-episode rows with padding pass
 
 

@@ -46,7 +46,7 @@ def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K
     :class:`~keys_rl.nn.FastGCNPolicyNet` skips such rows (logits 0), so a wave's last steps
     cost only the rows still playing; on every row that is not done the logits are the same
     with or without it. Neither TorchRL's ``is_init`` (an episode's *first* step) nor the
-    env's ``step_count`` (an episode that succeeds ends below the budget) tells that a row
+    env's ``goal_count`` (an episode that succeeds ends below the budget) tells that a row
     has ended. A TorchRL collector resets a done row before the policy sees it, so there
     ``done`` is False on every row and nothing is skipped.
 

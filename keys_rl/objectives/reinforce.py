@@ -102,7 +102,7 @@ class ReinforceLoss(LossModule):
 
     Input keys (rename with :meth:`set_keys`): ``action``, ``("next", "reward")``,
     ``("next", "done")``, the actor's ``in_keys`` (observations and ``action_mask``) and, to
-    find episodes, ``("collector", "traj_ids")``, ``is_init`` and ``step_count`` where present.
+    find episodes, ``("collector", "traj_ids")``, ``is_init`` and ``goal_count`` where present.
 
     Returns:
         a TensorDict with ``loss_objective``, ``loss_entropy`` (if ``entropy_coeff > 0``)
@@ -137,8 +137,8 @@ class ReinforceLoss(LossModule):
                 row. Defaults to ``("collector", "traj_ids")``.
             is_init: TorchRL's ``InitTracker`` flag of an episode's first step. Defaults
                 to ``"is_init"``.
-            step_count: the env's step counter, 0 at an episode's first step (read where
-                ``is_init`` is absent). Defaults to ``"step_count"``.
+            goal_count: the env's goal counter, 0 at an episode's first step (read where
+                ``is_init`` is absent). Defaults to ``"goal_count"``.
         """
 
         action: NestedKey = K.ACTION
@@ -146,7 +146,7 @@ class ReinforceLoss(LossModule):
         done: NestedKey = K.DONE
         traj_ids: NestedKey = K.TRAJ_IDS
         is_init: NestedKey = K.IS_INIT
-        step_count: NestedKey = K.STEP_COUNT
+        goal_count: NestedKey = K.GOAL_COUNT
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -256,14 +256,14 @@ class ReinforceLoss(LossModule):
         done_key = ("next", keys.done)
         self._get(tensordict, done_key, "done")
         if tensordict.get(keys.traj_ids, None) is None:
-            check_episode_rows(tensordict, done_key=done_key, init_key=keys.is_init, step_key=keys.step_count)
+            check_episode_rows(tensordict, done_key=done_key, init_key=keys.is_init, step_key=keys.goal_count)
             return tensordict, 0
         if self.groups > 1 or episode_params is not None:
             raise KeysRLError(f"ReinforceLoss: a collector batch (it holds {keys.traj_ids!r}) is split into episodes, "
                               "so it takes neither groups > 1 (a stack's rows per agent) nor episode_params (one per "
                               "row). Fix: pass whole-episode rows (keys_rl.rollout.rollout_episodes) for those.")
         return split_episodes(tensordict, done_key=done_key, traj_key=keys.traj_ids, init_key=keys.is_init,
-                              step_key=keys.step_count)
+                              step_key=keys.goal_count)
 
     @staticmethod
     def _get(tensordict: TensorDictBase, key, name: str) -> torch.Tensor:

@@ -19,7 +19,7 @@ batches hold them:
   in the batch and ends with ``done`` (every frame of it), and counts the frames of the
   others (dropped). An episode starts in the batch when it follows a ``done`` in its row
   or its first step is marked: ``is_init`` (TorchRL's ``InitTracker``) if the batch has
-  it, else the env's step counter (``step_count == 0``). A piece with neither (no
+  it, else the env's step counter (``goal_count == 0``). A piece with neither (no
   ``done`` before it and no mark) is refused: it might continue an episode of which the
   batch holds nothing.
 
@@ -32,10 +32,10 @@ Example:
     >>> import torch
     >>> from tensordict import TensorDict
     >>> done = torch.tensor([[False, True, False, False, True, False]])
-    >>> batch = TensorDict({"step_count": torch.tensor([[2, 3, 0, 1, 2, 0]]), "collector": {"traj_ids": torch.tensor(
+    >>> batch = TensorDict({"goal_count": torch.tensor([[2, 3, 0, 1, 2, 0]]), "collector": {"traj_ids": torch.tensor(
     ...     [[0, 0, 1, 1, 1, 2]])}, "next": {"done": done}}, batch_size=[1, 6])
     >>> episodes, dropped = split_episodes(batch)  # a piece of an earlier episode, one whole episode, a beginning
-    >>> episodes["step_count"].tolist(), dropped
+    >>> episodes["goal_count"].tolist(), dropped
     ([[0, 1, 2]], 3)
 """
 
@@ -75,7 +75,7 @@ def _first_step_marks(batch: TensorDictBase, init_key: NestedKey, step_key: Nest
 
 
 def check_episode_rows(batch: TensorDictBase, *, done_key: NestedKey = ("next", K.DONE),
-                       init_key: NestedKey = K.IS_INIT, step_key: NestedKey = K.STEP_COUNT) -> None:
+                       init_key: NestedKey = K.IS_INIT, step_key: NestedKey = K.GOAL_COUNT) -> None:
     """Refuses a ``[B, T]`` batch whose rows are not one episode each from its first step (where it can tell).
 
     Raises:
@@ -96,7 +96,7 @@ def check_episode_rows(batch: TensorDictBase, *, done_key: NestedKey = ("next", 
 
 
 def split_episodes(batch: TensorDictBase, *, done_key: NestedKey = ("next", K.DONE), traj_key: NestedKey = K.TRAJ_IDS,
-                   init_key: NestedKey = K.IS_INIT, step_key: NestedKey = K.STEP_COUNT
+                   init_key: NestedKey = K.IS_INIT, step_key: NestedKey = K.GOAL_COUNT
                    ) -> tuple[TensorDictBase, int]:
     """The episodes of a collector's ``[B, T]`` batch that start in it and end with ``done``, as whole-episode rows.
 
