@@ -51,7 +51,7 @@ from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.evaluation import format_summary, run_episodes, summarize
 from keys_rl.jsonio import plain
-from keys_rl.nn import POLICY_NETS, EpisodeParamsCache
+from keys_rl.nn import POLICY_NETS, EpisodeParamsCache, reads_history
 from keys_rl.runtime import configure_process
 from keys_rl.world import SemanticMap, as_ontology, load_map
 
@@ -99,6 +99,8 @@ def episode_cached(policy):
     :class:`~keys_rl.nn.EpisodeParamsCache` (logits once per episode: same actions, about
     ``steps`` times less network work); other policies as they are."""
     if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, POLICY_NETS) for m in policy.modules()):
+        return policy
+    if reads_history(policy):  # its logits change within an episode: nothing to cache
         return policy
     return EpisodeParamsCache(policy)
 
@@ -188,7 +190,8 @@ def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_
                               "drop eval.fresh_layouts or eval.map")
         fresh_layouts = False
     env = make_env(env_cfg, env_set, batch_size=min(batch_size, episodes), seed=seed, device=device,
-                   privileged=needs_privileged(module), fresh_layouts=fresh_layouts, layouts=layouts, **path_kw)
+                   privileged=needs_privileged(module), fresh_layouts=fresh_layouts, layouts=layouts, **path_kw,
+                   history=True if reads_history(module) else None)
     return env, smap
 
 

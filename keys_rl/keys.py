@@ -69,3 +69,6 @@ PRIVILEGED_KEYS = (ORACLE_PROB, ORACLE_PAPER)
 PROXY_LABEL = "proxy_label"
 #: proxy pre-training weights ``[B, N]`` float (optional): how many poses each scored pose stands for (0: not scored)
 PROXY_WEIGHT = "proxy_weight"
+#: ``[B, N, 3]`` float (:class:`keys_rl.envs.history.HistoryFeatures`, ``env.history=true``): per node, visited pose,
+#: landmark checked (seen from a visited pose), normalised distance from the current pose
+HISTORY = "history"

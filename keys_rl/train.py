@@ -66,8 +66,9 @@ from keys_rl.pretrain import resolve_pretrained
 from keys_rl.resume import load_snapshot, save_snapshot
 from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 from keys_rl.runtime import configure_process
-from keys_rl.train_utils import (CURVE_KEYS, CurveWindow, agent_configs, build_loss, config_diff, finished_metrics,
-                                 format_summary, make_logger, make_schedule, plot_curves, run_directory, write_metrics)
+from keys_rl.train_utils import (CURVE_KEYS, CurveWindow, agent_configs, build_loss, check_history_config, config_diff,
+                                 finished_metrics, format_summary, make_logger, make_schedule, plot_curves, run_directory,
+                                 write_metrics)
 
 __all__ = ["train"]
 
@@ -134,6 +135,7 @@ def _check_train_config(cfg) -> None:
     check_int(cfg.log.every, "log.every", fix="e.g. log.every=1000")
     if not float(cfg.train.lr) > 0:
         raise ConfigError("train.lr", cfg.train.lr, "a positive learning rate", "e.g. train.lr=3e-3")
+    check_history_config(cfg)
 
 
 def _prepare_dirs(dirs: list[Path], resolved: list[dict], stack_dir: Path, stacked: bool) -> None:

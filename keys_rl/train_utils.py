@@ -29,6 +29,7 @@ from torchrl.record.loggers import get_logger
 from keys_rl.atomic import atomic_write
 from keys_rl.errors import ConfigError, check_int
 from keys_rl.jsonio import plain
+from keys_rl.nn import reads_history
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.plotting import subplots
 
@@ -141,6 +142,27 @@ def finished_metrics(cfg, run_dir: Path, resolved: dict) -> dict | None:
     return old
 
 
+def check_history_config(cfg) -> None:
+    """A network that reads the history features (``model.history=true``) needs them observed and a per-step forward.
+
+    Raises:
+        ConfigError: ``model.history`` without ``env.history``, with ``train.reuse_logits`` (the once-per-episode
+            logits cache would be wrong: the logits change every step) or with ``agents > 1``.
+    """
+    if not cfg.model.get("history", False):
+        return
+    if not cfg.env.get("history", False):
+        raise ConfigError("env.history", cfg.env.get("history"), "true with model.history=true (the network reads "
+                          "the env's history features)", "add env.history=true, or +experiment=history")
+    if cfg.train.reuse_logits:
+        raise ConfigError("train.reuse_logits", cfg.train.reuse_logits,
+                          "false with model.history=true: the logits change every step, so they cannot be computed "
+                          "once per episode", "add train.reuse_logits=false, or +experiment=history")
+    if cfg.agents != 1:
+        raise ConfigError("agents", cfg.agents, "1 with model.history=true (a stack runs the logits once per episode)",
+                          "agents=1")
+
+
 def build_loss(loss_cfg, actor, horizon: int, groups: int = 1) -> ReinforceLoss:
     """The loss of a ``loss`` config node (``conf/loss/reinforce.yaml``); ``groups``: agents in a stack."""
     if loss_cfg.name != "reinforce":
@@ -152,7 +174,8 @@ def build_loss(loss_cfg, actor, horizon: int, groups: int = 1) -> ReinforceLoss:
         baseline_decay=loss_cfg.baseline_decay,
         entropy_coeff=loss_cfg.entropy_coeff,
         horizon=horizon,
-        episode_static=True,  # GCNPolicyNet's logits depend only on the map and the target
+        # GCNPolicyNet's logits depend only on the map and the target, unless it reads the history features
+        episode_static=not reads_history(actor),
         groups=groups,
     )
 

@@ -9,6 +9,9 @@ fresh_layouts: false   # false: the id's fixed layout, targets re-spawned each e
 ontology: paper        # conf/ontology/<name>.yaml, or a path to a YAML file
 start_pose: null       # null: travel counts from the first goal; random; or a pose node index
 travel_cost: 0.0       # reward -= travel_cost * geodesic length of each move (0: the paper's reward)
+history: false         # true: observe per-node history features (visited, checked, distance; keys_rl/envs/history.py),
+                       # read by a network with model.history=true
+history_distance: false  # with history: fill the distance column (distance from the current pose; tracks paths)
 cache_dir: ~/.cache/keys_rl/layouts  # generated layouts and spawn models of the ids, saved once, read by later jobs
                        # (keys_rl/envs/cache.py: keyed by ids, world, ontology and generator code); null: no files
 unseen_ids:            # held-out environments for eval.env_set=unseen_env|unseen_classes

@@ -5,3 +5,4 @@ gcn_channels: [64]      # output size of each GCN layer (paper: one layer of 64)
 mlp_channels: [64, 32]  # hidden sizes after the concatenation (paper: 64, 32); a final layer to 1 logit is added
 target_bias: false      # add the GCN bias to the target embedding (paper formula: no bias)
 target_blind: false     # true: zero the target embedding (the target-blind control, variant=target_blind)
+history: false          # true: also read the env's history features (env.history=true): the network runs every step

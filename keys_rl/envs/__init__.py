@@ -8,8 +8,9 @@ from config (:func:`make_env`) and stacks of agents' envs (:class:`AgentStackEnv
 from keys_rl.envs.geometry import (NearestTarget, chain_coordinates, landmark_edges, pose_distances, poses_seeing,
                                    shortest_path_to_any)
 from keys_rl.envs.semantic_map import EPISODE_STATIC_KEYS, SemanticMapEnv
+from keys_rl.envs.history import HISTORY_FEATURES, NUM_HISTORY_FEATURES, HistoryFeatures
 from keys_rl.envs.make import ENV_SETS, held_out_ids, make_env
 from keys_rl.envs.stack import AgentStackEnv
 
-__all__ = ['AgentStackEnv', 'ENV_SETS', 'EPISODE_STATIC_KEYS', 'NearestTarget', 'SemanticMapEnv', 'chain_coordinates',
+__all__ = ['AgentStackEnv', 'ENV_SETS', 'EPISODE_STATIC_KEYS', 'HISTORY_FEATURES', 'HistoryFeatures', 'NUM_HISTORY_FEATURES', 'NearestTarget', 'SemanticMapEnv', 'chain_coordinates',
            'held_out_ids', 'landmark_edges', 'make_env', 'pose_distances', 'poses_seeing', 'shortest_path_to_any']

@@ -13,7 +13,10 @@ from collections.abc import Sequence
 
 from tensordict import TensorDictBase
 
+from torchrl.envs import TransformedEnv
+
 from keys_rl.envs.cache import layout_cache_dir
+from keys_rl.envs.history import HistoryFeatures
 from keys_rl.envs.semantic_map import SemanticMapEnv
 from keys_rl.errors import ConfigError, check_int
 
@@ -51,7 +54,7 @@ _UNSET = object()
 def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, seed: int = 0,
              device="cpu", privileged: bool | Sequence[str] = False, fresh_layouts: bool | None = None,
              layouts: TensorDictBase | None = None, start_pose=_UNSET, travel_cost: float | None = None,
-             track_path: bool = False) -> SemanticMapEnv:
+             track_path: bool = False, history: bool | None = None) -> SemanticMapEnv | TransformedEnv:
     """Builds the env of an ``env`` config node (``conf/env/*.yaml``) for one evaluation set.
 
     Args:
@@ -60,11 +63,17 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
             ``start_pose`` (default None), ``travel_cost`` (default 0), ``train_ids``
             (default None: the ``train`` set is ``id`` alone, see :func:`train_ids`) and
             ``cache_dir`` (the file cache of the generated layouts, :mod:`keys_rl.envs.cache`;
-            default None: none, the in-process memo only).
+            default None: none, the in-process memo only), ``history`` and ``history_distance``
+            (default false: see ``history`` below).
         env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"`` (:data:`ENV_SETS`).
         batch_size, fresh_layouts, start_pose, travel_cost: override the config's values.
         layouts: fixed map layouts for the set's ids (:class:`SemanticMapEnv` ``layouts``).
         track_path: see :class:`SemanticMapEnv`.
+        history: append :class:`~keys_rl.envs.history.HistoryFeatures` (None: ``env_cfg.history``);
+            with ``env_cfg.history_distance`` its distance column too (the env then tracks paths).
+
+    Returns:
+        the :class:`SemanticMapEnv`, or a ``TransformedEnv`` of it with the history features.
 
     Example:
         >>> from omegaconf import OmegaConf
@@ -83,8 +92,10 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
         raise ConfigError("env.train_ids" if env_cfg.get("train_ids") is not None else "env.id",
                           train_id if len(train) == 1 else train, f"ids outside the held-out range {held[0]}..{held[-1]}",
                           "pick other training ids or move env.unseen_ids.start")
+    history = bool(env_cfg.get("history") or False) if history is None else history
+    distance = history and bool(env_cfg.get("history_distance") or False)
     with layout_cache_dir(env_cfg.get("cache_dir")):  # the layouts of its ids: read or written there once
-        return SemanticMapEnv(
+        env = SemanticMapEnv(
             batch_size=env_cfg["batch_size"] if batch_size is None else batch_size,
             env_id=(train[0] if len(train) == 1 else train) if ids == "train" else held,
             targets=targets,
@@ -99,5 +110,6 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
             layouts=layouts,
             start_pose=env_cfg.get("start_pose") if start_pose is _UNSET else start_pose,
             travel_cost=(env_cfg.get("travel_cost") or 0.0) if travel_cost is None else travel_cost,
-            track_path=track_path,
+            track_path=track_path or distance,
         )
+    return TransformedEnv(env, HistoryFeatures(distance=distance)) if history else env

@@ -8,13 +8,14 @@ from keys_rl.nn.pyg import CONVS, HETERO_CONVS, PyGPolicyNet, make_conv
 from keys_rl.nn.distributions import (InverseCDFMaskedCategorical, inverse_cdf_sample, masked_categorical_keys,
                                       masked_probs)
 from keys_rl.nn.wave_uniforms import WaveUniforms
-from keys_rl.nn.actor import MODELS, POLICY_IN_KEYS, POLICY_NETS, build_actor, build_net, make_actor, policy_net
+from keys_rl.nn.actor import (MODELS, POLICY_IN_KEYS, POLICY_NETS, build_actor, build_net, make_actor, policy_in_keys,
+                             policy_net, reads_history)
 from keys_rl.nn.episode_cache import EpisodeParamsCache
 from keys_rl.nn.stack import StackedPolicyNet
 
 __all__ = ['CONVS', 'EpisodeParamsCache', 'FastGCNPolicyNet', 'GCNLayer', 'GCNPolicyNet', 'HETERO_CONVS',
            'InverseCDFMaskedCategorical',
            'MODELS', 'POLICY_IN_KEYS', 'POLICY_NETS', 'PyGPolicyNet', 'StackedPolicyNet', 'WaveUniforms', 'build_actor',
-           'build_net', 'gcn_norm', 'graph_tensors', 'hetero_inputs', 'inverse_cdf_sample', 'layout_groups',
-           'make_actor', 'make_conv', 'masked_categorical_keys', 'masked_probs', 'policy_net', 'to_dense_logits',
+           'build_net', 'gcn_norm', 'graph_tensors', 'policy_in_keys', 'hetero_inputs', 'inverse_cdf_sample', 'layout_groups',
+           'make_actor', 'make_conv', 'masked_categorical_keys', 'masked_probs', 'policy_net', 'reads_history', 'to_dense_logits',
            'to_pyg_batch']

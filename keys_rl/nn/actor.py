@@ -21,13 +21,24 @@ from keys_rl.nn.gcn import GCNPolicyNet
 from keys_rl.nn.pyg import PyGPolicyNet
 from keys_rl.world import class_vectors
 
-__all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "build_actor", "build_net", "make_actor", "policy_net"]
+__all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "build_actor", "build_net", "make_actor", "policy_in_keys", "reads_history",
+           "policy_net"]
 
 #: observation keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`
 POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)
 
 
-def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K.ACTION_MASK,
+def policy_in_keys(net: nn.Module) -> tuple:
+    """The keys ``net`` reads: :data:`POLICY_IN_KEYS`, then ``history`` for a network built with ``history=True``."""
+    return (*POLICY_IN_KEYS, K.HISTORY) if reads_history(net) else POLICY_IN_KEYS
+
+
+def reads_history(module: nn.Module) -> bool:
+    """Whether a network or actor reads the ``history`` features (a network inside built with ``history=True``)."""
+    return any(getattr(m, "history", False) is True for m in module.modules())
+
+
+def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.ACTION_MASK,
                uniform: Callable | None = None) -> ProbabilisticActor:
     """Wraps a logits network as a TorchRL actor that samples allowed nodes.
 
@@ -40,7 +51,7 @@ def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K
 
     Args:
         net: a module mapping ``in_keys`` (positionally) to logits ``[*, N]``.
-        in_keys: keys read by ``net`` (a missing one is passed as None).
+        in_keys: keys read by ``net`` (a missing one is passed as None; default :func:`policy_in_keys`).
         mask_key: the boolean key of allowed actions.
         uniform: the sampler's source of uniform numbers (default: the global torch RNG;
             see :class:`InverseCDFMaskedCategorical`).
@@ -53,7 +64,8 @@ def make_actor(net: nn.Module, *, in_keys: Sequence = POLICY_IN_KEYS, mask_key=K
         >>> env.rollout(10, actor, break_when_all_done=True)["action"].shape[0]
         3
     """
-    module = TensorDictModule(net, in_keys=list(in_keys), out_keys=[K.LOGITS])
+    module = TensorDictModule(net, in_keys=list(policy_in_keys(net) if in_keys is None else in_keys),
+                              out_keys=[K.LOGITS])
     return ProbabilisticActor(
         module,
         in_keys={"logits": K.LOGITS, "mask": mask_key},

@@ -24,6 +24,12 @@ builds for training, evaluation and checkpoints. The shortcuts:
   inside a batched rollout they get placeholder logits 0, and their action is never used.
   The first MLP layer on :math:`[\mathbf{z}_i \,\|\, \mathbf{z}_{\mathrm{target}}]` is split
   into a node half, computed once per distinct (map, node), and a target half, once per row.
+
+With ``history=True`` the first layer's input is :math:`[\mathbf{Y} \,\|\, \mathbf{H}]`, so
+:math:`\hat{\mathbf{A}}_n[\mathbf{Y} \,\|\, \mathbf{H}]\boldsymbol{\Theta} = \mathbf{W}(\mathbf{T}\boldsymbol{\Theta}_Y)
++ \hat{\mathbf{A}}_n\mathbf{H}\boldsymbol{\Theta}_H` (the class-table term, then the history term scattered
+along the edges). The history differs between rows, so rows are not shared (no map or (map, target) groups);
+the other shortcuts stay.
 """
 
 from __future__ import annotations
@@ -50,6 +56,7 @@ class FastGCNPolicyNet(GCNPolicyNet):
         - **target:** ``[*]`` class id of the target
         - **action_mask:** ``[*, N]`` nodes whose logits are needed
         - **done:** ``[*, 1]`` or ``None``; rows already done are skipped
+        - **history:** ``[*, N, 3]`` float (``history=True`` only)
         - **output:** logits ``[*, N]`` (0 outside ``action_mask`` and on done rows)
 
     Example:
@@ -115,16 +122,16 @@ class FastGCNPolicyNet(GCNPolicyNet):
         return self._embed_grouped((node_class, edge_index, edge_mask), groups, rows, used)
 
     def _embed_grouped(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None, rows: Tensor,
-                       used: Tensor | None) -> tuple[Tensor, Tensor]:
+                       used: Tensor | None, history: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """:meth:`embed_unique` with the groups already known.
 
         ``groups``: ``(first, inverse)`` with ``maps[k][first]`` the distinct maps and
         ``inverse[b]`` the one of row ``b`` (``rows`` are ``b * N + i``); ``maps`` may hold
         more rows than the batch (only ``first`` is read). None: ``maps`` row ``b`` is row
-        ``b``'s map, propagated on its own.
+        ``b``'s map, propagated on its own (the only form that takes ``history [B, N, 3]``).
         """
         if groups is None:
-            return self._embed(*maps, rows, used), torch.arange(rows.numel(), device=rows.device)
+            return self._embed(*maps, rows, used, history), torch.arange(rows.numel(), device=rows.device)
         N = maps[0].shape[1]
         first, inverse = groups
         U = first.numel()
@@ -138,8 +145,8 @@ class FastGCNPolicyNet(GCNPolicyNet):
         return self._embed(*maps, ids, None), pos[shared]
 
     def _embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None,
-               used: Tensor | None) -> Tensor:
-        """:meth:`embed` of every row on its own."""
+               used: Tensor | None, history: Tensor | None = None) -> Tensor:
+        """:meth:`embed` of every row on its own (with ``history [B, N, 3]`` when the network reads it)."""
         B, N = node_class.shape
         tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, N)
         cls = node_class.reshape(-1)
@@ -147,7 +154,13 @@ class FastGCNPolicyNet(GCNPolicyNet):
         x = None
         for k, conv in enumerate(self.convs):
             out_rows, out_used = (rows, used) if k == last else (None, None)
-            if k == 0:  # node features are rows of the class table: aggregate per class, then multiply
+            if k == 0 and self.history:  # [Y || H] Theta = Y Theta_Y + H Theta_H
+                d = self.embedding_dim
+                h = self.class_vectors @ conv.lin.weight[:, :d].T
+                hist = self._checked_history(history, (B, N)).reshape(B * N, -1) @ conv.lin.weight[:, d:].T
+                x = (self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
+                     + self._propagate_edges(hist, tgt, src, w, self_w, out_rows, out_used))
+            elif k == 0:  # node features are rows of the class table: aggregate per class, then multiply
                 h = conv.lin(self.class_vectors)  # [C, F]
                 x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
             else:
@@ -186,26 +199,32 @@ class FastGCNPolicyNet(GCNPolicyNet):
         return (own * sw[:, None]).index_add(0, t, x.index_select(0, s) * ww[:, None])
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor, action_mask: Tensor,
-                done: Tensor | None = None) -> Tensor:
+                done: Tensor | None = None, history: Tensor | None = None) -> Tensor:
         batch_shape, N = node_class.shape[:-1], node_class.shape[-1]
         node_class = node_class.reshape(-1, N)
         edge_index = edge_index.reshape(-1, 2, edge_index.shape[-1])
         edge_mask = edge_mask.reshape(-1, edge_mask.shape[-1])
         target, action_mask = target.reshape(-1), action_mask.reshape(-1, N)
+        if self.history:
+            history = self._checked_history(history, node_class.shape)
+        else:
+            history = None
         if done is not None:
             active = ~done.reshape(-1)
             if not active.all():
                 logits = torch.zeros(action_mask.shape, dtype=self.class_vectors.dtype, device=node_class.device)
                 if active.any():
                     idx = active.nonzero().squeeze(-1)
-                    part = self.forward(node_class[idx], edge_index[idx], edge_mask[idx], target[idx], action_mask[idx])
+                    part = self.forward(node_class[idx], edge_index[idx], edge_mask[idx], target[idx], action_mask[idx],
+                                        history=None if history is None else history[idx])
                     logits = logits.index_put((idx,), part)
                 return logits.view(*batch_shape, N)
-        groups = layout_groups(node_class, edge_index, edge_mask) if self.dedup_layouts else None
-        return self._logits((node_class, edge_index, edge_mask), groups, target, action_mask).reshape(*batch_shape, N)
+        groups = layout_groups(node_class, edge_index, edge_mask) if self.dedup_layouts and history is None else None
+        return self._logits((node_class, edge_index, edge_mask), groups, target, action_mask,
+                            history).reshape(*batch_shape, N)
 
     def _logits(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None, target: Tensor,
-                action_mask: Tensor) -> Tensor:
+                action_mask: Tensor, history: Tensor | None = None) -> Tensor:
         """Logits ``[B, N]`` of the rows of ``target [B]`` and ``action_mask [B, N]``; ``maps`` and ``groups`` as
         in :meth:`_embed_grouped` (found once per :meth:`forward`, handed down instead of searched again)."""
         B, N = action_mask.shape
@@ -228,7 +247,7 @@ class FastGCNPolicyNet(GCNPolicyNet):
         idx = idx[:, :width]  # unused slots point at node 0; their values are dropped
         used = torch.arange(width, device=idx.device) < (rank[:, -1:] + 1)
         rows = (idx + (torch.arange(B, device=idx.device) * N)[:, None]).reshape(-1)
-        x, index = self._embed_grouped(maps, groups, rows, used.reshape(-1))
+        x, index = self._embed_grouped(maps, groups, rows, used.reshape(-1), history)
         zt = self.embed_target(target)  # [B, F]
         first, F = self.mlp[0], x.shape[-1]
         # f1([z_i || z_t]) = W_node z_i + (W_target z_t + b): the node half once per distinct (map, node),

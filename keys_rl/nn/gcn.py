@@ -55,6 +55,7 @@ import torch
 from torch import Tensor, nn
 
 from keys_rl.conf import group_defaults
+from keys_rl.envs.history import NUM_HISTORY_FEATURES
 from keys_rl.errors import ConfigError
 
 __all__ = ["GCNLayer", "GCNPolicyNet", "gcn_norm"]
@@ -202,6 +203,10 @@ class GCNPolicyNet(ClassTablePolicy):
         target_blind: zero the target embedding :math:`\mathbf{z}_{\mathrm{target}}`, so the
             logits cannot depend on the target (a control: what a policy earns from map
             structure alone, e.g. "poses with rich furniture"). Same weights as the normal net.
+        history: the node features also hold the ``history [*, N, 3]`` observation
+            (:class:`~keys_rl.envs.history.HistoryFeatures`: visited, checked, distance), concatenated
+            to the word vectors, :math:`[\mathbf{Y} \,\|\, \mathbf{H}]`; the target's own features
+            are zero there. The logits then change within an episode (the network runs every step).
 
     Shapes:
         - **node_class:** ``[*, N]`` int64 class ids
@@ -209,6 +214,7 @@ class GCNPolicyNet(ClassTablePolicy):
         - **target:** ``[*]`` class id of the target
         - **action_mask:** ``[*, N]`` the nodes that can be drawn (read by the fast form only)
         - **done:** ``[*, 1]`` or ``None`` (read by the fast form only)
+        - **history:** ``[*, N, 3]`` float (``history=True`` only)
         - **output:** logits ``[*, N]`` of every node
 
     Example:
@@ -230,6 +236,7 @@ class GCNPolicyNet(ClassTablePolicy):
         mlp_channels: Sequence[int] = (64, 32),
         target_bias: bool = False,
         target_blind: bool = False,
+        history: bool = False,
     ):
         super().__init__()
         gcn_channels, mlp_channels = list(gcn_channels), list(mlp_channels)
@@ -239,14 +246,17 @@ class GCNPolicyNet(ClassTablePolicy):
                                   "the paper uses model.gcn_channels=[64] model.mlp_channels=[64,32]")
         self._set_class_table(class_vectors)
         self.gcn_channels, self.mlp_channels, self.target_bias = gcn_channels, mlp_channels, bool(target_bias)
-        self.target_blind = bool(target_blind)
-        dims = [class_vectors.shape[1], *gcn_channels]
+        self.target_blind, self.history = bool(target_blind), bool(history)
+        dims = [class_vectors.shape[1] + (NUM_HISTORY_FEATURES if self.history else 0), *gcn_channels]
         self.convs = nn.ModuleList(GCNLayer(a, b) for a, b in zip(dims[:-1], dims[1:]))
         self.mlp = self._mlp_head(gcn_channels[-1], mlp_channels)
 
-    def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> Tensor:
+    def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, history: Tensor | None = None
+              ) -> Tensor:
         r"""The GCN embeddings :math:`\mathbf{Z}` ``[B, N, F]`` (after the last ReLU) of maps ``[B, N]``."""
         x = self.class_vectors[node_class]  # Y: the word vector of every node's class
+        if self.history:
+            x = torch.cat([x, self._checked_history(history, node_class.shape)], -1)  # [Y || H]
         for conv in self.convs:
             x = torch.relu(conv(x, edge_index, edge_mask))
         return x
@@ -254,16 +264,27 @@ class GCNPolicyNet(ClassTablePolicy):
     def embed_target(self, target: Tensor) -> Tensor:
         r""":math:`\mathbf{z}_{\mathrm{target}}` ``[B, F]`` for target class ids ``[B]`` (zeros if ``target_blind``)."""
         z = self.class_vectors[target]
+        if self.history:  # the target has no history: zero columns
+            z = torch.nn.functional.pad(z, (0, NUM_HISTORY_FEATURES))
         for conv in self.convs:
             z = conv.lin(z)
             z = torch.relu(z + conv.bias if self.target_bias else z)
         return torch.zeros_like(z) if self.target_blind else z
 
+    def _checked_history(self, history: Tensor | None, shape) -> Tensor:
+        """``history`` as ``[B, N, 3]`` for node classes of ``shape [B, N]``; a clear error when it is missing."""
+        if history is None or history.shape[-1] != NUM_HISTORY_FEATURES:
+            raise ConfigError("history", None if history is None else tuple(history.shape),
+                              f"a [*, N, {NUM_HISTORY_FEATURES}] observation for a network built with model.history=true",
+                              "build the env with env.history=true (keys_rl.envs.HistoryFeatures)")
+        return history.reshape(*shape, NUM_HISTORY_FEATURES).to(self.class_vectors.dtype)
+
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor,
-                action_mask: Tensor | None = None, done: Tensor | None = None) -> Tensor:
+                action_mask: Tensor | None = None, done: Tensor | None = None, history: Tensor | None = None) -> Tensor:
         *batch, N = node_class.shape
         E = edge_mask.shape[-1]
-        z = self.embed(node_class.reshape(-1, N), edge_index.reshape(-1, 2, E), edge_mask.reshape(-1, E))
+        z = self.embed(node_class.reshape(-1, N), edge_index.reshape(-1, 2, E), edge_mask.reshape(-1, E),
+                       None if history is None else history.reshape(-1, N, history.shape[-1]))
         z_target = self.embed_target(target.reshape(-1))[:, None].expand_as(z)
         h = torch.cat([z, z_target], -1)  # [z_i || z_target] for every node: [B, N, 2F]
         for k, layer in enumerate(self.mlp):
@@ -272,6 +293,7 @@ class GCNPolicyNet(ClassTablePolicy):
 
     def extra_repr(self) -> str:
         blind = ", target_blind=True" if self.target_blind else ""
+        blind += ", history=True" if self.history else ""
         return f"classes={self.num_classes}, dim={self.embedding_dim}, target_bias={self.target_bias}{blind}"
 
     @classmethod
@@ -281,4 +303,5 @@ class GCNPolicyNet(ClassTablePolicy):
         if cfg["name"] != "gcn":
             raise ConfigError("model.name", cfg["name"], "'gcn' (the only network keys_rl ships)", "model=gcn")
         return cls(class_vectors, gcn_channels=list(cfg["gcn_channels"]), mlp_channels=list(cfg["mlp_channels"]),
-                   target_bias=bool(cfg["target_bias"]), target_blind=bool(cfg["target_blind"]))
+                   target_bias=bool(cfg["target_bias"]), target_blind=bool(cfg["target_blind"]),
+                   history=bool(cfg.get("history", False)))

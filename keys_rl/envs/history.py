@@ -1,0 +1,142 @@
+r"""What the robot has seen so far, as per-node features: the :class:`HistoryFeatures` transform.
+
+:class:`~keys_rl.envs.SemanticMapEnv` observes the map, the target and the ``action_mask``; a
+policy that reads only those cannot tell a landmark it has already ruled out from one it has
+not. :class:`HistoryFeatures` adds one observation, ``history [B, N, F]`` float
+(:data:`HISTORY_FEATURES`, ``F = 3``), computed from the observations and the actions alone:
+
+* ``visited``: 1 at every pose chosen in this episode;
+* ``checked``: 1 at every landmark seen from a visited pose (it holds no target: had it held
+  one, the episode would have ended);
+* ``distance``: the geodesic distance from the robot's current pose to each pose, divided by
+  the largest such distance in the row (so in ``[0, 1]``; 0 at landmarks, padding and before
+  the robot is anywhere). Only with ``distance=True`` on an env that measures paths (a
+  ``start_pose``, a ``travel_cost`` or ``track_path``); otherwise the column is 0, so ``F``
+  and a network that reads the features stay the same either way.
+
+``visited`` and ``checked`` are 0 after a reset (rows the ``_reset`` mask leaves alone keep
+theirs). ``make_env`` appends the transform when the env config sets ``history: true``
+(``history_distance: true`` for the third column); a network built with ``model.history=true``
+concatenates the features to its node inputs (:class:`~keys_rl.nn.GCNPolicyNet`).
+
+Example:
+    >>> from torchrl.envs import TransformedEnv
+    >>> from keys_rl import SemanticMapEnv
+    >>> env = TransformedEnv(SemanticMapEnv(batch_size=2, seed=0), HistoryFeatures())
+    >>> td = env.rollout(3, break_when_any_done=False)
+    >>> td["next", "history"].shape
+    torch.Size([2, 3, 1500, 3])
+    >>> td["next", "history"][:, 0, :, 0].sum(-1).tolist()  # one visited pose after the first step
+    [1.0, 1.0]
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Composite
+from torchrl.envs import Transform
+
+from keys_rl import keys as K
+from keys_rl.errors import KeysRLError
+
+__all__ = ["HISTORY_FEATURES", "NUM_HISTORY_FEATURES", "HistoryFeatures", "checked_landmarks"]
+
+#: the columns of ``history``, in order
+HISTORY_FEATURES = ("visited", "checked", "distance")
+NUM_HISTORY_FEATURES = len(HISTORY_FEATURES)
+
+
+def checked_landmarks(edge_index: torch.Tensor, edge_mask: torch.Tensor, pose_mask: torch.Tensor,
+                      pose: torch.Tensor) -> torch.Tensor:
+    """``[B, N]`` bool: the landmarks joined by an edge to pose node ``pose [B]`` of each row.
+
+    Args:
+        edge_index: ``[B, 2, E]`` (each edge once, either direction); edge_mask: ``[B, E]``.
+        pose_mask: ``[B, N]`` which nodes are poses.
+        pose: ``[B]`` int64 node index of one pose per row.
+
+    Example:
+        >>> import torch
+        >>> ei = torch.tensor([[[0, 2, 1], [1, 0, 3]]])  # poses 0-1, landmark 2 seen from 0, landmark 3 from 1
+        >>> checked_landmarks(ei, torch.ones(1, 3, dtype=torch.bool), torch.tensor([[1, 1, 0, 0]]).bool(),
+        ...                   torch.tensor([0])).tolist()
+        [[False, False, True, False]]
+    """
+    u, v = edge_index[:, 0], edge_index[:, 1]
+    at = pose[:, None]
+    landmark = ~pose_mask
+    out = torch.zeros_like(pose_mask)
+    for near, far in ((u, v), (v, u)):  # edges stored in either direction: pose at one end, landmark at the other
+        hit = edge_mask & (near == at) & landmark.gather(1, far)
+        out = out.scatter_reduce(1, far, hit, "amax")
+    return out
+
+
+def _current_pose_distances(env, like: torch.Tensor) -> torch.Tensor:
+    """``[B, N]`` ``distance`` column: geodesic distance from each row's current pose, over the row's largest.
+
+    Reads the path state of a :class:`~keys_rl.envs.SemanticMapEnv` that measures paths.
+    """
+    state = getattr(env, "_state", None)
+    if not getattr(env, "_paths", False) or state is None:
+        raise KeysRLError("HistoryFeatures(distance=True) needs a SemanticMapEnv that measures paths. Fix: build it "
+                          "with track_path=True (or a start_pose / travel_cost), or set env.history_distance=false.")
+    pos = state["position"]
+    d = env._lengths.distances(state["pose_coord"], state["bank"], pos.clamp_min(0))
+    d = torch.where(torch.isfinite(d) & (pos >= 0)[:, None], d, 0.0).to(like.dtype)
+    return d / d.amax(-1, keepdim=True).clamp_min(1e-12)
+
+
+class HistoryFeatures(Transform):
+    """Writes ``history [B, N, 3]`` (:data:`HISTORY_FEATURES`) into every reset and step (module docstring).
+
+    Args:
+        distance: fill the ``distance`` column (needs a parent :class:`~keys_rl.envs.SemanticMapEnv`
+            that measures paths); False leaves it 0.
+        out_key: the observation's key (default ``"history"``).
+
+    Shapes:
+        - **reads:** ``action [B]``, ``edge_index [B, 2, E]``, ``edge_mask [B, E]``,
+          ``pose_mask [B, N]``, and its own ``history`` of the step before
+        - **writes:** ``history [B, N, 3]`` float32
+    """
+
+    def __init__(self, distance: bool = False, out_key: str = K.HISTORY):
+        super().__init__(in_keys=[], out_keys=[out_key])
+        self.distance, self.out_key = bool(distance), out_key
+
+    def _distances(self, like: torch.Tensor) -> torch.Tensor:
+        if not self.distance:
+            return torch.zeros_like(like)
+        return _current_pose_distances(self.parent.base_env, like)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        pose = tensordict_reset.get(K.POSE_MASK)
+        zeros = torch.zeros(pose.shape, dtype=torch.float32, device=pose.device)
+        fresh = torch.stack([zeros, zeros, self._distances(zeros)], -1)
+        old = None if tensordict is None else tensordict.get(self.out_key, None)
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        if old is not None and reset is not None:  # partial reset: the other rows keep their history
+            fresh = torch.where(reset.reshape(-1, 1, 1), fresh, old)
+        tensordict_reset.set(self.out_key, fresh)
+        return tensordict_reset
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        old = tensordict.get(self.out_key)
+        action = tensordict.get(K.ACTION).reshape(-1)
+        pose_mask = next_tensordict.get(K.POSE_MASK)
+        visited = old[..., 0].scatter(1, action[:, None], 1.0) * pose_mask
+        seen = checked_landmarks(next_tensordict.get(K.EDGE_INDEX), next_tensordict.get(K.EDGE_MASK), pose_mask, action)
+        checked = torch.maximum(old[..., 1], seen.to(old.dtype))
+        next_tensordict.set(self.out_key, torch.stack([visited, checked, self._distances(visited)], -1))
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape = observation_spec[K.POSE_MASK].shape
+        observation_spec[self.out_key] = Bounded(0.0, 1.0, shape=(*shape, NUM_HISTORY_FEATURES), dtype=torch.float32,
+                                                 device=observation_spec.device)
+        return observation_spec
+
+    def extra_repr(self) -> str:
+        return f"distance={self.distance}"
