@@ -157,9 +157,9 @@ class FastGCNPolicyNet(GCNPolicyNet):
             if k == 0 and self.history:  # [Y || H] Theta = Y Theta_Y + H Theta_H
                 d = self.embedding_dim
                 h = self.class_vectors @ conv.lin.weight[:, :d].T
-                hist = self._checked_history(history, (B, N)).reshape(B * N, -1) @ conv.lin.weight[:, d:].T
+                hist = self._checked_history(history, (B, N)).reshape(B * N, -1)
                 x = (self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
-                     + self._propagate_edges(hist, tgt, src, w, self_w, out_rows, out_used))
+                     + self._propagate_sparse(hist, conv.lin.weight[:, d:], tgt, src, w, self_w, out_rows, out_used))
             elif k == 0:  # node features are rows of the class table: aggregate per class, then multiply
                 h = conv.lin(self.class_vectors)  # [C, F]
                 x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
@@ -197,6 +197,22 @@ class FastGCNPolicyNet(GCNPolicyNet):
         t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, x.shape[0])
         own = x if rows is None else x.index_select(0, rows)
         return (own * sw[:, None]).index_add(0, t, x.index_select(0, s) * ww[:, None])
+
+    def _propagate_sparse(self, values, weight, tgt, src, w, self_w, rows, used):
+        """:meth:`_propagate_edges` of ``values @ weight.T`` (``values [B N, f]``), reading only the nonzero rows of
+        ``values`` (the history features: a few visited poses and checked landmarks per map)."""
+        t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, values.shape[0])
+        nonzero = values.ne(0).any(-1)
+        ids = nonzero.nonzero().squeeze(-1)
+        h = values.index_select(0, ids) @ weight.T  # [S, out]
+        pos = torch.full((values.shape[0],), -1, dtype=torch.long, device=values.device).index_put_(
+            (ids,), torch.arange(ids.numel(), device=values.device))
+        own_pos = pos if rows is None else pos.index_select(0, rows)
+        keep_own = own_pos >= 0
+        out = torch.zeros(own_pos.numel(), weight.shape[0], dtype=h.dtype, device=h.device)
+        out = out.index_put((keep_own.nonzero().squeeze(-1),), h.index_select(0, own_pos[keep_own]) * sw[keep_own, None])
+        keep = nonzero.index_select(0, s)
+        return out.index_add(0, t[keep], h.index_select(0, pos.index_select(0, s[keep])) * ww[keep, None])
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor, action_mask: Tensor,
                 done: Tensor | None = None, history: Tensor | None = None) -> Tensor:
