@@ -194,3 +194,14 @@ def make_baseline(name: str, seed: int = 0) -> _GreedyMaskedPolicy:
             "policy", name, f"a baseline name ({', '.join(BASELINES)}) or the path of a policy checkpoint file", fix
         )
     return cls(seed=seed)
+
+
+def register_baseline(cls: type) -> None:
+    """Adds a baseline class (with a ``name`` and a ``seed`` argument) to :data:`BASELINES` / :func:`make_baseline`."""
+    global BASELINES
+    _REGISTRY[cls.name] = cls
+    BASELINES = tuple(_REGISTRY)
+
+
+# the path-aware baselines (keys_rl/path_baselines.py) build on the classes above and register themselves
+import keys_rl.path_baselines  # noqa: E402,F401

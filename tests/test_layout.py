@@ -27,6 +27,7 @@ LEVELS = {
     "train": 6, "train_utils": 6, "evaluate": 6, "evaluation": 6, "pretrain": 6, "query": 6, "query_plot": 6,
     "maps_io": 6,
     "report": 7,
+    "path_baselines": 3,
 }
 MAX_MODULE_LINES = 400
 MAX_DEF_LINES = 80

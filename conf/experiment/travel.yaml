@@ -1,0 +1,20 @@
+# @package _global_
+# Path-aware search, beyond the paper (its future work: "reward the shortest path length"). Every episode
+# starts at a random pose, every move costs travel_cost per hop of the geodesic path, and the policy
+# observes its history with the distance from the current pose (keys_rl/envs/history.py), so it can trade
+# the chance of finding the target against the walk. Evaluated with SPL beside the exact oracle (greedy on
+# probability, far walks) and oracle_travel (greedy on probability per distance, keys_rl/path_baselines.py).
+# docs/travel.md measures it.
+#
+#   python -m keys_rl.train +experiment=travel seed=0
+env:
+  start_pose: random
+  travel_cost: 0.001    # a walk of 1000 hops costs as much as the success reward
+  history: true
+  history_distance: true
+model:
+  history: true
+train:
+  reuse_logits: false   # the logits change every step (refused with model.history=true)
+eval:
+  baselines: [oracle, oracle_travel]
