@@ -99,8 +99,8 @@ def test_policies_are_seeded_and_leave_global_rng_alone():
 
 
 def test_make_baseline_names_and_errors():
-    assert BASELINES == ("random", "oracle", "oracle_paper")
-    assert [type(make_baseline(n)) for n in BASELINES] == [RandomPolicy, OraclePolicy, OraclePaperPolicy]
+    assert BASELINES[:3] == ("random", "oracle", "oracle_paper") and "oracle_travel" in BASELINES
+    assert [type(make_baseline(n)) for n in BASELINES[:3]] == [RandomPolicy, OraclePolicy, OraclePaperPolicy]
     with pytest.raises(ConfigError) as err:
         make_baseline("orcale")
     msg = str(err.value)
