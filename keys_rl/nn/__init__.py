@@ -16,6 +16,6 @@ from keys_rl.nn.stack import StackedPolicyNet
 __all__ = ['CONVS', 'EpisodeParamsCache', 'FastGCNPolicyNet', 'GCNLayer', 'GCNPolicyNet', 'HETERO_CONVS',
            'InverseCDFMaskedCategorical',
            'MODELS', 'POLICY_IN_KEYS', 'POLICY_NETS', 'PyGPolicyNet', 'StackedPolicyNet', 'WaveUniforms', 'build_actor',
-           'build_net', 'gcn_norm', 'graph_tensors', 'policy_in_keys', 'hetero_inputs', 'inverse_cdf_sample', 'layout_groups',
-           'make_actor', 'make_conv', 'masked_categorical_keys', 'masked_probs', 'policy_net', 'reads_history', 'to_dense_logits',
-           'to_pyg_batch']
+           'build_net', 'gcn_norm', 'graph_tensors', 'hetero_inputs', 'inverse_cdf_sample', 'layout_groups',
+           'make_actor', 'make_conv', 'masked_categorical_keys', 'masked_probs', 'policy_in_keys', 'policy_net',
+           'reads_history', 'to_dense_logits', 'to_pyg_batch']

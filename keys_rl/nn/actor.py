@@ -21,8 +21,8 @@ from keys_rl.nn.gcn import GCNPolicyNet
 from keys_rl.nn.pyg import PyGPolicyNet
 from keys_rl.world import class_vectors
 
-__all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "build_actor", "build_net", "make_actor", "policy_in_keys", "reads_history",
-           "policy_net"]
+__all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "build_actor", "build_net", "make_actor", "policy_in_keys",
+           "policy_net", "reads_history"]
 
 #: observation keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`
 POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)

@@ -210,7 +210,8 @@ class FastGCNPolicyNet(GCNPolicyNet):
         own_pos = pos if rows is None else pos.index_select(0, rows)
         keep_own = own_pos >= 0
         out = torch.zeros(own_pos.numel(), weight.shape[0], dtype=h.dtype, device=h.device)
-        out = out.index_put((keep_own.nonzero().squeeze(-1),), h.index_select(0, own_pos[keep_own]) * sw[keep_own, None])
+        own = keep_own.nonzero().squeeze(-1)
+        out = out.index_put((own,), h.index_select(0, own_pos[own]) * sw[own, None])
         keep = nonzero.index_select(0, s)
         return out.index_add(0, t[keep], h.index_select(0, pos.index_select(0, s[keep])) * ww[keep, None])
 
