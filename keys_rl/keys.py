@@ -84,3 +84,6 @@ PROXY_WEIGHT = "proxy_weight"
 #: TorchRL's entries that mark trajectories: ``InitTracker``'s first-step flag, a collector's trajectory ids
 IS_INIT = "is_init"
 TRAJ_IDS = ("collector", "traj_ids")
+#: ``[B, N, 3]`` float (:class:`keys_rl.envs.history.HistoryFeatures`, ``env.history=true``): per node, visited pose,
+#: landmark checked (seen from a visited pose), normalised distance from the current pose
+HISTORY = "history"

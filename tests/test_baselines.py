@@ -101,9 +101,10 @@ def test_policies_are_seeded_and_leave_global_rng_alone():
 
 
 def test_make_baseline_names_and_errors():
-    assert BASELINES == ("random", "oracle", "oracle_paper", "oracle_static", "oracle_prior", "oracle_blind")
-    assert [type(make_baseline(n)) for n in BASELINES] == [RandomPolicy, OraclePolicy, OraclePaperPolicy,
-                                                           OracleStaticPolicy, OraclePriorPolicy, OracleBlindPolicy]
+    assert BASELINES[:6] == ("random", "oracle", "oracle_paper", "oracle_static", "oracle_prior", "oracle_blind")
+    assert "oracle_travel" in BASELINES
+    assert [type(make_baseline(n)) for n in BASELINES[:6]] == [RandomPolicy, OraclePolicy, OraclePaperPolicy,
+                                                               OracleStaticPolicy, OraclePriorPolicy, OracleBlindPolicy]
     with pytest.raises(ConfigError) as err:
         make_baseline("orcale")
     msg = str(err.value)
