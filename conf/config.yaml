@@ -9,6 +9,7 @@ defaults:
   - vocab: bundled
   - model: gcn
   - loss: reinforce
+  - algo: reinforce         # reinforce (the paper's) | ppo | a2c (conf/algo, keys_rl/algos)
   - _self_
 
 seed: 0                 # weights init, action sampling (torch.manual_seed) and the training env's generator

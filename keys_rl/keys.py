@@ -69,3 +69,9 @@ PRIVILEGED_KEYS = (ORACLE_PROB, ORACLE_PAPER)
 PROXY_LABEL = "proxy_label"
 #: proxy pre-training weights ``[B, N]`` float (optional): how many poses each scored pose stands for (0: not scored)
 PROXY_WEIGHT = "proxy_weight"
+
+#: actor-critic entries (TorchRL's default names, read and written by its value estimators and losses): the critic's
+#: ``[B, 1]`` state value, and GAE's advantage and value target
+STATE_VALUE = "state_value"
+ADVANTAGE = "advantage"
+VALUE_TARGET = "value_target"

@@ -55,6 +55,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from keys_rl import keys as K
+from keys_rl.algos import train_actor_critic
 from keys_rl.checkpoint import load_weights, save_checkpoint
 from keys_rl.cli import check_overrides, run_cli
 from keys_rl.envs import AgentStackEnv, make_env
@@ -110,6 +111,10 @@ def train(cfg) -> dict:
         threads = configure_process(cfg)
         _check_train_config(cfg)
         _prepare_dirs([members[k][1] for k in todo], [resolved[k] for k in todo], run_dir, stacked)
+        if cfg.algo.name != "reinforce":  # ppo | a2c: TorchRL's stock losses on a Collector (keys_rl.algos)
+            run = train_actor_critic(cfg, run_dir, threads)
+            return _finish(cfg, run_dir, resolved[0], run["actor"], run["ontology"], run["curve"], run["info"], {},
+                           t_start)
         run = _build(cfg, [members[k] for k in todo], stacked)  # build
         t_loop = time.perf_counter()
         curve, done_eps, resumed_at = _loop(cfg, run, run_dir)  # loop

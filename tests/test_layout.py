@@ -26,6 +26,7 @@ LEVELS = {
     "rollout": 5, "checkpoint": 5, "resume": 5,
     "train": 6, "train_utils": 6, "evaluate": 6, "evaluation": 6, "pretrain": 6, "query": 6, "query_plot": 6,
     "maps_io": 6,
+    "algos": 6,
     "report": 7,
 }
 MAX_MODULE_LINES = 400

@@ -11,8 +11,9 @@ from keys_rl.nn.wave_uniforms import WaveUniforms
 from keys_rl.nn.actor import MODELS, POLICY_IN_KEYS, POLICY_NETS, build_actor, build_net, make_actor, policy_net
 from keys_rl.nn.episode_cache import EpisodeParamsCache
 from keys_rl.nn.stack import StackedPolicyNet
+from keys_rl.nn.critic import CRITIC_IN_KEYS, GCNValueNet, build_critic
 
-__all__ = ['CONVS', 'EpisodeParamsCache', 'FastGCNPolicyNet', 'GCNLayer', 'GCNPolicyNet', 'HETERO_CONVS',
+__all__ = ['CRITIC_IN_KEYS', 'GCNValueNet', 'build_critic', 'CONVS', 'EpisodeParamsCache', 'FastGCNPolicyNet', 'GCNLayer', 'GCNPolicyNet', 'HETERO_CONVS',
            'InverseCDFMaskedCategorical',
            'MODELS', 'POLICY_IN_KEYS', 'POLICY_NETS', 'PyGPolicyNet', 'StackedPolicyNet', 'WaveUniforms', 'build_actor',
            'build_net', 'gcn_norm', 'graph_tensors', 'hetero_inputs', 'inverse_cdf_sample', 'layout_groups',
