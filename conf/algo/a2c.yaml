@@ -4,10 +4,10 @@
 # The env runs train.batch_size rows; the run stops after train.episodes finished episodes or max_seconds.
 # train.lr / lr_schedule / snapshot_every and the `loss` group are REINFORCE's and not read here.
 name: a2c
-frames_per_batch: 640   # frames per collection (train.batch_size rows x 10 steps; episodes run on across batches)
+frames_per_batch: 320   # frames per collection (train.batch_size rows x 5 steps; episodes run on across batches)
 epochs: 1               # one gradient step per collected batch (A2C is on-policy without clipping)
-minibatch_size: 640     # the whole batch
-lr: 1.0e-3              # Adam, constant
+minibatch_size: 320     # the whole batch
+lr: 3.0e-3              # Adam, constant
 max_grad_norm: 1.0      # clip the gradient norm of each step (null: no clipping)
 gamma: ${loss.gamma}    # the discount: REINFORCE's (conf/loss/reinforce.yaml), so all algorithms optimise one objective
 lmbda: 0.95             # GAE's lambda
