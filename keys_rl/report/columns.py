@@ -28,6 +28,7 @@ POLICY_ORDER = ("random", "scratch", "pretrained", "target_blind", *ARCHITECTURE
 POLICY_TITLES = {
     "random": "random", "scratch": "no pre-training", "pretrained": "pre-training", "target_blind": "target-blind",
     **ARCHITECTURE_TITLES, "oracle": "oracle", "oracle_paper": "oracle_paper",
+    "scratch/ppo": "PPO, no pre-training", "scratch/a2c": "A2C, no pre-training",  # algo=ppo|a2c (keys_rl/algos)
 }
 ENV_SET_TITLES = {"train": "training environment", "unseen_env": "unseen environments",
                   "unseen_classes": "unseen environments, unseen classes"}

@@ -52,7 +52,14 @@ class Run:
 
     @property
     def variant(self) -> str:
-        """The run's column: ``architecture`` (the architecture study; with ``/<variant>`` unless it is scratch),
+        """The run's column: :attr:`base_variant`, with ``/<algo>`` for a run not trained by REINFORCE
+        (``algo=ppo|a2c``: ``scratch/ppo``), so the algorithms get columns of their own."""
+        algo = (self.config.get("algo") or {}).get("name", "reinforce")
+        return self.base_variant if algo == "reinforce" else f"{self.base_variant}/{algo}"
+
+    @property
+    def base_variant(self) -> str:
+        """``architecture`` (the architecture study; with ``/<variant>`` unless it is scratch),
         else ``variant`` from the config, else inferred (target-blind, pre-trained or scratch)."""
         arch = self.config.get("architecture")
         if arch:

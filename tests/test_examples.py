@@ -1,0 +1,36 @@
+"""The scripts of examples/ run as a TorchRL user runs them, on a tiny world (their ``main(argv)``)."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_custom_ppo_loop_runs_and_evaluates_on_shared_episodes():
+    out = load("custom_loop_ppo").main(["--tiny", "--iterations", "2", "--rows", "8"])
+    assert out["learned"]["episodes"] == out["random"]["episodes"] == 200
+    assert 0.0 <= out["learned"]["success_rate"] <= 1.0
+
+
+@pytest.mark.slow
+def test_custom_ppo_loop_learns():
+    out = load("custom_loop_ppo").main(["--tiny"])
+    assert out["learned"]["success_rate"] > out["random"]["success_rate"] + 0.3, out
+
+
+@pytest.mark.slow
+def test_parallel_env_workers_play_distinct_episodes():
+    out = load("parallel_env").main(["--tiny", "--rows", "4", "--batches", "2"])
+    assert out["batch_shape"] == (2, 4, 10)
+    first = out["first_targets"]
+    assert len(first) == 2 and first[0] != first[1]  # the workers' env seeds differ
+    assert out["episodes"] >= 2 * 4 * 2  # every row ends at least one episode per batch (budget 10 = steps per batch)
