@@ -113,3 +113,13 @@ def test_episode_tracker_counts_episodes_across_batches():
     second = tracker.update(batch([[False, True], [False, False]], [[0.0, 1.0], [0.0, 0.0]]))
     assert first == {"episodes": 1, "successes": 0, "step_sum": 0, "return_sum": 0.0}
     assert second == {"episodes": 1, "successes": 1, "step_sum": 4, "return_sum": 1.0}
+
+
+def test_critic_reads_shared_maps_in_place_with_the_values_of_per_row_maps():
+    torch.manual_seed(0)
+    env = SemanticMapEnv(batch_size=6, env_id=[0, 1], seed=0)  # rows alternate between two maps
+    critic = build_critic({"share_trunk": False, "hidden": 16}, build_actor(MODEL, None, env.ontology))
+    td = env.reset()
+    shared = critic(td.clone())[K.STATE_VALUE]
+    critic.module.max_shared_maps = 0  # every row on its own
+    assert torch.allclose(critic(td.clone())[K.STATE_VALUE], shared, atol=1e-5)

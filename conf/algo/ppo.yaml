@@ -19,4 +19,4 @@ normalize_advantage: true
 max_seconds: null       # wall-clock budget of the training loop (null: none; train.episodes still applies)
 critic:
   share_trunk: false    # false: the critic's own copy of the GCN layers; true: the actor's (trained by both losses)
-  hidden: 64            # width of the critic's node-target features and value MLP
+  hidden: 64            # width of the critic's value MLP (keys_rl/nn/critic.py)

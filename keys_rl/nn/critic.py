@@ -1,18 +1,23 @@
-r"""The critic: a state-value head on the policy network's GCN embedding, as a TorchRL ``TensorDictModule``.
+"""The critic: a state-value head on the policy network's GCN embedding, as a TorchRL ``TensorDictModule``.
 
 Actor-critic algorithms (``algo=ppo|a2c``, :mod:`keys_rl.algos`) need :math:`V(s)`, the
 expected return from an observation: a map, a target and the poses still allowed
-(``action_mask``: the visited ones are masked out). :class:`GCNValueNet` reads it with the
+(``action_mask`` :math:`M`: the visited ones are masked out). :class:`GCNValueNet` reads it with the
 policy's own graph layers (:meth:`~keys_rl.nn.gcn.GCNPolicyNet.embed` and
-:meth:`~keys_rl.nn.gcn.GCNPolicyNet.embed_target`), scores every node against the target,
+:meth:`~keys_rl.nn.gcn.GCNPolicyNet.embed_target`), pools the node embeddings over the
+allowed nodes twice, once attending to the target and once uniformly,
 
 .. math::
 
-    \mathbf{h}_i = \mathrm{ReLU}(\mathbf{W}[\mathbf{z}_i \,\|\, \mathbf{z}_{\mathrm{target}}] + \mathbf{b}),
+    \alpha_i = \operatorname{softmax}_{i \in M}\big(\mathbf{z}_i^\top \mathbf{W}_q \mathbf{z}_{\mathrm{target}}\big),
+    \qquad
+    V(s) = \mathrm{MLP}\Big(\big[\textstyle\sum_{i \in M} \alpha_i \mathbf{z}_i \,\big\|\,
+        \frac{1}{|M|}\sum_{i \in M} \mathbf{z}_i \,\big\|\, \mathbf{z}_{\mathrm{target}}\big]\Big),
 
-pools :math:`\mathbf{h}_i` over the allowed nodes (mean and max) and maps the pooled
-features to one value with a small MLP. The value of a state depends on how likely the
-target is near the poses still open, so the node-target pairing comes before the pooling.
+so the value depends on the target, on the map around the poses still open, and on how
+many are left. Every term is linear in :math:`\mathbf{z}`, so rows holding the same map
+(:func:`~keys_rl.nn.shared_maps.layout_groups`: the fixed training layout) read one
+``[N, F]`` embedding without copying it per row.
 
 The trunk (the graph layers) is either **separate** (default): a copy of the actor's
 network at construction (its initial or pre-trained weights), trained only by the value
@@ -34,6 +39,7 @@ from torch import Tensor, nn
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError, check_int
 from keys_rl.nn.actor import policy_net
+from keys_rl.nn.shared_maps import layout_groups
 
 __all__ = ["CRITIC_IN_KEYS", "GCNValueNet", "build_critic"]
 
@@ -42,13 +48,13 @@ CRITIC_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MA
 
 
 class GCNValueNet(nn.Module):
-    r"""State value :math:`V(s)` of padded map observations, on a policy network's GCN trunk.
+    r"""State value :math:`V(s)` of padded map observations, on a policy network's GCN trunk (module docstring).
 
     Args:
         trunk: a policy network of :mod:`keys_rl.nn` (it provides ``embed``, ``embed_target``
             and an MLP head ``mlp`` whose input width is twice the embedding width). Its
             MLP head is never called here.
-        hidden: width of the node-target features and of the value MLP.
+        hidden: width of the value MLP's hidden layer.
 
     Shapes:
         - **node_class:** ``[*, N]``; **edge_index:** ``[*, 2, E]``; **edge_mask:** ``[*, E]``
@@ -66,27 +72,53 @@ class GCNValueNet(nn.Module):
         torch.Size([1, 1])
     """
 
+    #: at most this many distinct maps in a batch are read in place (else every row gets a copy of its map's embedding)
+    max_shared_maps: int = 8
+
     def __init__(self, trunk: nn.Module, hidden: int = 64):
         super().__init__()
         check_int(hidden, "algo.critic.hidden", fix="e.g. algo.critic.hidden=64")
         self.trunk = trunk
-        self.width = trunk.mlp[0].in_features // 2
-        self.node = nn.Linear(2 * self.width, hidden)
-        self.head = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.width = F = trunk.mlp[0].in_features // 2
+        self.query = nn.Linear(F, F, bias=False)
+        self.head = nn.Sequential(nn.Linear(3 * F, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor,
                 action_mask: Tensor) -> Tensor:
         *batch, N = node_class.shape
         E = edge_mask.shape[-1]
-        z = self.trunk.embed(node_class.reshape(-1, N), edge_index.reshape(-1, 2, E), edge_mask.reshape(-1, E))
+        maps = (node_class.reshape(-1, N), edge_index.reshape(-1, 2, E), edge_mask.reshape(-1, E))
+        B = maps[0].shape[0]
+        groups = layout_groups(*maps)
+        if groups is None or groups[0].numel() > self.max_shared_maps:
+            z, inverse = self.trunk.embed(*maps), torch.arange(B, device=node_class.device)  # [B, N, F]
+        else:
+            z, inverse = self.trunk.embed(*(t[groups[0]] for t in maps)), groups[1]  # [U, N, F], row b: map inverse[b]
         z_target = self.trunk.embed_target(target.reshape(-1))  # [B, F]
-        F = self.width
-        # W [z_i || z_t] + b = W_node z_i + (W_target z_t + b): the target half once per row
-        h = torch.relu(z @ self.node.weight[:, :F].T + (z_target @ self.node.weight[:, F:].T + self.node.bias)[:, None])
-        mask = action_mask.reshape(-1, N, 1)
-        mean = (h * mask).sum(1) / mask.sum(1).clamp_min(1)
-        top = h.masked_fill(~mask, 0.0).amax(1)  # h >= 0, so masked nodes at 0 never exceed an allowed one
-        return self.head(torch.cat([mean, top], -1)).view(*batch, 1)
+        mask = action_mask.reshape(B, N)
+        open_ = mask | ~mask.any(-1, keepdim=True)  # a row without allowed nodes (never from the env) attends to all
+        attend = torch.softmax(self._rows(z, inverse, self.query(z_target)).masked_fill(~open_, float("-inf")), -1)
+        uniform = mask / mask.sum(-1, keepdim=True).clamp_min(1)
+        pooled = [self._pool(z, inverse, w) for w in (attend, uniform)]
+        return self.head(torch.cat([*pooled, z_target], -1)).view(*batch, 1)
+
+    @staticmethod
+    def _rows(z: Tensor, inverse: Tensor, vectors: Tensor) -> Tensor:
+        """``[B, N]``: ``z[inverse[b], i] . vectors[b]``."""
+        if z.shape[0] == inverse.numel():  # one map per row
+            return torch.bmm(z, vectors[:, :, None]).squeeze(-1)
+        U, N, F = z.shape
+        every = (z.reshape(U * N, F) @ vectors.T).view(U, N, -1)  # [U, N, B]: every map against every row
+        return every[inverse, :, torch.arange(inverse.numel(), device=z.device)]
+
+    @staticmethod
+    def _pool(z: Tensor, inverse: Tensor, weights: Tensor) -> Tensor:
+        """``[B, F]``: ``sum_i weights[b, i] z[inverse[b], i]``."""
+        if z.shape[0] == inverse.numel():
+            return torch.bmm(weights[:, None], z).squeeze(1)
+        per_map = torch.zeros(z.shape[0], *weights.shape, dtype=weights.dtype, device=weights.device)
+        per_map[inverse, torch.arange(inverse.numel(), device=z.device)] = weights  # [U, B, N], row b in its map
+        return torch.bmm(per_map, z).sum(0)
 
     def extra_repr(self) -> str:
         return f"width={self.width}"
@@ -97,7 +129,7 @@ def build_critic(critic_cfg: Mapping, actor: nn.Module) -> TensorDictModule:
 
     Args:
         critic_cfg: ``share_trunk`` (bool: the actor's network itself, else a copy of it)
-            and ``hidden`` (int), as in ``conf/algo/ppo.yaml``.
+            and ``hidden`` (int, the value MLP's width), as in ``conf/algo/ppo.yaml``.
         actor: an actor from :func:`keys_rl.nn.build_actor` (or its network).
 
     Raises:
