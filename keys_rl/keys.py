@@ -87,3 +87,8 @@ TRAJ_IDS = ("collector", "traj_ids")
 #: ``[B, N, 3]`` float (:class:`keys_rl.envs.history.HistoryFeatures`, ``env.history=true``): per node, visited pose,
 #: landmark checked (seen from a visited pose), normalised distance from the current pose
 HISTORY = "history"
+#: actor-critic entries (TorchRL's default names, read and written by its value estimators and losses): the critic's
+#: ``[B, 1]`` state value, and GAE's advantage and value target
+STATE_VALUE = "state_value"
+ADVANTAGE = "advantage"
+VALUE_TARGET = "value_target"

@@ -30,6 +30,7 @@ POLICY_TITLES = {
     "random": "random", "scratch": "no pre-training", "pretrained": "pre-training", "target_blind": "target-blind",
     **ARCHITECTURE_TITLES, "oracle": "oracle", "oracle_paper": "oracle_paper", "oracle_static": "oracle, no update",
     "oracle_prior": "prior oracle", "oracle_blind": "target-blind oracle",
+    "scratch/ppo": "PPO, no pre-training", "scratch/a2c": "A2C, no pre-training",  # algo=ppo|a2c (keys_rl/algos)
 }
 #: the ceilings the learned policies' steps are divided by in the tables (when the runs evaluated them)
 RATIO_BASELINES = ("oracle", "oracle_prior")
