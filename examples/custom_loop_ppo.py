@@ -54,7 +54,8 @@ def main(argv=None) -> dict:
                           auto_register_policy_transforms=False)
     buffer = ReplayBuffer(storage=LazyTensorStorage(frames), sampler=SamplerWithoutReplacement(),
                           batch_size=frames // 4)
-    # deactivate_vmap: keys_rl's fast GCN path groups rows holding the same map, which torch.vmap cannot trace
+    # deactivate_vmap: GAE's default vmap works too (the GCN falls back to its reference form there), but the
+    # plain call lets the critic share one GCN pass between rows holding the same map (docs/algorithms.md)
     gae = GAE(gamma=0.5, lmbda=0.95, value_network=critic, average_gae=False, deactivate_vmap=True)
     loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=0.2, entropy_coeff=0.01, normalize_advantage=True)
     optim = torch.optim.Adam(loss_fn.parameters(), lr=1e-3)
