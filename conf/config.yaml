@@ -48,6 +48,8 @@ eval:
   seed: 100000          # env seed of the evaluation episodes: the same for every run, apart from training seeds
   batch_size: 1000
   baselines: [oracle]   # also evaluated on the same episodes; metrics.json gets the steps ratio to them
+  baseline_cache: null  # a folder: baseline results stored once per (env, eval set, episodes, seed, batch, code), read
+                        # by later jobs (keys_rl/result_cache.py; experiment/paper sets one); null: evaluated every run
   progress: false
 
 checkpoint: policy.pt   # file name in the run directory

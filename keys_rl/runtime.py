@@ -1,5 +1,14 @@
 """Process-wide settings of the entry points: torch's thread count and glibc's allocator.
 
+**Why ``threads: null`` may pick one thread.** A small update (the default run: 64 rows of
+1,500 node slots) is hundreds of short operations; a second thread adds more waiting and
+hand-over than it saves, and beside a busy process it waits for a core. :func:`auto_threads`
+therefore uses one thread when the per-update work (:func:`update_work`: rows x node slots
+x graph layers) is below :data:`AUTO_THREADS_MIN_WORK`, and every core this process may use
+above it (``docs/performance.md`` has the measurements that set the threshold). The choice
+depends only on the config and the process's CPU affinity, never on the current load, so the
+same config and seed give the same weights on the same machine. ``threads=N`` forces N.
+
 **Why the allocator.** On Linux, glibc's ``malloc`` serves a large block (above its
 *mmap threshold*, 128 KiB at start) with a fresh ``mmap`` and gives it back to the kernel
 with ``munmap`` when it is freed. A training update allocates and frees the same
@@ -31,12 +40,15 @@ import torch
 
 from keys_rl.errors import check_int
 
-__all__ = ["MMAP_THRESHOLD", "configure_process", "keep_freed_memory", "set_threads"]
+__all__ = ["AUTO_THREADS_MIN_WORK", "MMAP_THRESHOLD", "auto_threads", "available_cores", "configure_process",
+           "keep_freed_memory", "set_threads", "update_work"]
 
 #: blocks up to this size come from the heap and are reused after they are freed (glibc's upper limit)
 MMAP_THRESHOLD = 32 * 1024 * 1024
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameter ids (malloc.h)
 _applied = False
+#: per-update work (:func:`update_work`) from which ``threads: null`` uses every available core instead of one
+AUTO_THREADS_MIN_WORK = 400_000
 
 
 def keep_freed_memory(enabled: bool = True) -> bool:
@@ -63,10 +75,66 @@ def keep_freed_memory(enabled: bool = True) -> bool:
     return _applied
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS has one, else ``os.cpu_count()``)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def _get(cfg, dotted: str):
+    """``cfg["a"]["b"]`` for ``"a.b"`` on a dict or DictConfig, None where a key is missing."""
+    for key in dotted.split("."):
+        if not hasattr(cfg, "get"):
+            return None
+        cfg = cfg.get(key)
+        if cfg is None:
+            return None
+    return cfg
+
+
+def update_work(cfg) -> int | None:
+    """Rows x node slots x graph layers of one network update of an entry point's config; None if unknown.
+
+    Rows: ``train.batch_size x agents`` (``train``), ``proxy.batch_size x proxy.queries_per_map``
+    (``pretrain``) or ``eval.batch_size`` (``evaluate``); node slots: ``env.world.num_poses +
+    env.world.landmarks_max``; layers: ``model.gcn_channels`` or ``model.layers`` (1 without a model).
+
+    Example:
+        >>> update_work({"train": {"batch_size": 64}, "agents": 1,
+        ...              "env": {"world": {"num_poses": 1000, "landmarks_max": 500}}, "model": {"gcn_channels": [64]}})
+        96000
+        >>> update_work({"threads": None}) is None
+        True
+    """
+    nodes = (_get(cfg, "env.world.num_poses") or 0) + (_get(cfg, "env.world.landmarks_max") or 0)
+    if _get(cfg, "train.batch_size") is not None:
+        rows = int(_get(cfg, "train.batch_size")) * int(_get(cfg, "agents") or 1)
+    elif _get(cfg, "proxy.batch_size") is not None:
+        rows = int(_get(cfg, "proxy.batch_size")) * int(_get(cfg, "proxy.queries_per_map") or 1)
+    else:
+        rows = int(_get(cfg, "eval.batch_size") or 0)
+    layers = _get(cfg, "model.gcn_channels")
+    layers = len(layers) if layers is not None else int(_get(cfg, "model.layers") or 1)
+    return rows * nodes * layers if rows and nodes else None
+
+
+def auto_threads(work: int | None, cores: int | None = None) -> int:
+    """The thread count of ``threads: null``: 1 below :data:`AUTO_THREADS_MIN_WORK`, else ``cores``.
+
+    ``work`` is :func:`update_work` (None, unknown: every core); ``cores`` defaults to
+    :func:`available_cores`.
+
+    Example:
+        >>> auto_threads(96_000, cores=2), auto_threads(768_000, cores=2), auto_threads(None, cores=2)
+        (1, 2, 2)
+    """
+    cores = available_cores() if cores is None else cores
+    return 1 if work is not None and work < AUTO_THREADS_MIN_WORK else cores
+
+
 def set_threads(threads) -> int:
     """``torch.set_num_threads``: ``threads`` (a positive int) or, for None, every core this process may use."""
     if threads is None:
-        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        threads = available_cores()
     check_int(threads, "threads", expected="a positive integer or null", fix="threads=1, or threads=null for all cores")
     torch.set_num_threads(threads)
     return threads
@@ -75,9 +143,16 @@ def set_threads(threads) -> int:
 def configure_process(cfg) -> int:
     """What the entry points (``train``, ``evaluate``, ``pretrain``) set from their config.
 
-    ``malloc_reuse``: :func:`keep_freed_memory`; ``threads``: :func:`set_threads`.
+    ``malloc_reuse``: :func:`keep_freed_memory`; ``threads``: :func:`set_threads`, where
+    ``null`` is :func:`auto_threads` of the config's :func:`update_work` (printed, with why).
     Returns the thread count set.
     """
     keep_freed_memory(bool(cfg["malloc_reuse"]))
     torch.use_deterministic_algorithms(bool(cfg["deterministic_algorithms"]))
-    return set_threads(cfg["threads"])
+    threads = cfg["threads"]
+    if threads is None:
+        work, cores = update_work(cfg), available_cores()
+        threads = auto_threads(work, cores)
+        print(f"threads=null -> {threads} of {cores} cores (update work {work if work is not None else 'unknown'}, "
+              f"more than one thread from {AUTO_THREADS_MIN_WORK}; threads=N forces N)", flush=True)
+    return set_threads(threads)

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import hydra
@@ -63,6 +64,7 @@ from keys_rl.evaluate import evaluate
 from keys_rl.nn import EpisodeParamsCache, StackedPolicyNet, WaveUniforms, build_actor, make_actor, policy_net
 from keys_rl.objectives import episode_stats
 from keys_rl.pretrain import resolve_pretrained
+from keys_rl.result_cache import cached_result
 from keys_rl.resume import load_snapshot, save_snapshot
 from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 from keys_rl.runtime import configure_process
@@ -338,10 +340,13 @@ def _evaluate_all(cfg, actor, name: str, baseline_cache: dict) -> dict:
         metrics["baselines"][baseline] = {}
         for env_set in ev.env_sets:
             key = (baseline, env_set, int(cfg.env.id))  # agents of a stack differ only in seed and env id
-            if key not in baseline_cache:
+            if key not in baseline_cache:  # also across the jobs of a sweep with eval.baseline_cache (a folder)
                 torch.manual_seed(ev.seed)
-                baseline_cache[key] = evaluate(baseline, cfg.env, env_set, ev.episodes, seed=ev.seed,
-                                               batch_size=ev.batch_size, device=device, progress=False)
+                spec = {"baseline": baseline, "env": cfg.env, "env_set": env_set, "episodes": ev.episodes,
+                        "seed": ev.seed, "batch_size": ev.batch_size, "device": str(device)}
+                baseline_cache[key] = cached_result(ev.get("baseline_cache"), spec, partial(
+                    evaluate, baseline, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
+                    device=device, progress=False))
             metrics["baselines"][baseline][env_set] = baseline_cache[key]
     if "oracle" in metrics["baselines"]:
         metrics["steps_ratio_to_oracle"] = {

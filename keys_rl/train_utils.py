@@ -40,7 +40,8 @@ CURVE_KEYS = ("return", "success_rate", "steps_to_target", "loss", "entropy")
 
 #: config fields that do not change a run's results (ignored when deciding to skip or resume it)
 VOLATILE = ("threads", "malloc_reuse", "device", "run_dir", "skip_existing", "resume", "train.snapshot_every",
-            "env.cache_dir", "train.progress", "eval.progress", "proxy.progress", "log.logger", "log.plot")
+            "env.cache_dir", "train.progress", "eval.progress", "proxy.progress", "log.logger", "log.plot",
+            "eval.baseline_cache")
 
 
 def run_directory(cfg) -> Path:

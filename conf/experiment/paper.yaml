@@ -27,12 +27,14 @@ train:
   progress: false         # parallel jobs: no progress bars in the logs
 log:
   every: 1000
+  plot: false             # no per-run figure: python -m keys_rl.report draws every run's curves
 
 eval:
   episodes: 1000          # per evaluation set: 100 maps (unseen) or spawn draws (train) x 10 targets
   env_sets: [train, unseen_env, unseen_classes]
   baselines: [random, oracle, oracle_paper]
   seed: 100000            # the same evaluation episodes for every agent and baseline
+  baseline_cache: ~/.cache/keys_rl/baselines  # the baselines' results, computed once per env id for all its jobs
 
 hydra:
   sweep:
