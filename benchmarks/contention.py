@@ -4,6 +4,7 @@ Run by hand (not part of the tests):
 
     python benchmarks/contention.py                      # 3 repeats, 6,400 episodes per run
     python benchmarks/contention.py --repeats 5 --episodes 12800 --json out.json
+    python benchmarks/contention.py --episodes 25600 --overrides train.batch_size=512   # a large-batch run
 
 Each run is a fresh ``python -m keys_rl.train`` process (``train.episodes=E eval.env_sets=[]
 eval.baselines=[] log.plot=false``) whose training speed (episodes per second, from its
@@ -48,7 +49,7 @@ def settings(cores: int) -> dict[str, tuple[list[str], dict]]:
 
 
 def train_speed(overrides: list[str], env_changes: dict, episodes: int, run_dir: Path) -> float:
-    """Episodes per second of one fresh training process."""
+    """Episodes per second of one fresh training process (all agents together for ``agents=K``)."""
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     env.update(env_changes)
     env["PYTHONPATH"] = str(ROOT)
@@ -56,7 +57,10 @@ def train_speed(overrides: list[str], env_changes: dict, episodes: int, run_dir:
            "eval.baselines=[]", "log.plot=false", "train.progress=false", "log.logger=none", f"run_dir={run_dir}",
            "skip_existing=false", *overrides]
     subprocess.run(cmd, cwd=ROOT, env=env, check=True, capture_output=True, text=True)
-    return json.loads((run_dir / "metrics.json").read_text())["training"]["episodes_per_second"]
+    if (run_dir / "metrics.json").is_file():
+        return json.loads((run_dir / "metrics.json").read_text())["training"]["episodes_per_second"]
+    first_agent = sorted(run_dir.glob("agent*/metrics.json"))[0]  # agents=K: the stack's episodes of all agents
+    return json.loads(first_agent.read_text())["training"]["stack_episodes_per_second"]
 
 
 def main(argv=None) -> int:
@@ -64,6 +68,7 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--episodes", type=int, default=6400)
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--overrides", nargs="*", default=[], help="added to every run, e.g. train.batch_size=512")
     args = p.parse_args(argv)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     grid = settings(cores)
@@ -74,7 +79,7 @@ def main(argv=None) -> int:
                 burner = subprocess.Popen([sys.executable, "-c", BURNER]) if condition == "burner" else None
                 try:
                     for name, (overrides, env_changes) in grid.items():
-                        eps = train_speed(overrides, env_changes, args.episodes, Path(tmp) / f"{r}-{condition}-{name.replace('=', '')}")
+                        eps = train_speed([*args.overrides, *overrides], env_changes, args.episodes, Path(tmp) / f"{r}-{condition}-{name.replace('=', '')}")
                         speeds.setdefault((name, condition), []).append(eps)
                         print(f"repeat {r}  {condition:<6}  {name:<10}  {eps:8.0f} episodes/s", flush=True)
                 finally:

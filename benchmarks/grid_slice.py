@@ -6,6 +6,7 @@ the code):
     python benchmarks/grid_slice.py                               # +experiment=paper, 4 jobs, joblib, 2 at once
     python benchmarks/grid_slice.py --preset paper_stacked --env-ids 0,1 --seeds 0
     python benchmarks/grid_slice.py --launcher submitit_local --fast   # the test suite's tiny 2x2 grid
+    python benchmarks/grid_slice.py --extra eval.baseline_cache=/tmp/bc   # run twice: the 2nd reads the baselines
 
 It runs ``python -m keys_rl.train -m +experiment=<preset> hydra/launcher=<launcher>
 env.id=<ids> seed=<seeds> variant=<variant>`` into a temporary sweep directory, checks with
@@ -64,12 +65,13 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="0,1")
     p.add_argument("--variant", default="scratch")
     p.add_argument("--fast", action="store_true", help="the test suite's tiny maps and short runs")
+    p.add_argument("--extra", nargs="*", default=[], help="more overrides of every job, e.g. eval.baseline_cache=DIR")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         sweep = Path(tmp) / "sweep"
         cmd = [sys.executable, "-m", "keys_rl.train", "-m", f"+experiment={args.preset}",
                f"hydra/launcher={args.launcher}", f"env.id={args.env_ids}", f"seed={args.seeds}",
-               f"variant={args.variant}", f"hydra.sweep.dir={sweep}", *(FAST if args.fast else [])]
+               f"variant={args.variant}", f"hydra.sweep.dir={sweep}", *(FAST if args.fast else []), *args.extra]
         if args.launcher == "joblib":
             cmd.append(f"hydra.launcher.n_jobs={args.n_jobs}")
         print("$", " ".join(cmd[1:]), flush=True)

@@ -73,7 +73,7 @@ __all__ = ["default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels
 
 _SETS = ("furniture", "targets")
 #: proxy settings added after the first checkpoints, with the value that reproduces those
-_LATER_SETTINGS = {"queries_per_map": None, "merge_blank_poses": False}
+_LATER_SETTINGS = {"queries_per_map": None, "merge_blank_poses": False, "weight_decay": 0.0}
 
 
 def proxy_classes(ontology: Ontology, sets=_SETS) -> torch.Tensor:
@@ -257,7 +257,9 @@ def pretrain(cfg) -> dict:
     actor = build_actor(cfg.model, cfg.vocab, ontology).to(device)
     net = policy_net(actor)
     loss_fn = ProxyLoss(actor, pos_weight=p.pos_weight)
-    optim = torch.optim.Adam(loss_fn.parameters(), lr=p.lr)
+    wd = float(p.get("weight_decay") or 0.0)  # 0: the paper's Adam; > 0: AdamW's decoupled decay (smaller weights)
+    optim = (torch.optim.AdamW(loss_fn.parameters(), lr=p.lr, weight_decay=wd) if wd
+             else torch.optim.Adam(loss_fn.parameters(), lr=p.lr))
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     held_gen = torch.Generator(device=device).manual_seed(cfg.seed + 7_777_777)  # held-out proxy maps
     # held-out minibatches of the paper's protocol whatever the recipe, so every recipe is scored on the same poses

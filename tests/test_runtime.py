@@ -115,3 +115,29 @@ def test_same_seed_same_weights_with_two_threads(tmp_path):
         assert all(torch.equal(weights[0][key], weights[1][key]) for key in weights[0])
     finally:
         torch.set_num_threads(before)
+
+
+def test_threads_null_uses_one_thread_for_a_small_update_and_every_core_for_a_large_one(capsys):
+    import torch
+    from hydra import compose, initialize_config_dir
+
+    from keys_rl.runtime import AUTO_THREADS_MIN_WORK, auto_threads, configure_process, update_work
+
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parent.parent / "conf"), version_base="1.3"):
+        default, large = compose("config"), compose("config", overrides=["train.batch_size=512"])
+        stack = compose("config", overrides=["agents=8"])
+        proxy, evaluation = compose("pretrain"), compose("evaluate")
+    assert default.threads is None and update_work(default) == 64 * 1500  # rows x node slots x layers
+    assert update_work(large) == update_work(stack) == 512 * 1500
+    assert update_work(proxy) == 16 * 1500 and update_work(evaluation) == 1000 * 1500
+    assert update_work(default) < AUTO_THREADS_MIN_WORK <= update_work(large)
+    assert [auto_threads(update_work(c), cores=4) for c in (default, large, stack)] == [1, 4, 4]
+    assert auto_threads(None, cores=3) == 3  # unknown work: every core, as before
+    before = torch.get_num_threads()
+    try:
+        assert configure_process(default) == 1 and torch.get_num_threads() == 1  # the default run: one thread
+        assert "threads=null -> 1" in capsys.readouterr().out  # the choice is printed
+        default.threads = 2
+        assert configure_process(default) == 2  # threads=N forces N
+    finally:
+        torch.set_num_threads(before)

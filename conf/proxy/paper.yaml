@@ -6,6 +6,7 @@ batch_size: 16         # proxy maps per minibatch, drawn fresh every step
 queries_per_map: null  # null: one query class per minibatch (the paper); k: k distinct classes per map (rows = maps x k)
 merge_blank_poses: false  # score the poses of a row that see no landmark once, weighted (same loss; one-layer GCN only)
 lr: 3.0e-3             # Adam
+weight_decay: 0.0      # 0: Adam (the paper); > 0: AdamW with this decoupled weight decay
 pos_weight: 1.0        # BCE weight of positive poses (the paper: plain BCE)
 classes: [furniture, targets]   # classes placed in proxy maps; unseen targets never are
 eval_batches: 8        # held-out proxy minibatches for AUC / precision / recall ...
