@@ -48,7 +48,7 @@ MMAP_THRESHOLD = 32 * 1024 * 1024
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameter ids (malloc.h)
 _applied = False
 #: per-update work (:func:`update_work`) from which ``threads: null`` uses every available core instead of one
-AUTO_THREADS_MIN_WORK = 400_000
+AUTO_THREADS_MIN_WORK = 300_000
 
 
 def keep_freed_memory(enabled: bool = True) -> bool:
