@@ -48,7 +48,7 @@ MMAP_THRESHOLD = 32 * 1024 * 1024
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameter ids (malloc.h)
 _applied = False
 #: per-update work (:func:`update_work`) from which ``threads: null`` uses every available core instead of one
-AUTO_THREADS_MIN_WORK = 300_000
+AUTO_THREADS_MIN_WORK = 1_500_000
 
 
 def keep_freed_memory(enabled: bool = True) -> bool:
@@ -124,7 +124,7 @@ def auto_threads(work: int | None, cores: int | None = None) -> int:
     :func:`available_cores`.
 
     Example:
-        >>> auto_threads(96_000, cores=2), auto_threads(768_000, cores=2), auto_threads(None, cores=2)
+        >>> auto_threads(96_000, cores=2), auto_threads(1_536_000, cores=2), auto_threads(None, cores=2)
         (1, 2, 2)
     """
     cores = available_cores() if cores is None else cores

@@ -124,13 +124,14 @@ def test_threads_null_uses_one_thread_for_a_small_update_and_every_core_for_a_la
     from keys_rl.runtime import AUTO_THREADS_MIN_WORK, auto_threads, configure_process, update_work
 
     with initialize_config_dir(config_dir=str(Path(__file__).resolve().parent.parent / "conf"), version_base="1.3"):
-        default, large = compose("config"), compose("config", overrides=["train.batch_size=512"])
-        stack = compose("config", overrides=["agents=8"])
+        default, large = compose("config"), compose("config", overrides=["train.batch_size=1024"])
+        stack = compose("config", overrides=["agents=16"])
         proxy, evaluation = compose("pretrain"), compose("evaluate")
     assert default.threads is None and update_work(default) == 64 * 1500  # rows x node slots x layers
-    assert update_work(large) == update_work(stack) == 512 * 1500
+    assert update_work(large) == update_work(stack) == 1024 * 1500
     assert update_work(proxy) == 16 * 1500 and update_work(evaluation) == 1000 * 1500
     assert update_work(default) < AUTO_THREADS_MIN_WORK <= update_work(large)
+    assert AUTO_THREADS_MIN_WORK <= update_work(evaluation)  # evaluate keeps every core, as before
     assert [auto_threads(update_work(c), cores=4) for c in (default, large, stack)] == [1, 4, 4]
     assert auto_threads(None, cores=3) == 3  # unknown work: every core, as before
     before = torch.get_num_threads()
