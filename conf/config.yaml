@@ -13,7 +13,7 @@ defaults:
 
 seed: 0                 # weights init, action sampling (torch.manual_seed) and the training env's generator
 device: cpu
-threads: null           # torch.set_num_threads; null: all cores available to the process
+threads: null           # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/runtime.py)
 malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse instead of unmapping it (keys_rl/runtime.py;
                         # same numbers, 4x fewer page faults; faster short runs, within noise over 50k episodes)
 deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count

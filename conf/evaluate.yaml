@@ -7,7 +7,7 @@ defaults:
 policy: random          # a baseline name (random | oracle | oracle_paper) or a policy checkpoint file
 seed: 0                 # env generator seed (and the baselines' own generator): same seed, same episodes
 device: cpu
-threads: null          # torch.set_num_threads; null: all cores available to the process
+threads: null          # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/runtime.py)
 malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse (keys_rl/runtime.py); false: glibc's defaults
 deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 
