@@ -14,7 +14,7 @@ defaults:
 
 seed: 0                 # weights init, action sampling (torch.manual_seed) and the training env's generator
 device: cpu
-threads: null           # torch.set_num_threads; null: all cores available to the process
+threads: null           # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/runtime.py)
 malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse instead of unmapping it (keys_rl/runtime.py;
                         # same numbers, 4x fewer page faults; faster short runs, within noise over 50k episodes)
 deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
@@ -49,6 +49,8 @@ eval:
   seed: 100000          # env seed of the evaluation episodes: the same for every run, apart from training seeds
   batch_size: 1000
   baselines: [oracle, oracle_prior]   # also evaluated on the same episodes; metrics.json gets the steps ratio to each
+  baseline_cache: null  # a folder: baseline results stored once per (env, eval set, episodes, seed, batch, code), read
+                        # by later jobs (keys_rl/result_cache.py; experiment/paper sets one); null: evaluated every run
   progress: false
 
 checkpoint: policy.pt   # file name in the run directory
