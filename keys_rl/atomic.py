@@ -11,10 +11,13 @@ from __future__ import annotations
 import contextlib
 import os
 import uuid
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "cache_write"]
+
+_WARNED: set[str] = set()  # cache directories already warned about (once per process)
 
 
 def atomic_write(path, write: Callable[[Path], object]) -> Path:
@@ -50,3 +53,33 @@ def atomic_write(path, write: Callable[[Path], object]) -> Path:
             tmp.unlink()
         raise
     return path
+
+
+def cache_write(path, write: Callable[[Path], object], what: str, fix: str) -> bool:
+    """:func:`atomic_write` for a cache file: a directory that cannot be written warns once and is skipped.
+
+    A cache is an optimisation, so a read-only or full disk must not stop the run: the
+    result is then recomputed by every process, and the warning says so and how to fix it.
+
+    Args:
+        path, write: as in :func:`atomic_write`.
+        what: the cache's name in the warning (e.g. ``"layout cache"``).
+        fix: the sentence that tells the user what to change.
+
+    Returns:
+        True when the file was written.
+
+    Example:
+        >>> import tempfile
+        >>> cache_write(Path(tempfile.mkdtemp()) / "x.txt", lambda tmp: tmp.write_text("1"), "test cache", "")
+        True
+    """
+    try:
+        atomic_write(path, write)
+        return True
+    except OSError as e:
+        folder = str(Path(path).parent)
+        if folder not in _WARNED:
+            _WARNED.add(folder)
+            warnings.warn(f"{what} {folder} cannot be written ({e}); {fix}", stacklevel=3)
+        return False

@@ -153,12 +153,22 @@ class RandomPolicy(_GreedyMaskedPolicy):
         super().__init__(None, seed)
 
 
-class OraclePolicy(_GreedyMaskedPolicy):
-    """Greedy on the exact posterior ``oracle_prob`` over ``action_mask``; random tie-breaking.
+class _GreedyOnScore(_GreedyMaskedPolicy):
+    """Greedy on the privileged entry :attr:`score` over ``action_mask``; random tie-breaking.
 
     Args:
         seed: seed of the tie-breaking generator.
         atol: scores within ``atol`` of the best count as ties.
+    """
+
+    score: str = ""
+
+    def __init__(self, seed: int = 0, atol: float = 1e-6):
+        super().__init__(self.score, seed, atol)
+
+
+class OraclePolicy(_GreedyOnScore):
+    """Greedy on the exact posterior ``oracle_prob`` over ``action_mask``; random tie-breaking.
 
     Example:
         >>> import torch
@@ -170,54 +180,34 @@ class OraclePolicy(_GreedyMaskedPolicy):
     """
 
     name = "oracle"
-
-    def __init__(self, seed: int = 0, atol: float = 1e-6):
-        super().__init__(K.ORACLE_PROB, seed, atol)
+    score = K.ORACLE_PROB
 
 
-class OraclePaperPolicy(_GreedyMaskedPolicy):
+class OraclePaperPolicy(_GreedyOnScore):
     """Greedy on ``oracle_paper`` (the most likely single landmark seen from a pose)
     over ``action_mask``; random tie-breaking.
-
-    Args:
-        seed: seed of the tie-breaking generator.
-        atol: scores within ``atol`` of the best count as ties.
     """
 
     name = "oracle_paper"
-
-    def __init__(self, seed: int = 0, atol: float = 1e-6):
-        super().__init__(K.ORACLE_PAPER, seed, atol)
+    score = K.ORACLE_PAPER
 
 
-class OracleStaticPolicy(_GreedyMaskedPolicy):
+class OracleStaticPolicy(_GreedyOnScore):
     """Greedy on ``oracle_static`` (the first step's exact posterior, never updated) over
     ``action_mask``; random tie-breaking.
-
-    Args:
-        seed: seed of the tie-breaking generator.
-        atol: scores within ``atol`` of the best count as ties.
     """
 
     name = "oracle_static"
-
-    def __init__(self, seed: int = 0, atol: float = 1e-6):
-        super().__init__(K.ORACLE_STATIC, seed, atol)
+    score = K.ORACLE_STATIC
 
 
-class OracleBlindPolicy(_GreedyMaskedPolicy):
+class OracleBlindPolicy(_GreedyOnScore):
     """Greedy on ``oracle_blind`` (the exact posterior of a searcher that does not know the
     target) over ``action_mask``; random tie-breaking.
-
-    Args:
-        seed: seed of the tie-breaking generator.
-        atol: scores within ``atol`` of the best count as ties.
     """
 
     name = "oracle_blind"
-
-    def __init__(self, seed: int = 0, atol: float = 1e-6):
-        super().__init__(K.ORACLE_BLIND, seed, atol)
+    score = K.ORACLE_BLIND
 
 
 class OraclePriorPolicy(_GreedyMaskedPolicy):

@@ -31,20 +31,18 @@ from __future__ import annotations
 
 import hashlib
 import json
-import warnings
 from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 
 import torch
 
-from keys_rl.atomic import atomic_write
+from keys_rl.atomic import cache_write
 from keys_rl.jsonio import plain
 
 __all__ = ["cached_result", "code_version", "result_key"]
 
 _PACKAGE = Path(__file__).resolve().parent
-_WARNED: set[str] = set()
 
 
 @lru_cache(maxsize=1)
@@ -88,12 +86,7 @@ def cached_result(cache_dir, spec: dict, compute: Callable[[], dict]) -> dict:
         pass
     result = json.loads(json.dumps(plain(compute())))
     text = json.dumps({"key": key, "spec": plain(spec), "result": result})
-    try:
-        atomic_write(path, lambda tmp: tmp.write_text(text))
-    except OSError as e:
-        if str(path.parent) not in _WARNED:
-            _WARNED.add(str(path.parent))
-            warnings.warn(f"result cache {path.parent} cannot be written ({e}); every job computes its baselines. "
-                          "Fix: set eval.baseline_cache to a writable directory, or eval.baseline_cache=null.",
-                          stacklevel=2)
+    cache_write(path, lambda tmp: tmp.write_text(text), "result cache",
+                "every job computes its baselines. Fix: set eval.baseline_cache to a writable directory, or "
+                "eval.baseline_cache=null.")
     return result

@@ -34,7 +34,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import warnings
 from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from contextvars import ContextVar
@@ -44,7 +43,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from keys_rl.atomic import atomic_write
+from keys_rl.atomic import cache_write
 from keys_rl.world import Ontology, WorldConfig, environment, generator, ontology as ontology_module
 
 __all__ = ["MEMO_SIZE", "cached_environment", "clear_memo", "environment_key", "layout_cache_dir"]
@@ -54,7 +53,6 @@ MEMO_SIZE = 16
 _MEMO: OrderedDict[str, tuple[TensorDict, torch.Tensor]] = OrderedDict()
 _CACHE_DIR: ContextVar[Path | None] = ContextVar("keys_rl_layout_cache_dir", default=None)
 _FROM_CONTEXT = object()
-_WARNED: set[str] = set()
 
 
 @lru_cache(maxsize=1)
@@ -154,11 +152,6 @@ def _load(path: Path, key: str, count: int) -> tuple[TensorDict, torch.Tensor] |
 
 def _store(path: Path, key: str, layouts: TensorDict, models: torch.Tensor) -> None:
     payload = {"key": key, "layouts": layouts.to_dict(), "models": models}
-    try:
-        atomic_write(path, lambda tmp: torch.save(payload, tmp))
-    except OSError as e:
-        if str(path.parent) not in _WARNED:
-            _WARNED.add(str(path.parent))
-            warnings.warn(f"layout cache {path.parent} cannot be written ({e}); the maps are generated in every "
-                          "process instead. Fix: set env.cache_dir to a writable directory, or env.cache_dir=null.",
-                          stacklevel=3)
+    cache_write(path, lambda tmp: torch.save(payload, tmp), "layout cache",
+                "the maps are generated in every process instead. Fix: set env.cache_dir to a writable directory, "
+                "or env.cache_dir=null.")
