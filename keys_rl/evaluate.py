@@ -42,6 +42,7 @@ Example:
 from __future__ import annotations
 
 import json
+from functools import partial
 from pathlib import Path
 
 import hydra
@@ -57,12 +58,13 @@ from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.evaluation import format_summary, run_episodes, summarize
 from keys_rl.jsonio import plain
+from keys_rl.result_cache import cached_result
 from keys_rl.nn import POLICY_NETS, EpisodeParamsCache, reads_history
 from keys_rl.runtime import configure_process
 from keys_rl.world import SemanticMap, as_ontology, load_map
 
-__all__ = ["episode_cached", "evaluate", "extra_class_note", "load_policy_checkpoint", "main", "needs_privileged",
-           "new_class_note", "resolve_policy"]
+__all__ = ["episode_cached", "evaluate", "evaluate_run", "extra_class_note", "load_policy_checkpoint", "main",
+           "needs_privileged", "new_class_note", "resolve_policy"]
 
 
 def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None):
@@ -187,6 +189,41 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     if getattr(module, "new_classes", ()):
         extra["new_classes"] = list(module.new_classes)
     return summarize(results, env.ontology, policy_name or name, env_set, extra)
+
+
+def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
+    """A trained run's evaluation: the learned policy on every ``eval.env_sets`` of a training config,
+    and the ``eval.baselines`` on the same episodes, with ``steps_ratio_to_<baseline>`` for each.
+
+    ``baseline_cache`` (a dict, shared by the agents of a stack) holds the baselines' results per
+    (baseline, env set, env id); with ``eval.baseline_cache`` (a folder) they are also shared between
+    the jobs of a sweep (:func:`keys_rl.result_cache.cached_result`).
+    """
+    ev, device = cfg.eval, torch.device(cfg.device)
+    metrics: dict = {}
+    actor.eval()
+    for env_set in ev.env_sets:
+        torch.manual_seed(ev.seed)
+        metrics[env_set] = evaluate(actor, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
+                                    device=device, progress=ev.progress, policy_name=name)
+    metrics["baselines"] = {}
+    for baseline in ev.baselines or []:
+        metrics["baselines"][baseline] = {}
+        for env_set in ev.env_sets:
+            key = (baseline, env_set, int(cfg.env.id))  # agents of a stack differ only in seed and env id
+            if key not in baseline_cache:  # also across the jobs of a sweep with eval.baseline_cache (a folder)
+                torch.manual_seed(ev.seed)
+                spec = {"baseline": baseline, "env": cfg.env, "env_set": env_set, "episodes": ev.episodes,
+                        "seed": ev.seed, "batch_size": ev.batch_size, "device": str(device)}
+                baseline_cache[key] = cached_result(ev.get("baseline_cache"), spec, partial(
+                    evaluate, baseline, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
+                    device=device, progress=False))
+            metrics["baselines"][baseline][env_set] = baseline_cache[key]
+    for baseline, per_set in metrics["baselines"].items():  # steps_ratio_to_oracle, steps_ratio_to_oracle_prior, ...
+        metrics[f"steps_ratio_to_{baseline}"] = {
+            s: metrics[s]["steps_to_target"] / per_set[s]["steps_to_target"] for s in ev.env_sets
+        }
+    return metrics
 
 
 def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_size: int, device, fresh_layouts,

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 
 import hydra
@@ -61,11 +60,10 @@ from keys_rl.checkpoint import load_weights, save_checkpoint
 from keys_rl.cli import check_overrides, run_cli
 from keys_rl.envs import AgentStackEnv, make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
-from keys_rl.evaluate import evaluate
+from keys_rl.evaluate import evaluate_run
 from keys_rl.nn import EpisodeParamsCache, StackedPolicyNet, WaveUniforms, build_actor, make_actor, policy_net
 from keys_rl.objectives import episode_stats
 from keys_rl.pretrain import resolve_pretrained
-from keys_rl.result_cache import cached_result
 from keys_rl.resume import load_snapshot, save_snapshot
 from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 from keys_rl.runtime import configure_process
@@ -334,35 +332,6 @@ def _resume(run: _Run, stack_dir: Path) -> dict | None:
                          env=run.env, generators=run.generators, accept=same_config)
 
 
-def _evaluate_all(cfg, actor, name: str, baseline_cache: dict) -> dict:
-    """The learned policy on every ``eval.env_sets``, and the ``eval.baselines`` on the same episodes."""
-    ev, device = cfg.eval, torch.device(cfg.device)
-    metrics: dict = {}
-    actor.eval()
-    for env_set in ev.env_sets:
-        torch.manual_seed(ev.seed)
-        metrics[env_set] = evaluate(actor, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
-                                    device=device, progress=ev.progress, policy_name=name)
-    metrics["baselines"] = {}
-    for baseline in ev.baselines or []:
-        metrics["baselines"][baseline] = {}
-        for env_set in ev.env_sets:
-            key = (baseline, env_set, int(cfg.env.id))  # agents of a stack differ only in seed and env id
-            if key not in baseline_cache:  # also across the jobs of a sweep with eval.baseline_cache (a folder)
-                torch.manual_seed(ev.seed)
-                spec = {"baseline": baseline, "env": cfg.env, "env_set": env_set, "episodes": ev.episodes,
-                        "seed": ev.seed, "batch_size": ev.batch_size, "device": str(device)}
-                baseline_cache[key] = cached_result(ev.get("baseline_cache"), spec, partial(
-                    evaluate, baseline, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
-                    device=device, progress=False))
-            metrics["baselines"][baseline][env_set] = baseline_cache[key]
-    for baseline, per_set in metrics["baselines"].items():  # steps_ratio_to_oracle, steps_ratio_to_oracle_prior, ...
-        metrics[f"steps_ratio_to_{baseline}"] = {
-            s: metrics[s]["steps_to_target"] / per_set[s]["steps_to_target"] for s in ev.env_sets
-        }
-    return metrics
-
-
 def _finish(cfg, run_dir: Path, resolved: dict, actor, ontology, curve: list, info: dict, baseline_cache: dict,
             t_start: float) -> dict:
     """Saves one agent's checkpoint, evaluates it (and the baselines), writes its plot and ``metrics.json``."""
@@ -370,7 +339,7 @@ def _finish(cfg, run_dir: Path, resolved: dict, actor, ontology, curve: list, in
                            ontology=ontology, config=resolved,
                            extra={"episodes": info["episodes"], "updates": info["updates"], "env_id": cfg.env.id,
                                   "seed": cfg.seed, "pretrained": info["pretrained"]})
-    metrics = _evaluate_all(cfg, actor, str(ckpt), baseline_cache)
+    metrics = evaluate_run(cfg, actor, str(ckpt), baseline_cache)
     metrics["training"], metrics["curve"] = info, curve
     if cfg.log.plot and curve:
         refs = {}

@@ -1,10 +1,13 @@
 """The baselines' results stored once per cache folder and read by later jobs: the same metrics, no recomputation."""
 
+import importlib
 import json
 
 from test_train import tiny_cfg, train_module
 
 from keys_rl.result_cache import cached_result, result_key
+
+evaluate_module = importlib.import_module("keys_rl.evaluate")  # the module (the package exposes a function of this name)
 
 
 def _counting():
@@ -41,8 +44,8 @@ def test_sweep_jobs_share_the_baselines_and_get_the_metrics_of_an_uncached_run(t
     first = train.train(tiny_cfg(tmp_path / "a", *extra, "seed=1", f"eval.baseline_cache={cache}"))
     assert len(list(cache.glob("*.json"))) == 2  # random and oracle on the train set
     played = []
-    real = train.evaluate
-    monkeypatch.setattr(train, "evaluate", lambda policy, *a, **k: played.append(policy) or real(policy, *a, **k))
+    real = evaluate_module.evaluate  # the function keys_rl.evaluate.evaluate_run calls for every policy it plays
+    monkeypatch.setattr(evaluate_module, "evaluate", lambda policy, *a, **k: played.append(policy) or real(policy, *a, **k))
     second = train.train(tiny_cfg(tmp_path / "b", *extra, "seed=2", f"eval.baseline_cache={cache}"))
     assert len(played) == 1 and not isinstance(played[0], str)  # the learned policy only: no baseline played again
     for m in (first, second):

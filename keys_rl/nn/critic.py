@@ -1,4 +1,4 @@
-"""The critic: a state-value head on the policy network's GCN embedding, as a TorchRL ``TensorDictModule``.
+r"""The critic: a state-value head on the policy network's GCN embedding, as a TorchRL ``TensorDictModule``.
 
 Actor-critic algorithms (``algo=ppo|a2c``, :mod:`keys_rl.algos`) need :math:`V(s)`, the
 expected return from an observation: a map, a target and the poses still allowed
