@@ -64,7 +64,7 @@ from keys_rl.masks import masked_max, uniform_choice
 from keys_rl.world import WorldConfig, as_ontology
 from keys_rl.world.search import prior_log_moments, prior_scores
 
-__all__ = ["BASELINES", "OracleBlindPolicy", "OraclePaperPolicy", "OraclePolicy", "OraclePriorPolicy",
+__all__ = ["BASELINES", "check_baseline_names", "OracleBlindPolicy", "OraclePaperPolicy", "OraclePolicy", "OraclePriorPolicy",
            "OracleStaticPolicy", "RandomPolicy", "make_baseline"]
 
 
@@ -299,14 +299,34 @@ def make_baseline(name: str, seed: int = 0, *, ontology=None, world=None) -> _Gr
     """
     cls = _REGISTRY.get(name) if isinstance(name, str) else None
     if cls is None:
-        close = difflib.get_close_matches(str(name), BASELINES, n=1)
-        fix = f"did you mean policy={close[0]}?" if close else f"use policy=<{'|'.join(BASELINES)}>"
-        raise ConfigError(
-            "policy", name, f"a baseline name ({', '.join(BASELINES)}) or the path of a policy checkpoint file", fix
-        )
+        raise _unknown(name, "policy", name, "a baseline name ({}) or the path of a policy checkpoint file",
+                       "policy={}")
     if cls is OraclePriorPolicy:
         return cls(ontology, world, seed=seed)
     return cls(seed=seed)
+
+
+def check_baseline_names(names, key: str = "eval.baselines") -> None:
+    """Refuses, before any work, a list of baseline names with one that :func:`make_baseline` does not know.
+
+    Example:
+        >>> check_baseline_names(["oracle", "oracle_prio"])
+        Traceback (most recent call last):
+        ...
+        keys_rl.errors.ConfigError: eval.baselines=['oracle', 'oracle_prio'] is invalid: ...
+    """
+    names = list(names or [])
+    for name in names:
+        if name not in _REGISTRY:
+            fixed = [n if n != name else "{}" for n in names]
+            raise _unknown(name, key, names, "a list of baseline names ({})", f"{key}=[{','.join(fixed)}]")
+
+
+def _unknown(name, key: str, value, expected: str, fix: str) -> ConfigError:
+    """The ConfigError for an unknown baseline ``name`` given as ``key=value``; ``fix`` has ``{}`` for the name."""
+    close = difflib.get_close_matches(str(name), BASELINES, n=1)
+    hint = f"did you mean {fix.format(close[0])}?" if close else f"use {fix.format('<' + '|'.join(BASELINES) + '>')}"
+    return ConfigError(key, value, expected.format(", ".join(BASELINES)), hint)
 
 
 def register_baseline(cls: type) -> None:

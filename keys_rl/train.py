@@ -56,6 +56,7 @@ from tqdm.auto import tqdm
 
 from keys_rl import keys as K
 from keys_rl.algos import train_actor_critic
+from keys_rl.baselines import check_baseline_names
 from keys_rl.checkpoint import load_weights, save_checkpoint
 from keys_rl.cli import check_overrides, run_cli
 from keys_rl.envs import AgentStackEnv, make_env
@@ -142,6 +143,7 @@ def _check_train_config(cfg) -> None:
     if not float(cfg.train.lr) > 0:
         raise ConfigError("train.lr", cfg.train.lr, "a positive learning rate", "e.g. train.lr=3e-3")
     check_history_config(cfg)
+    check_baseline_names(cfg.eval.baselines)
 
 
 def _prepare_dirs(dirs: list[Path], resolved: list[dict], stack_dir: Path, stacked: bool) -> None:

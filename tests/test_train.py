@@ -163,3 +163,11 @@ def test_a_typo_in_an_override_key_names_the_close_key_and_exits_2(capsys):
                   "hydra.launcher.n_jobs=2", "+new_key=1", "agents=2"]):
         assert check_overrides("config", argv) is None
     assert check_overrides("evaluate", ["policy=random", "eval.episodes=3"]) is None
+
+
+def test_a_misspelt_baseline_is_refused_before_training(tmp_path, monkeypatch):
+    """eval.baselines=[oracle_prio] names eval.baselines and the closest name, and no episode is trained first."""
+    train = train_module()
+    monkeypatch.setattr(train, "rollout_episodes", lambda *a, **k: pytest.fail("trained before checking eval.baselines"))
+    with pytest.raises(ConfigError, match=r"eval\.baselines=.*did you mean eval\.baselines=\[oracle,oracle_prior\]"):
+        train.train(tiny_cfg(tmp_path, "eval.baselines=[oracle,oracle_prio]"))
