@@ -46,6 +46,7 @@ import torch
 from torch import Tensor
 
 from keys_rl.nn.gcn import GCNPolicyNet, gcn_norm
+from keys_rl.nn.history_delta import history_messages
 from keys_rl.nn.shared_maps import layout_groups, under_vmap
 
 __all__ = ["FastGCNPolicyNet"]
@@ -171,9 +172,11 @@ class FastGCNPolicyNet(GCNPolicyNet):
             if k == 0 and self.history:  # [Y || H] Theta = Y Theta_Y + H Theta_H
                 d = self.embedding_dim
                 h = self.class_vectors @ conv.lin.weight[:, :d].T
-                hist = self._checked_history(history, (B, N)).reshape(B * N, -1)
-                x = (self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
-                     + self._propagate_sparse(hist, conv.lin.weight[:, d:], tgt, src, w, self_w, out_rows, out_used))
+                x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
+                if history is not None:  # None: the memoryless embedding (history 0), see _history_logits
+                    hist = self._checked_history(history, (B, N)).reshape(B * N, -1)
+                    x = x + self._propagate_sparse(hist, conv.lin.weight[:, d:], tgt, src, w, self_w, out_rows,
+                                                   out_used)
             elif k == 0:  # node features are rows of the class table: aggregate per class, then multiply
                 h = conv.lin(self.class_vectors)  # [C, F]
                 x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
@@ -254,9 +257,13 @@ class FastGCNPolicyNet(GCNPolicyNet):
                                         history=None if history is None else history[idx])
                     logits = logits.index_put((idx,), part)
                 return logits.view(*batch_shape, N)
-        groups = layout_groups(node_class, edge_index, edge_mask) if self.dedup_layouts and history is None else None
-        return self._logits((node_class, edge_index, edge_mask), groups, target, action_mask,
-                            history).reshape(*batch_shape, N)
+        maps = (node_class, edge_index, edge_mask)
+        if history is not None and len(self.convs) > 1:  # deeper GCNs: every row on its own
+            return self._logits(maps, None, target, action_mask, history).reshape(*batch_shape, N)
+        groups = layout_groups(*maps) if self.dedup_layouts else None
+        if history is not None:
+            return self._history_logits(maps, groups, target, action_mask, history).reshape(*batch_shape, N)
+        return self._logits(maps, groups, target, action_mask).reshape(*batch_shape, N)
 
     def _logits(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None, target: Tensor,
                 action_mask: Tensor, history: Tensor | None = None) -> Tensor:
@@ -294,12 +301,45 @@ class FastGCNPolicyNet(GCNPolicyNet):
         else:
             hid = node_part.index_select(0, index.reshape(-1)).view(*index.shape, -1) + target_part
         rows_shape = hid.shape[:-1]
-        hid = hid.reshape(-1, hid.shape[-1])
+        hid = self._head(hid.reshape(-1, hid.shape[-1]))
+        logits = torch.zeros(B, N + 1, dtype=hid.dtype, device=hid.device)  # column N collects unused slots
+        return logits.scatter(1, torch.where(used, idx, N), hid.view(rows_shape))[:, :N]
+
+    def _head(self, hid: Tensor) -> Tensor:
+        """The MLP after its first layer's pre-activation ``hid [R, H]``: logits ``[R, 1]``."""
         # the layers on 2-d inputs, so each output is a fresh tensor and its ReLU runs in place (on the 3-d output
         # of a Linear, a view, the in-place ReLU costs the backward pass copies); the first ReLU is out of place
         # (hid is a view of the sum); the same logits and gradients bit for bit (checked with threads=1)
         for k, layer in enumerate(self.mlp[1:]):
             hid = layer(torch.relu(hid) if k == 0 else torch.relu_(hid))
-        logits = torch.zeros(B, N + 1, dtype=hid.dtype, device=hid.device)  # column N collects unused slots
-        return logits.scatter(1, torch.where(used, idx, N), hid.view(rows_shape))[:, :N]
+        return hid
+
+    def _history_logits(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None,
+                        target: Tensor, action_mask: Tensor, history: Tensor) -> Tensor:
+        """:meth:`_logits` with ``history [B, N, 3]`` for one GCN layer: the memoryless logits, shared by the rows
+        of each (map, target), then the nodes the history reaches (:func:`history_messages`) recomputed."""
+        B, N = action_mask.shape
+        logits = self._logits(maps, groups, target, action_mask)  # history 0: exact where no history row reaches
+        first, inverse = groups if groups is not None else (torch.arange(B, device=target.device),) * 2
+        unique = tuple(t[first] for t in maps)
+        tgt, src, w, self_w = gcn_norm(unique[1], unique[2], N)
+        history = self._checked_history(history, (B, N))
+        entry, to, frm, weight = history_messages(history, inverse, tgt, src, w, self_w)
+        keep = action_mask.reshape(-1)[to]
+        to, frm, weight = to[keep], frm[keep], weight[keep]
+        if to.numel() == 0:
+            return logits
+        ids, slot = torch.unique(to, return_inverse=True)  # the nodes whose logit the history changes
+        conv, d = self.convs[0], self.embedding_dim
+        values = history.reshape(B * N, -1).index_select(0, entry) @ conv.lin.weight[:, d:].T  # [S, F]
+        x = torch.zeros(ids.numel(), values.shape[1], dtype=values.dtype, device=values.device).index_add(
+            0, slot, values.index_select(0, frm) * weight[:, None])
+        shared, back = torch.unique(inverse[ids // N] * N + ids % N, return_inverse=True)
+        table = self.class_vectors @ conv.lin.weight[:, :d].T
+        x = x + self._propagate_table(table, unique[0].reshape(-1), tgt, src, w, self_w, shared, None)[back]
+        z = torch.relu(x + conv.bias)
+        lin, F = self.mlp[0], z.shape[-1]
+        target_part = self.embed_target(target) @ lin.weight[:, F:].T + lin.bias
+        hid = z @ lin.weight[:, :F].T + target_part.index_select(0, ids // N)
+        return logits.reshape(-1).index_put((ids,), self._head(hid).squeeze(-1)).view(B, N)
 
