@@ -36,8 +36,10 @@ and :meth:`~FastGCNPolicyNet.embed` take the reference forms of
 With ``history=True`` the first layer's input is :math:`[\mathbf{Y} \,\|\, \mathbf{H}]`, so
 :math:`\hat{\mathbf{A}}_n[\mathbf{Y} \,\|\, \mathbf{H}]\boldsymbol{\Theta} = \mathbf{W}(\mathbf{T}\boldsymbol{\Theta}_Y)
 + \hat{\mathbf{A}}_n\mathbf{H}\boldsymbol{\Theta}_H` (the class-table term, then the history term scattered
-along the edges). The history differs between rows, so rows are not shared (no map or (map, target) groups);
-the other shortcuts stay.
+along the edges). With one GCN layer (the paper's) the history term is zero at every node whose closed
+neighbourhood holds no nonzero history row, so the logits are the memoryless ones there, shared by the rows of a
+(map, target) as above; only the nodes the history reaches are recomputed (:mod:`keys_rl.nn.history_delta`).
+Deeper GCNs with history propagate every row on its own.
 """
 
 from __future__ import annotations
