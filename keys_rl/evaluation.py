@@ -100,7 +100,10 @@ def run_episodes(env, policy, episodes: int, progress: bool = True, *, determini
             sampling (no effect on the baselines).
         sub_batch: once the env would step only the rows still playing
             (:meth:`~keys_rl.envs.SemanticMapEnv.steps_partially`), only those rows act
-            (TorchRL's ``"_step"``; the results do not change, the time does). Default:
+            (TorchRL's ``"_step"``). A deterministic policy's results do not change, only the
+            time; a policy that draws random numbers (the baselines' tie-breaks, a sampling
+            actor) draws them for fewer rows, so its results are equally distributed but not
+            the same numbers (e.g. the oracle on env 0: 1.391 vs 1.405 steps). Default:
             True for a :class:`~keys_rl.envs.SemanticMapEnv` and a policy without
             per-episode state of its own (not an :class:`~keys_rl.nn.EpisodeParamsCache`).
 
