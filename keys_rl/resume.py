@@ -30,12 +30,15 @@ def atomic_save(obj, path: Path) -> Path:
 
 
 def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update: int, done_eps: int,
-                  curve: list, window: dict | list, config: dict | None = None, generators=None) -> Path:
+                  curve: list, window: dict | list, config: dict | None = None, generators=None,
+                  extra: dict | None = None) -> Path:
     """Writes ``<run_dir>/resume.pt``.
 
     ``generators``: the per-agent action generators of a stack (:mod:`keys_rl.envs.stack`);
     ``None``: actions come from the global torch RNG. A stack's env (``rng_state()``)
-    stores every member's generator and counters.
+    stores every member's generator and counters. ``extra``: more loop state (tensors,
+    numbers, nested dicts), handed back by :func:`load_snapshot` as ``"extra"``; the
+    actor-critic loop (:mod:`keys_rl.algos`) stores its critic and running episodes there.
     """
     stack = hasattr(env, "rng_state")
     return atomic_save({
@@ -45,7 +48,7 @@ def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update
         "schedule": schedule.state_dict() if schedule is not None else None,
         "torch_rng": torch.get_rng_state() if generators is None else [g.get_state() for g in generators],
         "env_rng": env.rng_state() if stack else env._rng.get_state(),
-        "env_episodes": None if stack else env._episodes.cpu(),
+        "env_episodes": None if stack else env._episodes.cpu(), "extra": extra,
     }, Path(run_dir) / SNAPSHOT)
 
 
@@ -83,4 +86,4 @@ def load_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env,
     else:
         env._rng.set_state(s["env_rng"])
         env._episodes = s["env_episodes"].to(env._episodes.device)
-    return {k: s[k] for k in ("update", "done_eps", "curve", "window")}
+    return {k: s.get(k) for k in ("update", "done_eps", "curve", "window", "extra")}

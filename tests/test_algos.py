@@ -63,7 +63,7 @@ def test_report_gives_each_algorithm_its_own_column():
     assert Run(path=None, name="x", status="complete", config=base, overrides=[]).variant == "scratch"
 
 
-@pytest.mark.parametrize("override, field", [("resume=true", "resume"), ("agents=2", "agents"),
+@pytest.mark.parametrize("override, field", [("agents=2", "agents"),
                                              ("algo.frames_per_batch=100", "algo.frames_per_batch"),
                                              ("algo.max_seconds=0", "algo.max_seconds")])
 def test_unsupported_settings_are_refused_with_the_field(tmp_path, override, field):
@@ -123,3 +123,54 @@ def test_critic_reads_shared_maps_in_place_with_the_values_of_per_row_maps():
     shared = critic(td.clone())[K.STATE_VALUE]
     critic.module.max_shared_maps = 0  # every row on its own
     assert torch.allclose(critic(td.clone())[K.STATE_VALUE], shared, atol=1e-5)
+
+
+#: a short run that writes a snapshot every 100 episodes (a batch of 32 rows x 5 steps finishes ~30-60)
+RESUME_OVERRIDES = ["algo.frames_per_batch=160", "algo.minibatch_size=64", "train.episodes=600",
+                    "train.snapshot_every=100", "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false",
+                    "log.logger=none"]
+
+
+class Interrupted(Exception):
+    pass
+
+
+def _weights(run_dir):
+    policy = torch.load(Path(run_dir) / "policy.pt", weights_only=True)["state_dict"]
+    critic = torch.load(Path(run_dir) / "critic.pt", weights_only=True)["state_dict"]
+    return {**{f"actor.{k}": v for k, v in policy.items()}, **{f"critic.{k}": v for k, v in critic.items()}}
+
+
+@pytest.mark.parametrize("extra", [["algo=ppo", "algo.epochs=2"],
+                                   ["algo=a2c", "env.start_pose=random", "env.travel_cost=0.05"]],
+                         ids=["ppo", "a2c-random-start"])
+def test_interrupted_mid_run_resumes_to_the_uninterrupted_weights(tmp_path, monkeypatch, extra):
+    """Killed (an exception) after its second snapshot, with episodes running, and resumed: the same run."""
+    from keys_rl.algos import actor_critic
+
+    overrides = [*RESUME_OVERRIDES, *extra]
+    full = train_module().train(tiny_cfg(tmp_path / "full", *overrides))
+    real, written = actor_critic._snapshot, []
+
+    def snapshot_then_die(run_dir, parts, loop, curve):  # killed after its second snapshot, mid-episode
+        real(run_dir, parts, loop, curve)
+        written.append(loop["done_eps"])
+        if len(written) == 2:
+            raise Interrupted
+
+    monkeypatch.setattr(actor_critic, "_snapshot", snapshot_then_die)
+    with pytest.raises(Interrupted):
+        train_module().train(tiny_cfg(tmp_path / "killed", *overrides))
+    monkeypatch.setattr(actor_critic, "_snapshot", real)
+    assert not (tmp_path / "killed" / "policy.pt").exists()
+    snap = torch.load(tmp_path / "killed" / "resume.pt", weights_only=True)
+    assert bool(snap["extra"]["tracker"]["steps"].any()), "no episode was running at the snapshot: a weak test"
+    resumed = train_module().train(tiny_cfg(tmp_path / "killed", *overrides, "resume=true"))
+    assert resumed["training"]["resumed_at"] == written[1] > 0
+    for key in ("episodes", "frames", "updates"):
+        assert resumed["training"][key] == full["training"][key], key
+    assert resumed["curve"] == full["curve"]  # the window carried over: the same logged points
+    reference, got = _weights(tmp_path / "full"), _weights(tmp_path / "killed")
+    assert got.keys() == reference.keys()
+    for key in reference:
+        assert torch.equal(got[key], reference[key]), key

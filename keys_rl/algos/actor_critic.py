@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
@@ -43,7 +45,8 @@ from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.jsonio import plain
 from keys_rl.nn import build_actor, build_critic
 from keys_rl.pretrain import resolve_pretrained
-from keys_rl.train_utils import CURVE_KEYS, CurveWindow, make_logger
+from keys_rl.resume import load_snapshot, save_snapshot
+from keys_rl.train_utils import CURVE_KEYS, CurveWindow, config_diff, make_logger
 
 __all__ = ["ACTOR_CRITIC", "EpisodeTracker", "build_objective", "load_critic", "save_critic", "train_actor_critic"]
 
@@ -116,6 +119,14 @@ class EpisodeTracker:
         self.ret = torch.zeros(rows)
         self.found = torch.zeros(rows, dtype=torch.bool)
 
+    def state_dict(self) -> dict:
+        """The running episodes' counters (for training snapshots)."""
+        return {"steps": self.steps.clone(), "ret": self.ret.clone(), "found": self.found.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores :meth:`state_dict`."""
+        self.steps, self.ret, self.found = state["steps"].clone(), state["ret"].clone(), state["found"].clone()
+
     def update(self, batch) -> dict:
         done = batch.get(("next", K.DONE)).reshape(batch.shape).cpu()
         reward = batch.get(("next", K.REWARD)).reshape(batch.shape).float().cpu()
@@ -155,9 +166,6 @@ def _check(cfg) -> None:
     if cfg.agents != 1:
         raise ConfigError("agents", cfg.agents, f"1 with algo={ac.name} (stacked agents are REINFORCE's)",
                           "train the agents as a sweep: -m seed=0,1,2")
-    if cfg.resume:
-        raise ConfigError("resume", cfg.resume, f"false with algo={ac.name}: resume snapshots are written by "
-                          "REINFORCE's loop only", "rerun without resume=true (the run starts over)")
     B = check_int(cfg.train.batch_size, "train.batch_size", fix="e.g. train.batch_size=64")
     frames = check_int(ac.frames_per_batch, "algo.frames_per_batch", fix=f"a multiple of train.batch_size={B}")
     if frames % B:
@@ -197,6 +205,48 @@ def _update(cfg, loss_fn, gae, optim, buffer, data) -> tuple[float, float, int]:
     return float(torch.stack(losses).mean()), float(torch.stack(entropies).mean()), len(losses)
 
 
+def _snapshot(run_dir: Path, parts: dict, loop: dict, curve: CurveWindow) -> None:
+    """:func:`~keys_rl.resume.save_snapshot` at a batch boundary, with the loop's running episodes in ``extra``.
+
+    Beyond REINFORCE's fields (whose every update starts from a full reset), a batch ends
+    with episodes mid-way: the env's per-row state, its start-pose and random-action
+    generators, the collector's carrier (every row's last observation, which TorchRL's
+    ``Collector.state_dict`` leaves out) and the per-row episode counters of the tracker.
+    ``torch.save`` keeps the broadcast views of a fixed layout as views.
+    """
+    env, collector = getattr(parts["env"], "base_env", parts["env"]), parts["collector"]
+    progress = {k: v for k, v in collector.state_dict().items() if k != "policy_state_dict"}  # the actor is saved
+    running = {"state": env._state.to_dict(), "row_bank": env._row_bank, "start_rng": env._start_rng.get_state(),
+               "action_rng": env._action_leaf.generator.get_state(), "carrier": collector._carrier.to_dict(),
+               "collector": progress}
+    curves, windows = curve.state()
+    save_snapshot(run_dir, actor=parts["actor"], optim=parts["optim"], loss_fn=parts["loss_fn"], schedule=None,
+                  env=env, update=loop["updates"], done_eps=loop["done_eps"], curve=curves[0], window=windows[0],
+                  config=parts["config"], extra={"loop": dict(loop), "critic": parts["critic"].state_dict(),
+                                                 "tracker": parts["tracker"].state_dict(), "running": running})
+
+
+def _resume(run_dir: Path, parts: dict) -> dict | None:
+    """Restores :func:`_snapshot`'s ``resume.pt`` if the same config wrote it; returns the loop state or None."""
+    env, collector = getattr(parts["env"], "base_env", parts["env"]), parts["collector"]
+    state = load_snapshot(run_dir, actor=parts["actor"], optim=parts["optim"], loss_fn=parts["loss_fn"],
+                          schedule=None, env=env, accept=lambda old: not config_diff(old, parts["config"]))
+    if state is None:
+        return None
+    extra, rows = state["extra"], env.batch_size
+    parts["critic"].load_state_dict(extra["critic"])
+    parts["tracker"].load_state_dict(extra["tracker"])
+    running = extra["running"]
+    env._state = TensorDict(running["state"], batch_size=rows, device=env.device)
+    env._row_bank = running["row_bank"].to(env.device)
+    env._start_rng.set_state(running["start_rng"])
+    env._action_leaf.generator.set_state(running["action_rng"])
+    collector.load_state_dict(running["collector"], strict=False)
+    collector._carrier = TensorDict(running["carrier"], batch_size=rows, device=env.device)
+    env._action_leaf.update_mask(collector._carrier.get(K.ACTION_MASK))
+    return {**state, "loop": extra["loop"]}
+
+
 def train_actor_critic(cfg, run_dir: Path, threads: int) -> dict:
     """Trains ``cfg.algo`` (ppo or a2c) on one environment; returns what :mod:`keys_rl.train` finishes the run with.
 
@@ -226,17 +276,23 @@ def train_actor_critic(cfg, run_dir: Path, threads: int) -> dict:
     buffer = ReplayBuffer(storage=LazyTensorStorage(ac.frames_per_batch, device=device),
                           sampler=SamplerWithoutReplacement(), batch_size=min(ac.minibatch_size, ac.frames_per_batch))
     logger, curve, tracker = make_logger(cfg.log, run_dir), CurveWindow(cfg.log.every, 1), EpisodeTracker(B)
-    done_eps = frames = updates = 0
+    parts = {"actor": actor, "critic": critic, "optim": optim, "loss_fn": loss_fn, "env": env, "collector": collector,
+             "tracker": tracker, "config": OmegaConf.to_container(cfg, resolve=True)}
+    loop = {"done_eps": 0, "frames": 0, "updates": 0, "seconds": 0.0}  # seconds: the loop's, before this process
+    if cfg.resume and (state := _resume(run_dir, parts)) is not None:
+        curve, loop = CurveWindow(cfg.log.every, 1, ([state["curve"]], [state["window"]])), state["loop"]
+        print(f"resumed {run_dir} at episode {loop['done_eps']}", flush=True)
+    resumed_at, before, every = loop["done_eps"], loop["seconds"], tc.snapshot_every
     t0 = time.perf_counter()
     with set_exploration_type(ExplorationType.RANDOM):
         for data in collector:
-            frames += data.numel()
+            loop["frames"] += data.numel()
             stats = tracker.update(data)
             loss, entropy, steps = _update(cfg, loss_fn, gae, optim, buffer, data)
-            updates += steps
-            done_eps += stats["episodes"]
-            last = done_eps >= tc.episodes or (ac.max_seconds is not None
-                                               and time.perf_counter() - t0 >= float(ac.max_seconds))
+            loop["updates"] += steps
+            done_eps = loop["done_eps"] = loop["done_eps"] + stats["episodes"]
+            loop["seconds"] = before + time.perf_counter() - t0
+            last = done_eps >= tc.episodes or (ac.max_seconds is not None and loop["seconds"] >= float(ac.max_seconds))
             if stats["episodes"]:
                 point = curve.add(0, episodes=done_eps, batch=stats["episodes"], successes=stats["successes"],
                                   step_sum=stats["step_sum"], ret=stats["return_sum"] / stats["episodes"],
@@ -246,11 +302,14 @@ def train_actor_critic(cfg, run_dir: Path, threads: int) -> dict:
                         logger.log_scalar(key, point[key], step=done_eps)
             if last:
                 break
+            if every and done_eps // every > (done_eps - stats["episodes"]) // every:
+                _snapshot(run_dir, parts, loop, curve)
     seconds = time.perf_counter() - t0
     collector.shutdown()
     save_critic(run_dir, critic, ac)
-    info = {"algo": ac.name, "episodes": done_eps, "frames": frames, "updates": updates, "batch_size": B,
-            "threads": threads, "seconds": seconds, "episodes_per_second": done_eps / seconds, "resumed_at": 0,
+    info = {"algo": ac.name, "episodes": done_eps, "frames": loop["frames"], "updates": loop["updates"],
+            "batch_size": B, "threads": threads, "seconds": seconds,
+            "episodes_per_second": (done_eps - resumed_at) / seconds, "resumed_at": resumed_at,
             "pretrained": None if path is None else str(path),
             "final_window": curve.curves[0][-1] if curve.curves[0] else None,
             "fresh_layouts": bool(cfg.env.fresh_layouts)}
