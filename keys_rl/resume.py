@@ -6,7 +6,9 @@ generator and episode counters, and the loop's counters, curve and log window. E
 update starts with a full reset of the training env, so these are the whole state: a run
 killed at any moment and resumed (``resume=true``) from its last snapshot ends with the
 same weights as an uninterrupted run (CPU, same seed; ``tests/test_resume.py`` kills a
-real process). Files are written to a temporary name and renamed, so a kill during a
+real process). The PPO/A2C loop (:mod:`keys_rl.algos`) snapshots at a collection-batch
+boundary, with episodes running: it adds the critic and those episodes' state as ``extra``.
+Files are written to a temporary name and renamed, so a kill during a
 write leaves the previous snapshot intact; they load with ``torch.load(weights_only=True)``.
 """
 

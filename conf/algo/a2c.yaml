@@ -2,7 +2,7 @@
 # with the same actor, evaluation and checkpoint as REINFORCE, and a critic on the GCN embedding (keys_rl/nn/critic.py).
 #   python -m keys_rl.train algo=a2c
 # The env runs train.batch_size rows; the run stops after train.episodes finished episodes or max_seconds.
-# train.lr / lr_schedule / snapshot_every and the `loss` group are REINFORCE's and not read here.
+# train.lr / lr_schedule and the `loss` group are REINFORCE's and not read here (train.snapshot_every is: resume.pt).
 name: a2c
 frames_per_batch: 320   # frames per collection (train.batch_size rows x 5 steps; episodes run on across batches)
 epochs: 1               # one gradient step per collected batch (A2C is on-policy without clipping)

@@ -2,7 +2,7 @@
 # with the same actor, evaluation and checkpoint as REINFORCE, and a critic on the GCN embedding (keys_rl/nn/critic.py).
 #   python -m keys_rl.train algo=ppo
 # The env runs train.batch_size rows; the run stops after train.episodes finished episodes or max_seconds.
-# train.lr / lr_schedule / snapshot_every and the `loss` group are REINFORCE's and not read here.
+# train.lr / lr_schedule and the `loss` group are REINFORCE's and not read here (train.snapshot_every is: resume.pt).
 name: ppo
 frames_per_batch: 1280  # frames per collection (train.batch_size rows x 20 steps; episodes run on across batches)
 epochs: 4               # passes over each collected batch (GAE recomputed before each)

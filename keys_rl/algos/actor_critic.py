@@ -18,7 +18,9 @@ compared on the same episodes. One iteration, as in TorchRL's own PPO examples:
 
 Training stops after ``train.episodes`` finished episodes or ``algo.max_seconds`` of the
 loop, whichever comes first. The curve (success rate, steps, return, loss, entropy per
-``log.every`` finished episodes) is logged as REINFORCE's is.
+``log.every`` finished episodes) is logged as REINFORCE's is. Every ``train.snapshot_every``
+finished episodes a batch boundary writes ``resume.pt`` (:func:`keys_rl.resume.save_snapshot`, with the
+running episodes as ``extra``): ``resume=true`` continues from it to the uninterrupted run's weights.
 """
 
 from __future__ import annotations
