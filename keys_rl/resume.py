@@ -51,7 +51,13 @@ def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update
         "torch_rng": torch.get_rng_state() if generators is None else [g.get_state() for g in generators],
         "env_rng": env.rng_state() if stack else env._rng.get_state(),
         "env_episodes": None if stack else env._episodes.cpu(), "extra": extra,
+        "env_start_rng": [m._start_rng.get_state() for m in _members(env)],
     }, Path(run_dir) / SNAPSHOT)
+
+
+def _members(env) -> list:
+    """The :class:`~keys_rl.envs.SemanticMapEnv` s of ``env`` (a stack's members, or the env itself)."""
+    return list(getattr(env, "members", [env]))
 
 
 def load_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env,
@@ -88,4 +94,6 @@ def load_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env,
     else:
         env._rng.set_state(s["env_rng"])
         env._episodes = s["env_episodes"].to(env._episodes.device)
+    for m, state in zip(_members(env), s.get("env_start_rng") or [], strict=False):  # (absent in older snapshots)
+        m._start_rng.set_state(state)  # the random start poses (env.start_pose=random) continue as uninterrupted
     return {k: s.get(k) for k in ("update", "done_eps", "curve", "window", "extra")}

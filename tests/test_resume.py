@@ -117,3 +117,31 @@ def test_resume_without_the_killed_runs_directory_is_refused():
         cfg = compose("config", overrides=[*TINY, "train.episodes=64", "resume=true"])
     with pytest.raises(ConfigError, match="run_dir=<the killed run's directory>"):
         train(cfg)
+
+
+def test_resume_continues_the_random_start_poses(tmp_path, monkeypatch):
+    """env.start_pose=random with a travel cost: the start-pose generator is part of the snapshot, so an
+    interrupted and resumed run ends with the uninterrupted run's weights."""
+    from test_train import tiny_cfg, train_module
+
+    train = train_module()
+    extra = ["env.start_pose=random", "env.travel_cost=0.05", "train.episodes=640", "train.snapshot_every=128",
+             "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none"]
+    train.train(tiny_cfg(tmp_path / "full", *extra))
+    real, calls = train.save_snapshot, []
+
+    def interrupt_after_two(*a, **k):
+        real(*a, **k)
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # as a killed job: the second snapshot is on disk, the run is not finished
+
+    monkeypatch.setattr(train, "save_snapshot", interrupt_after_two)
+    with pytest.raises(KeyboardInterrupt):
+        train.train(tiny_cfg(tmp_path / "cut", *extra))
+    monkeypatch.setattr(train, "save_snapshot", real)
+    resumed = train.train(tiny_cfg(tmp_path / "cut", *extra, "resume=true"))
+    assert resumed["training"].get("resumed_at"), "the run started over instead of resuming"
+    full, cut = weights(tmp_path / "full"), weights(tmp_path / "cut")
+    for key in full:
+        assert torch.equal(full[key], cut[key]), key

@@ -211,14 +211,14 @@ def _snapshot(run_dir: Path, parts: dict, loop: dict, curve: CurveWindow) -> Non
     """:func:`~keys_rl.resume.save_snapshot` at a batch boundary, with the loop's running episodes in ``extra``.
 
     Beyond REINFORCE's fields (whose every update starts from a full reset), a batch ends
-    with episodes mid-way: the env's per-row state, its start-pose and random-action
+    with episodes mid-way: the env's per-row state, its random-action
     generators, the collector's carrier (every row's last observation, which TorchRL's
     ``Collector.state_dict`` leaves out) and the per-row episode counters of the tracker.
     ``torch.save`` keeps the broadcast views of a fixed layout as views.
     """
     env, collector = getattr(parts["env"], "base_env", parts["env"]), parts["collector"]
     progress = {k: v for k, v in collector.state_dict().items() if k != "policy_state_dict"}  # the actor is saved
-    running = {"state": env._state.to_dict(), "row_bank": env._row_bank, "start_rng": env._start_rng.get_state(),
+    running = {"state": env._state.to_dict(), "row_bank": env._row_bank,  # start poses: save_snapshot's own
                "action_rng": env._action_leaf.generator.get_state(), "carrier": collector._carrier.to_dict(),
                "collector": progress}
     curves, windows = curve.state()
@@ -241,7 +241,6 @@ def _resume(run_dir: Path, parts: dict) -> dict | None:
     running = extra["running"]
     env._state = TensorDict(running["state"], batch_size=rows, device=env.device)
     env._row_bank = running["row_bank"].to(env.device)
-    env._start_rng.set_state(running["start_rng"])
     env._action_leaf.generator.set_state(running["action_rng"])
     collector.load_state_dict(running["collector"], strict=False)
     collector._carrier = TensorDict(running["carrier"], batch_size=rows, device=env.device)
