@@ -85,7 +85,8 @@ PROXY_WEIGHT = "proxy_weight"
 IS_INIT = "is_init"
 TRAJ_IDS = ("collector", "traj_ids")
 #: ``[B, N, 3]`` float (:class:`keys_rl.envs.history.HistoryFeatures`, ``env.history=true``): per node, visited pose,
-#: landmark checked (seen from a visited pose), normalised distance from the current pose
+#: landmark checked (seen from a visited pose), normalised distance from the current pose (or, with
+#: ``env.history_window``, the nearness of the poses within that window, 0 elsewhere)
 HISTORY = "history"
 #: actor-critic entries (TorchRL's default names, read and written by its value estimators and losses): the critic's
 #: ``[B, 1]`` state value, and GAE's advantage and value target

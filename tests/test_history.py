@@ -10,7 +10,7 @@ from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
 from keys_rl.checkpoint import CheckpointMismatchError, load_policy, save_checkpoint
 from keys_rl.envs import HistoryFeatures, make_env, pose_distances
-from keys_rl.errors import ConfigError
+from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.nn import FastGCNPolicyNet, GCNPolicyNet, build_actor, make_actor, policy_net
 from keys_rl.world import Ontology, class_vectors
 from test_train import tiny_cfg, train_module
@@ -65,6 +65,27 @@ def test_distance_column_is_the_normalised_geodesic_distance_from_the_current_po
         td = env.step_mdp(env.step(env.rand_action(td)))
 
 
+def test_window_column_is_the_nearness_of_the_poses_within_the_window_and_zero_elsewhere():
+    base = SemanticMapEnv(batch_size=3, seed=1, world=WORLD, start_pose="random")
+    env = TransformedEnv(base, HistoryFeatures(distance=True, window=4.0))
+    td = env.reset()
+    for _ in range(3):
+        near = td[K.HISTORY][..., 2]
+        pos = base._state["position"]
+        full = pose_distances(td.select(K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK), pos)
+        expected = torch.where(full < 4.0, 1.0 - full / 4.0, 0.0)
+        torch.testing.assert_close(near, expected)
+        assert (near.gather(1, pos[:, None]) == 1).all() and not near[~td[K.POSE_MASK]].any()
+        assert 0 < int(near.ne(0).sum()) < int(td[K.POSE_MASK].sum())  # local: far fewer nonzero than poses
+        td = env.step_mdp(env.step(env.rand_action(td)))
+
+
+@pytest.mark.parametrize("kw", [{"window": 0.0, "distance": True}, {"window": 3.0}])
+def test_window_needs_distance_and_a_positive_size(kw):
+    with pytest.raises(KeysRLError, match="history_window"):
+        HistoryFeatures(**kw)
+
+
 def test_distance_needs_path_tracking():
     env = TransformedEnv(SemanticMapEnv(batch_size=2, world=WORLD), HistoryFeatures(distance=True))
     with pytest.raises(Exception, match="measures paths"):
@@ -96,6 +117,8 @@ def test_make_env_appends_the_transform_only_when_asked():
     env = make_env(cfg, batch_size=2)
     assert isinstance(env, TransformedEnv) and env.transform.distance and env.base_env.track_path
     assert env.reset()[K.HISTORY].shape == (2, env.base_env._num_nodes, 3)
+    cfg.history_window = 5
+    assert make_env(cfg, batch_size=2).transform.window == 5.0
 
 
 def test_reference_and_fast_nets_agree_with_history():

@@ -26,9 +26,9 @@ def _nets(env, **kw):
     return ref, fast
 
 
-def _env(batch=6, fresh=False, distance=False):
+def _env(batch=6, fresh=False, distance=False, window=None):
     return TransformedEnv(SemanticMapEnv(batch_size=batch, seed=0, world=WORLD, start_pose="random",
-                                         fresh_layouts=fresh), HistoryFeatures(distance=distance))
+                                         fresh_layouts=fresh), HistoryFeatures(distance=distance, window=window))
 
 
 def test_history_messages_are_the_dense_normalised_adjacency_times_the_history():
@@ -54,9 +54,10 @@ def test_history_messages_are_the_dense_normalised_adjacency_times_the_history()
     assert sorted((t1 % N)[t1 < N].tolist()) == sorted((to[to < N]).tolist())
 
 
-@pytest.mark.parametrize("fresh, distance", [(False, False), (True, False), (False, True)])
-def test_one_layer_fast_net_with_history_equals_the_reference(fresh, distance):
-    env = _env(fresh=fresh, distance=distance)
+@pytest.mark.parametrize("fresh, distance, window", [(False, False, None), (True, False, None), (False, True, None),
+                                                     (False, True, 3.0)])
+def test_one_layer_fast_net_with_history_equals_the_reference(fresh, distance, window):
+    env = _env(fresh=fresh, distance=distance, window=window)
     ref, fast = _nets(env)  # the paper's one GCN layer: the shortcut's case
     td = env.rollout(6, make_actor(fast), break_when_any_done=False)
     assert td[K.HISTORY][:, 1:].any()

@@ -12,6 +12,8 @@ travel_cost: 0.0       # reward -= travel_cost * geodesic length of each move (0
 history: false         # true: observe per-node history features (visited, checked, distance; keys_rl/envs/history.py),
                        # read by a network with model.history=true
 history_distance: false  # with history: fill the distance column (distance from the current pose; tracks paths)
+history_window: null   # with history_distance: only the poses closer than this many hops, as nearness 1 - d/window
+                       # (null: every pose, distance over the row's largest)
 cache_dir: ~/.cache/keys_rl/layouts  # generated layouts and spawn models of the ids, saved once, read by later jobs
                        # (keys_rl/envs/cache.py: keyed by ids, world, ontology and generator code); null: no files
 unseen_ids:            # held-out environments for eval.env_set=unseen_env|unseen_classes

@@ -12,11 +12,15 @@ not. :class:`HistoryFeatures` adds one observation, ``history [B, N, F]`` float
   the largest such distance in the row (so in ``[0, 1]``; 0 at landmarks, padding and before
   the robot is anywhere). Only with ``distance=True`` on an env that measures paths (a
   ``start_pose``, a ``travel_cost`` or ``track_path``); otherwise the column is 0, so ``F``
-  and a network that reads the features stay the same either way.
+  and a network that reads the features stay the same either way. With ``window=R`` (hops, or
+  the layout's edge lengths) the column is instead the *nearness* ``1 - d / R`` of the poses
+  closer than ``R`` (1 at the current pose), 0 at every other node: only the few poses near the
+  robot are nonzero, so the fast network's history shortcut (:mod:`keys_rl.nn.history_delta`)
+  recomputes only their neighbourhoods, where the full column touches every pose.
 
 ``visited`` and ``checked`` are 0 after a reset (rows the ``_reset`` mask leaves alone keep
 theirs). ``make_env`` appends the transform when the env config sets ``history: true``
-(``history_distance: true`` for the third column); a network built with ``model.history=true``
+(``history_distance: true`` for the third column, ``history_window: R`` for its local form); a network built with ``model.history=true``
 concatenates the features to its node inputs (:class:`~keys_rl.nn.GCNPolicyNet`).
 
 Example:
@@ -73,10 +77,11 @@ def checked_landmarks(edge_index: torch.Tensor, edge_mask: torch.Tensor, pose_ma
     return out
 
 
-def _current_pose_distances(env, like: torch.Tensor) -> torch.Tensor:
+def _current_pose_distances(env, like: torch.Tensor, window: float | None = None) -> torch.Tensor:
     """``[B, N]`` ``distance`` column: geodesic distance from each row's current pose, over the row's largest.
 
-    Reads the path state of a :class:`~keys_rl.envs.SemanticMapEnv` that measures paths.
+    Reads the path state of a :class:`~keys_rl.envs.SemanticMapEnv` that measures paths. With
+    ``window`` the nearness ``1 - d / window`` where ``d < window``, 0 elsewhere (module docstring).
     """
     state = getattr(env, "_state", None)
     if not getattr(env, "_paths", False) or state is None:
@@ -84,7 +89,10 @@ def _current_pose_distances(env, like: torch.Tensor) -> torch.Tensor:
                           "with track_path=True (or a start_pose / travel_cost), or set env.history_distance=false.")
     pos = state["position"]
     d = env._lengths.distances(state["pose_coord"], state["bank"], pos.clamp_min(0))
-    d = torch.where(torch.isfinite(d) & (pos >= 0)[:, None], d, 0.0).to(like.dtype)
+    known = torch.isfinite(d) & (pos >= 0)[:, None]
+    if window is not None:
+        return torch.where(known, (1.0 - d / window).clamp_min(0.0), 0.0).to(like.dtype)
+    d = torch.where(known, d, 0.0).to(like.dtype)
     return d / d.amax(-1, keepdim=True).clamp_min(1e-12)
 
 
@@ -94,6 +102,9 @@ class HistoryFeatures(Transform):
     Args:
         distance: fill the ``distance`` column (needs a parent :class:`~keys_rl.envs.SemanticMapEnv`
             that measures paths); False leaves it 0.
+        window: with ``distance``, the local form: the nearness ``1 - d / window`` of the poses closer
+            than ``window`` (geodesic units: hops, or the layout's edge lengths), 0 elsewhere; None
+            (default): the distance over the row's largest at every pose.
         out_key: the observation's key (default ``"history"``).
 
     Shapes:
@@ -102,14 +113,19 @@ class HistoryFeatures(Transform):
         - **writes:** ``history [B, N, 3]`` float32
     """
 
-    def __init__(self, distance: bool = False, out_key: str = K.HISTORY):
+    def __init__(self, distance: bool = False, out_key: str = K.HISTORY, window: float | None = None):
         super().__init__(in_keys=[], out_keys=[out_key])
+        if window is not None and not (distance and float(window) > 0):
+            raise KeysRLError(f"HistoryFeatures(window={window!r}) needs distance=True and a window > 0 (geodesic units, "
+                              "e.g. hops). Fix: set env.history_distance=true and env.history_window to a positive "
+                              "number, or env.history_window=null.")
         self.distance, self.out_key = bool(distance), out_key
+        self.window = None if window is None else float(window)
 
     def _distances(self, like: torch.Tensor) -> torch.Tensor:
         if not self.distance:
             return torch.zeros_like(like)
-        return _current_pose_distances(self.parent.base_env, like)
+        return _current_pose_distances(self.parent.base_env, like, self.window)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         pose = tensordict_reset.get(K.POSE_MASK)
@@ -139,4 +155,4 @@ class HistoryFeatures(Transform):
         return observation_spec
 
     def extra_repr(self) -> str:
-        return f"distance={self.distance}"
+        return f"distance={self.distance}" + ("" if self.window is None else f", window={self.window:g}")

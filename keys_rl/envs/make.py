@@ -63,14 +63,15 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
             ``start_pose`` (default None), ``travel_cost`` (default 0), ``train_ids``
             (default None: the ``train`` set is ``id`` alone, see :func:`train_ids`) and
             ``cache_dir`` (the file cache of the generated layouts, :mod:`keys_rl.envs.cache`;
-            default None: none, the in-process memo only), ``history`` and ``history_distance``
-            (default false: see ``history`` below).
+            default None: none, the in-process memo only), ``history``, ``history_distance``
+            (default false: see ``history`` below) and ``history_window`` (default None).
         env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"`` (:data:`ENV_SETS`).
         batch_size, fresh_layouts, start_pose, travel_cost: override the config's values.
         layouts: fixed map layouts for the set's ids (:class:`SemanticMapEnv` ``layouts``).
         track_path: see :class:`SemanticMapEnv`.
         history: append :class:`~keys_rl.envs.history.HistoryFeatures` (None: ``env_cfg.history``);
-            with ``env_cfg.history_distance`` its distance column too (the env then tracks paths).
+            with ``env_cfg.history_distance`` its distance column too (the env then tracks paths), local
+            to ``env_cfg.history_window`` hops when that is set.
 
     Returns:
         the :class:`SemanticMapEnv`, or a ``TransformedEnv`` of it with the history features.
@@ -112,4 +113,5 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
             travel_cost=(env_cfg.get("travel_cost") or 0.0) if travel_cost is None else travel_cost,
             track_path=track_path or distance,
         )
-    return TransformedEnv(env, HistoryFeatures(distance=distance)) if history else env
+    window = env_cfg.get("history_window") if distance else None
+    return TransformedEnv(env, HistoryFeatures(distance=distance, window=window)) if history else env
