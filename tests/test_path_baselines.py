@@ -59,5 +59,6 @@ def test_registered_and_walks_shorter_than_the_exact_oracle(tiny_world):
 def test_travel_preset_composes_and_trains_on_a_tiny_world(tmp_path):
     cfg = tiny_cfg(tmp_path, "+experiment=travel", "train.episodes=128", "eval.episodes=64", "eval.batch_size=64")
     assert cfg.env.start_pose == "random" and cfg.env.travel_cost > 0 and cfg.env.history_distance
+    assert cfg.env.history_window > 0  # the local distance column (the fast history shortcut applies)
     m = train_module().train(cfg)
     assert "spl" in m["train"] and "spl" in m["baselines"]["oracle_travel"]["train"]

@@ -9,9 +9,10 @@
 #   python -m keys_rl.train +experiment=travel seed=0
 env:
   start_pose: random
-  travel_cost: 0.001    # a walk of 1000 hops costs as much as the success reward
+  travel_cost: 0.002    # a walk of 500 hops (the exact oracle walks ~450) costs as much as the success reward
   history: true
   history_distance: true
+  history_window: 100   # the distance column only within 100 hops (nearness 1 - d/100): the fast history shortcut applies
 model:
   history: true
 train:
