@@ -1,10 +1,10 @@
 # @package _global_
 # Path-aware search, beyond the paper (its future work: "reward the shortest path length"). Every episode
 # starts at a random pose, every move costs travel_cost per hop of the geodesic path, and the policy
-# observes its history with the distance from the current pose (keys_rl/envs/history.py), so it can trade
+# observes its history with the distance of the poses near the current one (keys_rl/envs/history.py), so it can trade
 # the chance of finding the target against the walk. Evaluated with SPL beside the exact oracle (greedy on
 # probability, far walks) and oracle_travel (greedy on probability per distance, keys_rl/path_baselines.py).
-# docs/travel.md measures it.
+# docs/travel.md measures it (3 seeds x 40,000 episodes: SPL 0.53 vs the exact oracle 0.22, success 0.945).
 #
 #   python -m keys_rl.train +experiment=travel seed=0
 env:
