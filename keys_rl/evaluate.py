@@ -246,10 +246,29 @@ def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_
                               "null or false with eval.map (a map is one fixed layout)",
                               "drop eval.fresh_layouts or eval.map")
         fresh_layouts = False
+    env_cfg = _trained_history_settings(module, env_cfg)
     env = make_env(env_cfg, env_set, batch_size=min(batch_size, episodes), seed=seed, device=device,
                    privileged=needs_privileged(module), fresh_layouts=fresh_layouts, layouts=layouts, **path_kw,
                    history=True if reads_history(module) else None)
     return env, smap
+
+
+HISTORY_ENV_KEYS = ("history_distance", "history_window")  # what a history policy was trained to observe
+
+
+def _trained_history_settings(module, env_cfg):
+    """``env_cfg`` with the history columns a history checkpoint was trained with (``env.history_distance``,
+    ``env.history_window`` of its stored config), so that it observes what it learned from; a note says so
+    when they differ from the given config."""
+    trained = ((getattr(module, "checkpoint", None) or {}).get("config") or {}).get("env") or {}
+    if not reads_history(module):
+        return env_cfg
+    changed = {k: trained[k] for k in HISTORY_ENV_KEYS if k in trained and env_cfg.get(k) != trained[k]}
+    if not changed:
+        return env_cfg
+    print("note: the policy was trained with " + ", ".join(f"env.{k}={v}" for k, v in changed.items())
+          + "; evaluating with the same history columns", flush=True)
+    return OmegaConf.merge(env_cfg, changed)
 
 
 def _load_eval_map(map_, ontology, allow_extra_classes: bool) -> SemanticMap:

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
@@ -109,7 +110,6 @@ def test_partial_reset_keeps_the_other_rows_history():
 
 
 def test_make_env_appends_the_transform_only_when_asked():
-    from omegaconf import OmegaConf
     cfg = OmegaConf.load("conf/env/paper.yaml")
     cfg.world.update(WORLD)
     assert isinstance(make_env(cfg, batch_size=2), SemanticMapEnv)
@@ -165,3 +165,20 @@ def test_train_refuses_a_history_net_without_its_inputs_or_with_cached_logits(tm
 def test_history_preset_trains_and_evaluates_on_a_tiny_world(tmp_path):
     m = train_module().train(tiny_cfg(tmp_path, "+experiment=history", "train.episodes=256"))
     assert 0.0 <= m["train"]["success_rate"] <= 1.0 and m["config"]["model"]["history"]
+
+
+def test_evaluate_observes_the_history_columns_the_checkpoint_was_trained_with(tmp_path, capsys, monkeypatch):
+    """A policy trained with the local distance column is evaluated with it, whatever env config is given."""
+    import importlib
+
+    ev = importlib.import_module("keys_rl.evaluate")
+    cfg = tiny_cfg(tmp_path, "+experiment=history", "train.episodes=64", "env.history_distance=true",
+                   "env.history_window=5", "eval.env_sets=[]", "eval.baselines=[]")
+    train_module().train(cfg)
+    seen = []
+    real = ev.make_env
+    monkeypatch.setattr(ev, "make_env", lambda env_cfg, *a, **k: seen.append(env_cfg) or real(env_cfg, *a, **k))
+    plain_env = OmegaConf.merge(cfg.env, {"history": False, "history_distance": False, "history_window": None})
+    ev.evaluate(str(tmp_path / "policy.pt"), plain_env, "train", 16, batch_size=16)
+    assert seen[-1]["history_distance"] is True and seen[-1]["history_window"] == 5
+    assert "trained with env.history_distance=True, env.history_window=5" in capsys.readouterr().out
