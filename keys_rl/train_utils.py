@@ -297,7 +297,8 @@ def write_metrics(run_dir: Path, metrics: dict) -> Path:
 def _trained(t: dict) -> str:
     """``"N episodes in S s (R episodes/s)"``, counting only this process's part of a resumed run."""
     resumed = t.get("resumed_at") or 0
-    head = f"trained {t['episodes']} episodes"
+    algo = t.get("algo")
+    head = f"trained {t['episodes']} episodes" + (f" with {algo}" if algo not in (None, "reinforce") else "")
     if resumed:
         head += f" (resumed at {resumed}: {t['episodes'] - resumed} of them"
         return head + f" in {t['seconds']:.0f} s, {t['episodes_per_second']:.0f} episodes/s)"
@@ -305,7 +306,17 @@ def _trained(t: dict) -> str:
 
 
 def format_summary(m: dict) -> str:
-    """What ``python -m keys_rl.train`` prints at the end: training speed and each evaluation set's results."""
+    """What ``python -m keys_rl.train`` prints at the end: training speed (and the algorithm, if not REINFORCE)
+    and each evaluation set's results beside every evaluated baseline's.
+
+    Example:
+        >>> r = {"success_rate": 0.99, "steps_to_target": 1.5}
+        >>> print(format_summary({"training": {"episodes": 64, "seconds": 1.0, "episodes_per_second": 64.0,
+        ...       "algo": "ppo"}, "train": r, "baselines": {"oracle": {"train": r}}, "run_dir": "runs/x"}))
+        trained 64 episodes with ppo in 1 s (64 episodes/s)
+        train          success 0.990  steps 1.50   oracle 0.990 / 1.50
+        run dir: runs/x
+    """
     if "agents" in m:
         t = m["agents"][0]["training"]
         head = (f"trained {len(m['agents'])} agents x {t['episodes']} episodes in {t['seconds']:.0f} s "
@@ -318,8 +329,8 @@ def format_summary(m: dict) -> str:
     lines = [_trained(m["training"])]
     for env_set, r in m.items():
         if isinstance(r, dict) and "success_rate" in r:
-            oracle = m["baselines"].get("oracle", {}).get(env_set)
-            extra = f"   oracle {oracle['success_rate']:.3f} / {oracle['steps_to_target']:.2f}" if oracle else ""
+            extra = "".join(f"   {name} {b[env_set]['success_rate']:.3f} / {b[env_set]['steps_to_target']:.2f}"
+                            for name, b in m["baselines"].items() if env_set in b)
             lines.append(f"{env_set:<14} success {r['success_rate']:.3f}  steps {r['steps_to_target']:.2f}{extra}")
     lines.append(f"run dir: {m['run_dir']}")
     return "\n".join(lines)
