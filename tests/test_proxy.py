@@ -90,16 +90,7 @@ def test_per_map_queries_give_the_reference_networks_loss_and_gradients():
     ref = GCNPolicyNet(fast.class_vectors, gcn_channels=fast.gcn_channels, mlp_channels=fast.mlp_channels)
     ref.load_state_dict(fast.state_dict())
     td = batch(seed=3, n=3, queries_per_map=4)
-    losses, grads = [], []
-    for network in (fast, ref):
-        network.zero_grad()
-        loss = ProxyLoss(network)(td)["loss_proxy"]
-        loss.backward()
-        losses.append(loss.detach())
-        grads.append([p.grad.clone() for p in network.parameters()])
-    torch.testing.assert_close(losses[0], losses[1])
-    for a, b in zip(*grads):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    assert_same_loss_and_grads(proxy_loss_and_grads(fast, td), proxy_loss_and_grads(ref, td))
 
 
 def test_merged_blank_poses_give_the_loss_and_gradients_of_all_poses():
@@ -113,13 +104,18 @@ def test_merged_blank_poses_give_the_loss_and_gradients_of_all_poses():
     weight = merged[K.PROXY_WEIGHT]
     assert torch.equal(weight.sum(1), full[K.POSE_MASK].sum(1).float())
     assert (weight > 0).sum() < 0.8 * full[K.POSE_MASK].sum()  # a fifth of the poses or more see no landmark here
-    losses, grads = [], []
-    for td in (full, merged):
-        actor.zero_grad()
-        loss = ProxyLoss(actor, pos_weight=3.0)(td)["loss_proxy"]
-        loss.backward()
-        losses.append(loss.detach())
-        grads.append([p.grad.clone() for p in actor.parameters()])
-    torch.testing.assert_close(losses[0], losses[1])
-    for a, b in zip(*grads):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    assert_same_loss_and_grads(*(proxy_loss_and_grads(actor, td, pos_weight=3.0) for td in (full, merged)))
+
+
+def proxy_loss_and_grads(module, td, **loss_kw):
+    """``(loss, [grad of each parameter])`` of :class:`ProxyLoss` on ``td``, from zeroed gradients."""
+    module.zero_grad()
+    loss = ProxyLoss(module, **loss_kw)(td)["loss_proxy"]
+    loss.backward()
+    return loss.detach(), [p.grad.clone() for p in module.parameters()]
+
+
+def assert_same_loss_and_grads(a, b):
+    torch.testing.assert_close(a[0], b[0])
+    for ga, gb in zip(a[1], b[1], strict=True):
+        torch.testing.assert_close(ga, gb, rtol=1e-4, atol=1e-6)
