@@ -53,6 +53,9 @@ def test_the_critic_is_saved_beside_the_policy_and_reloads(algo_run):
     td = SemanticMapEnv(batch_size=3, world=OmegaConf.to_container(cfg.env.world), seed=1).reset()
     value = critic(td)[K.STATE_VALUE]
     assert value.shape == (3, 1) and torch.isfinite(value).all()
+    saved = torch.load(f"{m['run_dir']}/critic.pt", weights_only=True)["state_dict"]
+    assert saved.keys() == critic.state_dict().keys()
+    assert all(torch.equal(saved[k], v) for k, v in critic.state_dict().items())  # the trained weights, not fresh ones
 
 
 def test_report_gives_each_algorithm_its_own_column():
@@ -65,7 +68,8 @@ def test_report_gives_each_algorithm_its_own_column():
 
 @pytest.mark.parametrize("override, field", [("agents=2", "agents"),
                                              ("algo.frames_per_batch=100", "algo.frames_per_batch"),
-                                             ("algo.max_seconds=0", "algo.max_seconds")])
+                                             ("algo.max_seconds=0", "algo.max_seconds"),
+                                             ("+experiment=history", "model.history")])
 def test_unsupported_settings_are_refused_with_the_field(tmp_path, override, field):
     cfg = tiny_cfg(tmp_path, "algo=ppo", override)
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):

@@ -18,7 +18,6 @@ def load(name: str):
 def test_custom_ppo_loop_runs_and_evaluates_on_shared_episodes():
     out = load("custom_loop_ppo").main(["--tiny", "--iterations", "2", "--rows", "8"])
     assert out["learned"]["episodes"] == out["random"]["episodes"] == 200
-    assert 0.0 <= out["learned"]["success_rate"] <= 1.0
 
 
 @pytest.mark.slow

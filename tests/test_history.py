@@ -164,7 +164,8 @@ def test_train_refuses_a_history_net_without_its_inputs_or_with_cached_logits(tm
 
 def test_history_preset_trains_and_evaluates_on_a_tiny_world(tmp_path):
     m = train_module().train(tiny_cfg(tmp_path, "+experiment=history", "train.episodes=256"))
-    assert 0.0 <= m["train"]["success_rate"] <= 1.0 and m["config"]["model"]["history"]
+    assert m["train"]["episodes"] == 400 and m["config"]["model"]["history"]  # tiny_cfg's eval.episodes
+    assert load_policy(tmp_path / "policy.pt").checkpoint["model"]["history"]
 
 
 def test_evaluate_observes_the_history_columns_the_checkpoint_was_trained_with(tmp_path, capsys, monkeypatch):

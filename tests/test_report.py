@@ -185,9 +185,9 @@ def test_steps_ratios_to_the_ceilings_and_what_the_target_earns(sweep):
         fmt = lambda a, b: f"{a:+.2f} / {b:+.2f}".replace("-", "−")  # noqa: E731
         cells = [c.strip() for c in row.split("|")[1:-1]]
         assert cells[1] == fmt(ls - bs, lst - bst)  # no pre-training − target-blind
-        assert fmt(os_ - obs, ost - obst) in cells
-        if ost < obst:
-            assert cells[-1] == f"{(bst - lst) / (obst - ost):.2f}"
+        assert fmt(os_ - obs, ost - obst) in cells  # oracle − oracle_blind
+        # the captured share exists only where knowing the target saves the oracle steps, else "—"
+        assert cells[-1] == (f"{(bst - lst) / (obst - ost):.2f}" if ost < obst else "—")
 
 
 def test_unseen_class_table_names_nearest_training_class(sweep):
