@@ -89,7 +89,5 @@ TRAJ_IDS = ("collector", "traj_ids")
 #: ``env.history_window``, the nearness of the poses within that window, 0 elsewhere)
 HISTORY = "history"
 #: actor-critic entries (TorchRL's default names, read and written by its value estimators and losses): the critic's
-#: ``[B, 1]`` state value, and GAE's advantage and value target
+#: ``[B, 1]`` state value
 STATE_VALUE = "state_value"
-ADVANTAGE = "advantage"
-VALUE_TARGET = "value_target"

@@ -168,6 +168,9 @@ def _check(cfg) -> None:
     if cfg.agents != 1:
         raise ConfigError("agents", cfg.agents, f"1 with algo={ac.name} (stacked agents are REINFORCE's)",
                           "train the agents as a sweep: -m seed=0,1,2")
+    if cfg.model.get("history"):
+        raise ConfigError("model.history", True, f"false with algo={ac.name} (the critic reads the memoryless GCN "
+                          "embedding, not the history features)", "model.history=false, or algo=reinforce")
     B = check_int(cfg.train.batch_size, "train.batch_size", fix="e.g. train.batch_size=64")
     frames = check_int(ac.frames_per_batch, "algo.frames_per_batch", fix=f"a multiple of train.batch_size={B}")
     if frames % B:

@@ -93,8 +93,8 @@ def make_env(env_cfg, env_set: str = "train", *, batch_size: int | None = None, 
         raise ConfigError("env.train_ids" if env_cfg.get("train_ids") is not None else "env.id",
                           train_id if len(train) == 1 else train, f"ids outside the held-out range {held[0]}..{held[-1]}",
                           "pick other training ids or move env.unseen_ids.start")
-    history = bool(env_cfg.get("history") or False) if history is None else history
-    distance = history and bool(env_cfg.get("history_distance") or False)
+    history = bool(env_cfg.get("history")) if history is None else history
+    distance = history and bool(env_cfg.get("history_distance"))
     with layout_cache_dir(env_cfg.get("cache_dir")):  # the layouts of its ids: read or written there once
         env = SemanticMapEnv(
             batch_size=env_cfg["batch_size"] if batch_size is None else batch_size,

@@ -48,6 +48,7 @@ from tensordict.utils import NestedKey
 
 from keys_rl import keys as K
 from keys_rl.errors import KeysRLError
+from keys_rl.objectives.returns import valid_steps
 
 __all__ = ["check_episode_rows", "split_episodes"]
 
@@ -88,7 +89,7 @@ def check_episode_rows(batch: TensorDictBase, *, done_key: NestedKey = ("next", 
                           "marks their first step as no episode's first), and a batch without "
                           f"{K.TRAJ_IDS!r} must hold one episode per row from its first step. Fix: {_WHOLE_EPISODES}.")
     done = batch.get(done_key).reshape(batch.shape).to(torch.bool)
-    after = F.pad(done.to(torch.long).cumsum(1)[:, :-1] > 0, (1, 0), value=False)  # past the row's first done
+    after = ~valid_steps(done)  # past the row's first done
     if bool((after & ~done).any()):
         raise KeysRLError(f"ReinforceLoss: rows {_rows(after & ~done)} of the [B, T] batch go on after their first "
                           f"done with steps that are not padding (done False again: another episode), and a batch "
