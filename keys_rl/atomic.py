@@ -15,7 +15,9 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["atomic_write", "cache_write"]
+import torch
+
+__all__ = ["atomic_torch_save", "atomic_write", "cache_write"]
 
 _WARNED: set[str] = set()  # cache directories already warned about (once per process)
 
@@ -53,6 +55,11 @@ def atomic_write(path, write: Callable[[Path], object]) -> Path:
             tmp.unlink()
         raise
     return path
+
+
+def atomic_torch_save(obj, path) -> Path:
+    """``torch.save(obj, path)`` through :func:`atomic_write` (checkpoints, critics, resume snapshots)."""
+    return atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 def cache_write(path, write: Callable[[Path], object], what: str, fix: str) -> bool:

@@ -46,7 +46,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from keys_rl.atomic import atomic_write
+from keys_rl.atomic import atomic_torch_save
 from keys_rl.conf import group_defaults
 from keys_rl.errors import KeysRLError
 from keys_rl.jsonio import plain
@@ -120,7 +120,7 @@ def save_checkpoint(path, actor: nn.Module, *, model_cfg, vocab_cfg, ontology, c
         "config": plain(config),
         "extra": plain(extra or {}),
     }
-    return atomic_write(path, lambda tmp: torch.save(payload, tmp))
+    return atomic_torch_save(payload, path)
 
 
 def load_checkpoint(path, map_location="cpu") -> dict:

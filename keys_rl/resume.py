@@ -20,15 +20,10 @@ from pathlib import Path
 
 import torch
 
-from keys_rl.atomic import atomic_write
+from keys_rl.atomic import atomic_torch_save
 from keys_rl.errors import KeysRLError
 
 SNAPSHOT = "resume.pt"
-
-
-def atomic_save(obj, path: Path) -> Path:
-    """``torch.save`` to ``path`` through a temporary file and a rename."""
-    return atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update: int, done_eps: int,
@@ -43,7 +38,7 @@ def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update
     actor-critic loop (:mod:`keys_rl.algos`) stores its critic and running episodes there.
     """
     stack = hasattr(env, "rng_state")
-    return atomic_save({
+    return atomic_torch_save({
         "update": update, "done_eps": done_eps, "curve": curve, "window": window,
         "config": json.dumps(config, default=str),
         "actor": actor.state_dict(), "optim": optim.state_dict(), "loss": loss_fn.state_dict(),

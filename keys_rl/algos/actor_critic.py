@@ -40,7 +40,7 @@ from torchrl.objectives import A2CLoss, ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from keys_rl import keys as K
-from keys_rl.atomic import atomic_write
+from keys_rl.atomic import atomic_torch_save
 from keys_rl.checkpoint import load_weights
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
@@ -150,7 +150,7 @@ def save_critic(run_dir: Path, critic: nn.Module, algo_cfg) -> Path:
     """Writes ``<run_dir>/critic.pt`` (weights and the ``algo.critic`` config; loads with ``weights_only=True``)."""
     payload = {"format": CRITIC_FORMAT, "version": 1, "algo": str(algo_cfg.name), "critic": plain(algo_cfg.critic),
                "state_dict": critic.state_dict()}
-    return atomic_write(Path(run_dir) / CRITIC_FILE, lambda tmp: torch.save(payload, tmp))
+    return atomic_torch_save(payload, Path(run_dir) / CRITIC_FILE)
 
 
 def load_critic(path, actor: nn.Module) -> nn.Module:
