@@ -61,7 +61,7 @@ from keys_rl import keys as K
 from keys_rl.envs import landmark_edges
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.masks import masked_max, uniform_choice
-from keys_rl.world import WorldConfig, as_ontology
+from keys_rl.world import WorldConfig, as_ontology, visible_from
 from keys_rl.world.search import prior_log_moments, prior_scores
 
 __all__ = ["BASELINES", "check_baseline_names", "OracleBlindPolicy", "OraclePaperPolicy", "OraclePolicy", "OraclePriorPolicy",
@@ -261,9 +261,9 @@ class OraclePriorPolicy(_GreedyMaskedPolicy):
         C = allowed.shape[-1]
         lm = tensordict.get(K.NODE_MASK).reshape(cls.shape) & ~pose & (cls < C)  # extra classes never hold one
         target = tensordict.get(K.TARGET).reshape(-1)
-        seen = torch.zeros_like(lm).scatter_reduce(1, src, emask, "amax")
+        seen = visible_from(pose, dst, src, emask)  # seen from some pose
         relevant = lm & seen & allowed[target].gather(1, cls.clamp_max(C - 1))
-        checked = torch.zeros_like(lm).scatter_reduce(1, src, visited.gather(1, dst) & emask, "amax")
+        checked = visible_from(visited, dst, src, emask)
         if len(self._log_moments) < cls.shape[-1] + 2:
             self._log_moments = prior_log_moments(cls.shape[-1] + 1, self.world.spawn_low, self.world.spawn_high)
         score = prior_scores(src, dst, emask, cls, relevant, checked, self._log_moments)

@@ -47,7 +47,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from keys_rl import keys as K
 from keys_rl.errors import KeysRLError
-from keys_rl.world import SemanticMap
+from keys_rl.world import SemanticMap, visible_from
 
 __all__ = ["NearestTarget", "adjacency", "chain_coordinates", "check_weights", "dijkstra", "landmark_edges", "pose_distances",
            "poses_seeing", "shortest_path_to_any"]
@@ -293,7 +293,7 @@ def landmark_edges(layouts: TensorDict, capacity: int | None = None) -> TensorDi
 def poses_seeing(layouts: TensorDictBase, node_flag: torch.Tensor) -> torch.Tensor:
     """``[n, N]`` bool: the pose sees at least one landmark whose ``node_flag [n, N]`` is set.
 
-    ``layouts`` must carry the packed edges of :func:`landmark_edges`.
+    ``layouts`` must carry the packed edges of :func:`landmark_edges`
+    (:func:`~keys_rl.world.visibility.visible_from` from the landmark ends to the pose ends).
     """
-    hit = node_flag.gather(1, layouts["lm_src"]) & layouts["lm_edge_mask"]
-    return torch.zeros_like(node_flag).scatter_reduce(1, layouts["lm_dst"], hit, "amax")
+    return visible_from(node_flag, layouts["lm_src"], layouts["lm_dst"], layouts["lm_edge_mask"])

@@ -61,7 +61,7 @@ from keys_rl.envs.paths import PathLengths
 from keys_rl.envs.specs import env_specs
 from keys_rl.errors import KeysRLError
 from keys_rl.masks import host_reads_are_cheap
-from keys_rl.world import Ontology, SpawnSampler, WorldConfig, as_ontology, generate_layouts
+from keys_rl.world import Ontology, SpawnSampler, WorldConfig, as_ontology, generate_layouts, visible_from
 
 __all__ = ["EPISODE_STATIC_KEYS", "SemanticMapEnv"]
 
@@ -317,9 +317,8 @@ class SemanticMapEnv(EnvBase):
             length = self._lengths.move_length(s["pose_coord"], s["bank"], pos.clamp_min(0), action.squeeze(1))
             s["moved"] = torch.where(pos >= 0, length, 0.0)[:, None]
             s["position"] = action.squeeze(1)
-        if self.privileged:  # landmarks seen from the chosen pose are now known to be empty
-            seen = (s["lm_dst"] == action) & s["lm_edge_mask"]
-            s["checked"] = s["checked"].scatter_reduce(1, s["lm_src"], seen, "amax")
+        if self.privileged:  # landmarks seen from a visited pose (the chosen one now too) are known to be empty
+            s["checked"] = visible_from(s["visited"], s["lm_dst"], s["lm_src"], s["lm_edge_mask"])
         exhausted = s["unvisited"] == 0
         truncated = ~hit & ((s[K.GOAL_COUNT] >= self.budget) | exhausted)
         out = self._observation(s, hit | truncated, hit, truncated)

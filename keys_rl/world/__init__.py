@@ -15,6 +15,7 @@ from keys_rl.world.spawn import (SpawnSampler, draw_until_any, landmark_probs, m
 from keys_rl.world.maps import (FORMAT, VERSION, MapFormatError, SemanticMap, from_generated, from_networkx, load_map,
                                 save_map)
 from keys_rl.world.plausibility import format_plausibility, plausibility, plausible_poses
+from keys_rl.world.visibility import visible_from
 
 __all__ = ["FORMAT", "MapFormatError", "ONTOLOGY_DIR", "Ontology", "OntologyError", "POSE_TOKEN", "SemanticMap",
            "SpawnSampler", "UnknownWordError", "VERSION", "VOCAB_DEFAULTS", "VectorFileNotFoundError",
@@ -22,4 +23,4 @@ __all__ = ["FORMAT", "MapFormatError", "ONTOLOGY_DIR", "Ontology", "OntologyErro
            "format_plausibility", "from_generated", "from_networkx", "generate_layouts", "household_words",
            "landmark_probs", "load_map", "load_vectors", "map_oracle_scores", "match_class_vectors", "oracle_paper",
            "oracle_prob",
-           "plausibility", "plausible_poses", "presence_probs", "read_vec", "sample_spawn_model", "save_map"]
+           "plausibility", "plausible_poses", "presence_probs", "read_vec", "sample_spawn_model", "save_map", "visible_from"]

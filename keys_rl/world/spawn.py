@@ -52,6 +52,7 @@ from keys_rl.masks import rows_any
 from keys_rl.world.generator import WorldConfig, environment
 from keys_rl.world.maps.semantic_map import SemanticMap
 from keys_rl.world.ontology import Ontology
+from keys_rl.world.visibility import visible_from
 
 __all__ = ["SpawnSampler", "draw_until_any", "landmark_probs", "oracle_paper", "oracle_prob", "presence_probs", "map_oracle_scores"]
 
@@ -131,11 +132,11 @@ def oracle_paper(prob: Tensor, pose: Tensor, num_nodes: int) -> Tensor:
 
 
 def _seen_landmarks(layouts: TensorDictBase) -> Tensor:
-    """``[M, N]`` bool: the landmarks of ``layouts`` that some pose sees (an end of a landmark–pose edge)."""
+    """``[M, N]`` bool: the landmarks of ``layouts`` that some pose sees (an end of a landmark–pose edge, stored in
+    either direction)."""
     pose, (src, dst) = layouts[K.POSE_MASK], layouts[K.EDGE_INDEX].unbind(1)
     link = layouts[K.EDGE_MASK] & (pose.gather(1, src) != pose.gather(1, dst))
-    seen = torch.zeros_like(pose).scatter_reduce(1, src, link, "amax").scatter_reduce(1, dst, link, "amax")
-    return seen & ~pose
+    return visible_from(pose, src, dst, link) | visible_from(pose, dst, src, link)
 
 
 class SpawnSampler:
