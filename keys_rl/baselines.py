@@ -54,7 +54,7 @@ from __future__ import annotations
 import difflib
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from keys_rl import keys as K
@@ -66,6 +66,8 @@ from keys_rl.world.search import prior_log_moments, prior_scores
 
 __all__ = ["BASELINES", "check_baseline_names", "OracleBlindPolicy", "OraclePaperPolicy", "OraclePolicy", "OraclePriorPolicy",
            "OracleStaticPolicy", "RandomPolicy", "make_baseline"]
+
+_MAP_KEYS = (K.EDGE_INDEX, K.EDGE_MASK, K.POSE_MASK)  # what oracle_prior packs the visibility edges from
 
 
 class _GreedyMaskedPolicy(TensorDictModuleBase):
@@ -242,6 +244,7 @@ class OraclePriorPolicy(_GreedyMaskedPolicy):
         self.ontology, self.world = as_ontology(ontology), WorldConfig.from_config(world)
         self._allowed = self.ontology.allowed
         self._log_moments = torch.zeros(0, dtype=torch.float64)
+        self._edge_cache = None  # (the map tensors and their versions, their packed edges): _landmark_edges
 
     def scores(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``[B, N]`` :func:`~keys_rl.world.search.prior_scores` of the observation."""
@@ -254,9 +257,7 @@ class OraclePriorPolicy(_GreedyMaskedPolicy):
             raise KeysRLError(
                 "oracle_prior infers the visited poses from action_mask, but the env offers visited poses again "
                 "(mask_visited=false). Fix: set env.mask_visited=true (the default) for oracle_prior.")
-        td = tensordict.select(K.EDGE_INDEX, K.EDGE_MASK, K.POSE_MASK).reshape(-1)
-        edges = landmark_edges(td)
-        src, dst, emask = edges["lm_src"], edges["lm_dst"], edges["lm_edge_mask"]
+        src, dst, emask = self._landmark_edges(tensordict)
         allowed = self._allowed.to(cls.device)
         C = allowed.shape[-1]
         lm = tensordict.get(K.NODE_MASK).reshape(cls.shape) & ~pose & (cls < C)  # extra classes never hold one
@@ -268,6 +269,19 @@ class OraclePriorPolicy(_GreedyMaskedPolicy):
             self._log_moments = prior_log_moments(cls.shape[-1] + 1, self.world.spawn_low, self.world.spawn_high)
         score = prior_scores(src, dst, emask, cls, relevant, checked, self._log_moments)
         return score.to(torch.float32).reshape(*batch, -1)
+
+    def _landmark_edges(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(lm_src, lm_dst, lm_edge_mask)`` ``[B, E]`` of the observed maps (:func:`~keys_rl.envs.landmark_edges`),
+        built once per batch of maps: the env hands out the very same map tensors at every step of the episodes
+        a reset began, so they are reused while ``edge_index``, ``edge_mask`` and ``pose_mask`` are those
+        tensors, unmodified (same object and version counter); any other maps are packed anew."""
+        maps = tuple(tensordict.get(k) for k in _MAP_KEYS)
+        cached = self._edge_cache
+        if cached is None or not all(t is c and t._version == v for t, (c, v) in zip(maps, cached[0])):
+            edges = landmark_edges(TensorDict(dict(zip(_MAP_KEYS, maps)), maps[0].shape[:-2]).reshape(-1))
+            self._edge_cache = cached = (tuple((t, t._version) for t in maps),
+                                         (edges["lm_src"], edges["lm_dst"], edges["lm_edge_mask"]))
+        return cached[1]
 
     def extra_repr(self) -> str:
         return (f"ontology={self.ontology.name!r}, prior=U({self.world.spawn_low}, {self.world.spawn_high}), "

@@ -4,7 +4,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from keys_rl import SemanticMapEnv, keys as K
+from keys_rl import SemanticMapEnv, baselines, keys as K
 from keys_rl.baselines import (BASELINES, OracleBlindPolicy, OraclePaperPolicy, OraclePolicy, OraclePriorPolicy,
                                OracleStaticPolicy, RandomPolicy, make_baseline)
 from keys_rl.errors import ConfigError, KeysRLError
@@ -382,6 +382,24 @@ def test_oracle_prior_never_beats_oracle_in_expectation(tiny_world):
     (steps_o, succ_o), (steps_p, succ_p), (steps_r, _) = play("oracle"), play("oracle_prior"), play("random")
     assert steps_o <= steps_p + 0.02 and succ_p <= succ_o + 0.01  # the exact oracle knows more
     assert steps_p < steps_r - 0.5  # and the prior searcher is far better than chance
+
+
+def test_oracle_prior_packs_each_batch_of_maps_once_and_never_reads_stale_edges(tiny_world, monkeypatch):
+    """The packed visibility edges are built once per reset (the env hands out the same map tensors at every
+    step), and anew for other maps: new layouts, or the same tensors changed in place."""
+    packed = []
+    real = baselines.landmark_edges
+    monkeypatch.setattr(baselines, "landmark_edges", lambda td: packed.append(td.batch_size) or real(td))
+    env = SemanticMapEnv(batch_size=4, world=tiny_world, fresh_layouts=True, seed=0)
+    policy = OraclePriorPolicy(env.ontology, tiny_world)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step(policy(td))["next"]
+    assert len(packed) == 1  # one batch of maps: packed at its first step only
+    for td in (env.reset(), td.clone()):  # new maps; the same maps in new tensors
+        assert torch.equal(policy.scores(td), OraclePriorPolicy(env.ontology, tiny_world).scores(td))
+    td[K.EDGE_MASK][:, :] = False  # in place: no pose sees any landmark now, so every pose scores 0
+    assert not policy.scores(td).any()
 
 
 def test_oracle_prior_refuses_an_env_that_offers_visited_poses():
