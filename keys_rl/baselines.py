@@ -79,7 +79,8 @@ class _GreedyMaskedPolicy(TensorDictModuleBase):
     Args:
         score_key: key of a ``[B, N]`` float score, or ``None``.
         seed: seed of the policy's own generator.
-        atol: scores within ``atol`` of the maximum count as ties.
+        atol: scores within ``atol`` of the maximum count as ties (:attr:`relative_ties`: within the fraction
+            ``atol`` of it).
 
     Shapes:
         - input: ``action_mask [*B, N]`` (bool) and ``score_key [*B, N]``
@@ -87,6 +88,8 @@ class _GreedyMaskedPolicy(TensorDictModuleBase):
     """
 
     name: str = ""
+    #: ties are scores within ``atol`` of the best (False), or within the fraction ``atol`` of it (True)
+    relative_ties: bool = False
 
     def __init__(self, score_key: str | None = None, seed: int = 0, atol: float = 1e-6):
         super().__init__()
@@ -124,7 +127,7 @@ class _GreedyMaskedPolicy(TensorDictModuleBase):
             return mask
         score = self.scores(tensordict)
         best = masked_max(score, mask)
-        return mask & (score >= best - self.atol)
+        return mask & (score >= (best * (1.0 - self.atol) if self.relative_ties else best - self.atol))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         tensordict.set(K.ACTION, uniform_choice(self.candidates(tensordict), self._generator(tensordict.device)))

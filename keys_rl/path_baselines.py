@@ -36,7 +36,6 @@ from keys_rl import keys as K
 from keys_rl.baselines import _GreedyMaskedPolicy, register_baseline
 from keys_rl.envs import chain_coordinates, pose_distances
 from keys_rl.errors import ConfigError
-from keys_rl.masks import masked_max
 
 __all__ = ["TravelOraclePolicy", "current_distances"]
 
@@ -86,6 +85,7 @@ class TravelOraclePolicy(_GreedyMaskedPolicy):
     """
 
     name = "oracle_travel"
+    relative_ties = True  # the scores shrink with the distance: an absolute atol would tie far poses
 
     def __init__(self, seed: int = 0, scale: float = 2.0, atol: float = 1e-6):
         super().__init__(K.ORACLE_PROB, seed, atol)
@@ -94,11 +94,9 @@ class TravelOraclePolicy(_GreedyMaskedPolicy):
         self.scale = float(scale)
         self.in_keys = [*self.in_keys, K.CURRENT_POSE, *_MAP_KEYS]
 
-    def candidates(self, tensordict: TensorDictBase) -> torch.Tensor:
-        mask = tensordict.get(K.ACTION_MASK)
-        score = tensordict.get(K.ORACLE_PROB) / (current_distances(tensordict) + self.scale)
-        best = masked_max(score, mask)
-        return mask & (score >= best * (1.0 - self.atol))  # relative ties; every allowed pose when all score 0
+    def scores(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``[B, N]`` float: ``oracle_prob / (distance from the current pose + scale)``."""
+        return super().scores(tensordict) / (current_distances(tensordict) + self.scale)
 
     def extra_repr(self) -> str:
         return f"scale={self.scale}, seed={self.seed}"
