@@ -42,39 +42,15 @@ from torchrl.data import Bounded, Composite
 from torchrl.envs import Transform
 
 from keys_rl import keys as K
+from keys_rl.envs.geometry import landmark_edges
 from keys_rl.errors import KeysRLError
+from keys_rl.world import visible_from
 
-__all__ = ["HISTORY_FEATURES", "NUM_HISTORY_FEATURES", "HistoryFeatures", "checked_landmarks"]
+__all__ = ["HISTORY_FEATURES", "NUM_HISTORY_FEATURES", "HistoryFeatures"]
 
 #: the columns of ``history``, in order
 HISTORY_FEATURES = ("visited", "checked", "distance")
 NUM_HISTORY_FEATURES = len(HISTORY_FEATURES)
-
-
-def checked_landmarks(edge_index: torch.Tensor, edge_mask: torch.Tensor, pose_mask: torch.Tensor,
-                      pose: torch.Tensor) -> torch.Tensor:
-    """``[B, N]`` bool: the landmarks joined by an edge to pose node ``pose [B]`` of each row.
-
-    Args:
-        edge_index: ``[B, 2, E]`` (each edge once, either direction); edge_mask: ``[B, E]``.
-        pose_mask: ``[B, N]`` which nodes are poses.
-        pose: ``[B]`` int64 node index of one pose per row.
-
-    Example:
-        >>> import torch
-        >>> ei = torch.tensor([[[0, 2, 1], [1, 0, 3]]])  # poses 0-1, landmark 2 seen from 0, landmark 3 from 1
-        >>> checked_landmarks(ei, torch.ones(1, 3, dtype=torch.bool), torch.tensor([[1, 1, 0, 0]]).bool(),
-        ...                   torch.tensor([0])).tolist()
-        [[False, False, True, False]]
-    """
-    u, v = edge_index[:, 0], edge_index[:, 1]
-    at = pose[:, None]
-    landmark = ~pose_mask
-    out = torch.zeros_like(pose_mask)
-    for near, far in ((u, v), (v, u)):  # edges stored in either direction: pose at one end, landmark at the other
-        hit = edge_mask & (near == at) & landmark.gather(1, far)
-        out = out.scatter_reduce(1, far, hit, "amax")
-    return out
 
 
 def _current_pose_distances(env, like: torch.Tensor, window: float | None = None) -> torch.Tensor:
@@ -108,8 +84,9 @@ class HistoryFeatures(Transform):
         out_key: the observation's key (default ``"history"``).
 
     Shapes:
-        - **reads:** ``action [B]``, ``edge_index [B, 2, E]``, ``edge_mask [B, E]``,
-          ``pose_mask [B, N]``, and its own ``history`` of the step before
+        - **reads:** ``action [B]``, ``pose_mask [B, N]``, its own ``history`` of the step before, and the
+          parent env's packed visibility edges (without a :class:`~keys_rl.envs.SemanticMapEnv` parent:
+          ``edge_index [B, 2, E]`` and ``edge_mask [B, E]`` of the observation)
         - **writes:** ``history [B, N, 3]`` float32
     """
 
@@ -127,6 +104,17 @@ class HistoryFeatures(Transform):
             return torch.zeros_like(like)
         return _current_pose_distances(self.parent.base_env, like, self.window)
 
+    def _landmark_edges(self, next_tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(lm_src, lm_dst, lm_edge_mask)`` of the rows' maps: those the parent
+        :class:`~keys_rl.envs.SemanticMapEnv` keeps for the episodes it plays
+        (:attr:`~keys_rl.envs.SemanticMapEnv.visibility_edges`), else packed from the observation
+        (:func:`~keys_rl.envs.landmark_edges`: a transform without a parent, or another env)."""
+        env = getattr(getattr(self, "parent", None), "base_env", None)
+        edges = getattr(env, "visibility_edges", None)
+        if edges is None or edges.batch_size != next_tensordict.batch_size:
+            edges = landmark_edges(next_tensordict.select(K.EDGE_INDEX, K.EDGE_MASK, K.POSE_MASK))
+        return edges["lm_src"], edges["lm_dst"], edges["lm_edge_mask"]
+
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         pose = tensordict_reset.get(K.POSE_MASK)
         zeros = torch.zeros(pose.shape, dtype=torch.float32, device=pose.device)
@@ -143,8 +131,8 @@ class HistoryFeatures(Transform):
         action = tensordict.get(K.ACTION).reshape(-1)
         pose_mask = next_tensordict.get(K.POSE_MASK)
         visited = old[..., 0].scatter(1, action[:, None], 1.0) * pose_mask
-        seen = checked_landmarks(next_tensordict.get(K.EDGE_INDEX), next_tensordict.get(K.EDGE_MASK), pose_mask, action)
-        checked = torch.maximum(old[..., 1], seen.to(old.dtype))
+        src, dst, emask = self._landmark_edges(next_tensordict)
+        checked = visible_from(visited.bool(), dst, src, emask).to(old.dtype)  # seen from a visited pose
         next_tensordict.set(self.out_key, torch.stack([visited, checked, self._distances(visited)], -1))
         return next_tensordict
 

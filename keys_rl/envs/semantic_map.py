@@ -361,6 +361,12 @@ class SemanticMapEnv(EnvBase):
         return self._layouts.select(*_LAYOUT_KEYS)
 
     @property
+    def visibility_edges(self) -> TensorDict | None:
+        """``[B]`` the packed (landmark, pose) visibility edges of the maps the rows play now (``lm_src``,
+        ``lm_dst``, ``lm_edge_mask`` of :func:`~keys_rl.envs.landmark_edges`); None before the first reset."""
+        return None if self._state is None else self._state.select("lm_src", "lm_dst", "lm_edge_mask")
+
+    @property
     def current_env_ids(self) -> torch.Tensor:
         """``[B]`` int64: the environment id of the episode each row plays now (its ``P``,
         and its layout unless ``fresh_layouts``)."""
