@@ -1,4 +1,4 @@
-r"""Baseline policies: random and five oracles, as TensorDict modules.
+r"""Baseline policies: random and six oracles, as TensorDict modules.
 
 Every baseline reads ``action_mask`` (poses that may be chosen) and writes ``action``
 (a node index). None of them touches the environment's random generator: each one
@@ -36,9 +36,12 @@ or spawns an environment draws.
   on the posterior of the episode's target marginalised over the env's target law
   (:func:`keys_rl.world.search.blind_scores`), so ``oracle`` minus ``oracle_blind`` is what
   knowing the target can earn.
+* :class:`~keys_rl.path_baselines.TravelOraclePolicy` (``"oracle_travel"``): greedy on ``oracle_prob``
+  per distance from the current pose (:mod:`keys_rl.path_baselines`).
 
-The oracles except ``oracle_prior`` need the privileged keys of ``SemanticMapEnv(privileged=True)``; all
-break ties (e.g. the poses that see the same landmark) uniformly at random.
+All build on :class:`~keys_rl.greedy.GreedyMaskedPolicy`. The oracles except ``oracle_prior`` need the
+privileged keys of ``SemanticMapEnv(privileged=True)``; all break ties (e.g. the poses that see the same
+landmark) uniformly at random.
 
 Example:
     >>> from keys_rl import SemanticMapEnv
@@ -55,89 +58,20 @@ import difflib
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
 from keys_rl import keys as K
 from keys_rl.envs import landmark_edges
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.masks import masked_max, uniform_choice
+from keys_rl.greedy import GreedyMaskedPolicy, GreedyOnScore
+from keys_rl.path_baselines import MAP_KEYS, TravelOraclePolicy
 from keys_rl.world import WorldConfig, as_ontology, visible_from
 from keys_rl.world.search import prior_log_moments, prior_scores
 
 __all__ = ["BASELINES", "check_baseline_names", "OracleBlindPolicy", "OraclePaperPolicy", "OraclePolicy", "OraclePriorPolicy",
            "OracleStaticPolicy", "RandomPolicy", "make_baseline"]
 
-_MAP_KEYS = (K.EDGE_INDEX, K.EDGE_MASK, K.POSE_MASK)  # what oracle_prior packs the visibility edges from
 
-
-class _GreedyMaskedPolicy(TensorDictModuleBase):
-    """Picks, per row, uniformly among the allowed entries of ``action_mask`` whose
-    score is within ``atol`` of the row's best allowed score.
-
-    With ``score_key=None`` every allowed entry ties: a uniformly random allowed action.
-
-    Args:
-        score_key: key of a ``[B, N]`` float score, or ``None``.
-        seed: seed of the policy's own generator.
-        atol: scores within ``atol`` of the maximum count as ties (:attr:`relative_ties`: within the fraction
-            ``atol`` of it).
-
-    Shapes:
-        - input: ``action_mask [*B, N]`` (bool) and ``score_key [*B, N]``
-        - output: ``action [*B]`` (int64)
-    """
-
-    name: str = ""
-    #: ties are scores within ``atol`` of the best (False), or within the fraction ``atol`` of it (True)
-    relative_ties: bool = False
-
-    def __init__(self, score_key: str | None = None, seed: int = 0, atol: float = 1e-6):
-        super().__init__()
-        self.score_key, self.atol = score_key, float(atol)
-        self.in_keys = [K.ACTION_MASK] + ([score_key] if score_key else [])
-        self.out_keys = [K.ACTION]
-        self.seed = int(seed)
-        self._generators: dict[torch.device, torch.Generator] = {}
-
-    def set_seed(self, seed: int) -> None:
-        """Restarts the policy's generator(s) from ``seed``."""
-        self.seed = int(seed)
-        self._generators.clear()
-
-    def _generator(self, device: torch.device) -> torch.Generator:
-        gen = self._generators.get(device)
-        if gen is None:
-            gen = self._generators[device] = torch.Generator(device=device).manual_seed(self.seed)
-        return gen
-
-    def scores(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``[*B, N]`` float: the score the policy is greedy on (here: the entry ``score_key``)."""
-        score = tensordict.get(self.score_key)
-        if score is None:
-            raise KeyError(
-                f"{type(self).__name__} reads {self.score_key!r}, which the tensordict lacks: build the env "
-                "with privileged=True (make_env(..., privileged=True) or SemanticMapEnv(privileged=True))."
-            )
-        return score
-
-    def candidates(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``[*B, N]`` bool: the allowed entries with the best score (ties included)."""
-        mask = tensordict.get(K.ACTION_MASK)
-        if self.score_key is None:
-            return mask
-        score = self.scores(tensordict)
-        best = masked_max(score, mask)
-        return mask & (score >= (best * (1.0 - self.atol) if self.relative_ties else best - self.atol))
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(K.ACTION, uniform_choice(self.candidates(tensordict), self._generator(tensordict.device)))
-        return tensordict
-
-    def extra_repr(self) -> str:
-        return f"score_key={self.score_key!r}, seed={self.seed}"
-
-
-class RandomPolicy(_GreedyMaskedPolicy):
+class RandomPolicy(GreedyMaskedPolicy):
     """Uniformly random allowed pose (``action_mask``); never a landmark, and with the
     env's default ``mask_visited=True`` never a visited pose.
 
@@ -158,21 +92,7 @@ class RandomPolicy(_GreedyMaskedPolicy):
         super().__init__(None, seed)
 
 
-class _GreedyOnScore(_GreedyMaskedPolicy):
-    """Greedy on the privileged entry :attr:`score` over ``action_mask``; random tie-breaking.
-
-    Args:
-        seed: seed of the tie-breaking generator.
-        atol: scores within ``atol`` of the best count as ties.
-    """
-
-    score: str = ""
-
-    def __init__(self, seed: int = 0, atol: float = 1e-6):
-        super().__init__(self.score, seed, atol)
-
-
-class OraclePolicy(_GreedyOnScore):
+class OraclePolicy(GreedyOnScore):
     """Greedy on the exact posterior ``oracle_prob`` over ``action_mask``; random tie-breaking.
 
     Example:
@@ -188,7 +108,7 @@ class OraclePolicy(_GreedyOnScore):
     score = K.ORACLE_PROB
 
 
-class OraclePaperPolicy(_GreedyOnScore):
+class OraclePaperPolicy(GreedyOnScore):
     """Greedy on ``oracle_paper`` (the most likely single landmark seen from a pose)
     over ``action_mask``; random tie-breaking.
     """
@@ -197,7 +117,7 @@ class OraclePaperPolicy(_GreedyOnScore):
     score = K.ORACLE_PAPER
 
 
-class OracleStaticPolicy(_GreedyOnScore):
+class OracleStaticPolicy(GreedyOnScore):
     """Greedy on ``oracle_static`` (the first step's exact posterior, never updated) over
     ``action_mask``; random tie-breaking.
     """
@@ -206,7 +126,7 @@ class OracleStaticPolicy(_GreedyOnScore):
     score = K.ORACLE_STATIC
 
 
-class OracleBlindPolicy(_GreedyOnScore):
+class OracleBlindPolicy(GreedyOnScore):
     """Greedy on ``oracle_blind`` (the exact posterior of a searcher that does not know the
     target) over ``action_mask``; random tie-breaking.
     """
@@ -215,7 +135,7 @@ class OracleBlindPolicy(_GreedyOnScore):
     score = K.ORACLE_BLIND
 
 
-class OraclePriorPolicy(_GreedyMaskedPolicy):
+class OraclePriorPolicy(GreedyMaskedPolicy):
     """Greedy on the posterior of a searcher that knows the ontology and the prior of ``P``, not ``P``.
 
     The scores (:func:`keys_rl.world.search.prior_scores`) come from the observation alone:
@@ -278,10 +198,10 @@ class OraclePriorPolicy(_GreedyMaskedPolicy):
         built once per batch of maps: the env hands out the very same map tensors at every step of the episodes
         a reset began, so they are reused while ``edge_index``, ``edge_mask`` and ``pose_mask`` are those
         tensors, unmodified (same object and version counter); any other maps are packed anew."""
-        maps = tuple(tensordict.get(k) for k in _MAP_KEYS)
+        maps = tuple(tensordict.get(k) for k in MAP_KEYS)
         cached = self._edge_cache
         if cached is None or not all(t is c and t._version == v for t, (c, v) in zip(maps, cached[0])):
-            edges = landmark_edges(TensorDict(dict(zip(_MAP_KEYS, maps)), maps[0].shape[:-2]).reshape(-1))
+            edges = landmark_edges(TensorDict(dict(zip(MAP_KEYS, maps)), maps[0].shape[:-2]).reshape(-1))
             self._edge_cache = cached = (tuple((t, t._version) for t in maps),
                                          (edges["lm_src"], edges["lm_dst"], edges["lm_edge_mask"]))
         return cached[1]
@@ -292,12 +212,12 @@ class OraclePriorPolicy(_GreedyMaskedPolicy):
 
 
 _REGISTRY = {cls.name: cls for cls in (RandomPolicy, OraclePolicy, OraclePaperPolicy, OracleStaticPolicy,
-                                       OraclePriorPolicy, OracleBlindPolicy)}
+                                       OraclePriorPolicy, OracleBlindPolicy, TravelOraclePolicy)}
 #: names accepted by :func:`make_baseline` (and by ``policy=`` on the CLIs)
 BASELINES: tuple[str, ...] = tuple(_REGISTRY)
 
 
-def make_baseline(name: str, seed: int = 0, *, ontology=None, world=None) -> _GreedyMaskedPolicy:
+def make_baseline(name: str, seed: int = 0, *, ontology=None, world=None) -> GreedyMaskedPolicy:
     """Builds a baseline policy by name.
 
     Args:
@@ -351,7 +271,3 @@ def register_baseline(cls: type) -> None:
     global BASELINES
     _REGISTRY[cls.name] = cls
     BASELINES = tuple(_REGISTRY)
-
-
-# the path-aware baselines (keys_rl/path_baselines.py) build on the classes above and register themselves
-import keys_rl.path_baselines  # noqa: E402,F401

@@ -33,13 +33,14 @@ import torch
 from tensordict import TensorDictBase
 
 from keys_rl import keys as K
-from keys_rl.baselines import _GreedyMaskedPolicy, register_baseline
 from keys_rl.envs import chain_coordinates, pose_distances
 from keys_rl.errors import ConfigError
+from keys_rl.greedy import GreedyMaskedPolicy
 
 __all__ = ["TravelOraclePolicy", "current_distances"]
 
-_MAP_KEYS = (K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
+#: the observation entries a map's geometry is read from (its poses and edges)
+MAP_KEYS = (K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
 
 
 def current_distances(tensordict: TensorDictBase) -> torch.Tensor:
@@ -56,7 +57,7 @@ def current_distances(tensordict: TensorDictBase) -> torch.Tensor:
     if pose is None:
         raise ConfigError("track_path", False, "true: a path-aware policy reads current_pose",
                           "build the env with track_path=True (python -m keys_rl.evaluate does, unless eval.path=false)")
-    maps = tensordict.select(*_MAP_KEYS, *([K.EDGE_LENGTH] if K.EDGE_LENGTH in tensordict.keys() else []))
+    maps = tensordict.select(*MAP_KEYS, *([K.EDGE_LENGTH] if K.EDGE_LENGTH in tensordict.keys() else []))
     coord, chain = chain_coordinates(maps, maps.get(K.EDGE_LENGTH, None))
     src = pose.clamp_min(0)
     d = (coord - coord.gather(1, src[:, None])).abs().nan_to_num(nan=torch.inf)
@@ -66,7 +67,7 @@ def current_distances(tensordict: TensorDictBase) -> torch.Tensor:
     return torch.where((pose < 0)[:, None] & tensordict.get(K.POSE_MASK), 0.0, d)
 
 
-class TravelOraclePolicy(_GreedyMaskedPolicy):
+class TravelOraclePolicy(GreedyMaskedPolicy):
     r"""Greedy on ``oracle_prob / (distance + scale)`` over ``action_mask`` (module docstring); random tie-breaking.
 
     Args:
@@ -92,7 +93,7 @@ class TravelOraclePolicy(_GreedyMaskedPolicy):
         if not float(scale) > 0:
             raise ConfigError("scale", scale, "a positive length", "e.g. scale=2")
         self.scale = float(scale)
-        self.in_keys = [*self.in_keys, K.CURRENT_POSE, *_MAP_KEYS]
+        self.in_keys = [*self.in_keys, K.CURRENT_POSE, *MAP_KEYS]
 
     def scores(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``[B, N]`` float: ``oracle_prob / (distance from the current pose + scale)``."""
@@ -101,5 +102,3 @@ class TravelOraclePolicy(_GreedyMaskedPolicy):
     def extra_repr(self) -> str:
         return f"scale={self.scale}, seed={self.seed}"
 
-
-register_baseline(TravelOraclePolicy)

@@ -30,6 +30,7 @@ LEVELS = {
     "algos": 6,
     "report": 7,
     "path_baselines": 3,
+    "greedy": 3,
 }
 MAX_MODULE_LINES = 400
 MAX_DEF_LINES = 80
