@@ -12,7 +12,7 @@ from keys_rl.nn.gcn import gcn_norm
 from keys_rl.nn.history_delta import history_messages
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.rollout import rollout_episodes
-from keys_rl.world import class_vectors
+from keys_rl.world import class_vectors, visible_from
 
 WORLD = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
 MAP_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK)
@@ -86,10 +86,15 @@ def test_the_mlp_runs_once_per_map_and_target_plus_the_nodes_the_history_reaches
     args, mask = [td[k] for k in MAP_KEYS], td[K.ACTION_MASK]
     fast(*args, None, td[K.HISTORY])
     hook.remove()
-    pairs = torch.unique(td[K.TARGET]).numel()  # one fixed layout: one pair per target
-    width = int(mask.sum(-1).max())
-    # the per-row form ran the MLP on every row's every allowed node (8 rows x width)
-    assert sum(rows) < pairs * width + int(mask.sum()) // 4 < mask.shape[0] * width
+    # one fixed layout: one (map, target) pair per target, run once on the union of its rows' masks
+    unions = torch.stack([mask[td[K.TARGET] == t].any(0) for t in torch.unique(td[K.TARGET])])
+    shared = unions.shape[0] * int(unions.sum(-1).max())
+    # then the allowed nodes whose closed neighbourhood holds a nonzero history row, once each
+    nonzero, (src, dst) = td[K.HISTORY].ne(0).any(-1), td[K.EDGE_INDEX].unbind(1)
+    near = nonzero | visible_from(nonzero, src, dst, td[K.EDGE_MASK]) | visible_from(nonzero, dst, src, td[K.EDGE_MASK])
+    reached = int((near & mask).sum())
+    assert sum(rows) == shared + reached
+    assert 0 < reached < int(mask.sum())  # the history reaches some allowed nodes, not all: the shortcut shows
 
 
 def test_reinforce_loss_with_the_fast_history_net_equals_the_reference():

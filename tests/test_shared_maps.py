@@ -75,10 +75,15 @@ def test_hash_collisions_never_merge_different_maps(tiny_world, monkeypatch):
     assert layout_groups(*obs(td[torch.tensor([0, 1, 3])])) is None  # all distinct, one bucket
 
 
-def _other_summation_order(matmul):
-    """``matmul`` as a BLAS that adds in another order would compute it: float64 results of odd rows 1 ulp off."""
-    def wrapped(a, b, *args, **kwargs):
-        out = matmul(a, b, *args, **kwargs)
+#: the ops a hash could add floats with: patched below to add in another order
+_SUMMING_OPS = {torch.Tensor: ("__matmul__", "matmul", "mv", "mm", "bmm", "dot", "sum"),
+                torch: ("matmul", "mv", "mm", "bmm", "dot", "sum", "einsum", "addmm", "addmv")}
+
+
+def _other_summation_order(op):
+    """``op`` as a BLAS that adds in another order would compute it: float results of odd rows 1 ulp off."""
+    def wrapped(*args, **kwargs):
+        out = op(*args, **kwargs)
         if not out.is_floating_point() or out.ndim == 0:
             return out
         odd = (torch.arange(out.shape[0]) % 2).reshape(-1, *([1] * (out.ndim - 1))).to(torch.bool)
@@ -87,13 +92,15 @@ def _other_summation_order(matmul):
 
 
 def test_grouping_does_not_depend_on_float_summation_order(tiny_world, monkeypatch):
-    """Identical maps are grouped even where float sums of identical rows differ (MKL on AMD CPUs did that)."""
+    """Identical maps are grouped even where float sums of identical rows differ (MKL on AMD CPUs did that):
+    a hash that summed floats with any of :data:`_SUMMING_OPS` would split the rows of a map here."""
     td = mixed_batch(tiny_world)
     expected = layout_groups(*obs(td))
-    for name in ("__matmul__", "matmul", "mv", "mm"):
-        monkeypatch.setattr(torch.Tensor, name, _other_summation_order(getattr(torch.Tensor, name)))
-    for name in ("matmul", "mv", "mm"):
-        monkeypatch.setattr(torch, name, _other_summation_order(getattr(torch, name)))
+    for owner, names in _SUMMING_OPS.items():
+        for name in names:
+            monkeypatch.setattr(owner, name, _other_summation_order(getattr(owner, name)))
+    rows = torch.ones(2, 3, dtype=torch.float64)
+    assert rows.sum(1).tolist() != [3.0, 3.0] and (rows @ torch.ones(3, dtype=torch.float64))[1] != 3.0  # live
     first, inverse = layout_groups(*obs(td))
     assert torch.equal(first, expected[0]) and torch.equal(inverse, expected[1])
     assert shared_maps._row_hash(tuple(t.reshape(len(ROWS), -1) for t in obs(td))).dtype == torch.int64

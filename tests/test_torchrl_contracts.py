@@ -289,12 +289,18 @@ def test_compact_needs_fixed_layouts(tiny_world):
 
 
 def test_stack_current_env_ids(tiny_world):
-    members = [SemanticMapEnv(batch_size=2, env_id=[i, i + 3], world=tiny_world, seed=i) for i in (0, 1)]
+    """Each row's id names the environment whose map the row shows, and follows the rows across resets."""
+    members = [SemanticMapEnv(batch_size=3, env_id=[i, i + 3], world=tiny_world, seed=i) for i in (0, 1)]
     stack = AgentStackEnv(members)
+    maps = {i: m.map_bank[K.NODE_CLASS][k] for m in members for k, i in enumerate(m.env_ids)}
+    ids = []
     for _ in range(2):
-        stack.reset()
-        assert stack.current_env_ids.tolist() == [i for m in members for i in m.current_env_ids.tolist()]
-        assert stack.current_env_ids.tolist()[:2] != stack.current_env_ids.tolist()[2:]
+        td = stack.reset()
+        ids.append(stack.current_env_ids.tolist())
+        shown = td[K.NODE_CLASS].reshape(len(ids[-1]), -1)
+        assert all(torch.equal(shown[row], maps[i]) for row, i in enumerate(ids[-1]))
+    # row r of a member plays episode e on its id (r + 3 e) % 2: the ids alternate between resets
+    assert ids == [[0, 3, 0, 1, 4, 1], [3, 0, 3, 4, 1, 4]]
 
 
 def test_map_bank_module_moves_and_indexes(tiny_world):
