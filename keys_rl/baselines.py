@@ -201,7 +201,7 @@ class OraclePriorPolicy(GreedyMaskedPolicy):
         maps = tuple(tensordict.get(k) for k in MAP_KEYS)
         cached = self._edge_cache
         if cached is None or not all(t is c and t._version == v for t, (c, v) in zip(maps, cached[0])):
-            edges = landmark_edges(TensorDict(dict(zip(MAP_KEYS, maps)), maps[0].shape[:-2]).reshape(-1))
+            edges = landmark_edges(TensorDict(dict(zip(MAP_KEYS, maps)), tensordict.batch_size).reshape(-1))
             self._edge_cache = cached = (tuple((t, t._version) for t in maps),
                                          (edges["lm_src"], edges["lm_dst"], edges["lm_edge_mask"]))
         return cached[1]
