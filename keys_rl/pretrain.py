@@ -73,7 +73,8 @@ __all__ = ["default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels
 
 _SETS = ("furniture", "targets")
 #: proxy settings added after the first checkpoints, with the value that reproduces those
-_LATER_SETTINGS = {"queries_per_map": None, "merge_blank_poses": False, "weight_decay": 0.0}
+_LATER_SETTINGS = {"queries_per_map": None, "merge_blank_poses": False, "weight_decay": 0.0,
+                   "lr_final": None, "ema": None, "label_smoothing": 0.0}
 
 
 def proxy_classes(ontology: Ontology, sets=_SETS) -> torch.Tensor:
@@ -111,6 +112,23 @@ def _check_queries_per_map(value, num_classes: int) -> int | None:
     if value > num_classes:
         raise ConfigError("proxy.queries_per_map", value, f"at most the {num_classes} proxy classes", fix)
     return value
+
+
+def _lr_schedule(optim, p):
+    """``None`` (a constant ``proxy.lr``, the paper), or a cosine decay to ``proxy.lr_final`` over ``proxy.steps``."""
+    final = p.get("lr_final")
+    if final is None:
+        return None
+    if not 0 <= float(final) <= float(p["lr"]):
+        raise ConfigError("proxy.lr_final", final, f"null or a rate in [0, proxy.lr = {p['lr']}]", "proxy.lr_final=3e-3")
+    return torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=p["steps"], eta_min=float(final))
+
+
+def _check_ema(value) -> float | None:
+    """``proxy.ema``: ``None`` (the last weights, the paper) or the decay in ``(0, 1)`` of an average of the weights."""
+    if value is not None and not 0 < float(value) < 1:
+        raise ConfigError("proxy.ema", value, "null or a decay in (0, 1)", "proxy.ema=0.99")
+    return None if value is None else float(value)
 
 
 def proxy_batch(n: int, world: WorldConfig, ontology: Ontology, generator: torch.Generator, sets=_SETS,
@@ -256,10 +274,14 @@ def pretrain(cfg) -> dict:
     world = WorldConfig.from_config(cfg.env.world)
     actor = build_actor(cfg.model, cfg.vocab, ontology).to(device)
     net = policy_net(actor)
-    loss_fn = ProxyLoss(actor, pos_weight=p.pos_weight)
+    loss_fn = ProxyLoss(actor, pos_weight=p.pos_weight, label_smoothing=float(p.get("label_smoothing") or 0.0))
     wd = float(p.get("weight_decay") or 0.0)  # 0: the paper's Adam; > 0: AdamW's decoupled decay (smaller weights)
     optim = (torch.optim.AdamW(loss_fn.parameters(), lr=p.lr, weight_decay=wd) if wd
              else torch.optim.Adam(loss_fn.parameters(), lr=p.lr))
+    schedule = _lr_schedule(optim, p)
+    params = [t for t in loss_fn.parameters() if t.requires_grad]
+    decay = _check_ema(p.get("ema"))
+    average = [t.detach().clone() for t in params] if decay is not None else None
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     held_gen = torch.Generator(device=device).manual_seed(cfg.seed + 7_777_777)  # held-out proxy maps
     # held-out minibatches of the paper's protocol whatever the recipe, so every recipe is scored on the same poses
@@ -278,9 +300,15 @@ def pretrain(cfg) -> dict:
         optim.zero_grad()
         loss.backward()
         optim.step()
+        if schedule is not None:
+            schedule.step()
+        if average is not None:
+            torch._foreach_lerp_(average, [t.detach() for t in params], 1.0 - decay)
         curve.append(loss.item())
         if step % 50 == 0:
             bar.set_postfix(bce=f"{sum(curve[-50:]) / len(curve[-50:]):.4f}")
+    if average is not None:  # the checkpoint holds the averaged weights
+        torch._foreach_copy_([t.data for t in params], average)
     seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - cpu0
     # ------------------------------------------------------------------ finish
     after = proxy_metrics(net, held)

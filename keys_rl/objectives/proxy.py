@@ -56,6 +56,8 @@ class ProxyLoss(LossModule):
 
     Keyword Args:
         pos_weight: weight of positive poses (positives are rare: a few percent).
+        label_smoothing: :math:`\varepsilon`: the targets become :math:`y_i (1 - \varepsilon) + \varepsilon / 2`
+            (0: plain labels, the paper), which bounds the logits.
 
     Input keys (rename with :meth:`set_keys`): ``proxy_label`` (``[B, N]`` bool),
     ``pose_mask``, optionally ``proxy_weight`` (``[B, N]`` float) and the network's
@@ -95,10 +97,13 @@ class ProxyLoss(LossModule):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
 
-    def __init__(self, actor_network, *, pos_weight: float = 1.0):
+    def __init__(self, actor_network, *, pos_weight: float = 1.0, label_smoothing: float = 0.0):
         if not float(pos_weight) > 0:
             raise ConfigError("pretrain.pos_weight", pos_weight, "a positive weight", "pretrain.pos_weight=1.0")
+        if not 0 <= float(label_smoothing) < 1:
+            raise ConfigError("proxy.label_smoothing", label_smoothing, "a value in [0, 1)", "proxy.label_smoothing=0.1")
         super().__init__()
+        self.label_smoothing = float(label_smoothing)
         self.actor_network = actor_network
         self.register_buffer("pos_weight", torch.tensor(float(pos_weight)))
 
@@ -134,6 +139,8 @@ class ProxyLoss(LossModule):
         scored = pose if weight is None else pose & (weight > 0)
         logits = self.pose_logits(self.actor_network, tensordict, scored)[scored]
         label = tensordict.get(self.tensor_keys.label)[scored].to(logits.dtype)
+        if self.label_smoothing:
+            label = label * (1 - self.label_smoothing) + self.label_smoothing / 2
         bce = torch.nn.functional.binary_cross_entropy_with_logits
         if weight is None:
             loss = bce(logits, label, pos_weight=self.pos_weight)
