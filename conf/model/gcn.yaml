@@ -6,3 +6,5 @@ mlp_channels: [64, 32]  # hidden sizes after the concatenation (paper: 64, 32); 
 target_bias: false      # add the GCN bias to the target embedding (paper formula: no bias)
 target_blind: false     # true: zero the target embedding (the target-blind control, variant=target_blind)
 history: false          # true: also read the env's history features (env.history=true): the network runs every step
+similarity: false       # cosine | bilinear: also feed the MLP the target-landmark word-vector similarity (keys_rl/nn/similarity.py)
+similarity_rank: 8      # rank of the learned bilinear similarity (model.similarity=bilinear)

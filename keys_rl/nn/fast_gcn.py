@@ -44,6 +44,8 @@ Deeper GCNs with history propagate every row on its own.
 
 from __future__ import annotations
 
+from functools import partial
+
 import torch
 from torch import Tensor
 
@@ -139,16 +141,20 @@ class FastGCNPolicyNet(GCNPolicyNet):
         return self._embed_grouped((node_class, edge_index, edge_mask), groups, rows, used)
 
     def _embed_grouped(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None, rows: Tensor,
-                       used: Tensor | None, history: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """:meth:`embed_unique` with the groups already known.
+                       used: Tensor | None, history: Tensor | None = None, table: Tensor | None = None
+                       ) -> tuple[Tensor, Tensor]:
+        r""":meth:`embed_unique` with the groups already known.
 
         ``groups``: ``(first, inverse)`` with ``maps[k][first]`` the distinct maps and
         ``inverse[b]`` the one of row ``b`` (``rows`` are ``b * N + i``); ``maps`` may hold
         more rows than the batch (only ``first`` is read). None: ``maps`` row ``b`` is row
         ``b``'s map, propagated on its own (the only form that takes ``history [B, N, 3]``).
+        ``table [C, m]``: instead of the GCN embedding, the propagated class table
+        :math:`\hat{\mathbf{A}}_n (\mathrm{table}[c])` (the similarity feature's :math:`\mathbf{g}`).
         """
+        embed = self._embed if table is None else partial(self._propagate_class_table, table)
         if groups is None:
-            return self._embed(*maps, rows, used, history), torch.arange(rows.numel(), device=rows.device)
+            return embed(*maps, rows, used, history), torch.arange(rows.numel(), device=rows.device)
         N = maps[0].shape[1]
         first, inverse = groups
         U = first.numel()
@@ -159,7 +165,13 @@ class FastGCNPolicyNet(GCNPolicyNet):
         ids = need.nonzero().squeeze(-1)
         pos = torch.zeros(U * N, dtype=torch.long, device=rows.device).index_put_(
             (ids,), torch.arange(ids.numel(), device=rows.device))
-        return self._embed(*maps, ids, None), pos[shared]
+        return embed(*maps, ids, None), pos[shared]
+
+    def _propagate_class_table(self, table: Tensor, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor,
+                               rows: Tensor, used: Tensor | None, history: Tensor | None = None) -> Tensor:
+        r""":math:`\hat{\mathbf{A}}_n (\mathrm{table}[c])` ``[len(rows), m]`` at the flat nodes ``rows`` of maps ``[B, N]``."""
+        tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, node_class.shape[1])
+        return self._propagate_table(table, node_class.reshape(-1), tgt, src, w, self_w, rows, used)
 
     def _embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None,
                used: Tensor | None, history: Tensor | None = None) -> Tensor:
@@ -298,10 +310,16 @@ class FastGCNPolicyNet(GCNPolicyNet):
         # shared by the rows (targets) that need it, the target half once per row
         node_part, target_part = x @ first.weight[:, :F].T, (zt @ first.weight[:, F:].T + first.bias)[:, None]
         index = index.view(B, width)
-        if B > 1 and torch.equal(index, index[:1].expand_as(index)):  # every row needs the same nodes: broadcast
+        shared = B > 1 and torch.equal(index, index[:1].expand_as(index))  # every row needs the same nodes
+        if shared:  # broadcast
             hid = node_part[index[0]][None] + target_part
         else:
             hid = node_part.index_select(0, index.reshape(-1)).view(*index.shape, -1) + target_part
+        if self.target_similarity is not None:  # + W_s s_i, g = A_n Y V once per distinct (map, node) like x
+            sim = self.target_similarity
+            g = self._embed_grouped(maps, groups, rows, used.reshape(-1), table=sim.node_table(self.class_vectors))[0]
+            g = g[index[0]] if shared else g.index_select(0, index.reshape(-1)).view(B, width, -1)  # index: as for x
+            hid = hid + sim.lin(sim.combine(g, sim.target_vectors(self.class_vectors, target)))
         rows_shape = hid.shape[:-1]
         hid = self._head(hid.reshape(-1, hid.shape[-1]))
         logits = torch.zeros(B, N + 1, dtype=hid.dtype, device=hid.device)  # column N collects unused slots

@@ -57,8 +57,9 @@ from torch import Tensor, nn
 from keys_rl.conf import group_defaults
 from keys_rl.envs.history import NUM_HISTORY_FEATURES
 from keys_rl.errors import ConfigError
+from keys_rl.nn.similarity import TargetSimilarity
 
-__all__ = ["GCNLayer", "GCNPolicyNet", "gcn_norm"]
+__all__ = ["GCNLayer", "GCNPolicyNet", "gcn_norm", "gcn_propagate"]
 
 
 def gcn_norm(edge_index: Tensor, edge_mask: Tensor, num_nodes: int, *, padded: bool = False
@@ -120,6 +121,25 @@ def gcn_norm(edge_index: Tensor, edge_mask: Tensor, num_nodes: int, *, padded: b
     return torch.cat([v, u]), torch.cat([u, v]), torch.cat([w, w]), inv_sqrt.square()
 
 
+def gcn_propagate(h: Tensor, edge_index: Tensor, edge_mask: Tensor) -> Tensor:
+    r""":math:`\hat{\mathbf{D}}^{-1/2}\hat{\mathbf{A}}\hat{\mathbf{D}}^{-1/2}\mathbf{H}` of node features ``h [B, N, F]``.
+
+    The propagation of :class:`GCNLayer` without its weights (:func:`gcn_norm` with ``padded``, so it
+    works under ``torch.vmap``).
+
+    Example:
+        >>> import torch
+        >>> h = torch.tensor([[[1.0], [0.0], [4.0]]])  # nodes 0 - 1 joined, node 2 isolated
+        >>> gcn_propagate(h, torch.tensor([[[0], [1]]]), torch.tensor([[True]])).flatten().tolist()
+        [0.5, 0.5, 4.0]
+    """
+    B, N, F = h.shape
+    target, source, weight, self_weight = gcn_norm(edge_index, edge_mask, N, padded=True)
+    h = h.reshape(B * N, F)  # one row per flat node
+    out = (h * self_weight[:, None]).index_add(0, target, h[source] * weight[:, None])  # sum over j of A_ij h_j
+    return out.view(B, N, F)
+
+
 class GCNLayer(nn.Module):
     r"""One Kipf graph convolution on a padded batch of undirected maps (PyG's ``GCNConv``).
 
@@ -166,11 +186,7 @@ class GCNLayer(nn.Module):
         nn.init.zeros_(self.bias)
 
     def forward(self, x: Tensor, edge_index: Tensor, edge_mask: Tensor) -> Tensor:
-        B, N, _ = x.shape
-        target, source, weight, self_weight = gcn_norm(edge_index, edge_mask, N, padded=True)  # works under vmap
-        h = self.lin(x).reshape(B * N, self.out_channels)  # X Theta, one row per flat node
-        out = (h * self_weight[:, None]).index_add(0, target, h[source] * weight[:, None])  # sum over j of A_ij h_j
-        return out.view(B, N, self.out_channels) + self.bias
+        return gcn_propagate(self.lin(x), edge_index, edge_mask) + self.bias  # A_n (X Theta) + b
 
     def extra_repr(self) -> str:
         return f"{self.in_channels}, {self.out_channels}"
@@ -224,6 +240,10 @@ class GCNPolicyNet(ClassTablePolicy):
             (:class:`~keys_rl.envs.history.HistoryFeatures`: visited, checked, distance), concatenated
             to the word vectors, :math:`[\mathbf{Y} \,\|\, \mathbf{H}]`; the target's own features
             are zero there. The logits then change within an episode (the network runs every step).
+        similarity: ``False`` (the paper), ``"cosine"`` or ``"bilinear"``: also feed the MLP's first layer
+            the target-landmark similarity feature :math:`\mathbf{W}_s \mathbf{s}_i`
+            (:mod:`keys_rl.nn.similarity`), held by :attr:`target_similarity` (``None`` when off).
+        similarity_rank: the rank :math:`r` of ``"bilinear"``.
 
     Shapes:
         - **node_class:** ``[*, N]`` int64 class ids
@@ -254,6 +274,8 @@ class GCNPolicyNet(ClassTablePolicy):
         target_bias: bool = False,
         target_blind: bool = False,
         history: bool = False,
+        similarity: str | bool = False,
+        similarity_rank: int = 8,
     ):
         super().__init__()
         gcn_channels, mlp_channels = list(gcn_channels), list(mlp_channels)
@@ -267,6 +289,11 @@ class GCNPolicyNet(ClassTablePolicy):
         dims = [class_vectors.shape[1] + (NUM_HISTORY_FEATURES if self.history else 0), *gcn_channels]
         self.convs = nn.ModuleList(GCNLayer(a, b) for a, b in zip(dims[:-1], dims[1:]))
         self.mlp = self._mlp_head(gcn_channels[-1], mlp_channels)
+        if similarity and self.history:
+            raise ConfigError("model.similarity", similarity, "false with model.history=true (not implemented together)",
+                              "drop one of model.similarity and model.history")
+        self.target_similarity = (TargetSimilarity(str(similarity), class_vectors.shape[1], similarity_rank,
+                                                   self.mlp[0].out_features) if similarity else None)
 
     def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, history: Tensor | None = None
               ) -> Tensor:
@@ -303,14 +330,26 @@ class GCNPolicyNet(ClassTablePolicy):
         z = self.embed(node_class.reshape(-1, N), edge_index.reshape(-1, 2, E), edge_mask.reshape(-1, E),
                        None if history is None else history.reshape(-1, N, history.shape[-1]))
         z_target = self.embed_target(target.reshape(-1))[:, None].expand_as(z)
-        h = torch.cat([z, z_target], -1)  # [z_i || z_target] for every node: [B, N, 2F]
-        for k, layer in enumerate(self.mlp):
-            h = layer(h if k == 0 else torch.relu(h))
+        h = self.mlp[0](torch.cat([z, z_target], -1))  # f1([z_i || z_target]) for every node: [B, N, H]
+        if self.target_similarity is not None:  # + W_s s_i
+            s = self.similarity_features(node_class.reshape(-1, N), edge_index.reshape(-1, 2, E),
+                                         edge_mask.reshape(-1, E), target.reshape(-1))
+            h = h + self.target_similarity.lin(s)
+        for layer in self.mlp[1:]:
+            h = layer(torch.relu(h))
         return h.view(*batch, N)
+
+    def similarity_features(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor
+                            ) -> Tensor:
+        r"""The similarity feature :math:`\mathbf{s}_i` ``[B, N, k]`` of maps ``[B, N]`` and targets ``[B]``."""
+        sim = self.target_similarity
+        g = gcn_propagate(sim.node_table(self.class_vectors)[node_class], edge_index, edge_mask)  # A_n Y V
+        return sim.combine(g, sim.target_vectors(self.class_vectors, target))
 
     def extra_repr(self) -> str:
         blind = ", target_blind=True" if self.target_blind else ""
         blind += ", history=True" if self.history else ""
+        blind += f", similarity={self.target_similarity.mode}" if self.target_similarity is not None else ""
         return f"classes={self.num_classes}, dim={self.embedding_dim}, target_bias={self.target_bias}{blind}"
 
     @classmethod
@@ -321,4 +360,5 @@ class GCNPolicyNet(ClassTablePolicy):
             raise ConfigError("model.name", cfg["name"], "'gcn' (the only network keys_rl ships)", "model=gcn")
         return cls(class_vectors, gcn_channels=list(cfg["gcn_channels"]), mlp_channels=list(cfg["mlp_channels"]),
                    target_bias=bool(cfg["target_bias"]), target_blind=bool(cfg["target_blind"]),
-                   history=bool(cfg.get("history", False)))
+                   history=bool(cfg.get("history", False)), similarity=cfg["similarity"] or False,
+                   similarity_rank=cfg["similarity_rank"])

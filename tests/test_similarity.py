@@ -1,0 +1,92 @@
+"""The target-landmark similarity option (model.similarity): the fast path gives the reference's logits and
+gradients, the feature is what its formula says, checkpoints record the option and refuse a mismatch."""
+
+import pytest
+import torch
+from test_fast_gcn import maps_of
+from test_shared_maps import obs
+
+from keys_rl import keys as K
+from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
+from keys_rl.conf import group_defaults
+from keys_rl.errors import ConfigError
+from keys_rl.nn import FastGCNPolicyNet, GCNPolicyNet, build_actor, policy_net
+from keys_rl.world import Ontology
+
+ONTO = Ontology.load("paper")
+
+
+@pytest.mark.parametrize("kind", ["mixed", "fixed", "distinct"])
+@pytest.mark.parametrize("mode,channels", [("cosine", [64]), ("bilinear", [64]), ("bilinear", [16, 8])])
+def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind, mode, channels):
+    td = maps_of(kind, tiny_world)
+    B, N = td[K.NODE_CLASS].shape
+    g = torch.Generator().manual_seed(len(kind) + len(mode))
+    ref = GCNPolicyNet(vectors, channels, similarity=mode, similarity_rank=4)
+    for p in ref.target_similarity.parameters():  # larger weights than the init, so the feature moves the logits
+        p.data.normal_(generator=g)
+    fast = FastGCNPolicyNet(vectors, channels, similarity=mode, similarity_rank=4)
+    fast.load_state_dict(ref.state_dict())
+    target = td[K.TARGET].clone()
+    target[1::3] = torch.randint(1, len(vectors), (len(target[1::3]),), generator=g)
+    mask = torch.rand(B, N, generator=g) < 0.4
+    mask[:, 0] = True
+    done = torch.zeros(B, 1, dtype=torch.bool)
+    done[1] = True
+    use = mask & ~done
+    want, got = ref(*obs(td), target, mask, done), fast(*obs(td), target, mask, done)
+    torch.testing.assert_close(got[use], want[use], atol=1e-5, rtol=1e-5)
+    plain = GCNPolicyNet(vectors, channels)  # the same weights without the feature give other logits
+    plain.load_state_dict({k: v for k, v in ref.state_dict().items() if not k.startswith("target_similarity")})
+    assert not torch.allclose(plain(*obs(td), target, mask)[use], want[use], atol=1e-3)
+    weight = torch.randn(B, N, generator=g)
+    grads = []
+    for net, out in ((ref, want), (fast, got)):
+        (out * weight)[use].sum().backward()
+        grads.append({k: p.grad for k, p in net.named_parameters()})
+    for k in grads[0]:
+        torch.testing.assert_close(grads[1][k], grads[0][k], atol=1e-5, rtol=1e-4)
+    assert all(grads[0][k].abs().sum() > 0 for k in grads[0] if k.startswith("target_similarity"))
+
+
+def test_cosine_feature_is_the_propagated_cosine(tiny_world, vectors):
+    """s_i = sum_j A_n,ij cos(y_target, y_j): checked against a dense normalised adjacency built by hand."""
+    td = maps_of("distinct", tiny_world)
+    node_class, edge_index, edge_mask = obs(td)
+    net = GCNPolicyNet(vectors, similarity="cosine")
+    target = td[K.TARGET]
+    s = net.similarity_features(node_class, edge_index, edge_mask, target)
+    for b in range(node_class.shape[0]):
+        N = node_class.shape[1]
+        A = torch.eye(N)
+        e = edge_index[b][:, edge_mask[b]]
+        A[e[0], e[1]] = A[e[1], e[0]] = 1.0
+        d = A.sum(1).rsqrt()
+        cos = torch.nn.functional.cosine_similarity(vectors[node_class[b]], vectors[target[b]][None], dim=-1)
+        torch.testing.assert_close(s[b, :, 0], (d[:, None] * A * d[None]) @ cos, atol=1e-5, rtol=1e-5)
+    assert s[..., 0].abs().max() > 0.1
+
+
+def test_option_is_off_by_default_and_checked():
+    assert group_defaults("model", "gcn")["similarity"] is False
+    assert policy_net(build_actor({}, None, ONTO)).target_similarity is None
+    with pytest.raises(ConfigError, match="model.similarity='dot'.*cosine, bilinear"):
+        build_actor({"similarity": "dot"}, None, ONTO)
+    with pytest.raises(ConfigError, match="model.similarity_rank=0"):
+        build_actor({"similarity": "bilinear", "similarity_rank": 0}, None, ONTO)
+    with pytest.raises(ConfigError, match="model.history"):
+        build_actor({"similarity": "cosine", "history": True}, None, ONTO)
+
+
+def test_similarity_is_an_architecture_field_of_checkpoints(tmp_path):
+    cfg = {"similarity": "bilinear", "similarity_rank": 4}
+    actor = build_actor(cfg, None, ONTO)
+    path = save_checkpoint(tmp_path / "sim.pt", actor, model_cfg=cfg, vocab_cfg=None, ontology=ONTO)
+    assert load_checkpoint(path)["model"]["similarity"] == "bilinear"
+    restored = policy_net(load_policy(path))
+    assert restored.target_similarity.mode == "bilinear" and restored.target_similarity.lin.in_features == 4
+    with pytest.raises(CheckpointMismatchError, match=r"model\.similarity.*bilinear.*False"):
+        load_weights(build_actor({}, None, ONTO), path, model_cfg={})
+    with pytest.raises(CheckpointMismatchError, match=r"model\.similarity_rank"):
+        load_weights(build_actor({**cfg, "similarity_rank": 2}, None, ONTO), path,
+                     model_cfg={**cfg, "similarity_rank": 2})
