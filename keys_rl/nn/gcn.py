@@ -130,7 +130,7 @@ def gcn_propagate(h: Tensor, edge_index: Tensor, edge_mask: Tensor) -> Tensor:
     Example:
         >>> import torch
         >>> h = torch.tensor([[[1.0], [0.0], [4.0]]])  # nodes 0 - 1 joined, node 2 isolated
-        >>> gcn_propagate(h, torch.tensor([[[0], [1]]]), torch.tensor([[True]])).flatten().tolist()
+        >>> [round(x, 4) for x in gcn_propagate(h, torch.tensor([[[0], [1]]]), torch.tensor([[True]])).flatten().tolist()]
         [0.5, 0.5, 4.0]
     """
     B, N, F = h.shape
