@@ -6,3 +6,4 @@ mlp_channels: [64, 32]  # hidden sizes after the concatenation (paper: 64, 32); 
 target_bias: false      # add the GCN bias to the target embedding (paper formula: no bias)
 target_blind: false     # true: zero the target embedding (the target-blind control, variant=target_blind)
 history: false          # true: also read the env's history features (env.history=true): the network runs every step
+history_gate: false     # with history: zero the word vector of every checked landmark (it holds no target; keys_rl/nn/gcn.py)

@@ -47,7 +47,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from keys_rl.nn.gcn import GCNPolicyNet, gcn_norm
+from keys_rl.nn.gcn import CHECKED, GCNPolicyNet, gcn_norm
 from keys_rl.nn.history_delta import history_messages
 from keys_rl.nn.shared_maps import layout_groups, under_vmap
 
@@ -177,8 +177,7 @@ class FastGCNPolicyNet(GCNPolicyNet):
                 x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
                 if history is not None:  # None: the memoryless embedding (history 0), see _history_logits
                     hist = self._checked_history(history, (B, N)).reshape(B * N, -1)
-                    x = x + self._propagate_sparse(hist, conv.lin.weight[:, d:], tgt, src, w, self_w, out_rows,
-                                                   out_used)
+                    x = x + self._propagate_sparse(hist, (cls, h), tgt, src, w, self_w, out_rows, out_used)
             elif k == 0:  # node features are rows of the class table: aggregate per class, then multiply
                 h = conv.lin(self.class_vectors)  # [C, F]
                 x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
@@ -217,13 +216,23 @@ class FastGCNPolicyNet(GCNPolicyNet):
         own = x if rows is None else x.index_select(0, rows)
         return (own * sw[:, None]).index_add(0, t, x.index_select(0, s) * ww[:, None])
 
-    def _propagate_sparse(self, values, weight, tgt, src, w, self_w, rows, used):
-        """:meth:`_propagate_edges` of ``values @ weight.T`` (``values [B N, f]``), reading only the nonzero rows of
-        ``values`` (the history features: a few visited poses and checked landmarks per map)."""
+    def _history_term(self, hist: Tensor, cls: Tensor, table: Tensor) -> Tensor:
+        r"""The first layer's input term of some nodes' history rows ``hist [S, 3]`` (classes ``cls [S]``):
+        :math:`\mathbf{h}_j \boldsymbol{\Theta}_H`, minus :math:`c_j \mathbf{y}_j \boldsymbol{\Theta}_Y` with
+        ``history_gate`` (``table [C, F]`` is :math:`\mathbf{Y}_C \boldsymbol{\Theta}_Y`)."""
+        out = hist @ self.convs[0].lin.weight[:, self.embedding_dim:].T
+        if self.history_gate:
+            out = out - hist[:, CHECKED, None] * table.index_select(0, cls)
+        return out
+
+    def _propagate_sparse(self, values, gate, tgt, src, w, self_w, rows, used):
+        """:meth:`_propagate_edges` of the history term (:meth:`_history_term`) of ``values [B N, f]``, reading only
+        the nonzero rows of ``values`` (the history features: a few visited poses and checked landmarks per map);
+        ``gate``: the ``(cls [B N], table [C, F])`` it reads."""
         t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, values.shape[0])
         nonzero = values.ne(0).any(-1)
         ids = nonzero.nonzero().squeeze(-1)
-        h = values.index_select(0, ids) @ weight.T  # [S, out]
+        h = self._history_term(values.index_select(0, ids), gate[0].index_select(0, ids), gate[1])  # [S, out]
         pos = torch.full((values.shape[0],), -1, dtype=torch.long, device=values.device).index_put_(
             (ids,), torch.arange(ids.numel(), device=values.device))
         own_pos = pos if rows is None else pos.index_select(0, rows)
@@ -333,11 +342,12 @@ class FastGCNPolicyNet(GCNPolicyNet):
             return logits
         ids, slot = torch.unique(to, return_inverse=True)  # the nodes whose logit the history changes
         conv, d = self.convs[0], self.embedding_dim
-        values = history.reshape(B * N, -1).index_select(0, entry) @ conv.lin.weight[:, d:].T  # [S, F]
+        table = self.class_vectors @ conv.lin.weight[:, :d].T
+        entry_cls = unique[0].reshape(-1).index_select(0, inverse[entry // N] * N + entry % N)
+        values = self._history_term(history.reshape(B * N, -1).index_select(0, entry), entry_cls, table)  # [S, F]
         x = torch.zeros(ids.numel(), values.shape[1], dtype=values.dtype, device=values.device).index_add(
             0, slot, values.index_select(0, frm) * weight[:, None])
         shared, back = torch.unique(inverse[ids // N] * N + ids % N, return_inverse=True)
-        table = self.class_vectors @ conv.lin.weight[:, :d].T
         x = x + self._propagate_table(table, unique[0].reshape(-1), tgt, src, w, self_w, shared, None)[back]
         z = torch.relu(x + conv.bias)
         lin, F = self.mlp[0], z.shape[-1]

@@ -55,10 +55,12 @@ import torch
 from torch import Tensor, nn
 
 from keys_rl.conf import group_defaults
-from keys_rl.envs.history import NUM_HISTORY_FEATURES
+from keys_rl.envs.history import HISTORY_FEATURES, NUM_HISTORY_FEATURES
 from keys_rl.errors import ConfigError
 
 __all__ = ["GCNLayer", "GCNPolicyNet", "gcn_norm"]
+
+CHECKED = HISTORY_FEATURES.index("checked")  # the history column history_gate reads
 
 
 def gcn_norm(edge_index: Tensor, edge_mask: Tensor, num_nodes: int, *, padded: bool = False
@@ -224,6 +226,11 @@ class GCNPolicyNet(ClassTablePolicy):
             (:class:`~keys_rl.envs.history.HistoryFeatures`: visited, checked, distance), concatenated
             to the word vectors, :math:`[\mathbf{Y} \,\|\, \mathbf{H}]`; the target's own features
             are zero there. The logits then change within an episode (the network runs every step).
+        history_gate: with ``history``, also zero the word vector of every *checked* landmark (seen from a
+            visited pose, so it holds no target): :math:`[(1 - \mathbf{c}) \odot \mathbf{Y} \,\|\, \mathbf{H}]`
+            with :math:`\mathbf{c}` the ``checked`` column. The GCN then sees the map without the ruled-out
+            landmarks, the structure of the exact posterior (``oracle``); the concatenation alone can only add a
+            class-independent shift per checked landmark. Same parameters as ``history`` alone.
 
     Shapes:
         - **node_class:** ``[*, N]`` int64 class ids
@@ -254,6 +261,7 @@ class GCNPolicyNet(ClassTablePolicy):
         target_bias: bool = False,
         target_blind: bool = False,
         history: bool = False,
+        history_gate: bool = False,
     ):
         super().__init__()
         gcn_channels, mlp_channels = list(gcn_channels), list(mlp_channels)
@@ -264,6 +272,10 @@ class GCNPolicyNet(ClassTablePolicy):
         self._set_class_table(class_vectors)
         self.gcn_channels, self.mlp_channels, self.target_bias = gcn_channels, mlp_channels, bool(target_bias)
         self.target_blind, self.history = bool(target_blind), bool(history)
+        if history_gate and not history:
+            raise ConfigError("model.history_gate", history_gate, "false without model.history=true (it gates the "
+                              "word vectors by the history's checked column)", "model.history=true model.history_gate=true")
+        self.history_gate = bool(history_gate)
         dims = [class_vectors.shape[1] + (NUM_HISTORY_FEATURES if self.history else 0), *gcn_channels]
         self.convs = nn.ModuleList(GCNLayer(a, b) for a, b in zip(dims[:-1], dims[1:]))
         self.mlp = self._mlp_head(gcn_channels[-1], mlp_channels)
@@ -273,7 +285,10 @@ class GCNPolicyNet(ClassTablePolicy):
         r"""The GCN embeddings :math:`\mathbf{Z}` ``[B, N, F]`` (after the last ReLU) of maps ``[B, N]``."""
         x = self.class_vectors[node_class]  # Y: the word vector of every node's class
         if self.history:
-            x = torch.cat([x, self._checked_history(history, node_class.shape)], -1)  # [Y || H]
+            h = self._checked_history(history, node_class.shape)
+            if self.history_gate:  # a checked landmark holds no target: (1 - c) Y
+                x = x * (1 - h[..., CHECKED, None])
+            x = torch.cat([x, h], -1)  # [Y || H]
         for conv in self.convs:
             x = torch.relu(conv(x, edge_index, edge_mask))
         return x
@@ -311,6 +326,7 @@ class GCNPolicyNet(ClassTablePolicy):
     def extra_repr(self) -> str:
         blind = ", target_blind=True" if self.target_blind else ""
         blind += ", history=True" if self.history else ""
+        blind += ", history_gate=True" if self.history_gate else ""
         return f"classes={self.num_classes}, dim={self.embedding_dim}, target_bias={self.target_bias}{blind}"
 
     @classmethod
@@ -321,4 +337,4 @@ class GCNPolicyNet(ClassTablePolicy):
             raise ConfigError("model.name", cfg["name"], "'gcn' (the only network keys_rl ships)", "model=gcn")
         return cls(class_vectors, gcn_channels=list(cfg["gcn_channels"]), mlp_channels=list(cfg["mlp_channels"]),
                    target_bias=bool(cfg["target_bias"]), target_blind=bool(cfg["target_blind"]),
-                   history=bool(cfg.get("history", False)))
+                   history=bool(cfg.get("history", False)), history_gate=bool(cfg.get("history_gate", False)))
