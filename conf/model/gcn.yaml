@@ -8,3 +8,4 @@ target_blind: false     # true: zero the target embedding (the target-blind cont
 history: false          # true: also read the env's history features (env.history=true): the network runs every step
 similarity: false       # cosine | bilinear: also feed the MLP the target-landmark word-vector similarity (keys_rl/nn/similarity.py)
 similarity_rank: 8      # rank of the learned bilinear similarity (model.similarity=bilinear)
+history_gate: false     # with history: zero the word vector of every checked landmark (it holds no target; keys_rl/nn/gcn.py)
