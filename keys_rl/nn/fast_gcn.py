@@ -249,7 +249,7 @@ class FastGCNPolicyNet(GCNPolicyNet):
             (ids,), torch.arange(ids.numel(), device=values.device))
         own_pos = pos if rows is None else pos.index_select(0, rows)
         keep_own = own_pos >= 0
-        out = torch.zeros(own_pos.numel(), weight.shape[0], dtype=h.dtype, device=h.device)
+        out = torch.zeros(own_pos.numel(), h.shape[1], dtype=h.dtype, device=h.device)
         own = keep_own.nonzero().squeeze(-1)
         out = out.index_put((own,), h.index_select(0, own_pos[own]) * sw[own, None])
         keep = nonzero.index_select(0, s)
