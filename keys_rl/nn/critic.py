@@ -30,6 +30,7 @@ and the GCN trunk is small, so the copy costs one more propagation of each disti
 from __future__ import annotations
 
 import copy
+import inspect
 from collections.abc import Mapping
 
 import torch
@@ -89,11 +90,7 @@ class GCNValueNet(nn.Module):
         E = edge_mask.shape[-1]
         maps = (node_class.reshape(-1, N), edge_index.reshape(-1, 2, E), edge_mask.reshape(-1, E))
         B = maps[0].shape[0]
-        groups = layout_groups(*maps)
-        if groups is None or groups[0].numel() > self.max_shared_maps:
-            z, inverse = self.trunk.embed(*maps), torch.arange(B, device=node_class.device)  # [B, N, F]
-        else:
-            z, inverse = self.trunk.embed(*(t[groups[0]] for t in maps)), groups[1]  # [U, N, F], row b: map inverse[b]
+        z, inverse = self._embed(maps)
         z_target = self.trunk.embed_target(target.reshape(-1))  # [B, F]
         mask = action_mask.reshape(B, N)
         open_ = mask | ~mask.any(-1, keepdim=True)  # a row without allowed nodes (never from the env) attends to all
@@ -101,6 +98,31 @@ class GCNValueNet(nn.Module):
         uniform = mask / mask.sum(-1, keepdim=True).clamp_min(1)
         pooled = [self._pool(z, inverse, w) for w in (attend, uniform)]
         return self.head(torch.cat([*pooled, z_target], -1)).view(*batch, 1)
+
+    def _embed(self, maps: tuple[Tensor, Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+        """``(z [U, N, F], inverse [B])``: the trunk's embeddings of the maps, row ``b`` reading ``z[inverse[b]]``.
+
+        The maps are grouped here once (:func:`layout_groups`); a trunk that shares maps
+        itself (its ``embed`` takes ``dedup``) is told they are already distinct, so it does
+        not search them again. With more than :attr:`max_shared_maps` distinct maps every
+        row gets its own copy of its map's embedding (``U == B``).
+        """
+        B = maps[0].shape[0]
+        rows = torch.arange(B, device=maps[0].device)
+        groups = layout_groups(*maps)
+        if groups is None:
+            return self.trunk.embed(*maps, **self._distinct), rows  # [B, N, F]
+        first, inverse = groups
+        if first.numel() <= self.max_shared_maps:
+            return self.trunk.embed(*(t[first] for t in maps), **self._distinct), inverse  # [U, N, F]
+        if self._distinct:  # the trunk's own sharing, done with the groups found above
+            return self.trunk.embed(*(t[first] for t in maps), **self._distinct).index_select(0, inverse), rows
+        return self.trunk.embed(*maps), rows
+
+    @property
+    def _distinct(self) -> dict:
+        """``embed``'s keyword saying the maps are distinct, for a trunk that shares maps itself (else none)."""
+        return {"dedup": False} if "dedup" in inspect.signature(self.trunk.embed).parameters else {}
 
     @staticmethod
     def _rows(z: Tensor, inverse: Tensor, vectors: Tensor) -> Tensor:

@@ -222,15 +222,20 @@ class PyGPolicyNet(ClassTablePolicy):
             out = out.index_put((ids,), x_dict[name])
         return out
 
-    def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> Tensor:
-        r"""The node embeddings :math:`\mathbf{Z}` ``[B, N, channels]`` of padded maps ``[B, N]``."""
-        h, inverse = self._embed_distinct(node_class, edge_index, edge_mask)
+    def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, dedup: bool = True) -> Tensor:
+        r"""The node embeddings :math:`\mathbf{Z}` ``[B, N, channels]`` of padded maps ``[B, N]``.
+
+        ``dedup``: propagate rows holding the same map once (False: every row on its own,
+        for maps already known to be distinct).
+        """
+        h, inverse = self._embed_distinct(node_class, edge_index, edge_mask, dedup)
         return h.view(-1, node_class.shape[1], h.shape[1])[inverse]
 
-    def _embed_distinct(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> tuple[Tensor, Tensor]:
+    def _embed_distinct(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, dedup: bool = True
+                        ) -> tuple[Tensor, Tensor]:
         """``(h [U N, channels], inverse [B])``: the ``U`` distinct maps propagated once each; row ``b`` holds map
         ``inverse[b]``."""
-        groups = layout_groups(node_class, edge_index, edge_mask)
+        groups = layout_groups(node_class, edge_index, edge_mask) if dedup else None
         if groups is None:
             groups = (torch.arange(node_class.shape[0], device=node_class.device),) * 2
         first, inverse = groups
