@@ -78,23 +78,21 @@ def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None):
         vectors: the vector file the checkpoint was trained with, if it moved (only classes
             new to the checkpoint read it).
     """
-    actor = load_policy(path, device=device)
-    if ontology is None:
-        return actor
-    return _with_classes(actor, as_ontology(ontology).classes, vectors, f"ontology {as_ontology(ontology).name!r}")
+    return _with_ontology(load_policy(path, device=device), ontology, vectors)
 
 
 def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vectors=None, world=None):
     """A policy module from a baseline name, a checkpoint path, or a module (returned as is).
 
-    ``ontology`` and ``vectors`` are handed to :func:`load_policy_checkpoint` (class table matched by name);
-    ``ontology`` with ``world`` (the env's world config) to :func:`~keys_rl.baselines.make_baseline` (``oracle_prior``).
+    A learned policy (from a checkpoint or passed in) gets its class table matched to ``ontology`` by name,
+    once (:func:`load_policy_checkpoint`, with ``vectors``); ``ontology`` with ``world`` (the env's world
+    config) goes to :func:`~keys_rl.baselines.make_baseline` (``oracle_prior``).
 
     Returns:
         ``(module, name)``.
     """
     if not isinstance(policy, (str, Path)):
-        return policy, getattr(policy, "name", None) or type(policy).__name__
+        return _with_ontology(policy, ontology, vectors), getattr(policy, "name", None) or type(policy).__name__
     text = str(policy)
     if text in BASELINES:
         return make_baseline(text, seed=seed, ontology=ontology, world=world), text
@@ -169,7 +167,6 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     onto = as_ontology(env_cfg["ontology"])
     module, name = resolve_policy(policy, seed=seed, device=device, ontology=onto, vectors=vectors,
                                   world=env_cfg["world"])
-    module = _with_classes(module, onto.classes, vectors, f"ontology {onto.name!r}")  # (an actor passed in)
     env, smap = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
                           fresh_layouts=fresh_layouts, path=path, map_=map, allow_extra_classes=allow_extra_classes)
     if smap is not None and smap.extra_classes:
@@ -311,6 +308,14 @@ def new_class_note(metrics: dict) -> str | None:
         return None
     return (f"note: classes new to the checkpoint, embedded with its own vocabulary (known classes keep their "
             f"stored vectors): {metrics['new_classes']}.")
+
+
+def _with_ontology(module, ontology, vectors):
+    """:func:`_with_classes` for the classes of ``ontology`` (``module`` as is when ``ontology`` is None)."""
+    if ontology is None:
+        return module
+    onto = as_ontology(ontology)
+    return _with_classes(module, onto.classes, vectors, f"ontology {onto.name!r}")
 
 
 def _with_classes(module, classes, vectors, what: str):

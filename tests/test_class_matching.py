@@ -131,6 +131,22 @@ def test_baselines_and_the_training_ontology_report_no_new_classes(tiny_world, c
     assert "new_classes" not in evaluate("oracle", cfg, "unseen_classes", 20, batch_size=20, progress=False)
 
 
+@pytest.mark.parametrize("given", ["path", "actor"])
+def test_evaluate_matches_the_class_table_once(tiny_world, ckpt, monkeypatch, given):
+    """A checkpoint path or an actor passed in: one match to the env's ontology (it was matched twice)."""
+    from keys_rl import evaluate as evaluate_module
+
+    calls = []
+    monkeypatch.setattr(evaluate_module, "match_policy_classes",
+                        lambda policy, classes, vocab=None: calls.append(len(classes)) or match_policy_classes(
+                            policy, classes, vocab))
+    cfg = OmegaConf.load(ROOT / "conf" / "env" / "paper.yaml")
+    cfg.world, cfg.ontology = OmegaConf.merge(cfg.world, tiny_world), str(MINE)
+    m = evaluate(str(ckpt) if given == "path" else load_policy(ckpt), cfg, "unseen_classes", 20, batch_size=20,
+                 progress=False)
+    assert calls == [len(Ontology.load(MINE).classes)] and "passport" in m["new_classes"]
+
+
 def test_a_class_without_a_vector_is_refused_by_name(tiny_world, ckpt, tmp_path):
     d = _paper_dict()
     d["rooms"]["office"].append("zorblaxshelf")
