@@ -63,7 +63,7 @@ import torch
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES
-from keys_rl.checkpoint import load_checkpoint, load_policy, match_policy_classes
+from keys_rl.checkpoint import load_policy, match_policy_classes
 from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import policy_net
@@ -170,9 +170,9 @@ def _learned(policy, ontology):
     """``(actor, description, ontology)`` for a learned policy (a checkpoint: its own ontology unless one is given)."""
     if isinstance(policy, (str, Path)):
         path = Path(policy).expanduser()
-        payload = load_checkpoint(path)
-        onto = as_ontology(ontology) if ontology is not None else _payload_ontology(payload, path)
-        return load_policy(path), str(policy), onto
+        actor = load_policy(path)  # the file read once: its metadata (actor.checkpoint) names the ontology
+        onto = as_ontology(ontology) if ontology is not None else _payload_ontology(actor.checkpoint, path)
+        return actor, str(policy), onto
     try:
         policy_net(policy)
     except (TypeError, AttributeError):
@@ -293,9 +293,8 @@ def plausibility_of(map, policy=DEFAULT_CHECKPOINT, *, env_id: int = 0, ontology
     """
     onto = as_ontology(ontology)
     if isinstance(policy, (str, Path)) and policy not in BASELINES:
-        payload = load_checkpoint(policy)
-        onto = onto if ontology is not None else _payload_ontology(payload, policy)
-        policy = match_policy_classes(load_policy(Path(policy).expanduser()), onto.classes, vocab)
+        actor, _, onto = _learned(policy, ontology)
+        policy = match_policy_classes(actor, onto.classes, vocab)
     smap = _load(map, onto, False)
     return plausibility(smap, onto, lambda t: query(smap, t, policy, env_id=env_id, ontology=onto, vocab=vocab).order())
 

@@ -77,6 +77,17 @@ def test_oracle_is_always_plausible_and_learned_rankings_are_query_orders(onto):
         assert row["hits"]["1"] == bool(plausible_poses(m, onto, t)[order[0]])
 
 
+def test_a_checkpoint_is_read_once_per_call(monkeypatch):
+    """plausibility_of and query read the checkpoint file once (plausibility_of read it twice)."""
+    reads = []
+    real = torch.load
+    monkeypatch.setattr(torch, "load", lambda *a, **kw: reads.append(a[0]) or real(*a, **kw))
+    plausibility_of(APARTMENT, DEFAULT_CHECKPOINT)
+    assert len(reads) == 1
+    query(APARTMENT, "keys", DEFAULT_CHECKPOINT)
+    assert len(reads) == 2
+
+
 def test_shipped_generalist_answers_plausibly_on_the_apartment():
     """The shipped checkpoint (never trained on this map) keeps the figures of docs/real_maps_slam.md:
     every training target's first pose is plausible; 13 of 18 unseen classes (the aim of 0.8 is not met)."""
