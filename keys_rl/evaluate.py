@@ -61,9 +61,10 @@ from keys_rl.jsonio import plain
 from keys_rl.result_cache import cached_result
 from keys_rl.nn import POLICY_NETS, EpisodeParamsCache, reads_history
 from keys_rl.runtime import configure_process
+from keys_rl.train_utils import VOLATILE
 from keys_rl.world import SemanticMap, as_ontology, load_map
 
-__all__ = ["episode_cached", "evaluate", "evaluate_run", "extra_class_note", "load_policy_checkpoint", "main",
+__all__ = ["baseline_spec", "episode_cached", "evaluate", "evaluate_run", "extra_class_note", "load_policy_checkpoint", "main",
            "needs_privileged", "new_class_note", "resolve_policy"]
 
 
@@ -210,9 +211,7 @@ def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
             key = (baseline, env_set, int(cfg.env.id))  # agents of a stack differ only in seed and env id
             if key not in baseline_cache:  # also across the jobs of a sweep with eval.baseline_cache (a folder)
                 torch.manual_seed(ev.seed)
-                spec = {"baseline": baseline, "env": cfg.env, "env_set": env_set, "episodes": ev.episodes,
-                        "seed": ev.seed, "batch_size": ev.batch_size, "device": str(device)}
-                baseline_cache[key] = cached_result(ev.get("baseline_cache"), spec, partial(
+                baseline_cache[key] = cached_result(ev.get("baseline_cache"), baseline_spec(cfg, baseline, env_set), partial(
                     evaluate, baseline, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
                     device=device, progress=False))
             metrics["baselines"][baseline][env_set] = baseline_cache[key]
@@ -221,6 +220,25 @@ def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
             s: metrics[s]["steps_to_target"] / per_set[s]["steps_to_target"] for s in ev.env_sets
         }
     return metrics
+
+
+def baseline_spec(cfg, baseline: str, env_set: str) -> dict:
+    """What a baseline's evaluation result depends on besides the code: its key in ``eval.baseline_cache``.
+
+    The env config without the settings that change no result (:data:`~keys_rl.train_utils.VOLATILE`,
+    e.g. ``env.cache_dir``, a folder: jobs with their caches elsewhere share an entry), the evaluation
+    set, ``eval.episodes``, ``eval.seed``, ``eval.batch_size`` and the device.
+
+    Example:
+        >>> from omegaconf import OmegaConf
+        >>> cfg = OmegaConf.create({"env": {"id": 0, "cache_dir": "/tmp/a"}, "device": "cpu",
+        ...                         "eval": {"episodes": 10, "seed": 0, "batch_size": 10}})
+        >>> baseline_spec(cfg, "oracle", "train")["env"]
+        {'id': 0}
+    """
+    env = {k: v for k, v in plain(cfg.env).items() if f"env.{k}" not in VOLATILE}
+    return {"baseline": baseline, "env": env, "env_set": env_set, "episodes": cfg.eval.episodes, "seed": cfg.eval.seed,
+            "batch_size": cfg.eval.batch_size, "device": str(torch.device(cfg.device))}
 
 
 def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_size: int, device, fresh_layouts,

@@ -3,7 +3,7 @@
 import importlib
 import json
 
-from test_train import tiny_cfg, train_module
+from test_train import compose_cfg, tiny_cfg, train_module
 
 from keys_rl.result_cache import cached_result, result_key
 
@@ -46,7 +46,23 @@ def test_sweep_jobs_share_the_baselines_and_get_the_metrics_of_an_uncached_run(t
     played = []
     real = evaluate_module.evaluate  # the function keys_rl.evaluate.evaluate_run calls for every policy it plays
     monkeypatch.setattr(evaluate_module, "evaluate", lambda policy, *a, **k: played.append(policy) or real(policy, *a, **k))
-    second = train.train(tiny_cfg(tmp_path / "b", *extra, "seed=2", f"eval.baseline_cache={cache}"))
+    second = train.train(tiny_cfg(tmp_path / "b", *extra, "seed=2", f"eval.baseline_cache={cache}",
+                                  f"env.cache_dir={tmp_path / 'layouts_b'}"))  # its layouts cached elsewhere
     assert len(played) == 1 and not isinstance(played[0], str)  # the learned policy only: no baseline played again
     for m in (first, second):
         assert json.dumps(m["baselines"], sort_keys=True) == json.dumps(plain_run["baselines"], sort_keys=True)
+
+
+def test_the_env_cache_folder_is_no_part_of_a_baselines_key(tmp_path):
+    """Two jobs differing only in env.cache_dir (a folder) share one entry; a setting that changes the episodes
+    (env.world.num_poses) is another entry."""
+    calls, compute = _counting()
+    spec = evaluate_module.baseline_spec
+    mine, theirs = compose_cfg("env.cache_dir=/tmp/mine"), compose_cfg("env.cache_dir=/srv/theirs")
+    cached_result(tmp_path, spec(mine, "oracle", "train"), compute)
+    cached_result(tmp_path, spec(theirs, "oracle", "train"), compute)
+    assert len(calls) == 1
+    cached_result(tmp_path, spec(compose_cfg("env.cache_dir=/tmp/mine", "env.world.num_poses=500"), "oracle", "train"),
+                  compute)
+    cached_result(tmp_path, spec(mine, "oracle", "unseen_env"), compute)
+    assert len(calls) == 3 and len(list(tmp_path.glob("*.json"))) == 3
