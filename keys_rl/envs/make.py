@@ -20,7 +20,7 @@ from keys_rl.envs.history import HistoryFeatures
 from keys_rl.envs.semantic_map import SemanticMapEnv
 from keys_rl.errors import ConfigError, check_int
 
-__all__ = ["ENV_SETS", "held_out_ids", "make_env", "train_ids"]
+__all__ = ["ENV_SETS", "held_out_ids", "id_range", "make_env", "train_ids"]
 
 #: evaluation sets: name -> (which ids, which targets)
 ENV_SETS = {
@@ -30,14 +30,27 @@ ENV_SETS = {
 }
 
 
-def held_out_ids(env_cfg, field: str = "env.unseen_ids") -> list[int]:
-    """The held-out environment ids of ``env_cfg.unseen_ids`` (``{start, count}``)."""
-    u = env_cfg["unseen_ids"]
-    start, count = u["start"], u["count"]
+def id_range(ids, field: str) -> list[int]:
+    """The environment ids ``start .. start + count - 1`` of a ``{start, count}`` config node.
+
+    Args:
+        ids: the node (``env.unseen_ids``, ``env.train_ids``).
+        field: its dotted name, for the error message.
+
+    Example:
+        >>> id_range({"start": 1000, "count": 3}, "env.unseen_ids")
+        [1000, 1001, 1002]
+    """
+    start, count = ids["start"], ids["count"]
     for name, v in (("start", start), ("count", count)):
         check_int(v, f"{field}.{name}", minimum=1 if name == "count" else 0,
                   expected="a non-negative integer (count >= 1)")
     return list(range(start, start + count))
+
+
+def held_out_ids(env_cfg) -> list[int]:
+    """The held-out environment ids of ``env_cfg.unseen_ids`` (``{start, count}``)."""
+    return id_range(env_cfg["unseen_ids"], "env.unseen_ids")
 
 
 def train_ids(env_cfg) -> list[int]:
@@ -45,7 +58,7 @@ def train_ids(env_cfg) -> list[int]:
     ids = env_cfg.get("train_ids")
     if ids is None:
         return [env_cfg["id"]]
-    return held_out_ids({"unseen_ids": ids}, "env.train_ids")
+    return id_range(ids, "env.train_ids")
 
 
 _UNSET = object()
