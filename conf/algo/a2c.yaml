@@ -1,20 +1,10 @@
-# A2C: TorchRL's stock A2CLoss + GAE, trained on a torchrl Collector over SemanticMapEnv (keys_rl/algos),
-# with the same actor, evaluation and checkpoint as REINFORCE, and a critic on the GCN embedding (keys_rl/nn/critic.py).
+# A2C: TorchRL's stock A2CLoss + GAE; the settings it shares with PPO are in _actor_critic.yaml.
 #   python -m keys_rl.train algo=a2c
-# The env runs train.batch_size rows; the run stops after train.episodes finished episodes or max_seconds.
-# train.lr / lr_schedule and the `loss` group are REINFORCE's and not read here (train.snapshot_every is: resume.pt).
+defaults:
+  - _actor_critic
+  - _self_
 name: a2c
-frames_per_batch: 320   # frames per collection (train.batch_size rows x 5 steps; episodes run on across batches)
+frames_per_batch: 320   # train.batch_size rows x 5 steps
 epochs: 1               # one gradient step per collected batch (A2C is on-policy without clipping)
 minibatch_size: 320     # the whole batch
-lr: 3.0e-3              # Adam, constant
-max_grad_norm: 1.0      # clip the gradient norm of each step (null: no clipping)
-gamma: ${loss.gamma}    # the discount: REINFORCE's (conf/loss/reinforce.yaml), so all algorithms optimise one objective
-lmbda: 0.95             # GAE's lambda
-entropy_coeff: 0.01
-critic_coeff: 1.0
-loss_critic_type: smooth_l1
-max_seconds: null       # wall-clock budget of the training loop (null: none; train.episodes still applies)
-critic:
-  share_trunk: false    # false: the critic's own copy of the GCN layers; true: the actor's (trained by both losses)
-  hidden: 64            # width of the critic's value MLP (keys_rl/nn/critic.py)
+lr: 3.0e-3

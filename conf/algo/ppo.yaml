@@ -1,22 +1,12 @@
-# PPO: TorchRL's stock ClipPPOLoss + GAE, trained on a torchrl Collector over SemanticMapEnv (keys_rl/algos),
-# with the same actor, evaluation and checkpoint as REINFORCE, and a critic on the GCN embedding (keys_rl/nn/critic.py).
+# PPO: TorchRL's stock ClipPPOLoss + GAE; the settings it shares with A2C are in _actor_critic.yaml.
 #   python -m keys_rl.train algo=ppo
-# The env runs train.batch_size rows; the run stops after train.episodes finished episodes or max_seconds.
-# train.lr / lr_schedule and the `loss` group are REINFORCE's and not read here (train.snapshot_every is: resume.pt).
+defaults:
+  - _actor_critic
+  - _self_
 name: ppo
-frames_per_batch: 1280  # frames per collection (train.batch_size rows x 20 steps; episodes run on across batches)
+frames_per_batch: 1280  # train.batch_size rows x 20 steps
 epochs: 4               # passes over each collected batch (GAE recomputed before each)
 minibatch_size: 320     # frames per gradient step
-lr: 1.0e-3              # Adam, constant
-max_grad_norm: 1.0      # clip the gradient norm of each step (null: no clipping)
-gamma: ${loss.gamma}    # the discount: REINFORCE's (conf/loss/reinforce.yaml), so all algorithms optimise one objective
-lmbda: 0.95             # GAE's lambda
+lr: 1.0e-3
 clip_epsilon: 0.2
-entropy_coeff: 0.01
-critic_coeff: 1.0
-loss_critic_type: smooth_l1
 normalize_advantage: true
-max_seconds: null       # wall-clock budget of the training loop (null: none; train.episodes still applies)
-critic:
-  share_trunk: false    # false: the critic's own copy of the GCN layers; true: the actor's (trained by both losses)
-  hidden: 64            # width of the critic's value MLP (keys_rl/nn/critic.py)

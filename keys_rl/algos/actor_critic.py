@@ -71,11 +71,12 @@ def build_objective(algo_cfg, actor: nn.Module, critic: nn.Module) -> tuple[nn.M
         to run on a batch (under ``no_grad``) before it.
 
     Example:
-        >>> from omegaconf import OmegaConf
+        >>> from hydra import compose, initialize_config_dir
+        >>> from keys_rl.conf import CONF_DIR
         >>> from keys_rl.nn import build_actor, build_critic
         >>> from keys_rl.world import Ontology
-        >>> cfg = OmegaConf.load("conf/algo/ppo.yaml")
-        >>> cfg.gamma = 0.5
+        >>> with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        ...     cfg = compose("config", ["algo=ppo"]).algo  # conf/algo/ppo.yaml on conf/algo/_actor_critic.yaml
         >>> actor = build_actor({"gcn_channels": [64], "mlp_channels": [64, 32]}, None, Ontology.load("paper"))
         >>> loss, gae = build_objective(cfg, actor, build_critic(cfg.critic, actor))
         >>> type(loss).__name__, gae.deactivate_vmap

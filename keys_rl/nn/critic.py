@@ -151,7 +151,7 @@ def build_critic(critic_cfg: Mapping, actor: nn.Module) -> TensorDictModule:
 
     Args:
         critic_cfg: ``share_trunk`` (bool: the actor's network itself, else a copy of it)
-            and ``hidden`` (int, the value MLP's width), as in ``conf/algo/ppo.yaml``.
+            and ``hidden`` (int, the value MLP's width), as in ``conf/algo/_actor_critic.yaml``.
         actor: an actor from :func:`keys_rl.nn.build_actor` (or its network).
 
     Raises:
