@@ -309,7 +309,7 @@ def test_rollout_episodes_refuses_steps_whose_entries_differ_from_the_first(tiny
 @pytest.mark.parametrize("privileged", [False, True])
 def test_partial_step_gives_the_playing_rows_a_full_step_and_freezes_the_others(tiny_world, privileged):
     """SemanticMapEnv steps only the rows in TorchRL's "_step" when at most half of a large batch plays."""
-    from keys_rl.baselines import uniform_choice
+    from keys_rl.masks import uniform_choice
 
     B = 300  # partial steps start at 256 rows
     envs = [SemanticMapEnv(batch_size=B, seed=7, world=tiny_world, privileged=privileged, start_pose="random",
@@ -358,7 +358,7 @@ def test_run_episodes_sub_batch_gives_the_same_episodes(tiny_world, monkeypatch)
 
 def finds_two_thirds(env, seed=0):
     """A policy that goes straight to the target in two rows of three (so most episodes end at once), else at random."""
-    from keys_rl.baselines import uniform_choice
+    from keys_rl.masks import uniform_choice
 
     gen = torch.Generator().manual_seed(seed)
 
