@@ -36,6 +36,8 @@ Example:
 
 from __future__ import annotations
 
+import difflib
+
 import torch
 from torch import Tensor, nn
 
@@ -65,8 +67,9 @@ class TargetSimilarity(nn.Module):
     def __init__(self, mode: str, dim: int, rank: int, hidden: int):
         super().__init__()
         if mode not in SIMILARITIES:
+            closest = difflib.get_close_matches(str(mode), SIMILARITIES, n=1) or ["bilinear"]
             raise ConfigError("model.similarity", mode, f"false or one of {', '.join(SIMILARITIES)}",
-                              "model.similarity=bilinear")
+                              f"model.similarity={closest[0]}")
         self.mode = mode
         if mode == "bilinear":
             rank = check_int(rank, "model.similarity_rank", fix="model.similarity_rank=8")
