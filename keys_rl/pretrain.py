@@ -303,12 +303,14 @@ def pretrain(cfg) -> dict:
         if schedule is not None:
             schedule.step()
         if average is not None:
-            torch._foreach_lerp_(average, [t.detach() for t in params], 1.0 - decay)
+            for avg, t in zip(average, params):
+                avg.lerp_(t.detach(), 1.0 - decay)
         curve.append(loss.item())
         if step % 50 == 0:
             bar.set_postfix(bce=f"{sum(curve[-50:]) / len(curve[-50:]):.4f}")
     if average is not None:  # the checkpoint holds the averaged weights
-        torch._foreach_copy_([t.data for t in params], average)
+        for t, avg in zip(params, average):
+            t.data.copy_(avg)
     seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - cpu0
     # ------------------------------------------------------------------ finish
     after = proxy_metrics(net, held)
