@@ -151,6 +151,16 @@ def _flat_keys(node, prefix: str = "") -> list[str]:
     return out
 
 
+def _refuse_shared_part(conf_dir: Path, group: str, option: str) -> None:
+    """Exits 2 for a group option that is a shared fragment (``conf/<group>/_name.yaml``, pulled in by other
+    options' ``defaults``, with ``???`` values of its own), naming the options that can be chosen."""
+    options = sorted(p.stem for p in (conf_dir / group).glob("*.yaml") if not p.stem.startswith("_"))
+    print(format_user_error(KeysRLError(
+        f"{group}={option} is not an option of its own: conf/{group}/{option}.yaml holds what other {group} options "
+        f"share. Fix: choose one of {group}={', '.join(options)}.")), file=sys.stderr, flush=True)
+    sys.exit(USER_ERROR_EXIT)
+
+
 def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: Path = CONF_DIR) -> None:
     """Exits 2 with a did-you-mean message when a command-line override names a config key that does not exist.
 
@@ -158,7 +168,8 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
     close key. This check composes the config with the command line's group choices (the
     first value of a sweep), looks up every plain ``key=value`` override, and for an
     unknown one prints ``error: unknown config key train.episods. Fix: did you mean
-    train.episodes? ...`` and exits :data:`USER_ERROR_EXIT`. Anything it cannot judge
+    train.episodes? ...`` and exits :data:`USER_ERROR_EXIT`; so does a group choice of a shared fragment
+    (``algo=_actor_critic``), with the group's real options. Anything it cannot judge
     (a parse error, an unknown group option, ``+key=`` additions) is left to Hydra.
     """
     argv = sys.argv[1:] if argv is None else argv
@@ -174,6 +185,9 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
                 continue
             is_group = o.is_add() or o.is_delete() or (conf_dir / key).is_dir()
             first = next(iter(o.sweep_string_iterator())) if o.is_sweep_override() else o.get_value_element_as_str()
+            for option in (o.sweep_string_iterator() if o.is_sweep_override() else [first]) if is_group else ():
+                if option and Path(option).name.startswith("_"):
+                    _refuse_shared_part(conf_dir, key, option)
             if is_group:
                 choices.append(f"{'+' if o.is_add() else '~' if o.is_delete() else ''}{key}" + (
                     "" if o.is_delete() and o.value() is None else f"={first}"))

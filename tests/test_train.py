@@ -163,6 +163,13 @@ def test_a_typo_in_an_override_key_names_the_close_key_and_exits_2(capsys):
                   "hydra.launcher.n_jobs=2", "+new_key=1", "agents=2"]):
         assert check_overrides("config", argv) is None
     assert check_overrides("evaluate", ["policy=random", "eval.episodes=3"]) is None
+    # a shared fragment of a group (conf/algo/_actor_critic.yaml, all ??? on its own) is no choice
+    for argv in (["algo=_actor_critic"], ["-m", "algo=ppo,_actor_critic"]):
+        with pytest.raises(SystemExit) as exc:
+            check_overrides("config", argv)
+        assert exc.value.code == 2
+        err = " ".join(capsys.readouterr().err.split())
+        assert "algo=_actor_critic is not an option" in err and "algo=a2c, ppo, reinforce" in err
 
 
 def test_a_misspelt_baseline_is_refused_before_training(tmp_path, monkeypatch):
