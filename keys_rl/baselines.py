@@ -24,8 +24,10 @@ or spawns an environment draws.
   read as the most likely landmark. It does not update after a failed visit.
 * :class:`OracleStaticPolicy` (``"oracle_static"``): greedy on the *first step's*
   ``oracle_prob``, kept for the whole episode (visited poses masked): the exact oracle
-  without posterior updates, the ceiling of a memoryless policy (one whose scores depend
-  on the map and the target only, as the paper's GCN).
+  without posterior updates: a memoryless policy (one whose scores depend on the map and
+  the target only, as the paper's GCN) ranking poses by their first-step probability. Not
+  an upper bound for such a policy: a fixed order that ranks a pose lower when a better
+  pose sees the same landmarks beats it (docs/results.md).
 * :class:`OraclePriorPolicy` (``"oracle_prior"``): the Bayes-optimal greedy searcher that
   knows the ontology (which furniture the target may spawn near) and the prior of ``P``
   (``U(spawn_low, spawn_high)`` per allowed pair), not ``P``: the ceiling on environments
