@@ -91,3 +91,21 @@ def test_the_knobs_name_a_new_checkpoint_only_when_set():
     assert set(unset) == {default_checkpoint(base)}
     assert str(default_checkpoint(base)).endswith("_proxy3000-ba6e64/policy.pt")  # the paper's location, as before
     assert len(changed) == 3 and default_checkpoint(base) not in changed
+
+
+def test_fast_transfer_preset_is_fast_with_weight_decay_and_ema_and_deterministic(tmp_path):
+    """``proxy=fast_transfer``: ``proxy=fast`` plus ``weight_decay`` and ``ema`` only; its own checkpoint
+    location; the same seed gives the same checkpoint, and not ``proxy=fast``'s."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        fast, preset = (compose("pretrain", overrides=[f"proxy={name}"]).proxy for name in ("fast", "fast_transfer"))
+        where = {name: default_checkpoint(compose("config", overrides=["+experiment=pretrained", f"proxy={name}"]))
+                 for name in ("paper", "fast", "fast_transfer")}
+    assert {k for k in preset if preset[k] != fast[k]} == {"weight_decay", "ema"}
+    assert preset.weight_decay > 0 and 0 < preset.ema < 1
+    assert len(set(where.values())) == 3  # never reuses the paper's or the fast recipe's checkpoint
+    runs = {}
+    for name, recipe in (("a", "fast_transfer"), ("b", "fast_transfer"), ("fast", "fast")):
+        pretrain(compose_pretrain(f"proxy={recipe}", "proxy.steps=15", f"output={tmp_path / name / 'policy.pt'}"))
+        runs[name] = _weights(tmp_path / name / "policy.pt")
+    assert runs["a"].keys() == runs["b"].keys() and all(torch.equal(runs["a"][k], runs["b"][k]) for k in runs["a"])
+    assert not all(torch.equal(runs["a"][k], runs["fast"][k]) for k in runs["a"])
