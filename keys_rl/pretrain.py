@@ -6,14 +6,16 @@ which pose nodes see an instance of ``c``. The loss is binary cross-entropy on t
 per-pose logits of the same :class:`GCNPolicyNet` that the navigation task trains
 (:class:`keys_rl.objectives.ProxyLoss`).
 
-Two recipes of the same task (``conf/proxy/``; the held-out batches that score them are
+Recipes of the same task (``conf/proxy/``; the held-out batches that score them are
 the same): ``proxy=paper`` (the default), the paper's protocol, draws one class per
 minibatch of 16 fresh maps for 3,000 steps; ``proxy=fast`` draws 32 classes for each fresh
 map (``queries_per_map``: the rows of one map share its GCN pass), scores the poses that
 see no landmark once with their count as weight (``merge_blank_poses``: the same loss) and
 takes 500 steps at a higher learning rate: the same held-out AUC and R-precision in a
 fraction of the time, but a sharper network that fine-tunes worse on the navigation task,
-so it is not the default (figures and commands: ``docs/pretraining.md``).
+so it is not the default. ``proxy=fast_transfer`` is ``proxy=fast`` with weight decay and an
+exponential average of the weights (``proxy.weight_decay``, ``proxy.ema``): as fast, and its
+checkpoints fine-tune like ``proxy=paper``'s (figures and commands: ``docs/pretraining.md``).
 
 Why the proxy world has no ontology rules and no hidden model ``P``: the navigation
 agent must *learn* where target objects appear near furniture, and its success on
