@@ -4,7 +4,8 @@
 # observes its history with the distance of the poses near the current one (keys_rl/envs/history.py), so it can trade
 # the chance of finding the target against the walk. Evaluated with SPL beside the exact oracle (greedy on
 # probability, far walks) and oracle_travel (greedy on probability per distance, keys_rl/path_baselines.py).
-# docs/travel.md measures it (3 seeds x 40,000 episodes: SPL 0.53 vs the exact oracle 0.22, success 0.945).
+# docs/travel.md measures it (3 seeds x 80,000 episodes: SPL 0.56 vs the exact oracle 0.22, success 0.971;
+# at 40,000 episodes success was 0.945).
 #
 #   python -m keys_rl.train +experiment=travel seed=0
 env:
@@ -16,6 +17,7 @@ env:
 model:
   history: true
 train:
+  episodes: 80000       # twice the paper's budget: at 40,000 success was 0.945, below the 0.95 bar (docs/travel.md)
   reuse_logits: false   # the logits change every step (refused with model.history=true)
 eval:
   baselines: [oracle, oracle_travel]
