@@ -14,7 +14,8 @@ trains ``--episodes`` episodes on env ``--env-id`` with no final evaluation
 (``scripts/pretraining_speedup.py``'s runner). Printed per recipe: the pre-training loop's
 seconds and held-out AUC / R-precision (means over checkpoints), and the episodes to first
 reach ``--threshold`` success (moving mean over 3 curve points; runs that never reach it
-count as ``--episodes``), per checkpoint and overall, with the number of runs that reach it.
+count as the episodes they trained, the last curve point: ``--episodes`` rounded up to whole
+updates, so never above a run that reaches it), per checkpoint and overall, with the number of runs that reach it.
 The criterion of ``docs/pretraining.md``: equal proxy metrics do not mean equal transfer.
 """
 
@@ -61,7 +62,7 @@ def main(argv=None) -> int:
     ckpts, seeds = [int(c) for c in args.checkpoints.split(",")], [int(s) for s in args.seeds.split(",")]
     summary = {}
     for name, overrides in recipes.items():
-        reach, loop, auc, rprec = {}, [], [], []
+        reach, trained, loop, auc, rprec = {}, {}, [], [], []
         for c in ckpts:
             path, pm = checkpoint(name, overrides.split(), c, args.out)
             loop.append(pm["seconds"])
@@ -71,17 +72,20 @@ def main(argv=None) -> int:
                                         env_id=args.env_id, pretrained_override=[f"pretrained={path}",
                                                                                  "eval.env_sets=[]",
                                                                                  "eval.baselines=[]", "log.plot=false"])
-            reach[c] = [first_reach(run("pretrained", s, runner)["curve"], args.threshold) for s in seeds]
+            curves = [run("pretrained", s, runner)["curve"] for s in seeds]
+            reach[c] = [first_reach(curve, args.threshold) for curve in curves]
+            trained[c] = [curve[-1]["episodes"] for curve in curves]
             print(f"{name} checkpoint {c}: episodes to {args.threshold}: {reach[c]}", flush=True)
-        flat = [r if r is not None else args.episodes for rs in reach.values() for r in rs]
+        flat = [r if r is not None else n for c in ckpts for r, n in zip(reach[c], trained[c])]
         hit = sum(r is not None for rs in reach.values() for r in rs)
-        summary[name] = {"overrides": overrides, "episodes_to_threshold": reach, "mean": statistics.mean(flat),
+        summary[name] = {"overrides": overrides, "episodes_to_threshold": reach, "trained": trained,
+                         "mean": statistics.mean(flat),
                          "reached": hit, "runs": len(flat), "loop_seconds": statistics.mean(loop),
                          "auc": statistics.mean(auc), "r_precision": statistics.mean(rprec)}
     print(f"\n{'recipe':<12}{'loop s':>8}{'AUC':>9}{'R-prec':>8}{'to ' + str(args.threshold):>9}{'reached':>9}   per checkpoint")
     for name, s in summary.items():
-        per = ", ".join(f"{statistics.mean([r if r is not None else args.episodes for r in rs]):.0f}"
-                        for rs in s["episodes_to_threshold"].values())
+        per = ", ".join(f"{statistics.mean([r if r is not None else n for r, n in zip(rs, s['trained'][c])]):.0f}"
+                        for c, rs in s["episodes_to_threshold"].items())
         print(f"{name:<12}{s['loop_seconds']:>8.1f}{s['auc']:>9.5f}{s['r_precision']:>8.3f}{s['mean']:>9.0f}"
               f"{s['reached']:>5}/{s['runs']:<3}   {per}")
     args.out.mkdir(parents=True, exist_ok=True)
