@@ -161,6 +161,18 @@ def _refuse_shared_part(conf_dir: Path, group: str, option: str) -> None:
     sys.exit(USER_ERROR_EXIT)
 
 
+def _refuse_unknown_option(conf_dir: Path, group: str, option: str, prefix: str = "") -> None:
+    """Exits 2 for a group choice with no ``conf/<group>/<option>.yaml``, naming the closest options
+    (``prefix``: the override's ``+``, shown back as the user typed it)."""
+    options = sorted(p.stem for p in (conf_dir / group).glob("*.yaml") if not p.stem.startswith("_"))
+    close = difflib.get_close_matches(option, options, n=2, cutoff=0.6)
+    hint = f"did you mean {' or '.join(f'{prefix}{group}={c}' for c in close)}? " if close else ""
+    print(format_user_error(KeysRLError(
+        f"{prefix}{group}={option} is not an option: there is no conf/{group}/{option}.yaml. Fix: {hint}"
+        f"the options are {prefix}{group}={', '.join(options)}.")), file=sys.stderr, flush=True)
+    sys.exit(USER_ERROR_EXIT)
+
+
 def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: Path = CONF_DIR) -> None:
     """Exits 2 with a did-you-mean message when a command-line override names a config key that does not exist.
 
@@ -169,13 +181,15 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
     first value of a sweep), looks up every plain ``key=value`` override, and for an
     unknown one prints ``error: unknown config key train.episods. Fix: did you mean
     train.episodes? ...`` and exits :data:`USER_ERROR_EXIT`; so does a group choice of a shared fragment
-    (``algo=_actor_critic``), with the group's real options. Anything it cannot judge
-    (a parse error, an unknown group option, ``+key=`` additions) is left to Hydra.
+    (``algo=_actor_critic``) or of an option that does not exist (``proxy=fast_transfr``: did you
+    mean ``proxy=fast_transfer``?), with the group's real options. Anything it cannot judge (a
+    parse error, ``+key=`` additions, options on a ``hydra.searchpath``) is left to Hydra.
     """
     argv = sys.argv[1:] if argv is None else argv
     args = [a for a in argv if not a.startswith("-") and "=" in a]
     if not args:
         return
+    own_groups = not any(a.startswith("hydra.searchpath") for a in args)  # else options may live elsewhere
     try:
         parsed = OverridesParser.create().parse_overrides(args)
         choices, values = [], []
@@ -188,6 +202,9 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
             for option in (o.sweep_string_iterator() if o.is_sweep_override() else [first]) if is_group else ():
                 if option and Path(option).name.startswith("_"):
                     _refuse_shared_part(conf_dir, key, option)
+                if option and own_groups and (conf_dir / key).is_dir() and not o.is_delete() \
+                        and not (conf_dir / key / f"{option}.yaml").is_file():
+                    _refuse_unknown_option(conf_dir, key, option, "+" if o.is_add() else "")
             if is_group:
                 choices.append(f"{'+' if o.is_add() else '~' if o.is_delete() else ''}{key}" + (
                     "" if o.is_delete() and o.value() is None else f"={first}"))

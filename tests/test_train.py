@@ -170,6 +170,17 @@ def test_a_typo_in_an_override_key_names_the_close_key_and_exits_2(capsys):
         assert exc.value.code == 2
         err = " ".join(capsys.readouterr().err.split())
         assert "algo=_actor_critic is not an option" in err and "algo=a2c, ppo, reinforce" in err
+    # a misspelt group option is answered with the closest ones, as typed (with its +), before Hydra starts
+    for argv, want in ((["proxy=fast_transfr"], "did you mean proxy=fast_transfer?"),
+                       (["-m", "+experiment=paper_smal", "seed=0,1"], "did you mean +experiment=paper_small"),
+                       (["-m", "algo=reinforce,ppp"], "did you mean algo=ppo?")):
+        with pytest.raises(SystemExit) as exc:
+            check_overrides("config", argv)
+        assert exc.value.code == 2
+        err = " ".join(capsys.readouterr().err.split())
+        assert "is not an option: there is no conf/" in err and want in err, err
+    # options that Hydra finds on a user's search path are left to Hydra
+    assert check_overrides("config", ["proxy=mine", "hydra.searchpath=[file:///elsewhere]"]) is None
 
 
 def test_a_misspelt_baseline_is_refused_before_training(tmp_path, monkeypatch):
