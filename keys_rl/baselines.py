@@ -65,7 +65,7 @@ from keys_rl import keys as K
 from keys_rl.envs import landmark_edges
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.greedy import GreedyMaskedPolicy, GreedyOnScore
-from keys_rl.path_baselines import MAP_KEYS, TravelOraclePolicy
+from keys_rl.path_baselines import TravelOraclePolicy
 from keys_rl.world import WorldConfig, as_ontology, visible_from
 from keys_rl.world.search import prior_log_moments, prior_scores
 
@@ -200,10 +200,10 @@ class OraclePriorPolicy(GreedyMaskedPolicy):
         built once per batch of maps: the env hands out the very same map tensors at every step of the episodes
         a reset began, so they are reused while ``edge_index``, ``edge_mask`` and ``pose_mask`` are those
         tensors, unmodified (same object and version counter); any other maps are packed anew."""
-        maps = tuple(tensordict.get(k) for k in MAP_KEYS)
+        maps = tuple(tensordict.get(k) for k in K.GEOMETRY_KEYS)
         cached = self._edge_cache
         if cached is None or not all(t is c and t._version == v for t, (c, v) in zip(maps, cached[0])):
-            edges = landmark_edges(TensorDict(dict(zip(MAP_KEYS, maps)), tensordict.batch_size).reshape(-1))
+            edges = landmark_edges(TensorDict(dict(zip(K.GEOMETRY_KEYS, maps)), tensordict.batch_size).reshape(-1))
             self._edge_cache = cached = (tuple((t, t._version) for t in maps),
                                          (edges["lm_src"], edges["lm_dst"], edges["lm_edge_mask"]))
         return cached[1]

@@ -39,8 +39,6 @@ from keys_rl.greedy import GreedyMaskedPolicy
 
 __all__ = ["TravelOraclePolicy", "current_distances"]
 
-#: the observation entries a map's geometry is read from (its poses and edges)
-MAP_KEYS = (K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
 
 
 def current_distances(tensordict: TensorDictBase) -> torch.Tensor:
@@ -57,7 +55,7 @@ def current_distances(tensordict: TensorDictBase) -> torch.Tensor:
     if pose is None:
         raise ConfigError("track_path", False, "true: a path-aware policy reads current_pose",
                           "build the env with track_path=True (python -m keys_rl.evaluate does, unless eval.path=false)")
-    maps = tensordict.select(*MAP_KEYS, *([K.EDGE_LENGTH] if K.EDGE_LENGTH in tensordict.keys() else []))
+    maps = tensordict.select(*K.GEOMETRY_KEYS, *([K.EDGE_LENGTH] if K.EDGE_LENGTH in tensordict.keys() else []))
     coord, chain = chain_coordinates(maps, maps.get(K.EDGE_LENGTH, None))
     src = pose.clamp_min(0)
     d = (coord - coord.gather(1, src[:, None])).abs().nan_to_num(nan=torch.inf)
@@ -93,7 +91,7 @@ class TravelOraclePolicy(GreedyMaskedPolicy):
         if not float(scale) > 0:
             raise ConfigError("scale", scale, "a positive length", "e.g. scale=2")
         self.scale = float(scale)
-        self.in_keys = [*self.in_keys, K.CURRENT_POSE, *MAP_KEYS]
+        self.in_keys = [*self.in_keys, K.CURRENT_POSE, *K.GEOMETRY_KEYS]
 
     def scores(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``[B, N]`` float: ``oracle_prob / (distance from the current pose + scale)``."""

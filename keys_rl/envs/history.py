@@ -112,7 +112,7 @@ class HistoryFeatures(Transform):
         env = getattr(getattr(self, "parent", None), "base_env", None)
         edges = getattr(env, "visibility_edges", None)
         if edges is None or edges.batch_size != next_tensordict.batch_size:
-            edges = landmark_edges(next_tensordict.select(K.EDGE_INDEX, K.EDGE_MASK, K.POSE_MASK))
+            edges = landmark_edges(next_tensordict.select(*K.GEOMETRY_KEYS))
         return edges["lm_src"], edges["lm_dst"], edges["lm_edge_mask"]
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:

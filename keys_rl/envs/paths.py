@@ -152,7 +152,7 @@ class PathLengths:
                 "bank": bank}
 
     def _row(self, m: int) -> TensorDict:
-        row = self._layouts[m:m + 1].select(K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
+        row = self._layouts[m:m + 1].select(*K.GEOMETRY_KEYS)
         if self._edge_length is not None:
             row.set(K.EDGE_LENGTH, self._edge_length[m:m + 1])
         return row
