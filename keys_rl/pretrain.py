@@ -118,7 +118,7 @@ def _check_queries_per_map(value, num_classes: int) -> int | None:
 
 def _lr_schedule(optim, p):
     """``None`` (a constant ``proxy.lr``, the paper), or a cosine decay to ``proxy.lr_final`` over ``proxy.steps``."""
-    final = p.get("lr_final")
+    final = p["lr_final"]
     if final is None:
         return None
     if not 0 <= float(final) <= float(p["lr"]):
@@ -276,13 +276,13 @@ def pretrain(cfg) -> dict:
     world = WorldConfig.from_config(cfg.env.world)
     actor = build_actor(cfg.model, cfg.vocab, ontology).to(device)
     net = policy_net(actor)
-    loss_fn = ProxyLoss(actor, pos_weight=p.pos_weight, label_smoothing=float(p.get("label_smoothing") or 0.0))
-    wd = float(p.get("weight_decay") or 0.0)  # 0: the paper's Adam; > 0: AdamW's decoupled decay (smaller weights)
+    loss_fn = ProxyLoss(actor, pos_weight=p.pos_weight, label_smoothing=float(p.label_smoothing))
+    wd = float(p.weight_decay)  # 0: the paper's Adam; > 0: AdamW's decoupled decay (smaller weights)
     optim = (torch.optim.AdamW(loss_fn.parameters(), lr=p.lr, weight_decay=wd) if wd
              else torch.optim.Adam(loss_fn.parameters(), lr=p.lr))
     schedule = _lr_schedule(optim, p)
     params = [t for t in loss_fn.parameters() if t.requires_grad]
-    decay = _check_ema(p.get("ema"))
+    decay = _check_ema(p.ema)
     average = [t.detach().clone() for t in params] if decay is not None else None
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     held_gen = torch.Generator(device=device).manual_seed(cfg.seed + 7_777_777)  # held-out proxy maps

@@ -376,5 +376,5 @@ class GCNPolicyNet(ClassTablePolicy):
             raise ConfigError("model.name", cfg["name"], "'gcn' (the only network keys_rl ships)", "model=gcn")
         return cls(class_vectors, gcn_channels=list(cfg["gcn_channels"]), mlp_channels=list(cfg["mlp_channels"]),
                    target_bias=bool(cfg["target_bias"]), target_blind=bool(cfg["target_blind"]),
-                   history=bool(cfg.get("history", False)), similarity=cfg["similarity"] or False,
-                   similarity_rank=cfg["similarity_rank"], history_gate=bool(cfg.get("history_gate", False)))
+                   history=bool(cfg["history"]), similarity=cfg["similarity"] or False,
+                   similarity_rank=cfg["similarity_rank"], history_gate=bool(cfg["history_gate"]))
