@@ -80,6 +80,8 @@ class GCNValueNet(nn.Module):
         super().__init__()
         check_int(hidden, "algo.critic.hidden", fix="e.g. algo.critic.hidden=64")
         self.trunk = trunk
+        # embed's keyword saying the maps are distinct, for a trunk that shares maps itself (else none)
+        self._distinct = {"dedup": False} if "dedup" in inspect.signature(trunk.embed).parameters else {}
         self.width = F = trunk.mlp[0].in_features // 2
         self.query = nn.Linear(F, F, bias=False)
         self.head = nn.Sequential(nn.Linear(3 * F, hidden), nn.ReLU(), nn.Linear(hidden, 1))
@@ -118,11 +120,6 @@ class GCNValueNet(nn.Module):
         if self._distinct:  # the trunk's own sharing, done with the groups found above
             return self.trunk.embed(*(t[first] for t in maps), **self._distinct).index_select(0, inverse), rows
         return self.trunk.embed(*maps), rows
-
-    @property
-    def _distinct(self) -> dict:
-        """``embed``'s keyword saying the maps are distinct, for a trunk that shares maps itself (else none)."""
-        return {"dedup": False} if "dedup" in inspect.signature(self.trunk.embed).parameters else {}
 
     @staticmethod
     def _rows(z: Tensor, inverse: Tensor, vectors: Tensor) -> Tensor:
