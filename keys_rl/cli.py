@@ -151,25 +151,27 @@ def _flat_keys(node, prefix: str = "") -> list[str]:
     return out
 
 
-def _refuse_shared_part(conf_dir: Path, group: str, option: str) -> None:
-    """Exits 2 for a group option that is a shared fragment (``conf/<group>/_name.yaml``, pulled in by other
-    options' ``defaults``, with ``???`` values of its own), naming the options that can be chosen."""
+def _check_group_option(conf_dir: Path, group: str, option: str | None, prefix: str, searchpath: bool) -> None:
+    """Exits 2 when ``<prefix><group>=<option>`` names a shared fragment of the group (``conf/<group>/_name.yaml``,
+    pulled in by other options' ``defaults``, with ``???`` values of its own) or, unless options may also live on
+    a user's ``hydra.searchpath``, no file at all; the message names the options that can be chosen, closest first.
+    ``prefix``: the override's ``+``, shown back as the user typed it."""
+    if not option:
+        return
+    exists = (conf_dir / group / f"{option}.yaml").is_file()
+    shared = exists and option.startswith("_")
+    if not shared and (exists or searchpath):
+        return
     options = sorted(p.stem for p in (conf_dir / group).glob("*.yaml") if not p.stem.startswith("_"))
-    print(format_user_error(KeysRLError(
-        f"{group}={option} is not an option of its own: conf/{group}/{option}.yaml holds what other {group} options "
-        f"share. Fix: choose one of {group}={', '.join(options)}.")), file=sys.stderr, flush=True)
-    sys.exit(USER_ERROR_EXIT)
-
-
-def _refuse_unknown_option(conf_dir: Path, group: str, option: str, prefix: str = "") -> None:
-    """Exits 2 for a group choice with no ``conf/<group>/<option>.yaml``, naming the closest options
-    (``prefix``: the override's ``+``, shown back as the user typed it)."""
-    options = sorted(p.stem for p in (conf_dir / group).glob("*.yaml") if not p.stem.startswith("_"))
-    close = difflib.get_close_matches(option, options, n=2, cutoff=0.6)
-    hint = f"did you mean {' or '.join(f'{prefix}{group}={c}' for c in close)}? " if close else ""
-    print(format_user_error(KeysRLError(
-        f"{prefix}{group}={option} is not an option: there is no conf/{group}/{option}.yaml. Fix: {hint}"
-        f"the options are {prefix}{group}={', '.join(options)}.")), file=sys.stderr, flush=True)
+    choice, listed = f"{prefix}{group}={option}", f"{prefix}{group}={', '.join(options)}"
+    if shared:
+        text = (f"{choice} is not an option of its own: conf/{group}/{option}.yaml holds what other {group} options "
+                f"share. Fix: choose one of {listed}.")
+    else:
+        close = difflib.get_close_matches(option, options, n=2, cutoff=0.6)
+        hint = f"did you mean {' or '.join(f'{prefix}{group}={c}' for c in close)}? " if close else ""
+        text = f"{choice} is not an option: there is no conf/{group}/{option}.yaml. Fix: {hint}the options are {listed}."
+    print(format_user_error(KeysRLError(text)), file=sys.stderr, flush=True)
     sys.exit(USER_ERROR_EXIT)
 
 
@@ -189,7 +191,7 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
     args = [a for a in argv if not a.startswith("-") and "=" in a]
     if not args:
         return
-    own_groups = not any(a.startswith("hydra.searchpath") for a in args)  # else options may live elsewhere
+    searchpath = any(a.startswith("hydra.searchpath") for a in args)  # group options may live elsewhere too
     try:
         parsed = OverridesParser.create().parse_overrides(args)
         choices, values = [], []
@@ -199,12 +201,9 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
                 continue
             is_group = o.is_add() or o.is_delete() or (conf_dir / key).is_dir()
             first = next(iter(o.sweep_string_iterator())) if o.is_sweep_override() else o.get_value_element_as_str()
-            for option in (o.sweep_string_iterator() if o.is_sweep_override() else [first]) if is_group else ():
-                if option and Path(option).name.startswith("_"):
-                    _refuse_shared_part(conf_dir, key, option)
-                if option and own_groups and (conf_dir / key).is_dir() and not o.is_delete() \
-                        and not (conf_dir / key / f"{option}.yaml").is_file():
-                    _refuse_unknown_option(conf_dir, key, option, "+" if o.is_add() else "")
+            if (conf_dir / key).is_dir() and not o.is_delete():  # a group choice (or several, in a sweep)
+                for option in o.sweep_string_iterator() if o.is_sweep_override() else [first]:
+                    _check_group_option(conf_dir, key, option, "+" if o.is_add() else "", searchpath)
             if is_group:
                 choices.append(f"{'+' if o.is_add() else '~' if o.is_delete() else ''}{key}" + (
                     "" if o.is_delete() and o.value() is None else f"={first}"))

@@ -179,8 +179,9 @@ def test_a_typo_in_an_override_key_names_the_close_key_and_exits_2(capsys):
         assert exc.value.code == 2
         err = " ".join(capsys.readouterr().err.split())
         assert "is not an option: there is no conf/" in err and want in err, err
-    # options that Hydra finds on a user's search path are left to Hydra
+    # options that Hydra finds on a user's search path are left to Hydra; a new key's value is no group option
     assert check_overrides("config", ["proxy=mine", "hydra.searchpath=[file:///elsewhere]"]) is None
+    assert check_overrides("config", ["+note=_draft"]) is None
 
 
 def test_a_misspelt_baseline_is_refused_before_training(tmp_path, monkeypatch):
