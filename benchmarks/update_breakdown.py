@@ -5,6 +5,7 @@ Run by hand (the machine must be otherwise idle):
     python benchmarks/update_breakdown.py                        # 12,800 episodes, 2 threads
     python benchmarks/update_breakdown.py --episodes 3200 --threads 1
     python benchmarks/update_breakdown.py --agents 10             # a stack of 10 agents (agents=10)
+    python benchmarks/update_breakdown.py --threads 1 model.dedup_nodes=true   # with config overrides
 
 Wraps the methods that make up an update (the rollout, the policy's calls and its sampler,
 the network's forward pass, the env's ``step``/``_step``/``reset``/``step_mdp``, the rollout's
@@ -53,6 +54,7 @@ def main():
     ap.add_argument("--episodes", type=int, default=12800)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--agents", type=int, default=1, help="train a stack of this many agents (agents=K)")
+    ap.add_argument("overrides", nargs="*", help="more config overrides, e.g. model.dedup_nodes=true")
     args = ap.parse_args()
     import keys_rl.train as T
     from throughput import compose
@@ -86,7 +88,7 @@ def main():
         with tempfile.TemporaryDirectory() as tmp:
             cfg = compose([f"train.episodes={args.episodes}", f"run_dir={tmp}", f"threads={args.threads}",
                            "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none",
-                           "train.progress=false", "train.snapshot_every=0", f"agents={args.agents}"])
+                           "train.progress=false", "train.snapshot_every=0", f"agents={args.agents}", *args.overrides])
             m = T.train(cfg)
     finally:
         T.rollout_episodes = rollout

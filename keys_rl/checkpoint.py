@@ -72,8 +72,13 @@ class CheckpointMismatchError(KeysRLError, ValueError):
     """A checkpoint does not fit: its architecture, vectors or ontology differ from the expected ones."""
 
 
+#: ``model`` fields that choose how the network computes, not what: not part of a checkpoint's architecture
+COMPUTE_FIELDS = ("dedup_nodes",)
+
+
 def model_spec(model_cfg) -> dict:
-    """The architecture fields of a ``model`` config: those of ``conf/model/<name>.yaml``, its defaults filled in.
+    """The architecture fields of a ``model`` config: those of ``conf/model/<name>.yaml`` (less
+    :data:`COMPUTE_FIELDS`), its defaults filled in.
 
     ``name`` defaults to ``gcn`` (checkpoints written before it was stored); a name that no
     ``conf/model`` file has keeps only itself.
@@ -81,7 +86,7 @@ def model_spec(model_cfg) -> dict:
     cfg = plain(model_cfg or {})
     name = cfg.get("name", "gcn")
     fields = group_defaults("model", name) if name in MODELS else {"name": name}
-    return {k: cfg.get(k, v) for k, v in fields.items()}
+    return {k: cfg.get(k, v) for k, v in fields.items() if k not in COMPUTE_FIELDS}
 
 
 def vocab_spec(vocab_cfg) -> dict:

@@ -58,9 +58,11 @@ def test_history_messages_are_the_dense_normalised_adjacency_times_the_history()
 @pytest.mark.parametrize("fresh, distance, window, gate", [(False, False, None, False), (True, False, None, False),
                                                            (False, True, None, False), (False, True, 3.0, False),
                                                            (False, False, None, True), (True, True, 3.0, True)])
-def test_one_layer_fast_net_with_history_equals_the_reference(fresh, distance, window, gate):
+@pytest.mark.parametrize("dedup_nodes", [False, True])
+def test_one_layer_fast_net_with_history_equals_the_reference(fresh, distance, window, gate, dedup_nodes):
     env = _env(fresh=fresh, distance=distance, window=window)
     ref, fast = _nets(env, history_gate=gate)  # the paper's one GCN layer: the shortcut's case
+    fast.dedup_nodes = dedup_nodes  # the memoryless part's MLP once per distinct embedding
     td = env.rollout(6, make_actor(fast), break_when_any_done=False)
     assert td[K.HISTORY][:, 1:].any()
     args, mask, hist = [td[k] for k in MAP_KEYS], td[K.ACTION_MASK], td[K.HISTORY]

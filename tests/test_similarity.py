@@ -16,9 +16,10 @@ from keys_rl.world import Ontology
 ONTO = Ontology.load("paper")
 
 
+@pytest.mark.parametrize("dedup_nodes", [False, True])
 @pytest.mark.parametrize("kind", ["mixed", "fixed", "distinct"])
 @pytest.mark.parametrize("mode,channels", [("cosine", [64]), ("bilinear", [64]), ("bilinear", [16, 8])])
-def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind, mode, channels):
+def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind, mode, channels, dedup_nodes):
     td = maps_of(kind, tiny_world)
     B, N = td[K.NODE_CLASS].shape
     g = torch.Generator().manual_seed(len(kind) + len(mode))
@@ -27,6 +28,7 @@ def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind
         p.data.normal_(generator=g)
     fast = FastGCNPolicyNet(vectors, channels, similarity=mode, similarity_rank=4)
     fast.load_state_dict(ref.state_dict())
+    fast.dedup_nodes = dedup_nodes
     target = td[K.TARGET].clone()
     target[1::3] = torch.randint(1, len(vectors), (len(target[1::3]),), generator=g)
     mask = torch.rand(B, N, generator=g) < 0.4

@@ -49,14 +49,14 @@ from functools import partial
 import torch
 from torch import Tensor
 
-from keys_rl.nn.gcn import CHECKED, GCNPolicyNet, gcn_norm
-from keys_rl.nn.history_delta import history_messages
-from keys_rl.nn.shared_maps import layout_groups, under_vmap
+from keys_rl.nn.gcn import GCNPolicyNet, gcn_norm
+from keys_rl.nn.history_delta import HistoryDelta
+from keys_rl.nn.shared_maps import distinct_rows, distinct_slots, layout_groups, under_vmap
 
 __all__ = ["FastGCNPolicyNet"]
 
 
-class FastGCNPolicyNet(GCNPolicyNet):
+class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
     r""":class:`~keys_rl.nn.gcn.GCNPolicyNet` computed with the shortcuts of this module.
 
     Same arguments, parameters and ``state_dict``; :meth:`forward` returns the reference
@@ -88,6 +88,8 @@ class FastGCNPolicyNet(GCNPolicyNet):
 
     #: compute the GCN embedding once per distinct map of a batch (see :meth:`embed`)
     dedup_layouts: bool = True
+    #: run the MLP once per distinct node embedding of a row (``model.dedup_nodes``; see :meth:`_logits`)
+    dedup_nodes: bool = False
 
     def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None = None,
               used: Tensor | None = None, dedup: bool | None = None) -> Tensor:
@@ -141,8 +143,8 @@ class FastGCNPolicyNet(GCNPolicyNet):
         return self._embed_grouped((node_class, edge_index, edge_mask), groups, rows, used)
 
     def _embed_grouped(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None, rows: Tensor,
-                       used: Tensor | None, history: Tensor | None = None, table: Tensor | None = None
-                       ) -> tuple[Tensor, Tensor]:
+                       used: Tensor | None, history: Tensor | None = None, table: Tensor | None = None,
+                       distinct: bool = False) -> tuple[Tensor, Tensor]:
         r""":meth:`embed_unique` with the groups already known.
 
         ``groups``: ``(first, inverse)`` with ``maps[k][first]`` the distinct maps and
@@ -151,9 +153,16 @@ class FastGCNPolicyNet(GCNPolicyNet):
         ``b``'s map, propagated on its own (the only form that takes ``history [B, N, 3]``).
         ``table [C, m]``: instead of the GCN embedding, the propagated class table
         :math:`\hat{\mathbf{A}}_n (\mathrm{table}[c])` (the similarity feature's :math:`\mathbf{g}`).
+        ``distinct`` (one GCN layer, no ``history``): ``x`` holds each distinct embedding once, not each
+        distinct (map, node) (:meth:`_embed_distinct`).
         """
-        embed = self._embed if table is None else partial(self._propagate_class_table, table)
+        if distinct:
+            embed = partial(self._embed_distinct, table)
+        else:
+            embed = self._embed if table is None else partial(self._propagate_class_table, table)
         if groups is None:
+            if distinct:
+                return embed(*maps, rows, used)
             return embed(*maps, rows, used, history), torch.arange(rows.numel(), device=rows.device)
         N = maps[0].shape[1]
         first, inverse = groups
@@ -165,7 +174,37 @@ class FastGCNPolicyNet(GCNPolicyNet):
         ids = need.nonzero().squeeze(-1)
         pos = torch.zeros(U * N, dtype=torch.long, device=rows.device).index_put_(
             (ids,), torch.arange(ids.numel(), device=rows.device))
+        if distinct:
+            x, inverse = embed(*maps, ids, None)
+            return x, inverse.index_select(0, pos[shared])
         return embed(*maps, ids, None), pos[shared]
+
+    def _embed_distinct(self, table: Tensor | None, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor,
+                        rows: Tensor, used: Tensor | None) -> tuple[Tensor, Tensor]:
+        r"""One GCN layer's embeddings of the flat nodes ``rows`` as ``(x [U, F], inverse [len(rows)])``, one per
+        distinct row of the class weights :math:`W` (see :meth:`_propagate_table`).
+
+        A node's embedding :math:`\mathrm{relu}(W_i (\mathbf{T}\boldsymbol{\Theta}) + \mathbf{b})` depends on the
+        map only through its row :math:`W_i` (its neighbours' normalised edge weights summed per class), so nodes
+        with equal rows (:func:`distinct_rows`, bit for bit: blank poses, poses that see the same landmarks the
+        same way) have the same embedding, as a function of the parameters too. Only the columns of classes with a
+        nonzero word vector count: the others (the pose nodes' class) have zero rows in every table the weights
+        multiply (:math:`\mathbf{T}\boldsymbol{\Theta}`, the similarity's tables), so they add nothing. ``table
+        [C, m]``: the propagated class table instead (the similarity feature's :math:`\mathbf{g}`), grouped the same
+        way.
+        """
+        tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, node_class.shape[1])
+        C = self.class_vectors.shape[0]
+        weight = self._class_weights(C, node_class.reshape(-1), tgt, src, w, self_w, rows, used)
+        words = self.class_vectors.ne(0).any(1).nonzero().squeeze(-1)  # classes with a word vector
+        weight = weight.index_select(1, words)
+        first, inverse = distinct_rows(weight)
+        weight = weight.index_select(0, first)
+        if table is None:
+            conv, y = self.convs[0], self.class_vectors.index_select(0, words)
+            h = y @ conv.lin.weight[:, :self.embedding_dim].T if self.history else conv.lin(y)  # history 0 here
+            return torch.relu(weight @ h + conv.bias), inverse
+        return weight @ table.index_select(0, words), inverse
 
     def _propagate_class_table(self, table: Tensor, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor,
                                rows: Tensor, used: Tensor | None, history: Tensor | None = None) -> Tensor:
@@ -214,46 +253,22 @@ class FastGCNPolicyNet(GCNPolicyNet):
         return t[keep], src[keep], w[keep], self_w[rows], rows
 
     def _propagate_table(self, h, cls, tgt, src, w, self_w, rows, used):
-        C = h.shape[0]
+        return self._class_weights(h.shape[0], cls, tgt, src, w, self_w, rows, used) @ h
+
+    def _class_weights(self, C, cls, tgt, src, w, self_w, rows, used):
+        """``W [len(rows), C]``: each node's normalised edge weights from its neighbours (and itself), summed per class."""
         t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, cls.numel())
         own = cls if rows is None else cls[rows]
         R = own.numel()
-        weight = torch.zeros(R * C, dtype=h.dtype, device=h.device)
+        weight = torch.zeros(R * C, dtype=w.dtype, device=w.device)
         weight.index_add_(0, t * C + cls[s], ww)
-        weight.index_add_(0, torch.arange(R, device=h.device) * C + own, sw)
-        return weight.view(R, C) @ h
+        weight.index_add_(0, torch.arange(R, device=w.device) * C + own, sw)
+        return weight.view(R, C)
 
     def _propagate_edges(self, x, tgt, src, w, self_w, rows, used):
         t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, x.shape[0])
         own = x if rows is None else x.index_select(0, rows)
         return (own * sw[:, None]).index_add(0, t, x.index_select(0, s) * ww[:, None])
-
-    def _history_term(self, hist: Tensor, cls: Tensor, table: Tensor) -> Tensor:
-        r"""The first layer's input term of some nodes' history rows ``hist [S, 3]`` (classes ``cls [S]``):
-        :math:`\mathbf{h}_j \boldsymbol{\Theta}_H`, minus :math:`c_j \mathbf{y}_j \boldsymbol{\Theta}_Y` with
-        ``history_gate`` (``table [C, F]`` is :math:`\mathbf{Y}_C \boldsymbol{\Theta}_Y`)."""
-        out = hist @ self.convs[0].lin.weight[:, self.embedding_dim:].T
-        if self.history_gate:
-            out = out - hist[:, CHECKED, None] * table.index_select(0, cls)
-        return out
-
-    def _propagate_sparse(self, values, gate, tgt, src, w, self_w, rows, used):
-        """:meth:`_propagate_edges` of the history term (:meth:`_history_term`) of ``values [B N, f]``, reading only
-        the nonzero rows of ``values`` (the history features: a few visited poses and checked landmarks per map);
-        ``gate``: the ``(cls [B N], table [C, F])`` it reads."""
-        t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, values.shape[0])
-        nonzero = values.ne(0).any(-1)
-        ids = nonzero.nonzero().squeeze(-1)
-        h = self._history_term(values.index_select(0, ids), gate[0].index_select(0, ids), gate[1])  # [S, out]
-        pos = torch.full((values.shape[0],), -1, dtype=torch.long, device=values.device).index_put_(
-            (ids,), torch.arange(ids.numel(), device=values.device))
-        own_pos = pos if rows is None else pos.index_select(0, rows)
-        keep_own = own_pos >= 0
-        out = torch.zeros(own_pos.numel(), h.shape[1], dtype=h.dtype, device=h.device)
-        own = keep_own.nonzero().squeeze(-1)
-        out = out.index_put((own,), h.index_select(0, own_pos[own]) * sw[own, None])
-        keep = nonzero.index_select(0, s)
-        return out.index_add(0, t[keep], h.index_select(0, pos.index_select(0, s[keep])) * ww[keep, None])
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor, action_mask: Tensor,
                 done: Tensor | None = None, history: Tensor | None = None) -> Tensor:
@@ -312,7 +327,8 @@ class FastGCNPolicyNet(GCNPolicyNet):
         idx = idx[:, :width]  # unused slots point at node 0; their values are dropped
         used = torch.arange(width, device=idx.device) < (rank[:, -1:] + 1)
         rows = (idx + (torch.arange(B, device=idx.device) * N)[:, None]).reshape(-1)
-        x, index = self._embed_grouped(maps, groups, rows, used.reshape(-1), history)
+        distinct = self.dedup_nodes and history is None and len(self.convs) == 1
+        x, index = self._embed_grouped(maps, groups, rows, used.reshape(-1), history, distinct=distinct)
         zt = self.embed_target(target)  # [B, F]
         first, F = self.mlp[0], x.shape[-1]
         # f1([z_i || z_t]) = W_node z_i + (W_target z_t + b): the node half once per distinct (map, node),
@@ -320,19 +336,24 @@ class FastGCNPolicyNet(GCNPolicyNet):
         node_part, target_part = x @ first.weight[:, :F].T, (zt @ first.weight[:, F:].T + first.bias)[:, None]
         index = index.view(B, width)
         shared = B > 1 and torch.equal(index, index[:1].expand_as(index))  # every row needs the same nodes
+        if distinct:  # x holds distinct embeddings: each row runs the MLP once per embedding it needs
+            index, back = distinct_slots(index, shared)
         if shared:  # broadcast
             hid = node_part[index[0]][None] + target_part
         else:
             hid = node_part.index_select(0, index.reshape(-1)).view(*index.shape, -1) + target_part
         if self.target_similarity is not None:  # + W_s s_i, g = A_n Y V once per distinct (map, node) like x
             sim = self.target_similarity
-            g = self._embed_grouped(maps, groups, rows, used.reshape(-1), table=sim.node_table(self.class_vectors))[0]
-            g = g[index[0]] if shared else g.index_select(0, index.reshape(-1)).view(B, width, -1)  # index: as for x
+            g = self._embed_grouped(maps, groups, rows, used.reshape(-1), table=sim.node_table(self.class_vectors),
+                                    distinct=distinct)[0]
+            g = g[index[0]] if shared else g.index_select(0, index.reshape(-1)).view(*index.shape, -1)  # as for x
             hid = hid + sim.lin(sim.combine(g, sim.target_vectors(self.class_vectors, target)))
         rows_shape = hid.shape[:-1]
-        hid = self._head(hid.reshape(-1, hid.shape[-1]))
+        hid = self._head(hid.reshape(-1, hid.shape[-1])).view(rows_shape)
+        if distinct:  # back to one logit per slot
+            hid = hid.gather(1, back.expand(B, width))
         logits = torch.zeros(B, N + 1, dtype=hid.dtype, device=hid.device)  # column N collects unused slots
-        return logits.scatter(1, torch.where(used, idx, N), hid.view(rows_shape))[:, :N]
+        return logits.scatter(1, torch.where(used, idx, N), hid)[:, :N]
 
     def _head(self, hid: Tensor) -> Tensor:
         """The MLP after its first layer's pre-activation ``hid [R, H]``: logits ``[R, 1]``."""
@@ -342,34 +363,3 @@ class FastGCNPolicyNet(GCNPolicyNet):
         for k, layer in enumerate(self.mlp[1:]):
             hid = layer(torch.relu(hid) if k == 0 else torch.relu_(hid))
         return hid
-
-    def _history_logits(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None,
-                        target: Tensor, action_mask: Tensor, history: Tensor) -> Tensor:
-        """:meth:`_logits` with ``history [B, N, 3]`` for one GCN layer: the memoryless logits, shared by the rows
-        of each (map, target), then the nodes the history reaches (:func:`history_messages`) recomputed."""
-        B, N = action_mask.shape
-        logits = self._logits(maps, groups, target, action_mask)  # history 0: exact where no history row reaches
-        first, inverse = groups if groups is not None else (torch.arange(B, device=target.device),) * 2
-        unique = tuple(t[first] for t in maps)
-        tgt, src, w, self_w = gcn_norm(unique[1], unique[2], N)
-        history = self._checked_history(history, (B, N))
-        entry, to, frm, weight = history_messages(history, inverse, tgt, src, w, self_w)
-        keep = action_mask.reshape(-1)[to]
-        to, frm, weight = to[keep], frm[keep], weight[keep]
-        if to.numel() == 0:
-            return logits
-        ids, slot = torch.unique(to, return_inverse=True)  # the nodes whose logit the history changes
-        conv, d = self.convs[0], self.embedding_dim
-        table = self.class_vectors @ conv.lin.weight[:, :d].T
-        entry_cls = unique[0].reshape(-1).index_select(0, inverse[entry // N] * N + entry % N)
-        values = self._history_term(history.reshape(B * N, -1).index_select(0, entry), entry_cls, table)  # [S, F]
-        x = torch.zeros(ids.numel(), values.shape[1], dtype=values.dtype, device=values.device).index_add(
-            0, slot, values.index_select(0, frm) * weight[:, None])
-        shared, back = torch.unique(inverse[ids // N] * N + ids % N, return_inverse=True)
-        x = x + self._propagate_table(table, unique[0].reshape(-1), tgt, src, w, self_w, shared, None)[back]
-        z = torch.relu(x + conv.bias)
-        lin, F = self.mlp[0], z.shape[-1]
-        target_part = self.embed_target(target) @ lin.weight[:, F:].T + lin.bias
-        hid = z @ lin.weight[:, :F].T + target_part.index_select(0, ids // N)
-        return logits.reshape(-1).index_put((ids,), self._head(hid).squeeze(-1)).view(B, N)
-

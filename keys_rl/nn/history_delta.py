@@ -28,7 +28,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["history_messages"]
+from keys_rl.nn.gcn import CHECKED, gcn_norm
+
+__all__ = ["HistoryDelta", "history_messages"]
 
 
 def history_messages(history: Tensor, inverse: Tensor, tgt: Tensor, src: Tensor, w: Tensor, self_w: Tensor
@@ -62,3 +64,65 @@ def history_messages(history: Tensor, inverse: Tensor, tgt: Tensor, src: Tensor,
     to = row[frm] * N + tgt[edge] % N
     self_loop = torch.arange(entry.numel(), device=dev)
     return entry, torch.cat([entry, to]), torch.cat([self_loop, frm]), torch.cat([self_w[shared], w[edge]])
+
+
+class HistoryDelta:
+    """The history's part of :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet` (a mixin of it): the first layer's
+    history term and the logits of the nodes it reaches, on top of the memoryless logits."""
+
+    def _history_term(self, hist: Tensor, cls: Tensor, table: Tensor) -> Tensor:
+        r"""The first layer's input term of some nodes' history rows ``hist [S, 3]`` (classes ``cls [S]``):
+        :math:`\mathbf{h}_j \boldsymbol{\Theta}_H`, minus :math:`c_j \mathbf{y}_j \boldsymbol{\Theta}_Y` with
+        ``history_gate`` (``table [C, F]`` is :math:`\mathbf{Y}_C \boldsymbol{\Theta}_Y`)."""
+        out = hist @ self.convs[0].lin.weight[:, self.embedding_dim:].T
+        if self.history_gate:
+            out = out - hist[:, CHECKED, None] * table.index_select(0, cls)
+        return out
+
+    def _propagate_sparse(self, values, gate, tgt, src, w, self_w, rows, used):
+        """:meth:`_propagate_edges` of the history term (:meth:`_history_term`) of ``values [B N, f]``, reading only
+        the nonzero rows of ``values`` (the history features: a few visited poses and checked landmarks per map);
+        ``gate``: the ``(cls [B N], table [C, F])`` it reads."""
+        t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, values.shape[0])
+        nonzero = values.ne(0).any(-1)
+        ids = nonzero.nonzero().squeeze(-1)
+        h = self._history_term(values.index_select(0, ids), gate[0].index_select(0, ids), gate[1])  # [S, out]
+        pos = torch.full((values.shape[0],), -1, dtype=torch.long, device=values.device).index_put_(
+            (ids,), torch.arange(ids.numel(), device=values.device))
+        own_pos = pos if rows is None else pos.index_select(0, rows)
+        keep_own = own_pos >= 0
+        out = torch.zeros(own_pos.numel(), h.shape[1], dtype=h.dtype, device=h.device)
+        own = keep_own.nonzero().squeeze(-1)
+        out = out.index_put((own,), h.index_select(0, own_pos[own]) * sw[own, None])
+        keep = nonzero.index_select(0, s)
+        return out.index_add(0, t[keep], h.index_select(0, pos.index_select(0, s[keep])) * ww[keep, None])
+
+    def _history_logits(self, maps: tuple[Tensor, Tensor, Tensor], groups: tuple[Tensor, Tensor] | None,
+                        target: Tensor, action_mask: Tensor, history: Tensor) -> Tensor:
+        """:meth:`_logits` with ``history [B, N, 3]`` for one GCN layer: the memoryless logits, shared by the rows
+        of each (map, target), then the nodes the history reaches (:func:`history_messages`) recomputed."""
+        B, N = action_mask.shape
+        logits = self._logits(maps, groups, target, action_mask)  # history 0: exact where no history row reaches
+        first, inverse = groups if groups is not None else (torch.arange(B, device=target.device),) * 2
+        unique = tuple(t[first] for t in maps)
+        tgt, src, w, self_w = gcn_norm(unique[1], unique[2], N)
+        history = self._checked_history(history, (B, N))
+        entry, to, frm, weight = history_messages(history, inverse, tgt, src, w, self_w)
+        keep = action_mask.reshape(-1)[to]
+        to, frm, weight = to[keep], frm[keep], weight[keep]
+        if to.numel() == 0:
+            return logits
+        ids, slot = torch.unique(to, return_inverse=True)  # the nodes whose logit the history changes
+        conv, d = self.convs[0], self.embedding_dim
+        table = self.class_vectors @ conv.lin.weight[:, :d].T
+        entry_cls = unique[0].reshape(-1).index_select(0, inverse[entry // N] * N + entry % N)
+        values = self._history_term(history.reshape(B * N, -1).index_select(0, entry), entry_cls, table)  # [S, F]
+        x = torch.zeros(ids.numel(), values.shape[1], dtype=values.dtype, device=values.device).index_add(
+            0, slot, values.index_select(0, frm) * weight[:, None])
+        shared, back = torch.unique(inverse[ids // N] * N + ids % N, return_inverse=True)
+        x = x + self._propagate_table(table, unique[0].reshape(-1), tgt, src, w, self_w, shared, None)[back]
+        z = torch.relu(x + conv.bias)
+        lin, F = self.mlp[0], z.shape[-1]
+        target_part = self.embed_target(target) @ lin.weight[:, F:].T + lin.bias
+        hid = z @ lin.weight[:, :F].T + target_part.index_select(0, ids // N)
+        return logits.reshape(-1).index_put((ids,), self._head(hid).squeeze(-1)).view(B, N)

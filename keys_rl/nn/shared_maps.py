@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch._C._functorch import TransformType, get_interpreter_stack
 
-__all__ = ["layout_groups", "under_vmap"]
+__all__ = ["distinct_rows", "distinct_slots", "layout_groups", "under_vmap"]
 
 _HASH_WEIGHTS: dict = {}
 _SEED = 0x6B657973  # a fixed private generator: the global RNG is never touched
@@ -138,12 +138,76 @@ def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> 
     if all(torch.equal(t, t[:1].expand_as(t)) for t in parts):
         return torch.zeros(1, dtype=torch.long, device=node_class.device), torch.zeros(
             B, dtype=torch.long, device=node_class.device)
+    first, inverse = _equal_rows(parts)
+    if first.numel() == B:
+        return None
+    return first, inverse
+
+
+def _equal_rows(parts: tuple[Tensor, ...]) -> tuple[Tensor, Tensor]:
+    """``(first, inverse)`` of the groups of equal rows of the ``[B, L_k]`` integer tensors ``parts`` (hash, then check)."""
+    B = parts[0].shape[0]
     _, inverse = torch.unique(_row_hash(parts), return_inverse=True)
     first, inverse = _first_occurrence(inverse, B)
     rep = first[inverse]
     if not all(_rows_equal(t, rep) for t in parts):  # a hash collision: group by sorting the rows
         rows = torch.cat([_as_words(t) for t in parts], 1)
         first, inverse = _first_occurrence(torch.unique(rows, dim=0, return_inverse=True)[1], B)
-    if first.numel() == B:
-        return None
     return first, inverse
+
+
+def distinct_rows(t: Tensor) -> tuple[Tensor, Tensor]:
+    r"""Groups the rows of a float matrix ``t [R, L]`` that are equal bit for bit.
+
+    The same exact method as :func:`layout_groups` (an integer hash of the rows' bits, then a
+    check of every row against its group's first), so the groups are the same on every
+    machine. :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet` uses it with ``dedup_nodes`` to
+    find the nodes whose normalised neighbourhood weights per class are the same (blank
+    poses, poses that see the same landmarks): their embeddings are the same function of
+    the parameters.
+
+    Returns:
+        ``(first [U], inverse [R])`` with ``t[first][inverse]`` equal to ``t``, groups in
+        the order of their first row (``U == R`` when no two rows are equal).
+
+    Example:
+        >>> import torch
+        >>> first, inverse = distinct_rows(torch.tensor([[0.5, 0.0], [0.0, 1.0], [0.5, 0.0]]))
+        >>> first.tolist(), inverse.tolist()
+        ([0, 1], [0, 1, 0])
+    """
+    if t.shape[0] == 0:
+        empty = torch.zeros(0, dtype=torch.long, device=t.device)
+        return empty, empty
+    words = {2: torch.int16, 4: torch.int32, 8: torch.int64}[t.element_size()]
+    return _equal_rows((t.contiguous().view(words),))
+
+
+def distinct_slots(index: Tensor, shared: bool) -> tuple[Tensor, Tensor]:
+    """Each row's distinct entries of the integer matrix ``index [B, W]``, packed.
+
+    Returns ``(slots [B', W'], back [B', W])`` with ``slots.gather(1, back)`` equal to
+    ``index`` (``B' = 1`` when ``shared``: the caller knows every row to be the same);
+    ``W'`` is the largest number of distinct entries in a row, and shorter rows are padded
+    with 0. :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet` (``dedup_nodes``) runs its MLP on
+    the slots, once per distinct embedding a row needs, and gathers the logits back.
+
+    Example:
+        >>> import torch
+        >>> slots, back = distinct_slots(torch.tensor([[3, 1, 3], [2, 2, 2]]), shared=False)
+        >>> slots.tolist(), back.tolist()
+        ([[1, 3], [2, 0]], [[1, 0, 1], [0, 0, 0]])
+    """
+    if shared:
+        values, back = torch.unique(index[0], return_inverse=True)
+        return values[None], back[None]
+    B, W = index.shape
+    U = int(index.max()) + 1
+    keys, back = torch.unique((index + torch.arange(B, device=index.device)[:, None] * U).reshape(-1),
+                              return_inverse=True)  # sorted: by row, then by entry
+    row = keys // U
+    counts = torch.bincount(row, minlength=B)
+    col = torch.arange(keys.numel(), device=index.device) - (counts.cumsum(0) - counts).index_select(0, row)
+    slots = torch.zeros(B, int(counts.max()), dtype=index.dtype, device=index.device).index_put_(
+        (row, col), keys - row * U)
+    return slots, col.index_select(0, back).view(B, W)
