@@ -120,3 +120,23 @@ def test_the_training_loss_has_the_plain_gradients_and_a_seeded_run_the_same_wei
 
     a, b = weights("a"), weights("b")
     assert all(torch.equal(a[k], b[k]) for k in a)  # the same seed, the same weights
+
+
+def test_a_target_blind_net_runs_its_mlp_once_per_map_whatever_the_targets():
+    cfg, td, mask = _paper_batch("train", 32)
+    cfg.model.target_blind = True
+    net = policy_net(build_actor(cfg.model, cfg.vocab, ONTO))
+    rows = []
+    hook = net.mlp[1].register_forward_hook(lambda m, i, o: rows.append(i[0].shape[0]))
+    targets = td[K.TARGET]
+    assert torch.unique(targets).numel() > 1
+    out = {}
+    for dedup in (False, True):
+        net.dedup_nodes = dedup
+        for name, t in (("targets", targets), ("one target", torch.full_like(targets, int(targets[0])))):
+            rows.clear()
+            out[dedup, name] = (net(*[td[k] for k in MAP], t, mask), sum(rows))
+    hook.remove()
+    assert out[True, "targets"][1] == out[True, "one target"][1]  # one (map, target) pair: the target changes nothing
+    assert out[False, "targets"][1] > out[False, "one target"][1]  # without the option: one pair per target
+    torch.testing.assert_close(out[True, "targets"][0], out[False, "targets"][0], atol=1e-6, rtol=1e-6)

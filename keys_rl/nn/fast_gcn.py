@@ -308,10 +308,14 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         """Logits ``[B, N]`` of the rows of ``target [B]`` and ``action_mask [B, N]``; ``maps`` and ``groups`` as
         in :meth:`_embed_grouped` (found once per :meth:`forward`, handed down instead of searched again)."""
         B, N = action_mask.shape
+        distinct = self.dedup_nodes and history is None and len(self.convs) == 1
         if groups is not None:
             # rows with the same map and target have the same logits: run each pair once, on the
-            # union of its rows' masks, and give every row its pair's logits on its own mask
-            pair, inverse = torch.unique(groups[1] * (self.num_classes + 1) + target, return_inverse=True)
+            # union of its rows' masks, and give every row its pair's logits on its own mask (with
+            # dedup_nodes, a target-blind net's rows of one map are one pair: the target changes nothing)
+            blind = distinct and self.target_blind and self.target_similarity is None
+            pair, inverse = torch.unique(groups[1] * (self.num_classes + 1) + (0 if blind else target),
+                                         return_inverse=True)
             if pair.numel() < B:
                 rep = torch.full((pair.numel(),), B, dtype=torch.long, device=target.device).scatter_reduce(
                     0, inverse, torch.arange(B, device=target.device), "amin")
@@ -327,7 +331,6 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         idx = idx[:, :width]  # unused slots point at node 0; their values are dropped
         used = torch.arange(width, device=idx.device) < (rank[:, -1:] + 1)
         rows = (idx + (torch.arange(B, device=idx.device) * N)[:, None]).reshape(-1)
-        distinct = self.dedup_nodes and history is None and len(self.convs) == 1
         x, index = self._embed_grouped(maps, groups, rows, used.reshape(-1), history, distinct=distinct)
         zt = self.embed_target(target)  # [B, F]
         first, F = self.mlp[0], x.shape[-1]
