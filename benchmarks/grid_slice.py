@@ -13,7 +13,10 @@ env.id=<ids> seed=<seeds> variant=<variant>`` into a temporary sweep directory, 
 :func:`keys_rl.report.collect` that every job finished, and prints the wall time, the
 seconds per job (from each run's ``metrics.json``: total and training) and the estimate for
 the preset's whole grid: ``wall x grid jobs / slice jobs`` (the slice keeps the launcher's
-parallelism, so the estimate does too).
+parallelism, so the estimate does too). Jobs are Hydra's: a job of a stacked preset
+(``paper_stacked``, ``agents=10``) trains 10 runs. The estimate takes every job to be like the
+slice's: target-blind jobs train longer, so the whole grid is the sum over ``--variant``
+slices (``scratch``, ``pretrained``, ``target_blind``), each times a third of the grid.
 
 On a machine that other processes share, wall times say more about the neighbours than about
 the code; the CPU seconds of the sweep's processes (``getrusage`` of the finished command and
@@ -85,18 +88,19 @@ def main(argv=None) -> int:
         if not runs:
             print("no run finished", file=sys.stderr)
             return 1
+        jobs = len(expected_jobs(sweep) or runs)  # Hydra jobs: a stacked job (agents=K) holds K runs
         per_job = sorted(r.metrics["seconds_total"] for r in runs)
         training = sorted(r.metrics["training"]["seconds"] for r in runs)
         rest = sorted(r.metrics["seconds_total"] - r.metrics["training"]["seconds"] for r in runs)
     total = grid_size(args.preset)
-    print(f"{len(runs)} jobs finished in {wall:.1f} s (wall); per job {per_job[0]:.1f}-{per_job[-1]:.1f} s, "
+    print(f"{jobs} jobs ({len(runs)} runs) finished in {wall:.1f} s (wall); per run {per_job[0]:.1f}-{per_job[-1]:.1f} s, "
           f"of which training {training[0]:.1f}-{training[-1]:.1f} s, the rest (build, evaluation, files) "
           f"{rest[0]:.1f}-{rest[-1]:.1f} s")
-    print(f"+experiment={args.preset}: {total} jobs -> about {wall * total / len(runs) / 3600:.2f} h "
-          f"({wall:.1f} s x {total} / {len(runs)}) with this launcher")
+    print(f"+experiment={args.preset}: {total} jobs -> about {wall * total / jobs / 3600:.2f} h "
+          f"({wall:.1f} s x {total} / {jobs}) with this launcher, if every job were like this slice's")
     cores = args.n_jobs if args.launcher == "joblib" else 1
-    print(f"CPU time of the sweep's processes: {cpu:.1f} s, {cpu / len(runs):.1f} s per job -> {total} jobs on "
-          f"{cores} free core(s): about {cpu * total / len(runs) / cores / 3600:.2f} h")
+    print(f"CPU time of the sweep's processes: {cpu:.1f} s, {cpu / jobs:.1f} s per job -> {total} jobs on "
+          f"{cores} free core(s): about {cpu * total / jobs / cores / 3600:.2f} h")
     return 0
 
 
