@@ -23,6 +23,15 @@ peak instead of shrinking after it.
 The same effect without this module: ``MALLOC_MMAP_THRESHOLD_=33554432
 MALLOC_TRIM_THRESHOLD_=2147483647`` in the environment of the process.
 
+**Why no filling of new tensors.** With deterministic algorithms on, PyTorch by default
+fills every tensor it allocates without initialising it (``torch.empty``, and the output of
+every dtype conversion before its copy) with NaN or the largest integer, so that a read of
+memory that was never written gives the same value in every run. keys_rl writes every
+tensor it allocates, so the fill only costs time: a stack of 10 agents converts masks and
+indices a thousand times per update (``docs/performance.md``).
+:data:`FILL_UNINITIALIZED_MEMORY` turns it off; ``tests/test_runtime.py`` trains with and
+without the fill and gets the same weights, bit for bit.
+
 Example:
     >>> import torch
     >>> applied = keep_freed_memory()  # True on Linux with glibc
@@ -140,15 +149,21 @@ def set_threads(threads) -> int:
     return threads
 
 
+#: ``torch.utils.deterministic.fill_uninitialized_memory`` as :func:`configure_process` sets it (see above)
+FILL_UNINITIALIZED_MEMORY = False
+
+
 def configure_process(cfg) -> int:
     """What the entry points (``train``, ``evaluate``, ``pretrain``) set from their config.
 
-    ``malloc_reuse``: :func:`keep_freed_memory`; ``threads``: :func:`set_threads`, where
-    ``null`` is :func:`auto_threads` of the config's :func:`update_work` (printed, with why).
-    Returns the thread count set.
+    ``malloc_reuse``: :func:`keep_freed_memory`; ``deterministic_algorithms``:
+    ``torch.use_deterministic_algorithms``, with :data:`FILL_UNINITIALIZED_MEMORY`;
+    ``threads``: :func:`set_threads`, where ``null`` is :func:`auto_threads` of the config's
+    :func:`update_work` (printed, with why). Returns the thread count set.
     """
     keep_freed_memory(bool(cfg["malloc_reuse"]))
     torch.use_deterministic_algorithms(bool(cfg["deterministic_algorithms"]))
+    torch.utils.deterministic.fill_uninitialized_memory = FILL_UNINITIALIZED_MEMORY
     threads = cfg["threads"]
     if threads is None:
         work, cores = update_work(cfg), available_cores()

@@ -142,3 +142,32 @@ def test_threads_null_uses_one_thread_for_a_small_update_and_every_core_for_a_la
         assert configure_process(default) == 2  # threads=N forces N
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("extra", [(), ("agents=2", "model.dedup_nodes=true", "+variant=target_blind")],
+                         ids=["default", "stack, dedup_nodes, target-blind"])
+def test_training_without_the_fill_of_new_tensors_gives_the_weights_of_training_with_it(tmp_path, monkeypatch, extra):
+    """configure_process turns PyTorch's filling of uninitialised memory off (FILL_UNINITIALIZED_MEMORY). With the fill
+    a read of memory never written sees NaN (floats) or the largest integer; the same weights, bit for bit, show that
+    training reads none."""
+    import torch
+    from test_train import tiny_cfg
+
+    import keys_rl.runtime as R
+    from keys_rl.train import train
+
+    assert R.FILL_UNINITIALIZED_MEMORY is False
+    before = torch.utils.deterministic.fill_uninitialized_memory
+    weights = {}
+    try:
+        for fill in (True, False):
+            monkeypatch.setattr(R, "FILL_UNINITIALIZED_MEMORY", fill)
+            m = train(tiny_cfg(tmp_path / str(fill), "train.episodes=256", "eval.episodes=64", "eval.batch_size=64",
+                               "log.plot=false", "log.logger=none", *extra))
+            assert torch.utils.deterministic.fill_uninitialized_memory is fill
+            paths = [a["checkpoint"] for a in m["agents"]] if "agents" in m else [m["checkpoint"]]
+            weights[fill] = [torch.load(p, weights_only=True)["state_dict"] for p in paths]
+    finally:
+        torch.utils.deterministic.fill_uninitialized_memory = before
+    for a, b in zip(weights[True], weights[False]):
+        assert all(torch.equal(a[k], b[k]) for k in a)
