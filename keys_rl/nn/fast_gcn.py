@@ -201,10 +201,16 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         first, inverse = distinct_rows(weight)
         weight = weight.index_select(0, first)
         if table is None:
-            conv, y = self.convs[0], self.class_vectors.index_select(0, words)
-            h = y @ conv.lin.weight[:, :self.embedding_dim].T if self.history else conv.lin(y)  # history 0 here
-            return torch.relu(weight @ h + conv.bias), inverse
+            h = self._word_term(self.class_vectors.index_select(0, words))  # history 0 here
+            return torch.relu(weight @ h + self.convs[0].bias), inverse
         return weight @ table.index_select(0, words), inverse
+
+    def _word_term(self, vectors: Tensor) -> Tensor:
+        r"""The first GCN layer's linear map of word vectors ``[C, d]``: :math:`\mathbf{Y}\boldsymbol{\Theta}`, or with
+        ``history`` its word-vector part :math:`\mathbf{Y}\boldsymbol{\Theta}_Y` (the input is :math:`[\mathbf{Y} \,\|\,
+        \mathbf{H}]`)."""
+        lin = self.convs[0].lin
+        return vectors @ lin.weight[:, :self.embedding_dim].T if self.history else lin(vectors)
 
     def _propagate_class_table(self, table: Tensor, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor,
                                rows: Tensor, used: Tensor | None, history: Tensor | None = None) -> Tensor:
@@ -223,14 +229,13 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         for k, conv in enumerate(self.convs):
             out_rows, out_used = (rows, used) if k == last else (None, None)
             if k == 0 and self.history:  # [Y || H] Theta = Y Theta_Y + H Theta_H
-                d = self.embedding_dim
-                h = self.class_vectors @ conv.lin.weight[:, :d].T
+                h = self._word_term(self.class_vectors)
                 x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
                 if history is not None:  # None: the memoryless embedding (history 0), see _history_logits
                     hist = self._checked_history(history, (B, N)).reshape(B * N, -1)
                     x = x + self._propagate_sparse(hist, (cls, h), tgt, src, w, self_w, out_rows, out_used)
             elif k == 0:  # node features are rows of the class table: aggregate per class, then multiply
-                h = conv.lin(self.class_vectors)  # [C, F]
+                h = self._word_term(self.class_vectors)  # [C, F]
                 x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
             else:
                 x = self._propagate_edges(conv.lin(x), tgt, src, w, self_w, out_rows, out_used)

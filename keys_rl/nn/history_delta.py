@@ -113,8 +113,7 @@ class HistoryDelta:
         if to.numel() == 0:
             return logits
         ids, slot = torch.unique(to, return_inverse=True)  # the nodes whose logit the history changes
-        conv, d = self.convs[0], self.embedding_dim
-        table = self.class_vectors @ conv.lin.weight[:, :d].T
+        conv, table = self.convs[0], self._word_term(self.class_vectors)
         entry_cls = unique[0].reshape(-1).index_select(0, inverse[entry // N] * N + entry % N)
         values = self._history_term(history.reshape(B * N, -1).index_select(0, entry), entry_cls, table)  # [S, F]
         x = torch.zeros(ids.numel(), values.shape[1], dtype=values.dtype, device=values.device).index_add(
