@@ -208,3 +208,41 @@ def test_the_cache_in_waves_mode_refuses_a_new_episode_it_was_not_told_about(tin
         cache(env.reset())  # a new wave, announced
         with pytest.raises(RuntimeError, match="reset_cache"):
             cache(env.reset())  # a new wave, not announced
+
+
+@pytest.mark.parametrize("share", [0.1, 0.5, 0.8])
+def test_fast_sampler_draws_only_the_rows_in_play_with_the_whole_batchs_numbers(share):
+    """With TorchRL's "_step" marking at most PLAYING_SHARE of the rows, the rows in play get exactly the draws and
+    log-probabilities of sampling every row (from the same uniform numbers, which are drawn for every row, so the
+    random stream moves on alike); the rows out of play get action 0 and log-probability 0."""
+    from keys_rl.nn.episode_cache import PLAYING_SHARE
+
+    torch.manual_seed(2)
+    R, N = 40, 30
+    logits = torch.randn(R, N) * 2
+    first = torch.rand(R, N) < 0.6
+    first[:, 0] = True
+    later = first & (torch.rand(R, N) < 0.8)
+    later[:, 0] = True
+    later[3] = False
+    later[3, 7] = True  # outside the first mask: this row takes the exact-softmax fallback
+    playing = torch.rand(R) < share
+    playing[3] = True
+    outs, after = [], []
+    for step in (None, playing):
+        cache, td = fixed_logits_sampler(logits)
+        cache(td(first, 0))
+        torch.manual_seed(7)
+        t = td(later, 1)
+        if step is not None:
+            t.set("_step", step)
+        outs.append(cache(t).select(K.ACTION, K.SAMPLE_LOG_PROB))
+        after.append(torch.rand(3))
+    full, part = outs
+    assert torch.equal(after[0], after[1])  # the same numbers drawn
+    assert torch.equal(part[K.ACTION][playing], full[K.ACTION][playing])
+    assert torch.equal(part[K.SAMPLE_LOG_PROB][playing], full[K.SAMPLE_LOG_PROB][playing])
+    if int(playing.sum()) <= PLAYING_SHARE * R:  # the rows out of play were not drawn
+        assert not part[K.ACTION][~playing].any() and not part[K.SAMPLE_LOG_PROB][~playing].any()
+    else:  # too many in play: every row is drawn
+        assert torch.equal(part[K.ACTION], full[K.ACTION])

@@ -15,7 +15,10 @@ from keys_rl import keys as K
 from keys_rl.masks import UNDERFLOW, any_true, host_reads_are_cheap, masked_exp, outside, rows_any, support_width
 from keys_rl.nn.distributions import InverseCDFMaskedCategorical, _draw_from_cdf, masked_categorical_keys, masked_probs
 
-__all__ = ["EpisodeParamsCache"]
+__all__ = ["EpisodeParamsCache", "PLAYING_SHARE"]
+
+#: the fast sampler draws only the rows in play (TorchRL's ``"_step"``) when they are at most this share of the batch
+PLAYING_SHARE = 0.5
 
 _WAVES_BROKEN = ("EpisodeParamsCache(waves=True): a call after reset_cache() must start every row's episode "
                  "(goal_count 0), and later calls must start none; call reset_cache() before each env.reset(), or "
@@ -129,7 +132,12 @@ class EpisodeParamsCache(TensorDictModuleBase):
         On CPU the per-step work covers only the columns up to the last one the episode's
         first mask allows in any row (the pose nodes, which come first: 1000 of the paper
         maps' 1500 slots): the cumulative sum of a prefix is that of the whole row there,
-        so the draws are the same.
+        so the draws are the same. When TorchRL's ``"_step"`` (the rows a rollout still plays)
+        marks at most :data:`PLAYING_SHARE` of the rows, only those are drawn, each from its
+        number of the step's uniform draw for the whole batch: the same draws and random
+        streams as sampling every row. The rows out of play get action 0 and
+        log-probability 0; TorchRL's rollout keeps their last step instead, and the env
+        steps only the rows in play.
         """
         if self._sampler is None:  # the actor's sampling module and its keys, looked up once
             mod = self.actor[-1]
@@ -153,27 +161,59 @@ class EpisodeParamsCache(TensorDictModuleBase):
             width = support_width(mask) if cheap else N
             self._weights = (weights[:, :width].contiguous() if width < N else weights, mask, width)
         weights, support, width = self._weights
-        # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
-        # float rounding
-        probs = weights * (mask[:, :width] if width < N else mask).view(torch.uint8)
-        # the row totals are the cumulative sums' last column: the same for any width past the row's last node, so
-        # a row's log-probability does not depend on the other rows (an agent of a stack = its single run)
-        cdf = probs.cumsum(-1) if cheap else None
-        # on CPU one check for the whole batch (a host sync), the rows only when it fails; on an accelerator every
-        # step takes the (sync-free) row-wise path
-        if cdf is None or bool(cdf[:, -1].amin() < UNDERFLOW) or bool(any_true(outside(mask, support))):
-            # a mask outside the first one, or all its weights underflow: those rows get the exact softmax (every
-            # column: a mask outside the support may allow columns past its width; the other rows have 0 there)
-            total = probs.sum(-1, keepdim=True) if cdf is None else cdf[:, -1:]
-            if width < N:
-                probs = torch.nn.functional.pad(probs, (0, N - width))
-            redo = (total < UNDERFLOW).squeeze(-1) | rows_any(outside(mask, support))
-            probs = torch.where(redo[:, None], masked_probs(logits, mask, log=False)[0], probs)
-            cdf = probs.cumsum(-1)
-        total = cdf[:, -1:]
-        action = _draw_from_cdf(cdf, (mod.distribution_kwargs or {}).get("uniform"))
+        uniform = (mod.distribution_kwargs or {}).get("uniform")
+        rows = _rows_in_play(tensordict, mask.shape[0]) if cheap else None
+        if rows is not None:  # only the rows still playing: their draws are those of the whole batch's step
+            R = mask.shape[0]
+            u = (torch.rand(R, 1, dtype=logits.dtype, device=logits.device) if uniform is None
+                 else uniform(R, logits.dtype, logits.device))
+            mask, weights, support = mask[rows], weights[rows], support[rows]
+            uniform = lambda n, dtype, device, u=u[rows]: u  # noqa: E731  (the step's numbers of the rows in play)
+        action, log_prob = _draw(logits, rows, mask, weights, support, width, cheap, uniform, mod.return_log_prob)
+        if rows is not None:  # the rows out of play get action 0 and log-probability 0, which TorchRL discards
+            action = action.new_zeros(shape.numel()).index_put_((rows,), action)
+            if log_prob is not None:
+                log_prob = log_prob.new_zeros(shape.numel(), 1).index_put_((rows,), log_prob)
         tensordict.set(mod.out_keys[0], action.reshape(shape))
-        if mod.return_log_prob:
-            log_prob = probs.gather(-1, action[:, None]).log() - total.log()
+        if log_prob is not None:
             tensordict.set(mod.log_prob_key, log_prob.reshape(shape))
         return True
+
+
+def _rows_in_play(tensordict: TensorDictBase, rows: int) -> torch.Tensor | None:
+    """The indices of the rows that TorchRL's ``"_step"`` marks as playing, when they are at most
+    :data:`PLAYING_SHARE` of the ``rows``; else None (every row is sampled). A host read: CPU only."""
+    played = tensordict.get("_step", None)
+    if played is None or played.numel() != rows:
+        return None
+    played = played.reshape(-1)
+    return played.nonzero().squeeze(-1) if int(played.sum()) <= PLAYING_SHARE * rows else None
+
+
+def _draw(logits, rows, mask, weights, support, width: int, cheap: bool, uniform, with_log_prob: bool):
+    """``(action [R], log-probability [R, 1] or None)``: one draw per row of ``mask [R, N]`` from its episode's
+    ``weights [R, width]`` (on their first mask ``support``), see :meth:`EpisodeParamsCache._sample`; ``logits``
+    are those of the batch, of which these are the ``rows`` (None: all)."""
+    N = mask.shape[-1]
+    # each step: the weights on the current mask (float x uint8, see keys_rl.masks); the softmax's law up to
+    # float rounding
+    probs = weights * (mask[:, :width] if width < N else mask).view(torch.uint8)
+    # the row totals are the cumulative sums' last column: the same for any width past the row's last node, so
+    # a row's log-probability does not depend on the other rows (an agent of a stack = its single run)
+    cdf = probs.cumsum(-1) if cheap else None
+    # on CPU one check for the whole batch (a host sync), the rows only when it fails; on an accelerator every
+    # step takes the (sync-free) row-wise path
+    if cdf is None or bool(cdf[:, -1].amin() < UNDERFLOW) or bool(any_true(outside(mask, support))):
+        # a mask outside the first one, or all its weights underflow: those rows get the exact softmax (every
+        # column: a mask outside the support may allow columns past its width; the other rows have 0 there)
+        total = probs.sum(-1, keepdim=True) if cdf is None else cdf[:, -1:]
+        if width < N:
+            probs = torch.nn.functional.pad(probs, (0, N - width))
+        redo = (total < UNDERFLOW).squeeze(-1) | rows_any(outside(mask, support))
+        exact = masked_probs(logits if rows is None else logits[rows], mask, log=False)[0]
+        probs = torch.where(redo[:, None], exact, probs)
+        cdf = probs.cumsum(-1)
+    total = cdf[:, -1:]
+    action = _draw_from_cdf(cdf, uniform)
+    log_prob = probs.gather(-1, action[:, None]).log() - total.log() if with_log_prob else None
+    return action, log_prob
