@@ -178,6 +178,7 @@ def build_loss(loss_cfg, actor, horizon: int, groups: int = 1) -> ReinforceLoss:
         # GCNPolicyNet's logits depend only on the map and the target, unless it reads the history features
         episode_static=not reads_history(actor),
         groups=groups,
+        normalisers=loss_cfg.normalisers,
     )
 
 

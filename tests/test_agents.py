@@ -151,10 +151,12 @@ def test_a_stack_large_enough_for_partial_steps_still_matches_its_single_runs(tm
     assert len(calls) == n  # the single runs (128 rows) never did
 
 
-@pytest.mark.parametrize("dedup_nodes", [False, True])
-def test_agents_on_one_environment_share_its_map_and_still_match_their_single_runs(tmp_path, dedup_nodes):
+@pytest.mark.parametrize("options", [[], ["model.dedup_nodes=true"], ["model.dedup_nodes=true", "loss.normalisers=visits"]],
+                         ids=["default", "dedup_nodes", "dedup_nodes+visits"])
+def test_agents_on_one_environment_share_its_map_and_still_match_their_single_runs(tmp_path, options):
     """The paper_stacked case: every agent on the same env id. The stacked state holds the map once (broadcast
-    views, not K copies) and each agent still ends bit for bit as its single run (also with model.dedup_nodes)."""
+    views, not K copies) and each agent still ends bit for bit as its single run (also with model.dedup_nodes and
+    loss.normalisers=visits)."""
     world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
     same = AgentStackEnv([SemanticMapEnv(batch_size=3, env_id=0, seed=s, world=world) for s in (0, 1)])
     same.reset()
@@ -164,7 +166,7 @@ def test_agents_on_one_environment_share_its_map_and_still_match_their_single_ru
     other.reset()
     assert other._shared_map_keys == () and other._state["node_class"].stride(0) != 0
     fast = ["train.episodes=384", "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none",
-            f"model.dedup_nodes={dedup_nodes}"]
+            *options]
     stack = train(tiny_cfg(tmp_path / "stack", "agents=2", "agent_seeds=[3,4]", "env.id=0", *fast))
     for got, s in zip(stack["agents"], (3, 4)):
         want = train(tiny_cfg(tmp_path / f"single_s{s}", f"seed={s}", "env.id=0", *fast))

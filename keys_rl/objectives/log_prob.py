@@ -21,7 +21,12 @@ actor. The shortcuts give the same numbers up to float rounding:
   from ``softmax`` / ``log_softmax`` of the masked logits, without building it;
 * **per-episode normalisers** (:func:`episode_log_prob_entropy`): with episode-static
   logits every step's softmax differs only in its mask, so its normaliser and mean logit
-  are two mask-vector products per step.
+  are two mask-vector products per step;
+* **visit normalisers** (:func:`visit_log_prob_entropy`, opt-in: ``loss.normalisers=visits``):
+  where each step's mask is the first one less the episode's earlier actions (the env's
+  ``mask_visited``), a step's normaliser is the first one less the weights of the nodes
+  visited before it: no product over the masks, one check of them. Equal up to float
+  rounding only (other sums), so the weights differ in the low bits from the default's.
 
 Tests that show the equalities: ``tests/test_log_prob.py`` (each function against
 ``MaskedCategorical``), and at the loss level
@@ -48,11 +53,19 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential
 
-from keys_rl.masks import UNDERFLOW, any_true, masked_exp, masked_sums, outside
+from keys_rl.masks import UNDERFLOW, any_true, masked_exp, masked_sums, outside, rows_any
 from keys_rl.nn import masked_categorical_keys, masked_probs
 
-__all__ = ["broadcast_params", "dist_log_prob_entropy", "episode_log_prob_entropy", "episode_params",
-           "masked_log_prob_entropy", "per_step_params", "static_log_prob_entropy", "step_log_prob_entropy"]
+__all__ = ["NORMALISERS", "broadcast_params", "dist_log_prob_entropy", "episode_log_prob_entropy", "episode_params",
+           "masked_log_prob_entropy", "per_step_params", "static_log_prob_entropy", "step_log_prob_entropy",
+           "visit_log_prob_entropy"]
+
+#: how the episode-static path computes the step normalisers: ``masks`` (each step's mask-vector products, the
+#: default) or ``visits`` (the first step's less the visited nodes', where the masks allow it)
+NORMALISERS = ("masks", "visits")
+#: :func:`visit_log_prob_entropy` declines a step whose normaliser is below this share of its first step's: the
+#: subtraction (in float64) would then keep fewer digits than float32's own sums
+CANCELLATION = 1e-9
 
 Actor = ProbabilisticTensorDictSequential
 
@@ -176,7 +189,7 @@ def step_log_prob_entropy(actor: Actor, params: TensorDictBase, action: torch.Te
 
 
 def episode_log_prob_entropy(logits: torch.Tensor, mask: torch.Tensor, action: torch.Tensor, valid: torch.Tensor,
-                             entropy_grad: bool) -> tuple[torch.Tensor, torch.Tensor] | None:
+                             entropy_grad: bool, normalisers: str = "masks") -> tuple[torch.Tensor, torch.Tensor] | None:
     r"""The masked softmax's ``(log_prob, entropy)`` at the valid steps from each episode's logits, or None.
 
     With episode-static logits :math:`x` the step normaliser is
@@ -185,7 +198,8 @@ def episode_log_prob_entropy(logits: torch.Tensor, mask: torch.Tensor, action: t
     per step (one pass over the masks) instead of a masked softmax over every valid step's
     ``[N]`` row. The values of :func:`masked_log_prob_entropy` on the broadcast logits up to
     float rounding. None (use the per-step path) when a step's mask leaves the first
-    mask's support or a normaliser underflows.
+    mask's support or a normaliser underflows. ``normalisers="visits"`` tries
+    :func:`visit_log_prob_entropy` first.
 
     Shapes:
         - **logits:** ``[B, N]``; **mask:** ``[B, T, N]`` (bool); **action**, **valid:** ``[B, T]``
@@ -193,6 +207,10 @@ def episode_log_prob_entropy(logits: torch.Tensor, mask: torch.Tensor, action: t
     """
     if mask.dtype != torch.bool or mask.ndim != 3 or logits.shape != mask[:, 0].shape:
         return None
+    if normalisers == "visits":
+        out = visit_log_prob_entropy(logits, mask, action, valid, entropy_grad)
+        if out is not None:
+            return out
     first = mask[:, 0]
     if bool(any_true(outside(mask, first[:, None]))):
         return None
@@ -209,8 +227,90 @@ def episode_log_prob_entropy(logits: torch.Tensor, mask: torch.Tensor, action: t
     return log_prob, entropy
 
 
+def visit_log_prob_entropy(logits: torch.Tensor, mask: torch.Tensor, action: torch.Tensor, valid: torch.Tensor,
+                           entropy_grad: bool) -> tuple[torch.Tensor, torch.Tensor] | None:
+    r""":func:`episode_log_prob_entropy`'s values where each step's mask is the first less the earlier actions, or None.
+
+    With :math:`m_t = m_0 \setminus \{a_0, \dots, a_{t-1}\}` (an env that masks visited nodes)
+    the step normaliser is :math:`Z_t = Z_0 - \sum_{s<t} w_{a_s}` and likewise
+    :math:`\sum_n m_{tn} w_n x_n`: sums over the first mask and gathers at the actions, in
+    float64, instead of two mask-vector products per step. The masks are checked, not
+    assumed: at every valid step the action is allowed and no earlier one is, and every
+    step's mask with the earlier actions added back is the first mask (steps past an
+    episode's end repeat its last step, as :func:`~keys_rl.rollout.rollout_episodes` and
+    TorchRL's rollout store them). Rows where that fails, or where a normaliser falls below
+    :data:`CANCELLATION` of the first one (or underflows), get :func:`episode_log_prob_entropy`'s
+    products, row by row, so a row's values never depend on the other rows (an agent of a
+    stack = its single run); None where those decline. Equal to the products up to float
+    rounding.
+
+    Shapes: as :func:`episode_log_prob_entropy`.
+
+    Example:
+        >>> logits = torch.tensor([[0.5, 2.0, -1.0, 0.0]])
+        >>> mask = torch.tensor([[[True, True, True, False], [True, False, True, False]]])
+        >>> action, valid = torch.tensor([[1, 2]]), torch.ones(1, 2, dtype=torch.bool)
+        >>> lp, h = visit_log_prob_entropy(logits, mask, action, valid, entropy_grad=False)
+        >>> ref = episode_log_prob_entropy(logits, mask, action, valid, entropy_grad=False)
+        >>> torch.allclose(lp, ref[0]), torch.allclose(h, ref[1])
+        (True, True)
+    """
+    if mask.dtype != torch.bool or mask.ndim != 3 or logits.shape != mask[:, 0].shape or mask.shape[1] < 1:
+        return None
+    B, T, N = mask.shape
+    a, first = action.long(), mask[:, 0]
+    w, top = masked_exp(logits, first)  # [B, N]: exp(x) on the first mask, 0 elsewhere
+    x = logits - top
+    terms = (w, w * x)  # Z_t and sum_n m_tn w_n x_n: the first step's sums less the actions' terms before t
+    # the values in float64 (a small normaliser keeps its digits); the gradients of the same sums in float32 (their
+    # derivatives are the masks themselves, exact in either)
+    with torch.no_grad():
+        exact = [_less_visited(v.double(), a) for v in terms]  # [B, T]; at t = 0 the first step's sums
+        small = (exact[0] < UNDERFLOW) | (exact[0] < CANCELLATION * exact[0][:, :1])
+        bad = _not_less_visited(mask, first, a, valid) | rows_any(small & valid)  # [B]: rows for the products
+    keep = valid & ~bad[:, None]
+    Z, S = (torch.where(keep, e, fill).to(x.dtype) + (v - v.detach())  # the exact values, the float32 gradients
+            for e, v, fill in zip(exact, (_less_visited(v, a) for v in terms), (1.0, 0.0)))
+    log_z = Z[valid].log()
+    log_prob = x.gather(-1, a)[valid] - log_z
+    with torch.set_grad_enabled(entropy_grad):
+        entropy = log_z - S[valid] / Z[valid]
+    if bool(bad.any()):  # those rows by their masks' products (their values here are placeholders)
+        rows = bad.nonzero().squeeze(-1)
+        part = episode_log_prob_entropy(logits[rows], mask[rows], action[rows], valid[rows], entropy_grad)
+        if part is None:
+            return None
+        steps = bad[:, None].expand(B, T)[valid]  # [M]: the valid steps of those rows, in the same order
+        log_prob, entropy = log_prob.masked_scatter(steps, part[0]), entropy.masked_scatter(steps, part[1])
+    return log_prob, entropy
+
+
+def _not_less_visited(mask: torch.Tensor, first: torch.Tensor, action: torch.Tensor, valid: torch.Tensor
+                      ) -> torch.Tensor:
+    """``[B]``: the rows whose step masks ``[B, T, N]`` are not the ``first`` less each step's earlier ``action``s.
+
+    Checked at the ``valid`` steps: the step's action is allowed and no earlier one is (so they are distinct); and at
+    every step: the mask with the earlier actions put back is the first mask.
+    """
+    B, T, N = mask.shape
+    seen = mask.gather(2, action[:, None, :].expand(B, T, T))  # [b, t, s]: step t's mask allows a_s
+    upto = torch.ones(T, T, dtype=torch.bool, device=mask.device).tril()
+    wrong = ((seen ^ torch.eye(T, dtype=torch.bool, device=mask.device)) & upto).view(torch.uint8).amax(-1) > 0
+    back = mask.clone()
+    s, t = torch.triu_indices(T, T, 1, device=mask.device)  # the pairs s < t
+    back[torch.arange(B, device=mask.device)[:, None], t, action[:, s]] = True
+    differs = (back.view(torch.uint8) ^ first.view(torch.uint8)[:, None]).view(B, -1).amax(-1) > 0
+    return rows_any(wrong & valid) | differs
+
+
+def _less_visited(values: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """``[B, T]``: the row sums of ``values [B, N]`` less the entries at each step's earlier ``action [B, T]``."""
+    at = values.gather(1, action)
+    return values.sum(-1, keepdim=True) - torch.nn.functional.pad(at.cumsum(1)[:, :-1], (1, 0))
+
+
 def static_log_prob_entropy(actor: Actor, tensordict: TensorDictBase, valid: torch.Tensor, action: torch.Tensor,
-                            episode: tuple[TensorDictBase, list], entropy_grad: bool
+                            episode: tuple[TensorDictBase, list], entropy_grad: bool, normalisers: str = "masks"
                             ) -> tuple[torch.Tensor, torch.Tensor] | None:
     """:func:`episode_log_prob_entropy` for an actor's episode-static logits and the rollout's masks, or None.
 
@@ -224,6 +324,7 @@ def static_log_prob_entropy(actor: Actor, tensordict: TensorDictBase, valid: tor
         action: ``[B, T]`` the stored actions.
         episode: :func:`episode_params`' result.
         entropy_grad: whether the entropy is differentiated.
+        normalisers: one of :data:`NORMALISERS`.
     """
     keys = masked_categorical_keys(actor)
     if keys is None:
@@ -233,4 +334,4 @@ def static_log_prob_entropy(actor: Actor, tensordict: TensorDictBase, valid: tor
     logits, mask = params.get(logits_key, None), tensordict.get(mask_key, None)
     if logits is None or mask is None or logits_key not in static:
         return None
-    return episode_log_prob_entropy(logits, mask, action, valid, entropy_grad)
+    return episode_log_prob_entropy(logits, mask, action, valid, entropy_grad, normalisers)

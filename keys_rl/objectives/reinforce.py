@@ -17,8 +17,8 @@ from torchrl.objectives import LossModule
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError, KeysRLError, check_int
-from keys_rl.objectives.log_prob import (broadcast_params, episode_params, per_step_params, static_log_prob_entropy,
-                                         step_log_prob_entropy)
+from keys_rl.objectives.log_prob import (NORMALISERS, broadcast_params, episode_params, per_step_params,
+                                         static_log_prob_entropy, step_log_prob_entropy)
 from keys_rl.objectives.returns import reward_to_go, valid_steps
 from keys_rl.objectives.trajectories import check_episode_rows, split_episodes
 
@@ -80,6 +80,11 @@ class ReinforceLoss(LossModule):
             with ``keep_graph=True`` and the current weights), they are used as they are and
             the loss runs no forward pass; so are the ``episode_params`` handed to
             :meth:`forward`.
+        normalisers: with ``episode_static``, how the step normalisers are summed, one of
+            :data:`~keys_rl.objectives.log_prob.NORMALISERS`: ``"masks"`` (default) over each
+            step's mask; ``"visits"`` as the first step's less the visited nodes' weights
+            where the masks are the first less the earlier actions (checked; else
+            ``"masks"``): fewer passes over the masks, the same values up to float rounding.
         groups: the rollout's rows are ``groups`` independent agents of ``B / groups``
             rows each, agent after agent (a stack, :mod:`keys_rl.envs.stack`). Baselines are
             computed within each agent's rows, each agent's objective is normalised by its
@@ -163,6 +168,7 @@ class ReinforceLoss(LossModule):
         horizon: int = 10,
         episode_static: bool = False,
         groups: int = 1,
+        normalisers: str = "masks",
     ):
         if baseline not in ADVANTAGE_BASELINES:
             raise ConfigError("loss.baseline", baseline, f"one of {', '.join(ADVANTAGE_BASELINES)}",
@@ -175,7 +181,11 @@ class ReinforceLoss(LossModule):
             raise ConfigError("loss.entropy_coeff", entropy_coeff, "a non-negative weight", "loss.entropy_coeff=0 disables it")
         check_int(horizon, "loss.horizon", expected="a positive number of steps (the env budget)")
         check_int(groups, "agents", expected="a positive number of agents")
+        if normalisers not in NORMALISERS:
+            raise ConfigError("loss.normalisers", normalisers, f"one of {', '.join(NORMALISERS)}",
+                              "e.g. loss.normalisers=masks (the default)")
         super().__init__()
+        self.normalisers = normalisers
         self.actor_network = actor_network
         self.gamma, self.baseline, self.baseline_decay = float(gamma), baseline, float(baseline_decay)
         self.entropy_coeff = float(entropy_coeff)
@@ -336,7 +346,8 @@ class ReinforceLoss(LossModule):
         ``[B, T]`` actions.
         """
         action = tensordict.get(self.tensor_keys.action)
-        return static_log_prob_entropy(self.actor_network, tensordict, valid, action, episode, entropy_grad)
+        return static_log_prob_entropy(self.actor_network, tensordict, valid, action, episode, entropy_grad,
+                                       self.normalisers)
 
     # ------------------------------------------------------------- logged statistics
     def _statistics(self, terms: torch.Tensor, entropy: torch.Tensor, returns: torch.Tensor, baseline: torch.Tensor,
