@@ -45,6 +45,21 @@ def test_visit_normalisers_give_the_mask_products_values_and_gradients(scale):
     torch.testing.assert_close(g, g0, rtol=1e-4, atol=1e-5)
 
 
+def test_a_sharp_policys_gradients_keep_their_small_terms():
+    """A trained policy visits its top nodes in turn, so Z_t falls fast and the gradient terms ~1 / Z_t of the last
+    steps are huge: the nodes' derivatives must not come from differences of those (autograd through the
+    subtraction lost the first step's terms to float32 rounding and trained another policy)."""
+    mask, action, valid = random_rollout(rows=32, seed=4)
+    logits = torch.zeros(mask.shape[0], mask.shape[-1])
+    for t in range(mask.shape[1]):  # each episode's action at step t is its best node left: weight e^(-6t)
+        steps = valid[:, t]
+        logits[steps.nonzero().squeeze(-1), action[steps, t]] = 20.0 - 6.0 * t
+    assert valid.sum(1).max() >= 4
+    (lp, h, g), (lp0, h0, g0) = both(logits, mask, action, valid)
+    torch.testing.assert_close(lp, lp0, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(g, g0, rtol=1e-4, atol=1e-4)
+
+
 def test_rows_whose_masks_are_not_the_first_less_the_visits_take_the_products_and_alone():
     mask, action, valid = random_rollout(rows=16, seed=1)
     mask = mask.clone()

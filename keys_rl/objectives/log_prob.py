@@ -234,7 +234,8 @@ def visit_log_prob_entropy(logits: torch.Tensor, mask: torch.Tensor, action: tor
     With :math:`m_t = m_0 \setminus \{a_0, \dots, a_{t-1}\}` (an env that masks visited nodes)
     the step normaliser is :math:`Z_t = Z_0 - \sum_{s<t} w_{a_s}` and likewise
     :math:`\sum_n m_{tn} w_n x_n`: sums over the first mask and gathers at the actions, in
-    float64, instead of two mask-vector products per step. The masks are checked, not
+    float64 (:class:`_VisitSums`, whose backward pass gives each node its derivative without
+    cancellation), instead of two mask-vector products per step. The masks are checked, not
     assumed: at every valid step the action is allowed and no earlier one is, and every
     step's mask with the earlier actions added back is the first mask (steps past an
     episode's end repeat its last step, as :func:`~keys_rl.rollout.rollout_episodes` and
@@ -261,20 +262,17 @@ def visit_log_prob_entropy(logits: torch.Tensor, mask: torch.Tensor, action: tor
     a, first = action.long(), mask[:, 0]
     w, top = masked_exp(logits, first)  # [B, N]: exp(x) on the first mask, 0 elsewhere
     x = logits - top
-    terms = (w, w * x)  # Z_t and sum_n m_tn w_n x_n: the first step's sums less the actions' terms before t
-    # the values in float64 (a small normaliser keeps its digits); the gradients of the same sums in float32 (their
-    # derivatives are the masks themselves, exact in either)
+    # Z_t and sum_n m_tn w_n x_n: the first step's sums less the actions' terms before t, in float64
+    Z, S = (_VisitSums.apply(v, first, a) for v in (w, w * x))  # [B, T]
     with torch.no_grad():
-        exact = [_less_visited(v.double(), a) for v in terms]  # [B, T]; at t = 0 the first step's sums
-        small = (exact[0] < UNDERFLOW) | (exact[0] < CANCELLATION * exact[0][:, :1])
+        small = (Z < UNDERFLOW) | (Z < CANCELLATION * Z[:, :1])  # at t = 0: the first step's sum
         bad = _not_less_visited(mask, first, a, valid) | rows_any(small & valid)  # [B]: rows for the products
     keep = valid & ~bad[:, None]
-    Z, S = (torch.where(keep, e, fill).to(x.dtype) + (v - v.detach())  # the exact values, the float32 gradients
-            for e, v, fill in zip(exact, (_less_visited(v, a) for v in terms), (1.0, 0.0)))
-    log_z = Z[valid].log()
-    log_prob = x.gather(-1, a)[valid] - log_z
+    Z, S = torch.where(keep, Z, 1.0)[valid], torch.where(keep, S, 0.0)[valid]  # placeholders in the other rows
+    log_z = Z.log()
+    log_prob = x.gather(-1, a)[valid] - log_z.to(x.dtype)
     with torch.set_grad_enabled(entropy_grad):
-        entropy = log_z - S[valid] / Z[valid]
+        entropy = (log_z - S / Z).to(x.dtype)
     if bool(bad.any()):  # those rows by their masks' products (their values here are placeholders)
         rows = bad.nonzero().squeeze(-1)
         part = episode_log_prob_entropy(logits[rows], mask[rows], action[rows], valid[rows], entropy_grad)
@@ -303,10 +301,34 @@ def _not_less_visited(mask: torch.Tensor, first: torch.Tensor, action: torch.Ten
     return rows_any(wrong & valid) | differs
 
 
-def _less_visited(values: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-    """``[B, T]``: the row sums of ``values [B, N]`` less the entries at each step's earlier ``action [B, T]``."""
-    at = values.gather(1, action)
-    return values.sum(-1, keepdim=True) - torch.nn.functional.pad(at.cumsum(1)[:, :-1], (1, 0))
+class _VisitSums(torch.autograd.Function):
+    r"""``[B, T]`` float64: :math:`\sum_n m_{tn} v_n` of ``values [B, N]`` for the masks
+    :math:`m_t` = ``first [B, N]`` less the nodes ``action [B, T]`` chose before step ``t``.
+
+    The forward pass subtracts the chosen nodes' values from the row sum. The backward pass
+    gives each node its derivative directly: :math:`\sum_t g_t` for a node that stays in
+    every mask, :math:`\sum_{t \le s} g_t` for the node chosen at step ``s``, 0 off the
+    first mask. Autograd through the subtraction would add :math:`\sum_t g_t` and subtract
+    :math:`\sum_{t > s} g_t`: the terms :math:`g_t \propto 1 / Z_t` of a nearly spent
+    normaliser are huge, and their difference would lose the small ones in float32.
+    """
+
+    @staticmethod
+    def forward(ctx, values: torch.Tensor, first: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(first, action)
+        ctx.dtype = values.dtype
+        v = values.double()
+        before = torch.nn.functional.pad(v.gather(1, action).cumsum(1)[:, :-1], (1, 0))  # chosen before t
+        return v.sum(-1, keepdim=True) - before
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        first, action = ctx.saved_tensors
+        g = grad.double()
+        out = (g.sum(1, keepdim=True) * first.view(torch.uint8)).to(ctx.dtype)
+        # the node chosen at step s is in the masks of steps 0 .. s (steps past an episode's end repeat its last
+        # action, with no gradient: the same value at each of its positions)
+        return out.scatter_(1, action, g.cumsum(1).to(ctx.dtype)), None, None
 
 
 def static_log_prob_entropy(actor: Actor, tensordict: TensorDictBase, valid: torch.Tensor, action: torch.Tensor,
