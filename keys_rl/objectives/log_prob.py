@@ -317,15 +317,15 @@ class _VisitSums(torch.autograd.Function):
     def forward(ctx, values: torch.Tensor, first: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         ctx.save_for_backward(first, action)
         ctx.dtype = values.dtype
-        v = values.double()
-        before = torch.nn.functional.pad(v.gather(1, action).cumsum(1)[:, :-1], (1, 0))  # chosen before t
-        return v.sum(-1, keepdim=True) - before
+        chosen = values.gather(1, action).double()
+        before = torch.nn.functional.pad(chosen.cumsum(1)[:, :-1], (1, 0))  # chosen before t
+        return values.sum(-1, keepdim=True, dtype=torch.float64) - before
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
         first, action = ctx.saved_tensors
         g = grad.double()
-        out = (g.sum(1, keepdim=True) * first.view(torch.uint8)).to(ctx.dtype)
+        out = first.view(torch.uint8) * g.sum(1, keepdim=True).to(ctx.dtype)
         # the node chosen at step s is in the masks of steps 0 .. s (steps past an episode's end repeat its last
         # action, with no gradient: the same value at each of its positions)
         return out.scatter_(1, action, g.cumsum(1).to(ctx.dtype)), None, None
