@@ -33,7 +33,7 @@ from keys_rl.nn import reads_history
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.plotting import subplots
 
-__all__ = ["CURVE_KEYS", "CurveWindow", "agent_configs", "build_loss", "config_diff", "finished_metrics",
+__all__ = ["CURVE_KEYS", "IMPLIED", "CurveWindow", "agent_configs", "build_loss", "config_diff", "finished_metrics",
            "format_summary", "make_logger", "make_schedule", "plot_curves", "run_directory", "write_metrics"]
 
 #: the quantities of a training curve point (and of the TorchRL logger's scalars)
@@ -107,14 +107,24 @@ def _flatten(d, prefix=""):
     return out
 
 
+#: config fields added after runs were recorded, with the value those runs had without it: a recorded config that
+#: lacks one counts as holding this value (so a finished run of an older version is still skipped or resumed)
+IMPLIED = {"model.dedup_nodes": False, "loss.normalisers": "masks"}
+
+
 def config_diff(old: dict, new: dict) -> list[str]:
     """Dotted keys whose values differ between two resolved configs, ignoring :data:`VOLATILE`.
+
+    A key of :data:`IMPLIED` that ``old`` (a recorded config) lacks counts as its value there.
 
     Example:
         >>> config_diff({"seed": 0, "threads": 1, "train": {"lr": 0.1}}, {"seed": 0, "threads": 2, "train": {"lr": 0.2}})
         ['train.lr']
+        >>> config_diff({"loss": {"gamma": 0.5}}, {"loss": {"gamma": 0.5, "normalisers": "masks"}})
+        []
     """
     a, b = _flatten(old), _flatten(new)
+    a = {**{k: v for k, v in IMPLIED.items() if k in b}, **a}
     return [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)
             and not any(k == v or k.startswith(v + ".") for v in VOLATILE)]
 

@@ -90,3 +90,12 @@ def test_skip_existing_only_when_the_config_is_the_same(tmp_path, capsys):
     assert changed["config"]["train"]["lr"] == 1e-2 and (tmp_path / "metrics.json").stat().st_mtime_ns != stamp
     train(_cfg(tmp_path, "train.lr=1e-2", "skip_existing=false"))
     assert "skipping" not in capsys.readouterr().out
+    # a run recorded before a config field existed (keys_rl.train_utils.IMPLIED) ran with its implied value: skipped
+    old = json.loads((tmp_path / "metrics.json").read_text())
+    del old["config"]["loss"]["normalisers"], old["config"]["model"]["dedup_nodes"]
+    (tmp_path / "metrics.json").write_text(json.dumps(old))
+    stamp = (tmp_path / "metrics.json").stat().st_mtime_ns
+    train(_cfg(tmp_path, "train.lr=1e-2"))
+    assert "skipping" in capsys.readouterr().out and (tmp_path / "metrics.json").stat().st_mtime_ns == stamp
+    train(_cfg(tmp_path, "train.lr=1e-2", "loss.normalisers=visits"))  # but not a run that sets another value
+    assert "another config (loss.normalisers)" in capsys.readouterr().out
