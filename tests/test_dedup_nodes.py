@@ -4,7 +4,7 @@ rows on a paper map, training with it is seeded like any run, and checkpoints do
 
 import pytest
 import torch
-from test_train import compose_cfg
+from test_train import compose_cfg, short_run_weights
 
 from keys_rl import keys as K
 from keys_rl.checkpoint import load_checkpoint, load_weights, model_spec, save_checkpoint
@@ -92,7 +92,6 @@ def test_the_option_needs_one_gcn_layer_and_is_not_part_of_a_checkpoint(tmp_path
 
 def test_the_training_loss_has_the_plain_gradients_and_a_seeded_run_the_same_weights(tmp_path):
     from keys_rl.rollout import rollout_episodes
-    from keys_rl.train import train
     from keys_rl.train_utils import build_loss
 
     cfg = compose_cfg()
@@ -112,13 +111,7 @@ def test_the_training_loss_has_the_plain_gradients_and_a_seeded_run_the_same_wei
     for a, b in zip(grads[0][1], grads[1][1]):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
 
-    def weights(name):
-        train(compose_cfg(f"run_dir={tmp_path / name}", "train.episodes=128", "eval.env_sets=[]", "eval.baselines=[]",
-                          "log.plot=false", "log.logger=none", "train.progress=false", "threads=1",
-                          "model.dedup_nodes=true"))
-        return load_checkpoint(tmp_path / name / "policy.pt")["state_dict"]
-
-    a, b = weights("a"), weights("b")
+    a, b = (short_run_weights(tmp_path / name, "model.dedup_nodes=true") for name in "ab")
     assert all(torch.equal(a[k], b[k]) for k in a)  # the same seed, the same weights
 
 

@@ -4,10 +4,9 @@ masks are otherwise, or whose normaliser cancels, takes the products), and a row
 
 import pytest
 import torch
-from test_train import compose_cfg
+from test_train import compose_cfg, short_run_weights
 
 from keys_rl import SemanticMapEnv
-from keys_rl.checkpoint import load_checkpoint
 from keys_rl.errors import ConfigError
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.objectives.log_prob import _not_less_visited, episode_log_prob_entropy, visit_log_prob_entropy
@@ -120,13 +119,5 @@ def test_the_loss_option_and_its_error():
 
 
 def test_a_seeded_run_with_visit_normalisers_gives_the_same_weights(tmp_path):
-    from keys_rl.train import train
-
-    def weights(name):
-        train(compose_cfg(f"run_dir={tmp_path / name}", "train.episodes=128", "eval.env_sets=[]", "eval.baselines=[]",
-                          "log.plot=false", "log.logger=none", "train.progress=false", "threads=1",
-                          "loss.normalisers=visits"))
-        return load_checkpoint(tmp_path / name / "policy.pt")["state_dict"]
-
-    a, b = weights("a"), weights("b")
+    a, b = (short_run_weights(tmp_path / name, "loss.normalisers=visits") for name in "ab")
     assert all(torch.equal(a[k], b[k]) for k in a)
