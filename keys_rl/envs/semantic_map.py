@@ -60,7 +60,7 @@ from keys_rl.envs.partial_step import partial_step, steps_partially, takes_parti
 from keys_rl.envs.paths import PathLengths
 from keys_rl.envs.specs import env_specs
 from keys_rl.errors import KeysRLError
-from keys_rl.masks import host_reads_are_cheap
+from keys_rl.masks import host_reads_are_cheap, outside
 from keys_rl.world import Ontology, SpawnSampler, WorldConfig, as_ontology, generate_layouts, visible_from
 
 __all__ = ["EPISODE_STATIC_KEYS", "SemanticMapEnv"]
@@ -272,7 +272,8 @@ class SemanticMapEnv(EnvBase):
                 K.TARGET: self._target_ids[choice],
                 "found": poses_seeing(layouts, spawned),
                 "visited": torch.zeros(n, N, dtype=torch.bool, device=self.device),
-                "unvisited": pose.sum(-1, keepdim=True),  # poses not visited yet (a count)
+                # poses not visited yet (a count; summed as uint8, see keys_rl.masks)
+                "unvisited": pose.view(torch.uint8).sum(-1, keepdim=True, dtype=torch.int32).long(),
                 K.GOAL_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
             }
         )
@@ -332,7 +333,7 @@ class SemanticMapEnv(EnvBase):
     def _action_mask(self, s: TensorDict) -> torch.Tensor:
         if not self.mask_visited:
             return s[K.POSE_MASK]
-        mask = s[K.POSE_MASK] & ~s["visited"]  # bitwise ops (see keys_rl.masks)
+        mask = outside(s[K.POSE_MASK], s["visited"])  # pose & ~visited, in one uint8 op (see keys_rl.masks)
         exhausted = s["unvisited"] == 0  # [B, 1]
         if not host_reads_are_cheap(mask) or bool(exhausted.any()):  # (on CPU: no broadcast op over [B, N] when none is)
             # every pose visited (the episode is over): all poses, so the mask is never empty
