@@ -116,6 +116,8 @@ def test_the_loss_option_and_its_error():
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
     with pytest.raises(ConfigError, match="loss.normalisers"):
         ReinforceLoss(actor, episode_static=True, normalisers="visit")
+    with pytest.raises(ConfigError, match="no per-episode normalisers"):  # it would change nothing there
+        ReinforceLoss(actor, episode_static=False, normalisers="visits")
 
 
 def test_a_seeded_run_with_visit_normalisers_gives_the_same_weights(tmp_path):

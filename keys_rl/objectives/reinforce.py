@@ -184,6 +184,10 @@ class ReinforceLoss(LossModule):
         if normalisers not in NORMALISERS:
             raise ConfigError("loss.normalisers", normalisers, f"one of {', '.join(NORMALISERS)}",
                               "e.g. loss.normalisers=masks (the default)")
+        if normalisers != "masks" and not episode_static:
+            raise ConfigError("loss.normalisers", normalisers, "'masks' for logits that change within an episode "
+                              "(model.history=true: there are no per-episode normalisers to sum otherwise)",
+                              "loss.normalisers=masks")
         super().__init__()
         self.normalisers = normalisers
         self.actor_network = actor_network
