@@ -6,7 +6,7 @@ Run by hand:
     python benchmarks/distinct_nodes.py --envs 0 7
 
 For each env id it builds the training env's fixed map and, with the network's own code
-(:meth:`~keys_rl.nn.FastGCNPolicyNet._class_weights` on the word-vector classes, then
+(:meth:`~keys_rl.nn.FastGCNPolicyNet.word_class_weights`, then
 :func:`~keys_rl.nn.shared_maps.distinct_rows`), prints the pose nodes, those that see no
 landmark, and the distinct rows among the poses: the rows the MLP runs on per (map, target)
 with the option, against one per pose without it.
@@ -29,7 +29,7 @@ def main(argv=None) -> int:
 
     from keys_rl import keys as K
     from keys_rl.envs.make import make_env
-    from keys_rl.nn import build_actor, gcn_norm, policy_net
+    from keys_rl.nn import build_actor, policy_net
     from keys_rl.nn.shared_maps import distinct_rows
 
     for env_id in args.envs:
@@ -37,11 +37,8 @@ def main(argv=None) -> int:
         env = make_env(cfg.env, "train", batch_size=1, seed=0)
         td = env.reset()
         net = policy_net(build_actor(cfg.model, cfg.vocab, env.ontology))
-        node_class, poses = td[K.NODE_CLASS][0], td[K.POSE_MASK][0].nonzero().squeeze(-1)
-        tgt, src, w, self_w = gcn_norm(td[K.EDGE_INDEX], td[K.EDGE_MASK], node_class.numel())
-        words = net.class_vectors.ne(0).any(1).nonzero().squeeze(-1)
-        weight = net._class_weights(net.class_vectors.shape[0], node_class, tgt, src, w, self_w, poses, None)
-        weight = weight.index_select(1, words)
+        poses = td[K.POSE_MASK][0].nonzero().squeeze(-1)  # flat node ids of the batch's one map
+        weight = net.word_class_weights(td[K.NODE_CLASS], td[K.EDGE_INDEX], td[K.EDGE_MASK], poses)[0]
         blank = int((weight == 0).all(1).sum())
         print(f"env {env_id}: {poses.numel()} poses, {blank} see no landmark, "
               f"{distinct_rows(weight)[0].numel()} distinct embeddings")

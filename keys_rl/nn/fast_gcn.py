@@ -193,17 +193,24 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         [C, m]``: the propagated class table instead (the similarity feature's :math:`\mathbf{g}`), grouped the same
         way.
         """
-        tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, node_class.shape[1])
-        C = self.class_vectors.shape[0]
-        weight = self._class_weights(C, node_class.reshape(-1), tgt, src, w, self_w, rows, used)
-        words = self.class_vectors.ne(0).any(1).nonzero().squeeze(-1)  # classes with a word vector
-        weight = weight.index_select(1, words)
+        weight, words = self.word_class_weights(node_class, edge_index, edge_mask, rows, used)
         first, inverse = distinct_rows(weight)
         weight = weight.index_select(0, first)
         if table is None:
             h = self._word_term(self.class_vectors.index_select(0, words))  # history 0 here
             return torch.relu(weight @ h + self.convs[0].bias), inverse
         return weight @ table.index_select(0, words), inverse
+
+    def word_class_weights(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor,
+                           used: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """``(W [len(rows), C'], words [C'])``: the class weights (:meth:`_class_weights`) of the flat nodes ``rows``
+        of maps ``[B, N]``, on the ``C'`` classes ``words`` that have a nonzero word vector; what
+        :meth:`_embed_distinct` groups (``benchmarks/distinct_nodes.py`` counts its distinct rows)."""
+        tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, node_class.shape[1])
+        weight = self._class_weights(self.class_vectors.shape[0], node_class.reshape(-1), tgt, src, w, self_w, rows,
+                                     used)
+        words = self.class_vectors.ne(0).any(1).nonzero().squeeze(-1)  # classes with a word vector
+        return weight.index_select(1, words), words
 
     def _word_term(self, vectors: Tensor) -> Tensor:
         r"""The first GCN layer's linear map of word vectors ``[C, d]``: :math:`\mathbf{Y}\boldsymbol{\Theta}`, or with
