@@ -19,10 +19,11 @@ def maps_of(kind, tiny_world):
     return mixed_batch(tiny_world, rows=(0, 1, 0, 2, 1, 0, 2, 0) if kind == "mixed" else (0, 1, 2))
 
 
-@pytest.mark.parametrize("dedup_nodes", [False, True])
 @pytest.mark.parametrize("kind", ["mixed", "fixed", "distinct"])
-@pytest.mark.parametrize("channels,target_bias,target_blind",
-                         [([64], False, False), ([64], True, False), ([16, 8], False, False), ([64], False, True)])
+@pytest.mark.parametrize("channels,target_bias,target_blind,dedup_nodes",  # dedup_nodes needs one GCN layer
+                         [([64], False, False, False), ([64], True, False, False), ([16, 8], False, False, False),
+                          ([64], False, True, False), ([64], False, False, True), ([64], True, False, True),
+                          ([64], False, True, True)])
 def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind, channels, target_bias, target_blind,
                                                        dedup_nodes):
     """On every allowed node of every row not done: the reference forward's logits and, through them, the gradients
@@ -36,7 +37,7 @@ def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind
         conv.bias.data.normal_(generator=g)
     fast = FastGCNPolicyNet(vectors, channels, target_bias=target_bias, target_blind=target_blind)
     fast.load_state_dict(ref.state_dict())
-    fast.dedup_nodes = dedup_nodes  # the MLP once per distinct embedding (one GCN layer; deeper nets ignore it)
+    fast.dedup_nodes = dedup_nodes  # the MLP once per distinct embedding
     target = td[K.TARGET].clone()
     target[1::3] = torch.randint(1, len(vectors), (len(target[1::3]),), generator=g)  # other targets on some rows
     mask = torch.rand(B, N, generator=g) < 0.4  # any nodes: poses, landmarks, padding

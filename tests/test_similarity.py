@@ -16,9 +16,10 @@ from keys_rl.world import Ontology
 ONTO = Ontology.load("paper")
 
 
-@pytest.mark.parametrize("dedup_nodes", [False, True])
 @pytest.mark.parametrize("kind", ["mixed", "fixed", "distinct"])
-@pytest.mark.parametrize("mode,channels", [("cosine", [64]), ("bilinear", [64]), ("bilinear", [16, 8])])
+@pytest.mark.parametrize("mode,channels,dedup_nodes",  # dedup_nodes needs one GCN layer
+                         [("cosine", [64], False), ("bilinear", [64], False), ("bilinear", [16, 8], False),
+                          ("cosine", [64], True), ("bilinear", [64], True)])
 def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind, mode, channels, dedup_nodes):
     td = maps_of(kind, tiny_world)
     B, N = td[K.NODE_CLASS].shape
