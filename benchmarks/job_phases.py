@@ -25,6 +25,7 @@ import tempfile  # noqa: E402
 from collections import defaultdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import keys_rl.evaluate as evaluate_module  # noqa: E402
 import keys_rl.train as train_module  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 
@@ -57,13 +58,14 @@ def main(argv: list[str]) -> int:
     for name, attr in [("build", "_build"), ("training loop", "_loop"), ("checkpoint", "save_checkpoint"),
                        ("figure", "plot_curves"), ("metrics.json", "write_metrics")]:
         setattr(train_module, attr, timed(name, getattr(train_module, attr)))
-    train_module.evaluate = timed("evaluate", train_module.evaluate, _eval_label)
+    train_module.evaluate_run = timed("evaluation (all)", train_module.evaluate_run)
+    evaluate_module.evaluate = timed("evaluate", evaluate_module.evaluate, _eval_label)
     with tempfile.TemporaryDirectory() as tmp:
         cfg.run_dir = str(Path(tmp) / "run")
         cfg.skip_existing = False
         cfg.resume = False
         metrics = train_module.train(cfg)
-    total = metrics["seconds_total"]
+    total = max(m["seconds_total"] for m in metrics.get("agents", [metrics]))  # a stack: the last agent's
     print(f"{'imports':<40}{IMPORTS:8.2f} s")
     for name, sec in SECONDS.items():
         print(f"{name:<40}{sec:8.2f} s")

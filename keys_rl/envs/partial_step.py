@@ -24,6 +24,7 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Callable, Collection
+from functools import partial
 
 import torch
 from tensordict import TensorDictBase
@@ -32,7 +33,7 @@ from torch import Tensor
 from keys_rl import keys as K
 from keys_rl.masks import host_reads_are_cheap
 
-__all__ = ["MAX_SHARE", "MIN_ROWS", "partial_step", "steps_partially", "takes_partial_step"]
+__all__ = ["MAX_SHARE", "MIN_ROWS", "partial_step", "rows_of", "steps_partially", "takes_partial_step"]
 
 #: partial steps only in batches of at least this many rows ...
 MIN_ROWS = 256
@@ -48,6 +49,24 @@ def steps_partially(batch: int, playing: int) -> bool:
 def takes_partial_step(played: Tensor) -> bool:
     """Whether a step with the ``[B]`` bool rows ``played`` is a :func:`partial_step` (a host read, on CPU only)."""
     return host_reads_are_cheap(played) and steps_partially(played.numel(), int(played.sum()))
+
+
+def rows_of(value: Tensor, index: Tensor) -> Tensor:
+    """``value[index]`` (rows of the first dim); a broadcast view where ``value`` repeats one row (stride 0).
+
+    A fixed layout is held as broadcast views of its one map (:class:`~keys_rl.envs.SemanticMapEnv`,
+    :class:`~keys_rl.envs.AgentStackEnv`): all its rows are that map, so any rows of it are too, and
+    indexing would copy the map once per row (``edge_index`` of 640 rows: 30 MB) for the same values.
+
+    Example:
+        >>> row = torch.arange(3)[None].expand(4, 3)
+        >>> part = rows_of(row, torch.tensor([0, 2]))
+        >>> part.tolist(), part.stride()
+        ([[0, 1, 2], [0, 1, 2]], (0, 1))
+    """
+    if value.ndim and value.stride(0) == 0:
+        return value[:1].expand(index.numel(), *value.shape[1:])
+    return value[index]
 
 
 def partial_step(step: Callable[[TensorDictBase, TensorDictBase], TensorDictBase], state: TensorDictBase,
@@ -70,7 +89,7 @@ def partial_step(step: Callable[[TensorDictBase, TensorDictBase], TensorDictBase
         0) and the next state (the played rows': after ``step``; the others' as they were).
     """
     idx = played.nonzero().squeeze(-1)
-    stepped = state[idx]
+    stepped = state.apply(partial(rows_of, index=idx), batch_size=[idx.numel()])
     sub = step(stepped, tensordict.select(*action_keys)[idx])
     new = state.clone(False)
     for key in stepped.keys():  # entries a step changes: the static ones are left as they are
