@@ -331,8 +331,9 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
             if pair.numel() < B:
                 rep = torch.full((pair.numel(),), B, dtype=torch.long, device=target.device).scatter_reduce(
                     0, inverse, torch.arange(B, device=target.device), "amin")
-                union = torch.zeros(pair.numel(), N, dtype=torch.int32, device=target.device).index_add_(
-                    0, inverse, action_mask.to(torch.int32)) > 0
+                # counts in float32 (exact to 2**24 rows), whose index_add is vectorised (int32's is not: 4x slower)
+                union = torch.zeros(pair.numel(), N, dtype=torch.float32, device=target.device).index_add_(
+                    0, inverse, action_mask.view(torch.uint8).to(torch.float32)) > 0
                 part = self._logits(maps, (groups[0], groups[1][rep]), target[rep], union)
                 return torch.where(action_mask, part.index_select(0, inverse), 0.0)
         # the nodes that need a logit, packed per row: slot k of row b is node idx[b, k]
