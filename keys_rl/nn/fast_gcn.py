@@ -51,6 +51,7 @@ from torch import Tensor
 
 from keys_rl.nn.gcn import GCNPolicyNet, gcn_norm
 from keys_rl.nn.history_delta import HistoryDelta
+from keys_rl.nn.map_cache import MapCache
 from keys_rl.nn.shared_maps import distinct_rows, distinct_slots, layout_groups, under_vmap
 
 __all__ = ["FastGCNPolicyNet"]
@@ -90,6 +91,9 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
     dedup_layouts: bool = True
     #: run the MLP once per distinct node embedding of a row (``model.dedup_nodes``; see :meth:`_logits`)
     dedup_nodes: bool = False
+    #: keep what the forward pass computes from the map alone for the next call on the same map
+    #: (:mod:`keys_rl.nn.map_cache`; exact: the inputs are compared entry by entry)
+    cache_maps: bool = True
 
     def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None = None,
               used: Tensor | None = None, dedup: bool | None = None) -> Tensor:
@@ -193,9 +197,7 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         [C, m]``: the propagated class table instead (the similarity feature's :math:`\mathbf{g}`), grouped the same
         way.
         """
-        weight, words = self.word_class_weights(node_class, edge_index, edge_mask, rows, used)
-        first, inverse = distinct_rows(weight)
-        weight = weight.index_select(0, first)
+        weight, words, inverse = self._distinct_class_weights(node_class, edge_index, edge_mask, rows, used)
         if table is None:
             h = self._word_term(self.class_vectors.index_select(0, words))  # history 0 here
             return torch.relu(weight @ h + self.convs[0].bias), inverse
@@ -206,11 +208,43 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         """``(W [len(rows), C'], words [C'])``: the class weights (:meth:`_class_weights`) of the flat nodes ``rows``
         of maps ``[B, N]``, on the ``C'`` classes ``words`` that have a nonzero word vector; what
         :meth:`_embed_distinct` groups (``benchmarks/distinct_nodes.py`` counts its distinct rows)."""
-        tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, node_class.shape[1])
-        weight = self._class_weights(self.class_vectors.shape[0], node_class.reshape(-1), tgt, src, w, self_w, rows,
-                                     used)
+        weight = self._map_class_weights(node_class, edge_index, edge_mask, rows, used)
         words = self.class_vectors.ne(0).any(1).nonzero().squeeze(-1)  # classes with a word vector
         return weight.index_select(1, words), words
+
+    def _distinct_class_weights(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor,
+                                used: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+        """``(W' [U, C'], words [C'], inverse [len(rows)])``: the distinct rows of :meth:`word_class_weights`' ``W``
+        (:func:`distinct_rows`), with ``W'[inverse] == W``; kept for the next call on the same map and nodes."""
+        def compute():
+            weight, words = self.word_class_weights(node_class, edge_index, edge_mask, rows, used)
+            first, inverse = distinct_rows(weight)
+            return weight.index_select(0, first), words, inverse
+
+        words = self.class_vectors.ne(0).any(1)
+        return self._maps_cached("distinct", (node_class, edge_index, edge_mask, rows, used, words), compute)
+
+    def _map_class_weights(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None,
+                           used: Tensor | None) -> Tensor:
+        """``W [len(rows), C]`` (:meth:`_class_weights`) of the flat nodes ``rows`` (None: all) of maps ``[B, N]``, for
+        the ``C`` classes of the class table; kept for the next call on the same maps and nodes."""
+        def compute():
+            tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, node_class.shape[1])
+            return self._class_weights(self.class_vectors.shape[0], node_class.reshape(-1), tgt, src, w, self_w, rows,
+                                       used)
+
+        C = self.class_vectors.shape[0]
+        return self._maps_cached("weights", (node_class, edge_index, edge_mask, rows, used, C), compute)
+
+    def _maps_cached(self, name: str, inputs: tuple, compute):
+        """``compute()``, kept in this network's :class:`~keys_rl.nn.map_cache.MapCache` with :attr:`cache_maps`
+        (its value depends on ``inputs`` alone: the maps, the node ids, the class table's size or words)."""
+        if not self.cache_maps:
+            return compute()
+        cache = self.__dict__.get("_map_cache")
+        if cache is None:  # a plain attribute (not state): copies of the network start with their own
+            cache = self.__dict__["_map_cache"] = MapCache()
+        return cache.get(name, inputs, compute)
 
     def _word_term(self, vectors: Tensor) -> Tensor:
         r"""The first GCN layer's linear map of word vectors ``[C, d]``: :math:`\mathbf{Y}\boldsymbol{\Theta}`, or with
@@ -222,30 +256,26 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
     def _propagate_class_table(self, table: Tensor, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor,
                                rows: Tensor, used: Tensor | None, history: Tensor | None = None) -> Tensor:
         r""":math:`\hat{\mathbf{A}}_n (\mathrm{table}[c])` ``[len(rows), m]`` at the flat nodes ``rows`` of maps ``[B, N]``."""
-        tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, node_class.shape[1])
-        return self._propagate_table(table, node_class.reshape(-1), tgt, src, w, self_w, rows, used)
+        return self._map_class_weights(node_class, edge_index, edge_mask, rows, used) @ table
 
     def _embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None,
                used: Tensor | None, history: Tensor | None = None) -> Tensor:
         """:meth:`embed` of every row on its own (with ``history [B, N, 3]`` when the network reads it)."""
         B, N = node_class.shape
-        tgt, src, w, self_w = gcn_norm(edge_index, edge_mask, N)
+        norm = gcn_norm(edge_index, edge_mask, N) if len(self.convs) > 1 or history is not None else None
         cls = node_class.reshape(-1)
         last = len(self.convs) - 1
         x = None
         for k, conv in enumerate(self.convs):
             out_rows, out_used = (rows, used) if k == last else (None, None)
-            if k == 0 and self.history:  # [Y || H] Theta = Y Theta_Y + H Theta_H
-                h = self._word_term(self.class_vectors)
-                x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
-                if history is not None:  # None: the memoryless embedding (history 0), see _history_logits
+            if k == 0:  # node features are rows of the class table: aggregate per class, then multiply
+                h = self._word_term(self.class_vectors)  # [C, F] ([Y || H] Theta = Y Theta_Y + H Theta_H with history)
+                x = self._map_class_weights(node_class, edge_index, edge_mask, out_rows, out_used) @ h
+                if self.history and history is not None:  # None: the memoryless embedding (history 0), see _history_logits
                     hist = self._checked_history(history, (B, N)).reshape(B * N, -1)
-                    x = x + self._propagate_sparse(hist, (cls, h), tgt, src, w, self_w, out_rows, out_used)
-            elif k == 0:  # node features are rows of the class table: aggregate per class, then multiply
-                h = self._word_term(self.class_vectors)  # [C, F]
-                x = self._propagate_table(h, cls, tgt, src, w, self_w, out_rows, out_used)
+                    x = x + self._propagate_sparse(hist, (cls, h), *norm, out_rows, out_used)
             else:
-                x = self._propagate_edges(conv.lin(x), tgt, src, w, self_w, out_rows, out_used)
+                x = self._propagate_edges(conv.lin(x), *norm, out_rows, out_used)
             x = torch.relu(x + conv.bias)
         return x.view(B, N, -1) if rows is None else x
 
