@@ -62,7 +62,7 @@ def test_the_fast_net_gives_the_same_logits_and_gradients_with_the_cache(tiny_wo
         mask[:, 0] = True
         inputs.append((*maps, torch.randint(1, len(vectors), (B,), generator=g), mask))
     nodes, mask = inputs[0][-1].clone(), inputs[0][-1]
-    nodes[:, 1] = ~mask[:, 1]  # the same map with other nodes asked for
+    nodes[:, 1] = not bool(mask[:, 1].any())  # the same map with other nodes asked for (in every pair's union)
     inputs.append((*inputs[0][:-1], nodes))
     nets = []
     for cached in (False, True):
@@ -88,5 +88,6 @@ def test_the_fast_net_gives_the_same_logits_and_gradients_with_the_cache(tiny_wo
         assert torch.equal(out[0], out[1])
         assert all(torch.equal(a, b) for a, b in zip(*grads, strict=True))
         misses.append(computed.count(True) > before)
-    assert misses == [True, False, True, True, False, True]
+    # (a deeper GCN's first layer embeds every node, whichever are asked for: the last call hits there)
+    assert misses == [True, False, True, True, False, len(channels) == 1]
     assert computed.count(False) >= 6  # the uncached net computes them at every call
