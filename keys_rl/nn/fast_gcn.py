@@ -52,7 +52,7 @@ from torch import Tensor
 from keys_rl.nn.gcn import GCNPolicyNet, gcn_norm
 from keys_rl.nn.history_delta import HistoryDelta
 from keys_rl.nn.map_cache import MapCache
-from keys_rl.nn.shared_maps import distinct_rows, distinct_slots, layout_groups, under_vmap
+from keys_rl.nn.shared_maps import distinct_rows, grouped_nodes, layout_groups, packed_nodes, row_slots, under_vmap
 
 __all__ = ["FastGCNPolicyNet"]
 
@@ -172,16 +172,12 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         first, inverse = groups
         U = first.numel()
         maps = tuple(t[first] for t in maps)
-        shared = inverse[rows // N] * N + rows % N  # the same node in its map's representative
-        need = torch.zeros(U * N, dtype=torch.bool, device=rows.device)
-        need[shared if used is None else shared[used]] = True
-        ids = need.nonzero().squeeze(-1)
-        pos = torch.zeros(U * N, dtype=torch.long, device=rows.device).index_put_(
-            (ids,), torch.arange(ids.numel(), device=rows.device))
+        ids, index = self._maps_cached("nodes", (inverse, rows, used, N, U), partial(grouped_nodes, inverse, rows, used,
+                                                                                     N, U))
         if distinct:
             x, inverse = embed(*maps, ids, None)
-            return x, inverse.index_select(0, pos[shared])
-        return embed(*maps, ids, None), pos[shared]
+            return x, inverse.index_select(0, index)
+        return embed(*maps, ids, None), index
 
     def _embed_distinct(self, table: Tensor | None, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor,
                         rows: Tensor, used: Tensor | None) -> tuple[Tensor, Tensor]:
@@ -367,23 +363,17 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
                 part = self._logits(maps, (groups[0], groups[1][rep]), target[rep], union)
                 return torch.where(action_mask, part.index_select(0, inverse), 0.0)
         # the nodes that need a logit, packed per row: slot k of row b is node idx[b, k]
-        rank = action_mask.cumsum(1) - 1
-        width = max(int(rank[:, -1].max()) + 1, 1)
-        idx = torch.zeros(B, width + 1, dtype=torch.long, device=action_mask.device)
-        idx.scatter_(1, torch.where(action_mask, rank, width), torch.arange(N, device=idx.device).expand(B, N))
-        idx = idx[:, :width]  # unused slots point at node 0; their values are dropped
-        used = torch.arange(width, device=idx.device) < (rank[:, -1:] + 1)
-        rows = (idx + (torch.arange(B, device=idx.device) * N)[:, None]).reshape(-1)
+        idx, used, rows = self._maps_cached("packed", (action_mask,), partial(packed_nodes, action_mask))
+        width = idx.shape[1]
         x, index = self._embed_grouped(maps, groups, rows, used.reshape(-1), history, distinct=distinct)
         zt = self.embed_target(target)  # [B, F]
         first, F = self.mlp[0], x.shape[-1]
         # f1([z_i || z_t]) = W_node z_i + (W_target z_t + b): the node half once per distinct (map, node),
         # shared by the rows (targets) that need it, the target half once per row
         node_part, target_part = x @ first.weight[:, :F].T, (zt @ first.weight[:, F:].T + first.bias)[:, None]
-        index = index.view(B, width)
-        shared = B > 1 and torch.equal(index, index[:1].expand_as(index))  # every row needs the same nodes
-        if distinct:  # x holds distinct embeddings: each row runs the MLP once per embedding it needs
-            index, back = distinct_slots(index, shared)
+        # shared: every row needs the same nodes; with distinct, x holds distinct embeddings: each row runs the MLP
+        # once per embedding it needs (back: each slot's)
+        shared, index, back = self._maps_cached("slots", (index, B, distinct), partial(row_slots, index, B, distinct))
         if shared:  # broadcast
             hid = node_part[index[0]][None] + target_part
         else:

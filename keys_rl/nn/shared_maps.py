@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch._C._functorch import TransformType, get_interpreter_stack
 
-__all__ = ["distinct_rows", "distinct_slots", "layout_groups", "under_vmap"]
+__all__ = ["distinct_rows", "distinct_slots", "grouped_nodes", "layout_groups", "packed_nodes", "row_slots", "under_vmap"]
 
 _HASH_WEIGHTS: dict = {}
 _SEED = 0x6B657973  # a fixed private generator: the global RNG is never touched
@@ -211,3 +211,66 @@ def distinct_slots(index: Tensor, shared: bool) -> tuple[Tensor, Tensor]:
     slots = torch.zeros(B, int(counts.max()), dtype=index.dtype, device=index.device).index_put_(
         (row, col), keys - row * U)
     return slots, col.index_select(0, back).view(B, W)
+
+
+def packed_nodes(mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The nodes each row of ``mask [B, N]`` allows, packed: ``(idx [B, W], used [B, W], rows [B W])``.
+
+    Slot ``k`` of row ``b`` is node ``idx[b, k]`` where ``used[b, k]``; ``W`` is the largest
+    count of a row, and the unused slots point at node 0. ``rows`` are the flat ids
+    ``b * N + idx[b, k]`` (:class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet` embeds those).
+
+    Example:
+        >>> idx, used, rows = packed_nodes(torch.tensor([[True, False, True], [False, True, False]]))
+        >>> idx.tolist(), used.tolist(), rows.tolist()
+        ([[0, 2], [1, 0]], [[True, True], [True, False]], [0, 2, 4, 3])
+    """
+    B, N = mask.shape
+    rank = mask.cumsum(1) - 1
+    width = max(int(rank[:, -1].max()) + 1, 1)
+    idx = torch.zeros(B, width + 1, dtype=torch.long, device=mask.device)
+    idx.scatter_(1, torch.where(mask, rank, width), torch.arange(N, device=idx.device).expand(B, N))
+    idx = idx[:, :width]  # unused slots point at node 0; their values are dropped
+    used = torch.arange(width, device=idx.device) < (rank[:, -1:] + 1)
+    return idx, used, (idx + (torch.arange(B, device=idx.device) * N)[:, None]).reshape(-1)
+
+
+def grouped_nodes(inverse: Tensor, rows: Tensor, used: Tensor | None, N: int, U: int) -> tuple[Tensor, Tensor]:
+    """The nodes of ``U`` distinct maps that flat ``rows`` (``b * N + i``) of a batch need: ``(ids, index)``.
+
+    Row ``b`` holds map ``inverse[b]``, so its node ``i`` is node ``inverse[b] * N + i`` of the
+    distinct maps; ``ids`` are those wanted (``used``; None: all), each once and in increasing
+    order, and ``index [len(rows)]`` the position in ``ids`` of each entry of ``rows`` (filler
+    entries: any).
+
+    Example:
+        >>> # rows 0 and 2 hold map 0, row 1 map 1 (N = 3): node 1 of rows 0 and 2 is the same node
+        >>> ids, index = grouped_nodes(torch.tensor([0, 1, 0]), torch.tensor([1, 3, 7]), None, 3, 2)
+        >>> ids.tolist(), index.tolist()
+        ([1, 3], [0, 1, 0])
+    """
+    shared = inverse[rows // N] * N + rows % N  # the same node in its map's representative
+    need = torch.zeros(U * N, dtype=torch.bool, device=rows.device)
+    need[shared if used is None else shared[used]] = True
+    ids = need.nonzero().squeeze(-1)
+    pos = torch.zeros(U * N, dtype=torch.long, device=rows.device).index_put_(
+        (ids,), torch.arange(ids.numel(), device=rows.device))
+    return ids, pos[shared]
+
+
+def row_slots(index: Tensor, B: int, distinct: bool) -> tuple[bool, Tensor, Tensor | None]:
+    """``(shared, slots, back)`` of the embedding ``index`` of ``B`` rows' packed slots (:func:`packed_nodes`).
+
+    ``shared``: every row needs the same embeddings. With ``distinct`` (the embeddings are
+    distinct ones, several slots may need the same): :func:`distinct_slots`, each row's distinct
+    entries and where each slot finds its own; else ``index [B, W]`` itself and None.
+
+    Example:
+        >>> row_slots(torch.tensor([3, 1, 3, 3, 1, 3]), 2, True)
+        (True, tensor([[1, 3]]), tensor([[1, 0, 1]]))
+    """
+    index = index.view(B, -1)
+    shared = B > 1 and torch.equal(index, index[:1].expand_as(index))
+    if distinct:
+        return (shared, *distinct_slots(index, shared))
+    return shared, index, None
