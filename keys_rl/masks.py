@@ -105,7 +105,8 @@ def masked_max(x: Tensor, mask: Tensor) -> Tensor:
 
     Not differentiable (the result is detached).
     """
-    top = (x.detach() - (1 - mask.view(torch.uint8)) * _FAR).amax(-1, keepdim=True)
+    # x - FAR * (1 - mask) in one pass (the allowed entries are x itself, so the max is theirs exactly)
+    top = torch.sub(x.detach(), 1 - mask.view(torch.uint8), alpha=_FAR).amax(-1, keepdim=True)
     return torch.where(top > -_FAR / 2, top, float("-inf"))
 
 
@@ -120,7 +121,37 @@ def masked_exp(logits: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     """
     top = masked_max(logits, mask)
     top = torch.where(torch.isfinite(top), top, 0.0)
-    return (logits - top).clamp_max(0.0).exp() * mask.view(torch.uint8), top
+    if logits.requires_grad and torch.is_grad_enabled():
+        return _MaskedExp.apply(logits, mask, top), top
+    return _masked_exp(logits, mask, top), top
+
+
+def _masked_exp(logits: Tensor, mask: Tensor, top: Tensor) -> Tensor:
+    return (logits - top).clamp_max(0.0).exp() * mask.view(torch.uint8)
+
+
+class _MaskedExp(torch.autograd.Function):
+    """:func:`masked_exp`'s weights ``w`` with the backward pass ``grad * w`` in one product.
+
+    On the mask :math:`\partial w / \partial x = w` (``logits - top <= 0`` there, so the clamp passes the
+    gradient), and 0 off it: the same values as autograd's chain of four products and a select, on the
+    mask bit for bit (off it a zero whose sign may differ, which the callers' masks discard).
+    """
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(logits: Tensor, mask: Tensor, top: Tensor) -> Tensor:
+        return _masked_exp(logits, mask, top)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(output)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        (weights,) = ctx.saved_tensors
+        return grad * weights, None, None
 
 
 def uniform_choice(cand: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

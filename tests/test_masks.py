@@ -37,6 +37,34 @@ def test_masked_sums_in_blocks_and_outside_equal_the_plain_expressions(monkeypat
     assert torch.equal(M.outside(mask, support), mask & ~support)
 
 
+def test_masked_exp_and_its_gradients_are_the_plain_expressions_bit_for_bit():
+    """The weights, the row max and (on the mask) the gradients of the plain masked softmax numerator; empty rows and
+    a masked entry above every allowed one included, the whole batch through torch.vmap as well."""
+    g = torch.Generator().manual_seed(1)
+    logits = (torch.randn(6, 9, generator=g) * 4).requires_grad_()
+    mask = torch.rand(6, 9, generator=g) > 0.5
+    mask[0] = False  # an empty row: weights 0, top 0
+    mask[1, :] = True
+    mask[2, 3] = False
+    with torch.no_grad():
+        logits[2, 3] = 50.0  # masked, above every allowed entry
+    weight = torch.randn(6, 9, generator=g)
+    top = torch.where(mask, logits, float("-inf")).amax(-1, keepdim=True).detach()
+    top = torch.where(torch.isfinite(top), top, 0.0)
+    plain = (logits - top).clamp_max(0.0).exp() * mask
+    (plain * weight).sum().backward()
+    want = logits.grad.clone()
+    logits.grad = None
+    w, got_top = M.masked_exp(logits, mask)
+    (w * weight).sum().backward()
+    assert torch.equal(w, plain) and torch.equal(got_top, top)
+    assert torch.equal(logits.grad[mask], want[mask]) and bool((logits.grad[~mask] == 0).all())
+    with torch.no_grad():
+        assert torch.equal(M.masked_exp(logits, mask)[0], plain)  # the plain path (no graph)
+    vmapped = torch.vmap(lambda x, m: M.masked_exp(x, m)[0])(logits, mask)
+    assert torch.equal(vmapped, plain)
+
+
 @pytest.mark.parametrize("agents", [1, 2])
 def test_training_on_the_accelerator_paths_gives_the_cpu_paths_weights_bit_for_bit(tmp_path, monkeypatch, agents):
     """What device=cuda runs differently (every sync-free branch), run on CPU: the very same trained weights."""
