@@ -13,7 +13,7 @@ from keys_rl.nn.map_cache import MapCache
 
 
 def test_a_value_is_reused_only_while_every_input_is_equal():
-    cache, calls = MapCache(), []
+    cache, calls = MapCache(entries=1), []
 
     def get(*inputs):
         return cache.get("v", inputs, lambda: calls.append(inputs) or len(calls))
@@ -27,10 +27,20 @@ def test_a_value_is_reused_only_while_every_input_is_equal():
                   (x, x, 3), (x[:1], None, 3)]:
         before = len(calls)
         assert get(*other) == before + 1  # any other value, dtype, shape or plain input: computed again
-        assert get(x, None, 3) == before + 2  # ... and the entry is the last inputs'
+        assert get(x, None, 3) == before + 2  # ... and the one entry is the last inputs'
     x.add_(1)  # the stored inputs are copies: writing into the caller's tensor is a miss, not a stale hit
     assert get(x, None, 3) == len(calls)
     assert cache.get("other", (x,), lambda: "b") == "b"  # names are separate entries
+
+
+def test_the_last_entries_used_are_kept():
+    cache, calls = MapCache(entries=2), []
+
+    def get(i):
+        return cache.get("v", (torch.tensor([i]),), lambda: calls.append(i) or i * 10)
+
+    assert [get(i) for i in (1, 2, 1, 3, 1, 2)] == [10, 20, 10, 30, 10, 20]
+    assert calls == [1, 2, 3, 2]  # 1 was used again after 2, so 3 pushed 2 out
 
 
 def test_large_inputs_and_inference_mode_are_not_kept():
@@ -42,7 +52,7 @@ def test_large_inputs_and_inference_mode_are_not_kept():
     cache = MapCache()
     with torch.inference_mode():
         value = cache.get("v", (torch.zeros(2),), lambda: torch.ones(2))
-    assert value.is_inference() and not cache._entries  # such a tensor could not enter a later autograd graph
+    assert value.is_inference() and not any(cache._entries.values())  # such a tensor could not enter a later autograd graph
 
 
 @pytest.mark.parametrize("kind", ["fixed", "mixed"])
@@ -50,8 +60,8 @@ def test_large_inputs_and_inference_mode_are_not_kept():
                                                              ([64], True, False), ([64], True, True), ([64], False, True)])
 def test_the_fast_net_gives_the_same_logits_and_gradients_with_the_cache(tiny_world, vectors, monkeypatch, kind,
                                                                          channels, dedup_nodes, similarity):
-    """Bit for bit, over calls on one map (the 2nd and 5th hit: they compute no class weights), on another, and on the
-    first with other nodes asked for."""
+    """Bit for bit, over calls on one map (the 2nd, 4th and 5th hit: they compute no class weights), on another, and
+    on the first with other nodes asked for."""
     g = torch.Generator().manual_seed(3)
     inputs = []
     other = SemanticMapEnv(batch_size=3, seed=1, world=tiny_world, fresh_layouts=True).reset()  # maps of no other batch
@@ -75,7 +85,7 @@ def test_the_fast_net_gives_the_same_logits_and_gradients_with_the_cache(tiny_wo
     monkeypatch.setattr(fast_gcn.FastGCNPolicyNet, "_class_weights",
                         lambda self, *a: computed.append(self.cache_maps) or weights(self, *a))
     misses = []
-    for which in (0, 0, 1, 0, 0, 2):  # one entry per name: back on map 0 after map 1 is a miss, then a hit
+    for which in (0, 0, 1, 0, 0, 2):  # map 0 and map 1 each keep their entries
         before = computed.count(True)
         out, grads = [], []
         weight = torch.randn(inputs[which][-1].shape, generator=g)
@@ -89,5 +99,5 @@ def test_the_fast_net_gives_the_same_logits_and_gradients_with_the_cache(tiny_wo
         assert all(torch.equal(a, b) for a, b in zip(*grads, strict=True))
         misses.append(computed.count(True) > before)
     # (a deeper GCN's first layer embeds every node, whichever are asked for: the last call hits there)
-    assert misses == [True, False, True, True, False, len(channels) == 1]
+    assert misses == [True, False, True, False, False, len(channels) == 1]
     assert computed.count(False) >= 6  # the uncached net computes them at every call

@@ -2,12 +2,14 @@
 
 A fixed training layout is the same map at every update, so the parts of the policy
 network's forward pass that read only the map and the nodes asked for (the GCN's
-normalised class weights :math:`W`, their distinct rows) come out the same every time.
-:class:`MapCache` keeps the last such value per name with copies of the inputs it was
-computed from, and hands it back while the new inputs are equal to those entry by entry
-(``torch.equal``: no hash, no reliance on tensor identity). So a hit returns the very
-value the computation would return, bit for bit, and any change of a map, a node id, a
-dtype or a device is a miss that recomputes.
+normalised class weights :math:`W`, their distinct rows, which nodes each row needs)
+come out the same every time. :class:`MapCache` keeps the last few such values per name
+(:data:`ENTRIES`: a batch's number of distinct targets, and so the shapes, varies a
+little from update to update) with copies of the inputs each was computed from, and
+hands one back when the new inputs are equal to its own entry by entry (``torch.equal``:
+no hash, no reliance on tensor identity). So a hit returns the very value the
+computation would return, bit for bit, and any change of a map, a node id, a dtype or a
+device is a miss that recomputes.
 
 Only values that depend on nothing but their inputs may be cached this way (never on
 parameters), and callers must not write into them. Inputs above :data:`MAX_ELEMENTS`
@@ -23,14 +25,16 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ["MAX_ELEMENTS", "MapCache"]
+__all__ = ["ENTRIES", "MAX_ELEMENTS", "MapCache"]
 
 #: inputs of at most this many entries in all are cached (a paper map and its 1,000 pose ids: about 12,000)
 MAX_ELEMENTS = 1 << 18
+#: values kept per name, the most recently used first
+ENTRIES = 8
 
 
 class MapCache:
-    """One stored value per name, reused while its inputs stay equal.
+    """A few stored values per name (``entries``), each reused while new inputs equal its own.
 
     Example:
         >>> import torch
@@ -46,9 +50,9 @@ class MapCache:
         (True, 2, [2.0, 4.0, 6.0])
     """
 
-    def __init__(self, max_elements: int = MAX_ELEMENTS):
-        self.max_elements = int(max_elements)
-        self._entries: dict[str, tuple[tuple, Any]] = {}
+    def __init__(self, max_elements: int = MAX_ELEMENTS, entries: int = ENTRIES):
+        self.max_elements, self.entries = int(max_elements), int(entries)
+        self._entries: dict[str, list[tuple[tuple, Any]]] = {}
 
     def get(self, name: str, inputs: Sequence, compute: Callable[[], Any]) -> Any:
         """``compute()``, or the value stored under ``name`` if it was computed from inputs equal to ``inputs``.
@@ -59,15 +63,18 @@ class MapCache:
         size = sum(x.numel() for x in inputs if isinstance(x, Tensor))
         if size > self.max_elements:
             return compute()
-        entry = self._entries.get(name)
-        if entry is not None and _equal(entry[0], inputs):
-            return entry[1]
+        kept = self._entries.setdefault(name, [])
+        for k, (stored, value) in enumerate(kept):
+            if _equal(stored, inputs):
+                kept.insert(0, kept.pop(k))
+                return value
         value = compute()
         if torch.is_inference_mode_enabled():  # inference tensors cannot enter a later autograd graph: not kept
             return value
         with torch.no_grad():
-            kept = tuple(x.detach().clone() if isinstance(x, Tensor) else x for x in inputs)
-        self._entries[name] = (kept, value)
+            stored = tuple(x.detach().clone() if isinstance(x, Tensor) else x for x in inputs)
+        kept.insert(0, (stored, value))
+        del kept[self.entries:]
         return value
 
     def clear(self) -> None:
