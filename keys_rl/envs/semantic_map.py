@@ -60,7 +60,7 @@ from keys_rl.envs.partial_step import partial_step, steps_partially, takes_parti
 from keys_rl.envs.paths import PathLengths
 from keys_rl.envs.specs import env_specs
 from keys_rl.errors import KeysRLError
-from keys_rl.masks import host_reads_are_cheap, outside
+from keys_rl.masks import host_reads_are_cheap, outside, row_counts
 from keys_rl.world import Ontology, SpawnSampler, WorldConfig, as_ontology, generate_layouts, visible_from
 
 __all__ = ["EPISODE_STATIC_KEYS", "SemanticMapEnv"]
@@ -272,8 +272,8 @@ class SemanticMapEnv(EnvBase):
                 K.TARGET: self._target_ids[choice],
                 "found": poses_seeing(layouts, spawned),
                 "visited": torch.zeros(n, N, dtype=torch.bool, device=self.device),
-                # poses not visited yet (a count; summed as uint8, see keys_rl.masks)
-                "unvisited": _pose_counts(pose),
+                # poses not visited yet (a count, once for a fixed layout)
+                "unvisited": row_counts(pose),
                 K.GOAL_COUNT: torch.zeros(n, 1, dtype=torch.long, device=self.device),
             }
         )
@@ -392,10 +392,3 @@ class SemanticMapEnv(EnvBase):
         """Rows of the class table ``node_class`` indexes: the ontology's classes, then a map's extra classes."""
         return max(len(self.ontology.classes), int(self._layouts[K.NODE_CLASS].max()) + 1)
 
-
-def _pose_counts(pose: torch.Tensor) -> torch.Tensor:
-    """``[n, 1]`` int64: each row's number of poses in ``pose [n, N]`` (summed as uint8, see :mod:`keys_rl.masks`);
-    counted once for a fixed layout's broadcast view (stride 0: every row is the same map)."""
-    one = pose.ndim == 2 and pose.shape[0] > 1 and pose.stride(0) == 0
-    counts = (pose[:1] if one else pose).view(torch.uint8).sum(-1, keepdim=True, dtype=torch.int32).long()
-    return counts.expand(pose.shape[0], 1).contiguous() if one else counts

@@ -51,7 +51,7 @@ from torch import Tensor
 
 from keys_rl.nn.gcn import GCNPolicyNet, gcn_norm
 from keys_rl.nn.history_delta import HistoryDelta
-from keys_rl.nn.map_cache import MapCache
+from keys_rl.nn.map_cache import map_cache
 from keys_rl.nn.shared_maps import distinct_rows, grouped_nodes, layout_groups, packed_nodes, row_slots, under_vmap
 
 __all__ = ["FastGCNPolicyNet"]
@@ -233,14 +233,9 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         return self._maps_cached("weights", (node_class, edge_index, edge_mask, rows, used, C), compute)
 
     def _maps_cached(self, name: str, inputs: tuple, compute):
-        """``compute()``, kept in this network's :class:`~keys_rl.nn.map_cache.MapCache` with :attr:`cache_maps`
+        """``compute()``, kept in this network's :func:`~keys_rl.nn.map_cache.map_cache` with :attr:`cache_maps`
         (its value depends on ``inputs`` alone: the maps, the node ids, the class table's size or words)."""
-        if not self.cache_maps:
-            return compute()
-        cache = self.__dict__.get("_map_cache")
-        if cache is None:  # a plain attribute (not state): copies of the network start with their own
-            cache = self.__dict__["_map_cache"] = MapCache()
-        return cache.get(name, inputs, compute)
+        return map_cache(self).get(name, inputs, compute) if self.cache_maps else compute()
 
     def _word_term(self, vectors: Tensor) -> Tensor:
         r"""The first GCN layer's linear map of word vectors ``[C, d]``: :math:`\mathbf{Y}\boldsymbol{\Theta}`, or with

@@ -25,7 +25,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ["ENTRIES", "MAX_ELEMENTS", "MapCache"]
+__all__ = ["ENTRIES", "MAX_ELEMENTS", "MapCache", "map_cache"]
 
 #: inputs of at most this many entries in all are cached (a paper map and its 1,000 pose ids: about 12,000)
 MAX_ELEMENTS = 1 << 18
@@ -80,6 +80,15 @@ class MapCache:
     def clear(self) -> None:
         """Forgets every stored value."""
         self._entries.clear()
+
+
+def map_cache(owner) -> MapCache:
+    """``owner``'s :class:`MapCache` (a module's, made on first use): a plain attribute, not state, so it is never saved,
+    and a copy of the module (``copy.deepcopy``) starts with a copy of it."""
+    cache = owner.__dict__.get("_map_cache")
+    if cache is None:
+        cache = owner.__dict__["_map_cache"] = MapCache()
+    return cache
 
 
 def _equal(kept: tuple, inputs: tuple) -> bool:
