@@ -131,12 +131,15 @@ class _Steps:
         for key, value in (self.first or {}).items():
             out.set(key, value.unsqueeze(1).expand(B, T, *value.shape[1:]))
         if self.steps:
-            rows, steps = (torch.arange(T, device=device) > last).nonzero(as_tuple=True)  # (row, t) after its end
-            fill = bool(rows.numel())
+            t = torch.arange(T, device=device)
+            fill = bool((t > last).any())  # some (row, t) after its row's end: it takes the row's last step
+            # the flat [B * T] entry each (row, t) shows, gathered in one pass (faster than writing the filled rows
+            # over the stacked ones: most rows of a training wave end early)
+            shown = (torch.minimum(t, last) + torch.arange(B, device=device)[:, None] * T).reshape(-1)
             for key, values in self.steps.items():
                 stacked = torch.stack(values[:T], 1)
-                if fill:  # copy whole rows: each (row, t) after the row's end takes the row's last step
-                    stacked[rows, steps] = stacked[rows, last[rows, 0]]
+                if fill:
+                    stacked = stacked.flatten(0, 1).index_select(0, shown).view(stacked.shape)
                 out.set(key, stacked)
         return out.refine_names(..., "time")
 
