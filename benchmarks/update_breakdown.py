@@ -7,6 +7,7 @@ Run by hand (the machine must be otherwise idle):
     python benchmarks/update_breakdown.py --agents 10             # a stack of 10 agents (agents=10)
     python benchmarks/update_breakdown.py --threads 1 model.dedup_nodes=true   # with config overrides
     python benchmarks/update_breakdown.py --fill-uninitialized   # with PyTorch's NaN fill of new tensors
+    python benchmarks/update_breakdown.py --no-map-cache         # the fast net without its map cache
 
 Wraps the methods that make up an update (the rollout, the policy's calls and its sampler,
 the network's forward pass, the env's ``step``/``_step``/``reset``/``step_mdp``, the rollout's
@@ -55,6 +56,8 @@ def main():
     ap.add_argument("--episodes", type=int, default=12800)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--agents", type=int, default=1, help="train a stack of this many agents (agents=K)")
+    ap.add_argument("--no-map-cache", action="store_true",
+                    help="FastGCNPolicyNet.cache_maps = False: recompute the map-only work at every call")
     ap.add_argument("--fill-uninitialized", action="store_true",
                     help="keep PyTorch's NaN fill of new tensors (keys_rl.runtime.FILL_UNINITIALIZED_MEMORY=True)")
     ap.add_argument("overrides", nargs="*", help="more config overrides, e.g. model.dedup_nodes=true")
@@ -63,6 +66,9 @@ def main():
     import keys_rl.train as T
 
     R.FILL_UNINITIALIZED_MEMORY = args.fill_uninitialized
+    from keys_rl.nn import FastGCNPolicyNet
+
+    FastGCNPolicyNet.cache_maps = not args.no_map_cache
     from throughput import compose
 
     total, calls = collections.defaultdict(float), collections.Counter()
