@@ -69,7 +69,8 @@ def main(argv: list[str]) -> int:
     print(f"{'imports':<40}{IMPORTS:8.2f} s")
     for name, sec in SECONDS.items():
         print(f"{name:<40}{sec:8.2f} s")
-    covered = sum(v for k, v in SECONDS.items() if k != "compose config")
+    # "evaluation (all)" holds the "evaluate ..." phases: counted once, through them
+    covered = sum(v for k, v in SECONDS.items() if k not in ("compose config", "evaluation (all)"))
     print(f"{'rest of seconds_total':<40}{total - covered:8.2f} s")
     print(f"{'seconds_total (train(cfg))':<40}{total:8.2f} s; process so far {time.perf_counter() - T0:.2f} s")
     return 0

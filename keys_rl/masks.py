@@ -29,7 +29,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["CPU_HOST_READS", "UNDERFLOW", "host_reads_are_cheap", "any_true", "rows_any", "outside", "support_width",
-           "row_counts", "as_float", "masked_sums", "masked_max", "masked_exp", "uniform_choice"]
+           "repeats_one_row", "row_counts", "as_float", "masked_sums", "masked_max", "masked_exp", "uniform_choice"]
 
 _CHUNK_BYTES = 4 * 1024 * 1024  # masked_sums: the largest float copy of a mask block (cache-sized, heap-served)
 _FAR = 1e30  # pushes masked-out logits below every allowed one (finite: no inf - inf)
@@ -79,6 +79,17 @@ def support_width(mask: Tensor) -> int:
     return int(used[-1]) + 1 if used.numel() else mask.shape[-1]
 
 
+def repeats_one_row(t: Tensor) -> bool:
+    """Whether ``t [n, ...]`` (``n > 1``) is a broadcast view of one row (stride 0 along its first dim), as a fixed
+    layout's map entries are handed out: every row is the same, so work on one row holds for all.
+
+    Example:
+        >>> repeats_one_row(torch.zeros(1, 3).expand(4, 3)), repeats_one_row(torch.zeros(4, 3))
+        (True, False)
+    """
+    return t.ndim > 0 and t.shape[0] > 1 and t.stride(0) == 0
+
+
 def row_counts(mask: Tensor) -> Tensor:
     """``[n, 1]`` int64: the ``True`` entries of each row of ``mask [n, N]``, summed as uint8; counted once for a
     broadcast view of one row (stride 0, as a fixed layout's pose mask: every row is the same).
@@ -87,7 +98,7 @@ def row_counts(mask: Tensor) -> Tensor:
         >>> row_counts(torch.tensor([[True, False, True]]).expand(4, 3)).squeeze(-1).tolist()
         [2, 2, 2, 2]
     """
-    one = mask.ndim == 2 and mask.shape[0] > 1 and mask.stride(0) == 0
+    one = repeats_one_row(mask)
     counts = (mask[:1] if one else mask).view(torch.uint8).sum(-1, keepdim=True, dtype=torch.int32).long()
     return counts.expand(mask.shape[0], 1).contiguous() if one else counts
 

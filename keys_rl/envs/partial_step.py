@@ -31,7 +31,7 @@ from tensordict import TensorDictBase
 from torch import Tensor
 
 from keys_rl import keys as K
-from keys_rl.masks import host_reads_are_cheap
+from keys_rl.masks import host_reads_are_cheap, repeats_one_row
 
 __all__ = ["MAX_SHARE", "MIN_ROWS", "partial_step", "rows_of", "steps_partially", "takes_partial_step"]
 
@@ -64,7 +64,7 @@ def rows_of(value: Tensor, index: Tensor) -> Tensor:
         >>> part.tolist(), part.stride()
         ([[0, 1, 2], [0, 1, 2]], (0, 1))
     """
-    if value.ndim and value.stride(0) == 0:
+    if repeats_one_row(value):
         return value[:1].expand(index.numel(), *value.shape[1:])
     return value[index]
 

@@ -391,4 +391,3 @@ class SemanticMapEnv(EnvBase):
     def num_classes(self) -> int:
         """Rows of the class table ``node_class`` indexes: the ontology's classes, then a map's extra classes."""
         return max(len(self.ontology.classes), int(self._layouts[K.NODE_CLASS].max()) + 1)
-

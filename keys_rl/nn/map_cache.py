@@ -77,10 +77,6 @@ class MapCache:
         del kept[self.entries:]
         return value
 
-    def clear(self) -> None:
-        """Forgets every stored value."""
-        self._entries.clear()
-
 
 def map_cache(owner) -> MapCache:
     """``owner``'s :class:`MapCache` (a module's, made on first use): a plain attribute, not state, so it is never saved,
