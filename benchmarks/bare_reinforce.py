@@ -24,7 +24,7 @@ import torch
 from keys_rl.masks import masked_exp, masked_sums, support_width
 from keys_rl.nn import FastGCNPolicyNet, inverse_cdf_sample
 from keys_rl.world import Ontology, class_vectors, WorldConfig, environment
-from keys_rl.runtime import keep_freed_memory
+from keys_rl.compute.process import keep_freed_memory
 
 
 def config_settings(cfg) -> dict:

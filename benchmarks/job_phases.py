@@ -25,8 +25,8 @@ import tempfile  # noqa: E402
 from collections import defaultdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import keys_rl.evaluate as evaluate_module  # noqa: E402
-import keys_rl.train as train_module  # noqa: E402
+import keys_rl.evaluate.run as evaluate_module  # noqa: E402
+import keys_rl.train.loop as train_module  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 IMPORTS = time.perf_counter() - T0

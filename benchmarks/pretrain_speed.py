@@ -35,7 +35,7 @@ from hydra import compose, initialize_config_dir
 from keys_rl.nn import build_actor
 from keys_rl.objectives import ProxyLoss
 from keys_rl.pretrain import pretrain, proxy_batch
-from keys_rl.runtime import configure_process
+from keys_rl.compute.process import configure_process
 from keys_rl.world import Ontology, WorldConfig
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -27,8 +27,8 @@ from omegaconf import OmegaConf
 from keys_rl.baselines import OraclePriorPolicy
 from keys_rl.envs import landmark_edges
 from keys_rl.evaluate import evaluate
-from keys_rl.jsonio import plain
-from keys_rl.path_baselines import MAP_KEYS
+from keys_rl.store.jsonio import plain
+from keys_rl.baselines.paths import MAP_KEYS
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -9,7 +9,7 @@ Each case is a set of overrides of ``python -m keys_rl.train`` (``eval.env_sets=
 eval.baselines=[] log.plot=false``); for each case, a fresh process with ``threads=1`` and
 one with ``threads=<cores>`` run in turn (the order alternating between repeats), and the
 script prints the episodes/s of both, the update work of the case
-(:func:`keys_rl.runtime.update_work`) and the per-repeat ratio ``cores / 1 thread``, whose
+(:func:`keys_rl.compute.process.update_work`) and the per-repeat ratio ``cores / 1 thread``, whose
 median says on which side of the threshold the case belongs: above 1, more threads pay.
 ``--burner`` keeps one core busy with a single-threaded loop meanwhile.
 """
@@ -28,7 +28,7 @@ from hydra import compose, initialize_config_dir
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from contention import BURNER, ROOT, train_speed  # noqa: E402
 
-from keys_rl.runtime import available_cores, update_work  # noqa: E402
+from keys_rl.compute.process import available_cores, update_work  # noqa: E402
 
 
 def case_work(overrides: list[str]) -> int | None:

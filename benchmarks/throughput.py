@@ -23,7 +23,7 @@ Parts:
   eval    ``keys_rl.evaluate.evaluate`` for random, oracle and an (untrained) learned policy
   memory  peak resident memory of a default training run with its final evaluation (its own
           subprocess; ``/proc/self/status``'s VmHWM, see :func:`peak_rss_mib`)
-  floor   TorchRL's own cost of a training rollout (``keys_rl.rollout.rollout_episodes``:
+  floor   TorchRL's own cost of a training rollout (``keys_rl.envs.rollout.rollout_episodes``:
           ``env.reset``, ``env.step``, ``env.step_mdp``, recording and restacking, 10 steps of
           64 rows) with an env whose ``_reset`` / ``_step`` hand back fixed TensorDicts of the
           real env's entries and a policy that writes a fixed action: ms per rollout, against
@@ -78,7 +78,7 @@ def bench_floor(repeats_inner: int = 200) -> dict:
     from tensordict.nn import TensorDictModule
 
     from keys_rl import SemanticMapEnv
-    from keys_rl.rollout import rollout_episodes
+    from keys_rl.envs.rollout import rollout_episodes
 
     real = SemanticMapEnv(batch_size=64, env_id=0, seed=0)
     obs = real.reset()
@@ -214,9 +214,9 @@ def main():
     ap.add_argument("--agents", type=int, default=10)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--no-malloc-reuse", action="store_true",
-                    help="keep glibc's allocator defaults (every part, the bare loop included; see keys_rl/runtime.py)")
+                    help="keep glibc's allocator defaults (every part, the bare loop included; see keys_rl/compute/process.py)")
     args = ap.parse_args()
-    from keys_rl.runtime import keep_freed_memory
+    from keys_rl.compute.process import keep_freed_memory
 
     torch.set_num_threads(args.threads)
     # one allocator setting for every part of the run, the bare loop included (train(cfg) would set it anyway)

@@ -41,7 +41,7 @@ def timed_parts():
     import keys_rl.envs.semantic_map as E
     from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet
     import keys_rl.objectives.reinforce as O
-    import keys_rl.rollout as R
+    import keys_rl.envs.rollout as R
 
     return [(R, "rollout_episodes", "rollout"), (EpisodeParamsCache, "forward", "policy calls"),
             (EpisodeParamsCache, "_sample", "  sampler"), (FastGCNPolicyNet, "forward", "  network forward"),
@@ -59,11 +59,11 @@ def main():
     ap.add_argument("--no-map-cache", action="store_true",
                     help="FastGCNPolicyNet.cache_maps = False: recompute the map-only work at every call")
     ap.add_argument("--fill-uninitialized", action="store_true",
-                    help="keep PyTorch's NaN fill of new tensors (keys_rl.runtime.FILL_UNINITIALIZED_MEMORY=True)")
+                    help="keep PyTorch's NaN fill of new tensors (keys_rl.compute.process.FILL_UNINITIALIZED_MEMORY=True)")
     ap.add_argument("overrides", nargs="*", help="more config overrides, e.g. model.dedup_nodes=true")
     args = ap.parse_args()
-    import keys_rl.runtime as R
-    import keys_rl.train as T
+    import keys_rl.compute.process as R
+    import keys_rl.train.loop as T
 
     R.FILL_UNINITIALIZED_MEMORY = args.fill_uninitialized
     from keys_rl.nn import FastGCNPolicyNet
@@ -95,7 +95,7 @@ def main():
     for owner, name, label in timed_parts():
         wrap(owner, name, label)
     rollout = T.rollout_episodes
-    T.rollout_episodes = sys.modules["keys_rl.rollout"].rollout_episodes  # train's own reference, timed
+    T.rollout_episodes = sys.modules["keys_rl.envs.rollout"].rollout_episodes  # train's own reference, timed
     try:
         with tempfile.TemporaryDirectory() as tmp:
             cfg = compose([f"train.episodes={args.episodes}", f"run_dir={tmp}", f"threads={args.threads}",

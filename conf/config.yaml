@@ -14,8 +14,8 @@ defaults:
 
 seed: 0                 # weights init, action sampling (torch.manual_seed) and the training env's generator
 device: cpu
-threads: null           # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/runtime.py)
-malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse instead of unmapping it (keys_rl/runtime.py;
+threads: null           # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/compute/process.py)
+malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse instead of unmapping it (keys_rl/compute/process.py;
                         # same numbers, 4x fewer page faults; faster short runs, within noise over 50k episodes)
 deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 run_dir: null           # null: Hydra's run directory (outputs/train/<date>/<time>)
@@ -50,7 +50,7 @@ eval:
   batch_size: 1000
   baselines: [oracle, oracle_prior]   # also evaluated on the same episodes; metrics.json gets the steps ratio to each
   baseline_cache: null  # a folder: baseline results stored once per (env, eval set, episodes, seed, batch, code), read
-                        # by later jobs (keys_rl/result_cache.py; experiment/paper sets one); null: evaluated every run
+                        # by later jobs (keys_rl/store/result_cache.py; experiment/paper sets one); null: evaluated every run
   progress: false
 
 checkpoint: policy.pt   # file name in the run directory
@@ -62,4 +62,5 @@ hydra:
     dir: outputs/train-multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
+    name: train         # the module is keys_rl/train/__main__.py; Hydra would name the job after its file
     chdir: false

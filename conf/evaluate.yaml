@@ -7,8 +7,8 @@ defaults:
 policy: random          # a baseline name (keys_rl.baselines.BASELINES: random, oracle, oracle_prior, ...) or a checkpoint file
 seed: 0                 # env generator seed (and the baselines' own generator): same seed, same episodes
 device: cpu
-threads: null          # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/runtime.py)
-malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse (keys_rl/runtime.py); false: glibc's defaults
+threads: null          # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/compute/process.py)
+malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse (keys_rl/compute/process.py); false: glibc's defaults
 deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 
 eval:
@@ -30,4 +30,5 @@ hydra:
     dir: outputs/evaluate-multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
+    name: evaluate         # the module is keys_rl/evaluate/__main__.py; Hydra would name the job after its file
     chdir: false

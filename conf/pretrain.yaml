@@ -11,8 +11,8 @@ defaults:
 
 seed: 0
 device: cpu
-threads: null            # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/runtime.py)
-malloc_reuse: true       # Linux/glibc: keep freed tensor memory for reuse (keys_rl/runtime.py); false: glibc's defaults
+threads: null            # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/compute/process.py)
+malloc_reuse: true       # Linux/glibc: keep freed tensor memory for reuse (keys_rl/compute/process.py); false: glibc's defaults
 deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 output: null             # null: the default location that `+experiment=pretrained` uses
 pretrain_seed: ${seed}   # part of the default location's name

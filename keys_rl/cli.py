@@ -42,7 +42,7 @@ from hydra.core.override_parser.types import OverrideType
 from hydra.types import RunMode
 from omegaconf import OmegaConf
 
-from keys_rl.atomic import atomic_write
+from keys_rl.store.atomic import atomic_write
 from keys_rl.conf import CONF_DIR
 from keys_rl.errors import KeysRLError
 

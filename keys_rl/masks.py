@@ -113,7 +113,7 @@ def masked_sums(mask: Tensor, values: Tensor) -> Tensor:
 
     Computed in blocks of rows whose float copy of the mask stays within 4 MiB: a whole
     ``[640, 10, 1500]`` float mask (a stack of 10 agents) is 38 MB, above glibc's mmap
-    threshold (:data:`keys_rl.runtime.MMAP_THRESHOLD`), so it was a fresh, page-faulted
+    threshold (:data:`keys_rl.compute.process.MMAP_THRESHOLD`), so it was a fresh, page-faulted
     mapping at every update. Differentiable in ``values``.
     """
     B, T, N = mask.shape
@@ -155,7 +155,7 @@ def _masked_exp(logits: Tensor, mask: Tensor, top: Tensor) -> Tensor:
 
 
 class _MaskedExp(torch.autograd.Function):
-    """:func:`masked_exp`'s weights ``w`` with the backward pass ``grad * w`` in one product.
+    r""":func:`masked_exp`'s weights ``w`` with the backward pass ``grad * w`` in one product.
 
     On the mask :math:`\partial w / \partial x = w` (``logits - top <= 0`` there, so the clamp passes the
     gradient), and 0 off it: the same values as autograd's chain of four products and a select, on the

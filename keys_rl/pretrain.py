@@ -55,14 +55,14 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from keys_rl import keys as K
-from keys_rl.checkpoint import save_checkpoint
+from keys_rl.store.checkpoint import save_checkpoint
 from keys_rl.cli import check_overrides, run_cli
 from keys_rl.envs import landmark_edges, poses_seeing
 from keys_rl.errors import ConfigError, check_int
-from keys_rl.jsonio import plain
+from keys_rl.store.jsonio import plain
 from keys_rl.nn import build_actor, policy_net
 from keys_rl.objectives import ProxyLoss
-from keys_rl.runtime import configure_process
+from keys_rl.compute.process import configure_process
 from keys_rl.world import Ontology, WorldConfig, generate_layouts
 
 try:

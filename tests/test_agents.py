@@ -14,8 +14,9 @@ from keys_rl.errors import ConfigError
 from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet, StackedPolicyNet, WaveUniforms, make_actor
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.report import find_runs
-from keys_rl.rollout import rollout_episodes
-from keys_rl.train import config_diff, train
+from keys_rl.envs.rollout import rollout_episodes
+from keys_rl.config_keys import config_diff
+from keys_rl.train import train
 from keys_rl.world import class_vectors
 
 FAST = ["train.episodes=640", "eval.episodes=100", "eval.batch_size=100", "eval.baselines=[oracle]",

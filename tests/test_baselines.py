@@ -4,11 +4,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from keys_rl import SemanticMapEnv, baselines, keys as K
+import keys_rl.baselines.policies as baselines
+from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.baselines import (BASELINES, OracleBlindPolicy, OraclePaperPolicy, OraclePolicy, OraclePriorPolicy,
                                OracleStaticPolicy, RandomPolicy, make_baseline)
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.evaluation import run_episodes
+from keys_rl.evaluate.episodes import run_episodes
 from keys_rl.world import WorldConfig, environment
 
 # A hand-built map: 5 poses, 3 landmarks with known P(target | landmark) and visibility.

@@ -18,13 +18,13 @@ from conftest import TINY_WORLD, run_evaluate_cli
 
 from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
-from keys_rl.checkpoint import CheckpointMismatchError, load_policy, load_weights, match_policy_classes, save_checkpoint
+from keys_rl.store.checkpoint import CheckpointMismatchError, load_policy, load_weights, match_policy_classes, save_checkpoint
 from keys_rl.errors import KeysRLError
 from keys_rl.evaluate import evaluate, load_policy_checkpoint
 from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
 from keys_rl.query import query
-from keys_rl.resume import load_snapshot, save_snapshot
-from keys_rl.train_utils import config_diff
+from keys_rl.store.resume import load_snapshot, save_snapshot
+from keys_rl.config_keys import config_diff
 from keys_rl.world import Ontology, class_vectors, load_map
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -134,7 +134,7 @@ def test_baselines_and_the_training_ontology_report_no_new_classes(tiny_world, c
 @pytest.mark.parametrize("given", ["path", "actor"])
 def test_evaluate_matches_the_class_table_once(tiny_world, ckpt, monkeypatch, given):
     """A checkpoint path or an actor passed in: one match to the env's ontology (it was matched twice)."""
-    from keys_rl import evaluate as evaluate_module
+    import keys_rl.evaluate.run as evaluate_module
 
     calls = []
     monkeypatch.setattr(evaluate_module, "match_policy_classes",

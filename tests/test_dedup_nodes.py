@@ -7,7 +7,7 @@ import torch
 from test_train import compose_cfg, short_run_weights
 
 from keys_rl import keys as K
-from keys_rl.checkpoint import load_checkpoint, load_weights, model_spec, save_checkpoint
+from keys_rl.store.checkpoint import load_checkpoint, load_weights, model_spec, save_checkpoint
 from keys_rl.envs.make import make_env
 from keys_rl.errors import ConfigError
 from keys_rl.nn import build_actor, build_net, policy_net
@@ -91,8 +91,8 @@ def test_the_option_needs_one_gcn_layer_and_is_not_part_of_a_checkpoint(tmp_path
 
 
 def test_the_training_loss_has_the_plain_gradients_and_a_seeded_run_the_same_weights(tmp_path):
-    from keys_rl.rollout import rollout_episodes
-    from keys_rl.train_utils import build_loss
+    from keys_rl.envs.rollout import rollout_episodes
+    from keys_rl.train.builders import build_loss
 
     cfg = compose_cfg()
     env = make_env(cfg.env, "train", batch_size=16, seed=5)

@@ -1,4 +1,4 @@
-"""Tests of keys_rl.envs.cache (and keys_rl.atomic): cached layouts are exactly the generated ones, keyed by
+"""Tests of keys_rl.envs.cache (and keys_rl.store.atomic): cached layouts are exactly the generated ones, keyed by
 everything they depend on, written whole or not at all, safe with concurrent writers, and used by make_env."""
 
 import os
@@ -11,7 +11,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from keys_rl.atomic import atomic_write
+from keys_rl.store.atomic import atomic_write
 from keys_rl.envs import cache, make_env
 from keys_rl.envs.cache import cached_environment, clear_memo, environment_key, layout_cache_dir
 from keys_rl.world import Ontology, WorldConfig, as_ontology, environment

@@ -252,7 +252,7 @@ def test_a_map_with_fewer_poses_than_the_budget_truncates_when_every_pose_is_vis
                                                     (True, "short")])
 def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged, policy_kind):
     from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet, make_actor
-    from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
+    from keys_rl.envs.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
     env = SemanticMapEnv(batch_size=6, seed=0, world=tiny_world, fresh_layouts=True, privileged=privileged)
     static = (*EPISODE_STATIC_KEYS, K.LOGITS)  # the cache's logits are fixed within an episode, as in train()
@@ -283,7 +283,7 @@ def test_rollout_episodes_equals_env_rollout(tiny_world, vectors, privileged, po
 
 
 def test_rollout_episodes_refuses_a_static_key_that_changes(tiny_world):
-    from keys_rl.rollout import rollout_episodes
+    from keys_rl.envs.rollout import rollout_episodes
 
     env = SemanticMapEnv(batch_size=2, seed=0, world=tiny_world)
     with pytest.raises(RuntimeError, match="changed within an episode"):
@@ -292,7 +292,7 @@ def test_rollout_episodes_refuses_a_static_key_that_changes(tiny_world):
 
 @pytest.mark.parametrize("change", ["extra", "missing"])
 def test_rollout_episodes_refuses_steps_whose_entries_differ_from_the_first(tiny_world, change):
-    from keys_rl.rollout import rollout_episodes
+    from keys_rl.envs.rollout import rollout_episodes
 
     class Drifting(SemanticMapEnv):  # from the second step on, the observation gains or loses an entry
         def _step(self, tensordict):
@@ -375,7 +375,7 @@ def test_the_envs_accelerator_path_steps_every_row_and_gives_the_same_rollout(ti
     """Off the CPU the env never counts the rows of a partial step (a host read): it steps every row, with the
     same observations; and an action outside the mask fails on the device (torch._assert_async)."""
     import keys_rl.masks
-    from keys_rl.rollout import rollout_episodes
+    from keys_rl.envs.rollout import rollout_episodes
 
     calls, real = [], SemanticMapEnv._partial_step
     monkeypatch.setattr(SemanticMapEnv, "_partial_step", lambda self, *a: calls.append(1) or real(self, *a))

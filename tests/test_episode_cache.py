@@ -11,7 +11,7 @@ from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.masks import masked_exp
 from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet, GCNPolicyNet, inverse_cdf_sample, make_actor
 from keys_rl.objectives import ReinforceLoss
-from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
+from keys_rl.envs.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
 
 def test_episode_cache_reproduces_the_plain_actor(tiny_world, vectors):

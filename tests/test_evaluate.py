@@ -11,13 +11,13 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 
 from conftest import run_evaluate_cli
 
-import keys_rl.evaluate
+import keys_rl.evaluate.run
 from keys_rl import keys as K
 from keys_rl.baselines import RandomPolicy, make_baseline
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate, needs_privileged
-from keys_rl.evaluation import run_episodes, summarize
+from keys_rl.evaluate.episodes import run_episodes, summarize
 from keys_rl.nn import build_actor, policy_net
 from keys_rl.world import Ontology, WorldConfig, environment, landmark_probs, load_map
 
@@ -121,10 +121,10 @@ def test_deterministic_flag_sets_exploration_type(env_cfg):
 def test_checkpoint_hook(env_cfg, tmp_path, monkeypatch):
     ckpt = tmp_path / "policy.pt"
     ckpt.write_bytes(b"fake")
-    with pytest.raises(KeysRLError, match="weights-only torch file"):  # a file: read by keys_rl.checkpoint
+    with pytest.raises(KeysRLError, match="weights-only torch file"):  # a file: read by keys_rl.store.checkpoint
         evaluate(str(ckpt), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
     with monkeypatch.context() as patch:
-        patch.setattr(keys_rl.evaluate, "load_policy", lambda path, device="cpu", ontology=None: RandomPolicy(seed=0))
+        patch.setattr(keys_rl.evaluate.run, "load_policy", lambda path, device="cpu", ontology=None: RandomPolicy(seed=0))
         m = evaluate(str(ckpt), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
     assert m["policy"] == str(ckpt) and m["episodes"] == 10
     with pytest.raises(ConfigError, match="no file"):
@@ -164,7 +164,7 @@ def test_privileged_scores_cost_no_randomness(env_cfg):
 
 def test_episode_cache_gives_identical_evaluation(monkeypatch):
     """Learned policies are evaluated with logits cached per episode: same episodes, same numbers."""
-    import keys_rl.evaluate as ev
+    import keys_rl.evaluate.run as ev
     from omegaconf import OmegaConf
 
     from keys_rl.nn import EpisodeParamsCache, build_actor

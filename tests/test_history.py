@@ -9,7 +9,7 @@ from torchrl.envs.utils import check_env_specs
 
 from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
-from keys_rl.checkpoint import CheckpointMismatchError, load_policy, save_checkpoint
+from keys_rl.store.checkpoint import CheckpointMismatchError, load_policy, save_checkpoint
 from keys_rl.envs import HistoryFeatures, make_env, pose_distances
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.nn import FastGCNPolicyNet, GCNPolicyNet, build_actor, make_actor, policy_net
@@ -172,7 +172,7 @@ def test_evaluate_observes_the_history_columns_the_checkpoint_was_trained_with(t
     """A policy trained with the local distance column is evaluated with it, whatever env config is given."""
     import importlib
 
-    ev = importlib.import_module("keys_rl.evaluate")
+    ev = importlib.import_module("keys_rl.evaluate.run")
     cfg = tiny_cfg(tmp_path, "+experiment=history", "train.episodes=64", "env.history_distance=true",
                    "env.history_window=5", "eval.env_sets=[]", "eval.baselines=[]")
     train_module().train(cfg)

@@ -12,7 +12,7 @@ from keys_rl.errors import ConfigError
 from keys_rl.nn.gcn import CHECKED, gcn_norm
 from keys_rl.nn.history_delta import history_messages
 from keys_rl.objectives import ReinforceLoss
-from keys_rl.rollout import rollout_episodes
+from keys_rl.envs.rollout import rollout_episodes
 from keys_rl.world import class_vectors, visible_from
 
 WORLD = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}

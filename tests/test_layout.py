@@ -1,6 +1,6 @@
 """The package's shape: imports follow the data flow, modules and definitions stay small.
 
-Data flows one way (``../DESIGN.md``): ontology and vocabulary -> world -> env -> policy ->
+Data flows one way (``docs/architecture.md``): ontology and vocabulary -> world -> env -> policy ->
 loss -> collection and checkpoints -> entry points -> report. Each module of ``keys_rl`` sits
 at one level of that flow (:data:`LEVELS`) and may import only modules at its own level or
 below; the shared helpers (keys, errors, masks, ...) sit at level 0. The checks read the
@@ -18,19 +18,14 @@ PACKAGE = Path(__file__).resolve().parent.parent / "keys_rl"
 
 #: level of each module, by its dotted name below ``keys_rl`` (a package's entry covers its modules)
 LEVELS = {
-    "keys": 0, "errors": 0, "conf": 0, "masks": 0, "runtime": 0, "plotting": 0, "cli": 0, "jsonio": 0, "atomic": 0,
-    "result_cache": 0,
+    "keys": 0, "errors": 0, "conf": 0, "config_keys": 0, "masks": 0, "compute": 0, "plotting": 0, "cli": 0,
+    "store": 0, "store.checkpoint": 5, "store.resume": 5,
     "world": 1,
     "envs": 2,
     "nn": 3, "baselines": 3,
     "objectives": 4,
-    "rollout": 5, "checkpoint": 5, "resume": 5,
-    "train": 6, "train_utils": 6, "evaluate": 6, "evaluation": 6, "pretrain": 6, "query": 6, "query_plot": 6,
-    "maps_io": 6,
-    "algos": 6,
+    "train": 6, "evaluate": 6, "pretrain": 6, "query": 6, "maps_io": 6, "algos": 6,
     "report": 7,
-    "path_baselines": 3,
-    "greedy": 3,
 }
 MAX_MODULE_LINES = 400
 MAX_DEF_LINES = 80
@@ -129,3 +124,35 @@ def test_the_checks_catch_a_violation(tmp_path):
     assert [d.name for d in _defs(tree) if d.end_lineno - d.lineno + 1 > MAX_DEF_LINES] == ["f"]
     assert any(isinstance(n, ast.Import) for d in _defs(tree) for n in ast.walk(d))
     assert _level("nn.gcn") == 3 and _level("world.maps.parse") == 1 and _level("nowhere") is None
+
+
+def _module_file(dotted: str) -> Path | None:
+    """The file of ``keys_rl.<dotted>``: a module, a package's ``__init__``, or (for a name) its module's file."""
+    parts = dotted.split(".") if dotted else []
+    for k in range(len(parts), -1, -1):
+        base = PACKAGE.joinpath(*parts[:k])
+        for cand in (base.with_suffix(".py") if k else None, base / "__init__.py"):
+            if cand is not None and cand.is_file():
+                return cand
+    return None
+
+
+def test_no_import_cycles():
+    """No module imports, directly or through others, a module that imports it back (package ``__init__`` files count)."""
+    files = sorted(PACKAGE.rglob("*.py"))
+    graph = {f: {_module_file(mod) for _, mod in _imports(ast.parse(f.read_text()))} - {None, f} for f in files}
+    state, cycles = {}, []
+
+    def visit(f, path):
+        state[f] = "open"
+        for g in sorted(graph[f]):
+            if state.get(g) == "open":
+                cycles.append([str(p.relative_to(PACKAGE)) for p in path[path.index(g):]] + [str(g.relative_to(PACKAGE))])
+            elif g not in state:
+                visit(g, path + [g])
+        state[f] = "done"
+
+    for f in files:
+        if f not in state:
+            visit(f, [f])
+    assert cycles == []

@@ -12,7 +12,7 @@ from keys_rl.objectives.log_prob import (broadcast_params, dist_log_prob_entropy
                                          episode_params, masked_log_prob_entropy, per_step_params,
                                          static_log_prob_entropy, step_log_prob_entropy)
 from keys_rl.objectives.returns import valid_steps
-from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
+from keys_rl.envs.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
 
 def rollout_of(tiny_world, vectors, seed=2):

@@ -11,7 +11,7 @@ import keys_rl.masks as M
 from keys_rl import SemanticMapEnv
 from keys_rl.envs import AgentStackEnv
 from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet, StackedPolicyNet, WaveUniforms, make_actor
-from keys_rl.rollout import _Steps, rollout_episodes
+from keys_rl.envs.rollout import _Steps, rollout_episodes
 from keys_rl.train import train
 
 

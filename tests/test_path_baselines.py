@@ -1,4 +1,4 @@
-"""The path-aware oracle (keys_rl/path_baselines.py) and the +experiment=travel preset."""
+"""The path-aware oracle (keys_rl/baselines/paths.py) and the +experiment=travel preset."""
 
 import pytest
 import torch
@@ -8,8 +8,8 @@ from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
 from keys_rl.errors import ConfigError
-from keys_rl.evaluation import run_episodes, summarize
-from keys_rl.path_baselines import TravelOraclePolicy, current_distances
+from keys_rl.evaluate.episodes import run_episodes, summarize
+from keys_rl.baselines.paths import TravelOraclePolicy, current_distances
 from test_train import tiny_cfg, train_module
 
 

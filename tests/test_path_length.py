@@ -16,7 +16,7 @@ from keys_rl.baselines import make_baseline
 from keys_rl.envs import make_env, pose_distances
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate
-from keys_rl.evaluation import run_episodes, spl_terms, summarize
+from keys_rl.evaluate.episodes import run_episodes, spl_terms, summarize
 from keys_rl.world import load_map, Ontology
 from keys_rl.world.maps.synthetic import slam_map
 

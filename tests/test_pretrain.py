@@ -92,7 +92,7 @@ def test_train_with_auto_pretraining(tmp_path):
     """`+experiment=pretrained` pre-trains once into the default location, then starts from it."""
     from hydra import compose, initialize_config_dir
 
-    from keys_rl.checkpoint import load_checkpoint
+    from keys_rl.store.checkpoint import load_checkpoint
     from keys_rl.pretrain import default_checkpoint
     from keys_rl.train import train
 

@@ -10,10 +10,10 @@ from conftest import TINY_WORLD
 from torchrl.collectors import Collector
 
 from keys_rl import SemanticMapEnv
-from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, save_checkpoint
+from keys_rl.store.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, save_checkpoint
 from keys_rl.errors import ConfigError
 from keys_rl.evaluate import episode_cached
-from keys_rl.jsonio import plain
+from keys_rl.store.jsonio import plain
 from keys_rl.nn import CONVS, HETERO_CONVS, MODELS, EpisodeParamsCache, PyGPolicyNet, build_net, make_actor, policy_net
 from keys_rl.query import query
 from keys_rl.world import Ontology, load_map

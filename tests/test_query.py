@@ -11,12 +11,12 @@ import torch
 from torchrl.modules import MaskedCategorical
 
 from keys_rl import SemanticMapEnv, keys as K
-from keys_rl.checkpoint import load_policy, save_checkpoint
+from keys_rl.store.checkpoint import load_policy, save_checkpoint
 from keys_rl.errors import KeysRLError
 from keys_rl.world import load_map, load_vectors, Ontology, class_vectors, match_class_vectors
 from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
 from keys_rl.query import format_ranking, main as query_main, query, rank
-from keys_rl.query_plot import plot_file, plot_query
+from keys_rl.query.plot import plot_file, plot_query
 
 ROOT = Path(__file__).resolve().parent.parent
 APARTMENT = ROOT / "examples" / "apartment.json"

@@ -13,7 +13,7 @@ import yaml
 
 from keys_rl.cli import write_failure
 from keys_rl.errors import KeysRLError
-from keys_rl.evaluation import summarize
+from keys_rl.evaluate.episodes import summarize
 from keys_rl.world import Ontology, load_vectors
 from keys_rl.report import (collect, expected_jobs, pool, pooled_summary, run_status, unseen_class_similarity,
                             write_report)

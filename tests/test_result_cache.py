@@ -5,9 +5,9 @@ import json
 
 from test_train import compose_cfg, tiny_cfg, train_module
 
-from keys_rl.result_cache import cached_result, result_key
+from keys_rl.store.result_cache import cached_result, result_key
 
-evaluate_module = importlib.import_module("keys_rl.evaluate")  # the module (the package exposes a function of this name)
+evaluate_module = importlib.import_module("keys_rl.evaluate.run")
 
 
 def _counting():

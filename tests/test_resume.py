@@ -9,7 +9,7 @@ import time
 import pytest
 import torch
 
-from keys_rl.train_utils import format_summary
+from keys_rl.train.curves import format_run_summary
 
 TINY = ["env.world.num_poses=40", "env.world.landmarks_min=5", "env.world.landmarks_max=15",
         "env.world.edges_per_landmark=8", "env.unseen_ids.count=4", "train.batch_size=8", "train.episodes=4000",
@@ -102,7 +102,7 @@ def test_snapshot_of_another_config_is_not_resumed(tmp_path, capsys):
     t = m["training"]
     assert t["episodes"] == 160 and t["resumed_at"] == 80
     assert abs(t["episodes_per_second"] - 80 / t["seconds"]) < 1e-6 * t["episodes_per_second"]
-    assert "resumed at 80: 80 of them" in format_summary(m)
+    assert "resumed at 80: 80 of them" in format_run_summary(m)
 
 
 def test_resume_without_the_killed_runs_directory_is_refused():

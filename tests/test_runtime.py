@@ -8,12 +8,12 @@ from pathlib import Path
 import pytest
 
 from keys_rl.errors import ConfigError
-from keys_rl.runtime import set_threads
+from keys_rl.compute.process import set_threads
 
 # In a fresh interpreter: how many blocks glibc serves by mmap (mallinfo2().hblks) while a 4 MB tensor is alive.
 _PROBE = """
 import ctypes, sys, torch
-from keys_rl.runtime import keep_freed_memory
+from keys_rl.compute.process import keep_freed_memory
 
 class MallInfo2(ctypes.Structure):
     _fields_ = [(n, ctypes.c_size_t) for n in
@@ -64,7 +64,7 @@ def test_configure_process_sets_the_threads_of_every_entry_points_config():
     import torch
     from hydra import compose, initialize_config_dir
 
-    from keys_rl.runtime import configure_process
+    from keys_rl.compute.process import configure_process
 
     with initialize_config_dir(config_dir=str(Path(__file__).resolve().parent.parent / "conf"), version_base="1.3"):
         for name in ("config", "evaluate", "pretrain"):  # train, evaluate and pretrain all take threads=N
@@ -86,7 +86,7 @@ def test_same_seed_same_weights_with_two_threads(tmp_path):
     import torch
     from hydra import compose, initialize_config_dir
 
-    from keys_rl.runtime import configure_process
+    from keys_rl.compute.process import configure_process
     from keys_rl.train import train
 
     before = torch.get_num_threads()
@@ -121,7 +121,7 @@ def test_threads_null_uses_one_thread_for_a_small_update_and_every_core_for_a_la
     import torch
     from hydra import compose, initialize_config_dir
 
-    from keys_rl.runtime import AUTO_THREADS_MIN_WORK, auto_threads, configure_process, update_work
+    from keys_rl.compute.process import AUTO_THREADS_MIN_WORK, auto_threads, configure_process, update_work
 
     with initialize_config_dir(config_dir=str(Path(__file__).resolve().parent.parent / "conf"), version_base="1.3"):
         default, large = compose("config"), compose("config", overrides=["train.batch_size=1024"])
@@ -153,7 +153,7 @@ def test_training_without_the_fill_of_new_tensors_gives_the_weights_of_training_
     import torch
     from test_train import tiny_cfg
 
-    import keys_rl.runtime as R
+    import keys_rl.compute.process as R
     from keys_rl.train import train
 
     assert R.FILL_UNINITIALIZED_MEMORY is False

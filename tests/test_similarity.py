@@ -7,7 +7,7 @@ from test_fast_gcn import maps_of
 from test_shared_maps import obs
 
 from keys_rl import keys as K
-from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
+from keys_rl.store.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
 from keys_rl.conf import group_defaults
 from keys_rl.errors import ConfigError
 from keys_rl.nn import FastGCNPolicyNet, GCNPolicyNet, build_actor, policy_net

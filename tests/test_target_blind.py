@@ -8,7 +8,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from keys_rl import keys as K
-from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
+from keys_rl.store.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
 from keys_rl.envs import make_env
 from keys_rl.nn import GCNPolicyNet, build_actor, policy_net
 from keys_rl.world import Ontology, class_vectors
@@ -90,7 +90,7 @@ def test_skip_existing_only_when_the_config_is_the_same(tmp_path, capsys):
     assert changed["config"]["train"]["lr"] == 1e-2 and (tmp_path / "metrics.json").stat().st_mtime_ns != stamp
     train(_cfg(tmp_path, "train.lr=1e-2", "skip_existing=false"))
     assert "skipping" not in capsys.readouterr().out
-    # a run recorded before a config field existed (keys_rl.train_utils.IMPLIED) ran with its implied value: skipped
+    # a run recorded before a config field existed (keys_rl.config_keys.IMPLIED) ran with its implied value: skipped
     old = json.loads((tmp_path / "metrics.json").read_text())
     del old["config"]["loss"]["normalisers"], old["config"]["model"]["dedup_nodes"]
     (tmp_path / "metrics.json").write_text(json.dumps(old))

@@ -1,4 +1,4 @@
-"""Tests of keys_rl.train / keys_rl.checkpoint: a tiny real run, its files, checkpoints, the CLI."""
+"""Tests of keys_rl.train / keys_rl.store.checkpoint: a tiny real run, its files, checkpoints, the CLI."""
 
 import json
 import os
@@ -11,7 +11,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from keys_rl import keys as K
-from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
+from keys_rl.store.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate
 from keys_rl.nn import build_actor, policy_net
@@ -29,7 +29,7 @@ def compose_cfg(*overrides):
 
 def short_run_weights(run_dir, *overrides):
     """The trained weights of a 128-episode run of the default config (no evaluation) with ``overrides``."""
-    from keys_rl.checkpoint import load_checkpoint
+    from keys_rl.store.checkpoint import load_checkpoint
     from keys_rl.train import train
 
     train(compose_cfg(f"run_dir={run_dir}", "train.episodes=128", "eval.env_sets=[]", "eval.baselines=[]",
@@ -51,9 +51,9 @@ def tiny_run(tmp_path_factory):
 
 
 def train_module():
-    from keys_rl import train
+    import keys_rl.train.loop as loop
 
-    return train
+    return loop
 
 
 def test_tiny_training_beats_random_on_the_same_episodes(tiny_run):

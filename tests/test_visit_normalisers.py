@@ -11,7 +11,7 @@ from keys_rl.errors import ConfigError
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.objectives.log_prob import _not_less_visited, episode_log_prob_entropy, visit_log_prob_entropy
 from keys_rl.objectives.returns import valid_steps
-from keys_rl.rollout import rollout_episodes
+from keys_rl.envs.rollout import rollout_episodes
 
 
 def random_rollout(rows=48, seed=0, **env_kw):

@@ -3,7 +3,7 @@
 # starts at a random pose, every move costs travel_cost per hop of the geodesic path, and the policy
 # observes its history with the distance of the poses near the current one (keys_rl/envs/history.py), so it can trade
 # the chance of finding the target against the walk. Evaluated with SPL beside the exact oracle (greedy on
-# probability, far walks) and oracle_travel (greedy on probability per distance, keys_rl/path_baselines.py).
+# probability, far walks) and oracle_travel (greedy on probability per distance, keys_rl/baselines/paths.py).
 # docs/travel.md measures it (3 seeds x 80,000 episodes: SPL 0.56 vs the exact oracle 0.22, success 0.971;
 # at 40,000 episodes success was 0.945).
 #

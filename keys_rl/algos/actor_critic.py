@@ -19,7 +19,7 @@ compared on the same episodes. One iteration, as in TorchRL's own PPO examples:
 Training stops after ``train.episodes`` finished episodes or ``algo.max_seconds`` of the
 loop, whichever comes first. The curve (success rate, steps, return, loss, entropy per
 ``log.every`` finished episodes) is logged as REINFORCE's is. Every ``train.snapshot_every``
-finished episodes a batch boundary writes ``resume.pt`` (:func:`keys_rl.resume.save_snapshot`, with the
+finished episodes a batch boundary writes ``resume.pt`` (:func:`keys_rl.store.resume.save_snapshot`, with the
 running episodes as ``extra``): ``resume=true`` continues from it to the uninterrupted run's weights.
 """
 
@@ -40,15 +40,16 @@ from torchrl.objectives import A2CLoss, ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from keys_rl import keys as K
-from keys_rl.atomic import atomic_torch_save
-from keys_rl.checkpoint import load_weights
+from keys_rl.store.atomic import atomic_torch_save
+from keys_rl.store.checkpoint import load_weights
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
-from keys_rl.jsonio import plain
+from keys_rl.store.jsonio import plain
 from keys_rl.nn import build_actor, build_critic
 from keys_rl.pretrain import resolve_pretrained
-from keys_rl.resume import load_snapshot, save_snapshot
-from keys_rl.train_utils import CURVE_KEYS, CurveWindow, config_diff, make_logger
+from keys_rl.store.resume import load_snapshot, save_snapshot
+from keys_rl.config_keys import config_diff
+from keys_rl.train.curves import CURVE_KEYS, CurveWindow, make_logger
 
 __all__ = ["ACTOR_CRITIC", "EpisodeTracker", "build_objective", "load_critic", "save_critic", "train_actor_critic"]
 
@@ -212,7 +213,7 @@ def _update(cfg, loss_fn, gae, optim, buffer, data) -> tuple[float, float, int]:
 
 
 def _snapshot(run_dir: Path, parts: dict, loop: dict, curve: CurveWindow) -> None:
-    """:func:`~keys_rl.resume.save_snapshot` at a batch boundary, with the loop's running episodes in ``extra``.
+    """:func:`~keys_rl.store.resume.save_snapshot` at a batch boundary, with the loop's running episodes in ``extra``.
 
     Beyond REINFORCE's fields (whose every update starts from a full reset), a batch ends
     with episodes mid-way: the env's per-row state, its random-action

@@ -12,7 +12,7 @@ directory:
 * **file cache**: ``<cache_dir>/<key>.pt``, with ``key`` a SHA-256 of everything the maps
   depend on (:func:`environment_key`: ids, world config, the ontology's content, the
   generator's source and the torch version), written atomically
-  (:func:`keys_rl.atomic.atomic_write`), so concurrent jobs may fill the same cache and a
+  (:func:`keys_rl.store.atomic.atomic_write`), so concurrent jobs may fill the same cache and a
   reader never sees half a file. A file that cannot be read or does not hold its key is
   generated again and replaced; a directory that cannot be written only loses the cache.
 
@@ -43,7 +43,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from keys_rl.atomic import cache_write
+from keys_rl.store.atomic import cache_write
 from keys_rl.world import Ontology, WorldConfig, environment, generator, ontology as ontology_module
 
 __all__ = ["MEMO_SIZE", "cached_environment", "clear_memo", "environment_key", "layout_cache_dir"]

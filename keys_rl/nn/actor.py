@@ -52,7 +52,7 @@ def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.AC
 
     The default ``in_keys`` (:data:`POLICY_IN_KEYS`) end with the root ``done``. It is no
     observation: a row that is done has ended its episode and waits for the other rows of
-    its batch (a wave of :func:`keys_rl.rollout.rollout_episodes`, or ``env.rollout(...,
+    its batch (a wave of :func:`keys_rl.envs.rollout.rollout_episodes`, or ``env.rollout(...,
     break_when_all_done=True)``); its action is never used, since the env does not step it.
     :class:`~keys_rl.nn.FastGCNPolicyNet` skips such rows (logits 0), so a wave's last steps
     cost only the rows still playing; on every row that is not done the logits are the same

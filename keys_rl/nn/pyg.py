@@ -72,7 +72,7 @@ from torch.nn import functional as F
 
 from keys_rl.conf import group_defaults
 from keys_rl.errors import ConfigError, check_int
-from keys_rl.jsonio import plain
+from keys_rl.store.jsonio import plain
 from keys_rl.nn.gcn import ClassTablePolicy
 from keys_rl.nn.pyg_data import graph_tensors, hetero_inputs
 from keys_rl.nn.shared_maps import layout_groups

@@ -24,7 +24,7 @@ class WaveUniforms:
 
     * the collection loop needs no step-by-step knowledge of which rows still play to
       keep the random streams right (an accelerator is never waited for to know it:
-      :func:`keys_rl.rollout.rollout_episodes`), and
+      :func:`keys_rl.envs.rollout.rollout_episodes`), and
     * an agent of a stack draws exactly the numbers of its single run, however long the
       other agents' episodes last.
 

@@ -238,7 +238,7 @@ def visit_log_prob_entropy(logits: torch.Tensor, mask: torch.Tensor, action: tor
     cancellation), instead of two mask-vector products per step. The masks are checked, not
     assumed: at every valid step the action is allowed and no earlier one is, and every
     step's mask with the earlier actions added back is the first mask (steps past an
-    episode's end repeat its last step, as :func:`~keys_rl.rollout.rollout_episodes` and
+    episode's end repeat its last step, as :func:`~keys_rl.envs.rollout.rollout_episodes` and
     TorchRL's rollout store them). Rows where that fails, or where a normaliser falls below
     :data:`CANCELLATION` of the first one (or underflows), get :func:`episode_log_prob_entropy`'s
     products, row by row, so a row's values never depend on the other rows (an agent of a

@@ -275,7 +275,7 @@ class ReinforceLoss(LossModule):
         if self.groups > 1 or episode_params is not None:
             raise KeysRLError(f"ReinforceLoss: a collector batch (it holds {keys.traj_ids!r}) is split into episodes, "
                               "so it takes neither groups > 1 (a stack's rows per agent) nor episode_params (one per "
-                              "row). Fix: pass whole-episode rows (keys_rl.rollout.rollout_episodes) for those.")
+                              "row). Fix: pass whole-episode rows (keys_rl.envs.rollout.rollout_episodes) for those.")
         return split_episodes(tensordict, done_key=done_key, traj_key=keys.traj_ids, init_key=keys.is_init,
                               step_key=keys.goal_count)
 

@@ -2,7 +2,7 @@ r"""Returns of a batch of episodes stored as a ``[B, T]`` rollout.
 
 Row ``b`` of a rollout holds one episode from its first step (as
 :meth:`~torchrl.envs.EnvBase.rollout` of full episodes returns them, and
-:func:`keys_rl.rollout.rollout_episodes`); the steps after the row's first ``done`` are
+:func:`keys_rl.envs.rollout.rollout_episodes`); the steps after the row's first ``done`` are
 padding (they repeat the last step) and carry no weight.
 
 Example:

@@ -5,7 +5,7 @@ episode's end, and its baselines compare episodes step by step. Two layouts of `
 batches hold them:
 
 * **whole-episode rows** (:meth:`~torchrl.envs.EnvBase.rollout` of full episodes,
-  :func:`keys_rl.rollout.rollout_episodes`): row ``b`` holds one episode from its first
+  :func:`keys_rl.envs.rollout.rollout_episodes`): row ``b`` holds one episode from its first
   step; the steps after its first ``done`` are padding (copies of its last step, ``done``
   still True). :func:`check_episode_rows` refuses a batch that is not so, where the batch
   can tell: a row whose first step is marked as no episode's first (``is_init`` False, or
@@ -24,7 +24,7 @@ batches hold them:
   batch holds nothing.
 
 The kept episodes come back as whole-episode rows ``[E, L]``, padded like
-:func:`~keys_rl.rollout.rollout_episodes` pads (the last step repeated), so the loss reads
+:func:`~keys_rl.envs.rollout.rollout_episodes` pads (the last step repeated), so the loss reads
 both layouts alike. :func:`split_episodes` finds the same episodes as TorchRL's
 :func:`~torchrl.collectors.utils.split_trajectories` (tested).
 
@@ -52,7 +52,7 @@ from keys_rl.objectives.returns import valid_steps
 
 __all__ = ["check_episode_rows", "split_episodes"]
 
-_WHOLE_EPISODES = ("collect whole episodes (env.rollout of full episodes, keys_rl.rollout.rollout_episodes), or pass "
+_WHOLE_EPISODES = ("collect whole episodes (env.rollout of full episodes, keys_rl.envs.rollout.rollout_episodes), or pass "
                    f"a TorchRL collector's batch as it comes (it holds {K.TRAJ_IDS!r}: the loss then splits its rows "
                    "into episodes)")
 
@@ -134,7 +134,7 @@ def split_episodes(batch: TensorDictBase, *, done_key: NestedKey = ("next", K.DO
                 f"ReinforceLoss: the batch cannot tell whether the steps of rows {_rows(unknown)} that follow no done "
                 f"(a row's first step, or a new {traj_key!r}) start an episode: it has neither {init_key!r} nor "
                 f"{step_key!r}. Fix: add TorchRL's InitTracker to the env (TransformedEnv(env, InitTracker())), or "
-                "collect whole episodes (env.rollout of full episodes, keys_rl.rollout.rollout_episodes).")
+                "collect whole episodes (env.rollout of full episodes, keys_rl.envs.rollout.rollout_episodes).")
         start = after_done
     else:
         new |= marks

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 
-from keys_rl.checkpoint import load_policy
+from keys_rl.store.checkpoint import load_policy
 from keys_rl.errors import KeysRLError
 from keys_rl.report.columns import ENV_SET_TITLES, RATIO_BASELINES, learned_policies, policy_order, policy_title
 from keys_rl.report.runs import Run, Sweep

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from keys_rl.atomic import atomic_write
+from keys_rl.store.atomic import atomic_write
 from keys_rl.conf import group_defaults
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.world.ontology import POSE_TOKEN

@@ -35,7 +35,7 @@ from tensordict import TensorDictBase
 from keys_rl import keys as K
 from keys_rl.envs import chain_coordinates, pose_distances
 from keys_rl.errors import ConfigError
-from keys_rl.greedy import GreedyMaskedPolicy
+from keys_rl.baselines.greedy import GreedyMaskedPolicy
 
 __all__ = ["TravelOraclePolicy", "current_distances"]
 

@@ -4,13 +4,13 @@
 scripts call :func:`train` directly with a composed config. It reads top to bottom as
 **build** (the env, the actor, the loss, the optimiser: :func:`_build`), **loop** (collect,
 update, log: :func:`_loop`) and **finish** (checkpoint, evaluation, ``metrics.json``:
-:func:`_finish`); the builders and bookkeeping live in :mod:`keys_rl.train_utils`.
+:func:`_finish`); the builders and bookkeeping live beside it (:mod:`keys_rl.train.builders`, :mod:`~keys_rl.train.runs`, :mod:`~keys_rl.train.curves`).
 
 One update is:
 
 1. **collect** one *wave*: every one of the ``train.batch_size`` rows of the training env
    plays exactly one full episode from a fresh reset
-   (:func:`~keys_rl.rollout.rollout_episodes`, the result of ``env.rollout(budget, actor,
+   (:func:`~keys_rl.envs.rollout.rollout_episodes`, the result of ``env.rollout(budget, actor,
    break_when_all_done=True)``). Every episode is complete and sampled by the current
    weights, so the REINFORCE returns are exact and the update is on-policy (a
    :class:`~torchrl.collectors.Collector` with a fixed ``frames_per_batch`` cuts episodes
@@ -26,7 +26,7 @@ One update is:
 With ``agents=K`` the same loop trains ``K`` independent agents at once
 (:class:`~keys_rl.envs.AgentStackEnv`, :class:`~keys_rl.nn.StackedPolicyNet`): rows
 ``[kB, (k+1)B)`` of every batch are agent ``k``'s, and agent ``k`` ends with the weights of
-its single run (see :func:`~keys_rl.train_utils.agent_configs`).
+its single run (see :func:`~keys_rl.train.runs.agent_configs`).
 
 Defaults vs. the paper. The paper trains with Adam at lr 1e-4 and (implicitly) one
 episode per update; lr 1e-4 over 50,000 / 64 updates does not converge. The defaults
@@ -57,20 +57,22 @@ from tqdm.auto import tqdm
 from keys_rl import keys as K
 from keys_rl.algos import train_actor_critic
 from keys_rl.baselines import check_baseline_names
-from keys_rl.checkpoint import load_weights, save_checkpoint
+from keys_rl.store.checkpoint import load_weights, save_checkpoint
 from keys_rl.cli import check_overrides, run_cli
+from keys_rl.conf import CONF_DIR
 from keys_rl.envs import AgentStackEnv, make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.evaluate import evaluate_run
 from keys_rl.nn import EpisodeParamsCache, StackedPolicyNet, WaveUniforms, build_actor, make_actor, policy_net
 from keys_rl.objectives import episode_stats
 from keys_rl.pretrain import resolve_pretrained
-from keys_rl.resume import load_snapshot, save_snapshot
-from keys_rl.rollout import EPISODE_STATIC_KEYS, rollout_episodes
-from keys_rl.runtime import configure_process
-from keys_rl.train_utils import (CURVE_KEYS, CurveWindow, agent_configs, build_loss, check_history_config, config_diff,
-                                 finished_metrics, format_summary, make_logger, make_schedule, plot_curves, run_directory,
-                                 write_metrics)
+from keys_rl.store.resume import load_snapshot, save_snapshot
+from keys_rl.envs.rollout import EPISODE_STATIC_KEYS, rollout_episodes
+from keys_rl.compute.process import configure_process
+from keys_rl.config_keys import config_diff
+from keys_rl.train.builders import build_loss, check_history_config, make_schedule
+from keys_rl.train.curves import CURVE_KEYS, CurveWindow, format_run_summary, make_logger, plot_curves
+from keys_rl.train.runs import agent_configs, finished_metrics, run_directory, write_metrics
 
 __all__ = ["train"]
 
@@ -362,15 +364,12 @@ def _finish(cfg, run_dir: Path, resolved: dict, actor, ontology, curve: list, in
 
 def _main(cfg) -> dict:
     metrics = train(cfg)
-    print(format_summary(metrics))
+    print(format_run_summary(metrics))
     return metrics
 
 
-def _hydra_entry():
-    check_overrides("config")  # a typo in a key: did-you-mean, exit 2
-    main = hydra.main(version_base="1.3", config_path="../conf", config_name="config")(run_cli(_main))
+def hydra_entry():
+    """``python -m keys_rl.train``: the overrides checked first (a typo in a key: did-you-mean, exit 2)."""
+    check_overrides("config")
+    main = hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")(run_cli(_main))
     return main()
-
-
-if __name__ == "__main__":
-    _hydra_entry()

@@ -3,7 +3,7 @@ r"""Ask a policy "where are the keys?" on a map file: ranked poses, and a pictur
 A query takes a map (:mod:`keys_rl.world.maps`), a target word and a policy, and scores
 every pose node of the map:
 
-* a **learned policy** (a checkpoint of :mod:`keys_rl.checkpoint`, or an actor): the
+* a **learned policy** (a checkpoint of :mod:`keys_rl.store.checkpoint`, or an actor): the
   probability that the policy picks the pose as its *first* goal, the softmax of its
   logits over the pose nodes,
 
@@ -24,7 +24,7 @@ any word its vocabulary has — an ontology target, an unseen target of the onto
 ontology (``--ontology mine.yaml``). The map's class table is extended with the word
 (:meth:`SemanticMap.with_classes <keys_rl.world.maps.SemanticMap.with_classes>`) and the
 network's frozen class table is rebuilt for it by class name, as evaluation does
-(:func:`keys_rl.checkpoint.match_policy_classes`): known classes keep their stored vectors,
+(:func:`keys_rl.store.checkpoint.match_policy_classes`): known classes keep their stored vectors,
 new ones come from the checkpoint's own vocabulary config (``payload["vocab"]``: source,
 file, preprocessing), checked to reproduce the stored rows. A word without a vector is an
 error that names the closest known words. The oracles need the hidden spawn model, which
@@ -38,7 +38,7 @@ Command line::
 
 The table lists rank, pose id (from the file), score, room and the landmarks the pose
 sees; ``--json`` prints the same as JSON; ``--plot FILE`` also draws the map
-(:mod:`keys_rl.query_plot`; the file is checked before the query runs). User errors end
+(:mod:`keys_rl.query.plot`; the file is checked before the query runs). User errors end
 with one paragraph on stderr and exit status 2.
 
 Example:
@@ -56,97 +56,25 @@ import argparse
 import difflib
 import json
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES
-from keys_rl.checkpoint import load_policy, match_policy_classes
+from keys_rl.store.checkpoint import load_policy, match_policy_classes
 from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import policy_net
-from keys_rl.query_plot import format_ranking, plot_file, plot_query
+from keys_rl.query.plot import format_ranking, plot_file, plot_query
+from keys_rl.query.result import QueryResult
 from keys_rl.world import (Ontology, SemanticMap, as_ontology, format_plausibility, load_map, map_oracle_scores,
                            plausibility)
 
 __all__ = ["DEFAULT_CHECKPOINT", "QueryResult", "format_ranking", "main", "plausibility_of", "query", "rank"]
 
 #: the policy a query uses when none is named: the shipped generalist (docs/real_maps_slam.md)
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "data" / "generalist.pt"
-
-#: what the score of each kind of policy means (shown by the CLI and the plot)
-MEANING = {
-    "learned": "probability of the first goal (softmax of the policy's logits over the poses)",
-    "oracle": "probability that the pose sees an instance of {target} (hidden spawn model of environment {env_id})",
-    "oracle_paper": "largest spawn probability of {target} at one landmark seen (hidden model of environment {env_id})",
-    "random": "uniform over the poses",
-}
-
-
-@dataclass
-class QueryResult:
-    """The scores of one query.
-
-    Attributes:
-        map (SemanticMap): the map, its class table extended with the target if needed.
-        target (str): the target as it appears in the class table.
-        target_id (int): its row in ``map.classes``.
-        kind (str): ``"learned"``, ``"oracle"``, ``"oracle_paper"`` or ``"random"``.
-        policy (str): a description (checkpoint path or baseline name).
-        probabilities (Tensor): ``[P]`` float32 score of every pose (pose order of the map).
-        logits (Tensor | None): ``[P]`` the learned policy's logits, else None.
-        env_id (int | None): environment id of the oracles' hidden spawn model.
-        target_status (str): ``"training target"``, ``"unseen target"`` (the ontology's
-            held-out targets), ``"ontology class"`` (a furniture class) or
-            ``"new word"`` (appended to the class table).
-    """
-
-    map: SemanticMap
-    target: str
-    target_id: int
-    kind: str
-    policy: str
-    probabilities: torch.Tensor
-    logits: torch.Tensor | None = None
-    env_id: int | None = None
-    target_status: str = ""
-
-    @property
-    def meaning(self) -> str:
-        return MEANING[self.kind].format(target=self.target, env_id=self.env_id)
-
-    def order(self) -> torch.Tensor:
-        """``[P]`` pose indices, best first (ties in map order)."""
-        return torch.sort(-self.probabilities.double(), stable=True).indices
-
-    def ranking(self, top: int | None = None) -> list[dict]:
-        """The ranked poses: ``rank``, ``pose`` (id from the file), ``index``, ``probability``,
-        ``room``, ``landmarks`` (``[{"id", "class"}]`` seen from the pose) and, for a learned
-        policy, ``logit``."""
-        m = self.map
-        seen: list[list[int]] = [[] for _ in range(m.num_poses)]
-        for j, i in m.visibility.t().tolist():
-            seen[i].append(j)
-        order = self.order().tolist()
-        if top is not None:
-            order = order[:top]
-        out = []
-        for r, i in enumerate(order, start=1):
-            row = {
-                "rank": r,
-                "pose": m.pose_ids[i],
-                "index": i,
-                "probability": float(self.probabilities[i]),
-                "room": m.pose_rooms[i] if m.pose_rooms else None,
-                "landmarks": [{"id": m.landmark_ids[j], "class": m.landmark_classes[j]} for j in seen[i]],
-            }
-            if self.logits is not None:
-                row["logit"] = float(self.logits[i])
-            out.append(row)
-        return out
-
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "data" / "generalist.pt"
 
 # ------------------------------------------------------------------ policies
 def _is_path_like(text: str) -> bool:
@@ -349,6 +277,3 @@ def main(argv=None) -> int:
 
     return body()
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())

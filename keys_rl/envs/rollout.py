@@ -46,7 +46,7 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from keys_rl.envs import EPISODE_STATIC_KEYS
+from keys_rl.envs.semantic_map import EPISODE_STATIC_KEYS
 from keys_rl.masks import any_true, host_reads_are_cheap
 
 __all__ = ["EPISODE_STATIC_KEYS", "rollout_episodes"]

@@ -46,10 +46,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from keys_rl.atomic import atomic_torch_save
+from keys_rl.store.atomic import atomic_torch_save
 from keys_rl.conf import group_defaults
 from keys_rl.errors import KeysRLError
-from keys_rl.jsonio import plain
+from keys_rl.store.jsonio import plain
 from keys_rl.nn import MODELS, POLICY_NETS, build_net, make_actor, policy_net
 from keys_rl.world import VOCAB_DEFAULTS, VectorFileNotFoundError, match_class_vectors
 
@@ -142,7 +142,7 @@ def load_checkpoint(path, map_location="cpu") -> dict:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # noqa: BLE001 - any unpickling failure is a bad file for the user
         raise KeysRLError(f"checkpoint {str(path)!r} could not be read as a weights-only torch file ({err}). "
-                          "Fix: pass a policy.pt written by keys_rl.train (or keys_rl.checkpoint.save_checkpoint).") from None
+                          "Fix: pass a policy.pt written by keys_rl.train (or keys_rl.store.checkpoint.save_checkpoint).") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise KeysRLError(f"{str(path)!r} is not a keys_rl policy checkpoint (format {found!r}, expected {FORMAT!r}). "
@@ -214,7 +214,7 @@ def _net_from_payload(payload: dict, path) -> nn.Module:
     if missing or unexpected or shapes:
         raise CheckpointMismatchError(
             f"checkpoint {str(path)!r} is inconsistent with its own architecture {spec}: missing weights {missing}, "
-            f"unexpected weights {unexpected}, wrong shapes {shapes}. Fix: re-export it with keys_rl.checkpoint.save_checkpoint."
+            f"unexpected weights {unexpected}, wrong shapes {shapes}. Fix: re-export it with keys_rl.store.checkpoint.save_checkpoint."
         )
     net.load_state_dict(state)
     return net

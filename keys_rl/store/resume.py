@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from keys_rl.atomic import atomic_torch_save
+from keys_rl.store.atomic import atomic_torch_save
 from keys_rl.errors import KeysRLError
 
 SNAPSHOT = "resume.pt"

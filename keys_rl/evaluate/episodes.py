@@ -51,7 +51,7 @@ episode can be solved (targets never spawn only where no pose sees them), so ``l
 finite and the SPL a number.
 
 :func:`run_episodes` plays the episodes, :func:`summarize` turns its per-episode results
-into the metrics of ``metrics.json``, :func:`format_summary` prints them as a table;
+into the metrics of ``metrics.json``, :func:`format_class_table` prints them as a table;
 :func:`keys_rl.evaluate.evaluate` builds the env and the policy from a config.
 
 Example:
@@ -77,7 +77,7 @@ from keys_rl.envs import SemanticMapEnv
 from keys_rl.errors import check_int
 from keys_rl.nn import EpisodeParamsCache
 
-__all__ = ["PATH_FIELDS", "RESULT_FIELDS", "format_summary", "run_episodes", "spl_terms", "summarize"]
+__all__ = ["PATH_FIELDS", "RESULT_FIELDS", "format_class_table", "run_episodes", "spl_terms", "summarize"]
 
 #: fields of :func:`run_episodes`' result, each a tensor of shape ``[n]``
 RESULT_FIELDS = ("success", "steps", "target", "env_id")
@@ -310,7 +310,7 @@ def summarize(results: dict, ontology, policy_name: str, env_set: str, extra: di
     return summary
 
 
-def format_summary(m: dict) -> str:
+def format_class_table(m: dict) -> str:
     """A plain-text table: the overall row, then one row per class."""
     layout = "fresh layouts" if m.get("fresh_layouts") else "fixed layouts"
     ids = m.get("env_ids", [])

@@ -7,7 +7,7 @@ variant. :func:`cached_result` stores such a result (a JSON-able dict) as
 ``<cache_dir>/<key>.json``, with ``key`` a SHA-256 of the spec that determines it and of
 :func:`code_version` (the source of every ``keys_rl`` module and the torch version: an edit
 anywhere in the package is a new key, so a cached result is never one of other code).
-Files are written with :func:`keys_rl.atomic.atomic_write`: jobs running at once may fill
+Files are written with :func:`keys_rl.store.atomic.atomic_write`: jobs running at once may fill
 the same entry (each computes it; the last rename wins, and all wrote the same result), and
 a reader never sees half a file. A file that cannot be read or holds another key is
 computed again and replaced; a directory that cannot be written only loses the cache.
@@ -37,12 +37,12 @@ from pathlib import Path
 
 import torch
 
-from keys_rl.atomic import cache_write
-from keys_rl.jsonio import plain
+from keys_rl.store.atomic import cache_write
+from keys_rl.store.jsonio import plain
 
 __all__ = ["cached_result", "code_version", "result_key"]
 
-_PACKAGE = Path(__file__).resolve().parent
+_PACKAGE = Path(__file__).resolve().parent.parent  # the keys_rl package
 
 
 @lru_cache(maxsize=1)
@@ -68,7 +68,7 @@ def cached_result(cache_dir, spec: dict, compute: Callable[[], dict]) -> dict:
         cache_dir: the cache's directory (``~`` expanded, created when first written) or None.
         spec: everything the result depends on besides the code (e.g. the env config, the
             evaluation set, episodes, seed and batch size, the baseline's name).
-        compute: makes the result: a dict of JSON values (:func:`keys_rl.jsonio.plain` is applied).
+        compute: makes the result: a dict of JSON values (:func:`keys_rl.store.jsonio.plain` is applied).
 
     Returns:
         With a cache, the result as JSON gives it back (lists for tuples), the same whether

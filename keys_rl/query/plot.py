@@ -21,7 +21,6 @@ import math
 import os
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -34,8 +33,7 @@ from matplotlib.lines import Line2D
 from keys_rl.errors import KeysRLError
 from keys_rl.world import SemanticMap
 
-if TYPE_CHECKING:  # the query module imports this one for its command line
-    from keys_rl.query import QueryResult
+from keys_rl.query.result import QueryResult
 
 __all__ = ["PLOT_FORMATS", "plot_file", "plot_query", "format_ranking"]
 

@@ -38,10 +38,10 @@ or spawns an environment draws.
   on the posterior of the episode's target marginalised over the env's target law
   (:func:`keys_rl.world.search.blind_scores`), so ``oracle`` minus ``oracle_blind`` is what
   knowing the target can earn.
-* :class:`~keys_rl.path_baselines.TravelOraclePolicy` (``"oracle_travel"``): greedy on ``oracle_prob``
-  per distance from the current pose (:mod:`keys_rl.path_baselines`).
+* :class:`~keys_rl.baselines.paths.TravelOraclePolicy` (``"oracle_travel"``): greedy on ``oracle_prob``
+  per distance from the current pose (:mod:`keys_rl.baselines.paths`).
 
-All build on :class:`~keys_rl.greedy.GreedyMaskedPolicy`. The oracles except ``oracle_prior`` need the
+All build on :class:`~keys_rl.baselines.greedy.GreedyMaskedPolicy`. The oracles except ``oracle_prior`` need the
 privileged keys of ``SemanticMapEnv(privileged=True)``; all break ties (e.g. the poses that see the same
 landmark) uniformly at random.
 
@@ -64,8 +64,8 @@ from tensordict import TensorDict, TensorDictBase
 from keys_rl import keys as K
 from keys_rl.envs import landmark_edges
 from keys_rl.errors import ConfigError, KeysRLError
-from keys_rl.greedy import GreedyMaskedPolicy, GreedyOnScore
-from keys_rl.path_baselines import TravelOraclePolicy
+from keys_rl.baselines.greedy import GreedyMaskedPolicy, GreedyOnScore
+from keys_rl.baselines.paths import TravelOraclePolicy
 from keys_rl.world import WorldConfig, as_ontology, visible_from
 from keys_rl.world.search import prior_log_moments, prior_scores
 

@@ -1,10 +1,10 @@
 """``python -m keys_rl.evaluate``: a policy on one evaluation set, the metrics written to ``metrics.json``.
 
 The protocol and its metrics (success, steps, path length, SPL) are those of
-:mod:`keys_rl.evaluation`; this module builds what they run on. :func:`evaluate` turns a
+:mod:`keys_rl.evaluate.episodes`; this module builds what they run on. :func:`evaluate` turns a
 baseline name, a checkpoint path or a module into a policy (:func:`resolve_policy`),
 builds the env of an ``env`` config for one evaluation set, plays the episodes and
-returns :func:`~keys_rl.evaluation.summarize`'s metrics. :func:`main` is the Hydra entry
+returns :func:`~keys_rl.evaluate.episodes.summarize`'s metrics. :func:`main` is the Hydra entry
 point: build (process settings, seed), evaluate, finish (``metrics.json`` and a table).
 
 Command line::
@@ -25,7 +25,7 @@ to ``metrics.json`` in the Hydra run directory (``outputs/evaluate/<date>/<time>
 
 **Another ontology** (``env.ontology=mine.yaml``, e.g. new unseen targets and furniture;
 docs/ontologies.md): a learned policy's class table is rebuilt by class name
-(:func:`~keys_rl.checkpoint.match_policy_classes`): classes the checkpoint knows keep their
+(:func:`~keys_rl.store.checkpoint.match_policy_classes`): classes the checkpoint knows keep their
 stored vectors, new ones get vectors from its vocabulary (``eval.vectors=FILE`` if its vector
 file moved), and only classes it cannot embed are refused. ``metrics.json`` lists the new
 ones under ``new_classes`` and a note names them.
@@ -52,16 +52,17 @@ from omegaconf import OmegaConf
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
-from keys_rl.checkpoint import load_policy, match_policy_classes
+from keys_rl.store.checkpoint import load_policy, match_policy_classes
 from keys_rl.cli import check_overrides, run_cli
+from keys_rl.conf import CONF_DIR
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
-from keys_rl.evaluation import format_summary, run_episodes, summarize
-from keys_rl.jsonio import plain
-from keys_rl.result_cache import cached_result
+from keys_rl.evaluate.episodes import format_class_table, run_episodes, summarize
+from keys_rl.store.jsonio import plain
+from keys_rl.store.result_cache import cached_result
 from keys_rl.nn import POLICY_NETS, EpisodeParamsCache, reads_history
-from keys_rl.runtime import configure_process
-from keys_rl.train_utils import VOLATILE
+from keys_rl.compute.process import configure_process
+from keys_rl.config_keys import VOLATILE
 from keys_rl.world import SemanticMap, as_ontology, load_map
 
 __all__ = ["baseline_spec", "episode_cached", "evaluate", "evaluate_run", "extra_class_note", "load_policy_checkpoint", "main",
@@ -69,13 +70,13 @@ __all__ = ["baseline_spec", "episode_cached", "evaluate", "evaluate_run", "extra
 
 
 def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None):
-    """Loads a learned policy from a checkpoint file (:func:`keys_rl.checkpoint.load_policy`).
+    """Loads a learned policy from a checkpoint file (:func:`keys_rl.store.checkpoint.load_policy`).
 
     Args:
         path: the checkpoint file.
         device: where to put the policy.
         ontology: if given, the policy's class table is rebuilt for its classes by name
-            (:func:`~keys_rl.checkpoint.match_policy_classes`; new classes need word vectors).
+            (:func:`~keys_rl.store.checkpoint.match_policy_classes`; new classes need word vectors).
         vectors: the vector file the checkpoint was trained with, if it moved (only classes
             new to the checkpoint read it).
     """
@@ -133,7 +134,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
              batch_size: int = 1000, device="cpu", fresh_layouts: bool | None = None, progress: bool = True,
              deterministic: bool = False, policy_name: str | None = None, path: bool = True,
              map=None, allow_extra_classes: bool = True, vectors=None) -> dict:
-    """Evaluates ``policy`` on one evaluation set; returns :func:`~keys_rl.evaluation.summarize`'s metrics.
+    """Evaluates ``policy`` on one evaluation set; returns :func:`~keys_rl.evaluate.episodes.summarize`'s metrics.
 
     Args:
         policy: a TensorDict module writing ``action``, a baseline name, or a checkpoint path.
@@ -147,7 +148,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         progress: tqdm progress bar.
         deterministic: act with the policy distribution's mode.
         policy_name: name reported in the metrics (default: the baseline name or class name).
-        path: also measure travelled path length and SPL (:mod:`keys_rl.evaluation`); episodes start
+        path: also measure travelled path length and SPL (:mod:`keys_rl.evaluate.episodes`); episodes start
             at ``env_cfg.start_pose`` if set, else at a uniformly random pose.
         map: play on this map instead of the generated layouts: a
             :class:`~keys_rl.world.maps.SemanticMap` or a map file path; the env set's ids
@@ -195,7 +196,7 @@ def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
 
     ``baseline_cache`` (a dict, shared by the agents of a stack) holds the baselines' results per
     (baseline, env set, env id); with ``eval.baseline_cache`` (a folder) they are also shared between
-    the jobs of a sweep (:func:`keys_rl.result_cache.cached_result`).
+    the jobs of a sweep (:func:`keys_rl.store.result_cache.cached_result`).
     """
     ev, device = cfg.eval, torch.device(cfg.device)
     metrics: dict = {}
@@ -225,7 +226,7 @@ def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
 def baseline_spec(cfg, baseline: str, env_set: str) -> dict:
     """What a baseline's evaluation result depends on besides the code: its key in ``eval.baseline_cache``.
 
-    The env config without the settings that change no result (:data:`~keys_rl.train_utils.VOLATILE`,
+    The env config without the settings that change no result (:data:`~keys_rl.config_keys.VOLATILE`,
     e.g. ``env.cache_dir``, a folder: jobs with their caches elsewhere share an entry), the evaluation
     set, ``eval.episodes``, ``eval.seed``, ``eval.batch_size`` and the device.
 
@@ -338,7 +339,7 @@ def _with_ontology(module, ontology, vectors):
 
 def _with_classes(module, classes, vectors, what: str):
     """``module``, or for a learned policy a copy whose class table is matched to ``classes`` by name
-    (:func:`~keys_rl.checkpoint.match_policy_classes`); an error says that ``what`` brought the new classes."""
+    (:func:`~keys_rl.store.checkpoint.match_policy_classes`); an error says that ``what`` brought the new classes."""
     try:
         return match_policy_classes(module, classes, None if vectors is None else {"path": vectors})
     except KeysRLError as err:
@@ -346,7 +347,7 @@ def _with_classes(module, classes, vectors, what: str):
                           f"vectors: {err}") from None
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="evaluate")
+@hydra.main(version_base=None, config_path=str(CONF_DIR), config_name="evaluate")
 @run_cli
 def main(cfg) -> dict:
     """``python -m keys_rl.evaluate`` (``conf/evaluate.yaml``): evaluate ``cfg.policy``, write ``metrics.json``."""
@@ -367,11 +368,12 @@ def main(cfg) -> dict:
     for note in (extra_class_note(metrics), new_class_note(metrics)):
         if note:
             print(note)
-    print(format_summary(metrics))
+    print(format_class_table(metrics))
     print(f"metrics: {path}")
     return metrics
 
 
-if __name__ == "__main__":
-    check_overrides("evaluate")  # a typo in a key: did-you-mean, exit 2
+def hydra_entry():
+    """``python -m keys_rl.evaluate``: the overrides checked first (a typo in a key: did-you-mean, exit 2)."""
+    check_overrides("evaluate")
     main()

@@ -1,0 +1,50 @@
+"""Which config keys change a run's results, and what a recorded config that lacks a later key held.
+
+A run is skipped (``skip_existing``) or resumed only when its recorded config matches the
+new one (:func:`config_diff`). Process settings (:data:`VOLATILE`: threads, the device,
+directories, progress bars) change no number and are ignored; fields added to the configs
+after runs were recorded count as the value those runs had (:data:`IMPLIED`), so a finished
+run of an older version is still recognised. This module is the one place for both lists.
+
+Example:
+    >>> config_diff({"seed": 0, "compute": {"threads": 1}}, {"seed": 0, "compute": {"threads": 2}})
+    []
+"""
+
+from __future__ import annotations
+
+__all__ = ["IMPLIED", "VOLATILE", "config_diff", "flatten"]
+
+#: config fields that do not change a run's results (ignored when deciding to skip or resume it)
+VOLATILE = ("threads", "malloc_reuse", "device", "run_dir", "skip_existing", "resume", "train.snapshot_every",
+            "env.cache_dir", "train.progress", "eval.progress", "proxy.progress", "log.logger", "log.plot",
+            "eval.baseline_cache")
+
+#: config fields added after runs were recorded, with the value those runs had without it: a recorded config that
+#: lacks one counts as holding this value (so a finished run of an older version is still skipped or resumed)
+IMPLIED = {"model.dedup_nodes": False, "loss.normalisers": "masks"}
+
+
+def flatten(d, prefix=""):
+    out = {}
+    for k, v in (d or {}).items():
+        key = f"{prefix}{k}"
+        out.update(flatten(v, key + ".") if isinstance(v, dict) else {key: v})
+    return out
+
+
+def config_diff(old: dict, new: dict) -> list[str]:
+    """Dotted keys whose values differ between two resolved configs, ignoring :data:`VOLATILE`.
+
+    A key of :data:`IMPLIED` that ``old`` (a recorded config) lacks counts as its value there.
+
+    Example:
+        >>> config_diff({"seed": 0, "threads": 1, "train": {"lr": 0.1}}, {"seed": 0, "threads": 2, "train": {"lr": 0.2}})
+        ['train.lr']
+        >>> config_diff({"loss": {"gamma": 0.5}}, {"loss": {"gamma": 0.5, "normalisers": "masks"}})
+        []
+    """
+    a, b = flatten(old), flatten(new)
+    a = {**{k: v for k, v in IMPLIED.items() if k in b}, **a}
+    return [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)
+            and not any(k == v or k.startswith(v + ".") for v in VOLATILE)]

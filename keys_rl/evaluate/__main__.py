@@ -1,0 +1,3 @@
+from keys_rl.evaluate.run import hydra_entry
+
+hydra_entry()

@@ -1,0 +1,3 @@
+from keys_rl.query.rank import main
+
+raise SystemExit(main())

@@ -1,0 +1,3 @@
+from keys_rl.train.loop import hydra_entry
+
+hydra_entry()
