@@ -42,8 +42,8 @@ def settings(cores: int) -> dict[str, tuple[list[str], dict]]:
     """``{name: (overrides, environment changes)}`` of the compared settings."""
     return {
         "default": ([], {}),
-        "threads=1": (["threads=1"], {}),
-        f"threads={cores}": ([f"threads={cores}"], {}),
+        "compute.threads=1": (["compute.threads=1"], {}),
+        f"compute.threads={cores}": ([f"compute.threads={cores}"], {}),
         "spin": ([], {"OMP_WAIT_POLICY": "ACTIVE"}),
     }
 
@@ -93,7 +93,7 @@ def main(argv=None) -> int:
         print(f"{name:<12}{med[(name, 'quiet')]:>10.0f}{med[(name, 'burner')]:>10.0f}")
     best_quiet = max(med[(n, "quiet")] for n in grid if n != "spin")
     ratios = {"default under contention / threads=1 under contention":
-              med[("default", "burner")] / med[("threads=1", "burner")],
+              med[("default", "burner")] / med[("compute.threads=1", "burner")],
               "default quiet / best quiet thread count": med[("default", "quiet")] / best_quiet}
     for k, v in ratios.items():
         print(f"{k}: {v:.2f}")

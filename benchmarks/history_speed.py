@@ -36,7 +36,7 @@ def profile(episodes: int, threads: int, rows: int = 25) -> None:
     from keys_rl.train import train
 
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"threads={threads}", "eval.env_sets=[]",
+        cfg = compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"compute.threads={threads}", "eval.env_sets=[]",
                        "eval.baselines=[]", "log.plot=false", "log.logger=none", "train.progress=false",
                        "train.snapshot_every=0", *HISTORY])
         with tprofile(activities=[ProfilerActivity.CPU]) as prof, record_function("train"):

@@ -136,7 +136,7 @@ def main():
                     help="Hydra override for every recipe (repeatable)")
     ap.add_argument("--breakdown", type=int, default=0, metavar="STEPS", help="time STEPS steps phase by phase")
     args = ap.parse_args()
-    recipes = {name: [*ov, f"threads={args.threads}", *args.override] for name, ov in parse_recipes(args.recipe).items()}
+    recipes = {name: [*ov, f"compute.threads={args.threads}", *args.override] for name, ov in parse_recipes(args.recipe).items()}
     if args.breakdown:
         return breakdown(args.breakdown, recipes)
     order, results = list(recipes), {r: [] for r in recipes}

@@ -42,7 +42,7 @@ def checkpoint(name: str, overrides: list[str], seed: int, out: Path) -> tuple[P
     metrics_file = path.parent / "pretrain_metrics.json"
     if not metrics_file.is_file():
         with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-            cfg = compose("pretrain", overrides=[*overrides, f"seed={seed}", "threads=1", f"output={path}",
+            cfg = compose("pretrain", overrides=[*overrides, f"seed={seed}", "compute.threads=1", f"output={path}",
                                                  "proxy.progress=false"])
         pretrain(cfg)
     return path, json.loads(metrics_file.read_text())

@@ -61,7 +61,7 @@ def main(argv=None) -> int:
                     order = (1, cores) if r % 2 == 0 else (cores, 1)
                     for t in order:
                         d = Path(tmp) / f"{len(rows)}-{r}-{t}"
-                        speeds[t].append(train_speed([*overrides, f"threads={t}"], {}, episodes, d))
+                        speeds[t].append(train_speed([*overrides, f"compute.threads={t}"], {}, episodes, d))
                     print(f"{case:<32} repeat {r}: 1 thread {speeds[1][-1]:7.0f}, {cores} threads "
                           f"{speeds[cores][-1]:7.0f} episodes/s", flush=True)
                 ratio = statistics.median(b / a for a, b in zip(speeds[1], speeds[cores]))

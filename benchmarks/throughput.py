@@ -121,7 +121,7 @@ def bench_train(episodes: int, threads: int, agents: int = 1, overrides=()) -> d
     from keys_rl.train import train
 
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"threads={threads}", "eval.env_sets=[]",
+        cfg = compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"compute.threads={threads}", "eval.env_sets=[]",
                        "eval.baselines=[]", "log.plot=false", "log.logger=none", "train.progress=false",
                        f"agents={agents}", "train.snapshot_every=0", f"malloc_reuse={_MALLOC_REUSE}", *overrides])
         m = train(cfg)
@@ -170,7 +170,7 @@ def bench_train_evaluated(episodes: int, threads: int) -> None:
     from keys_rl.train import train
 
     with tempfile.TemporaryDirectory() as tmp:
-        train(compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"threads={threads}", "log.plot=false",
+        train(compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"compute.threads={threads}", "log.plot=false",
                        "train.progress=false", f"malloc_reuse={_MALLOC_REUSE}"]))
 
 

@@ -98,7 +98,7 @@ def main():
     T.rollout_episodes = sys.modules["keys_rl.envs.rollout"].rollout_episodes  # train's own reference, timed
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            cfg = compose([f"train.episodes={args.episodes}", f"run_dir={tmp}", f"threads={args.threads}",
+            cfg = compose([f"train.episodes={args.episodes}", f"run_dir={tmp}", f"compute.threads={args.threads}",
                            "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none",
                            "train.progress=false", "train.snapshot_every=0", f"agents={args.agents}", *args.overrides])
             m = T.train(cfg)

@@ -10,14 +10,10 @@ defaults:
   - model: gcn
   - loss: reinforce
   - algo: reinforce         # reinforce (the paper's) | ppo | a2c (conf/algo, keys_rl/algos)
+  - compute: fastest        # reference | fast | fastest, and threads, device (conf/compute, keys_rl/compute)
   - _self_
 
 seed: 0                 # weights init, action sampling (torch.manual_seed) and the training env's generator
-device: cpu
-threads: null           # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/compute/process.py)
-malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse instead of unmapping it (keys_rl/compute/process.py;
-                        # same numbers, 4x fewer page faults; faster short runs, within noise over 50k episodes)
-deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 run_dir: null           # null: Hydra's run directory (outputs/train/<date>/<time>)
 pretrained: null        # path of a policy checkpoint to initialise the network from (must match model/vocab/ontology)
 resume: false           # continue from <run_dir>/resume.pt (written every train.snapshot_every episodes)
@@ -34,7 +30,6 @@ train:
   lr_schedule: cosine   # constant | cosine (anneals from train.lr to train.lr_min over the run)
   lr_min: 1.0e-4
   max_grad_norm: null   # clip the gradient norm (null: no clipping)
-  reuse_logits: true    # run the network once per episode, and once per update: the loss reuses those logits (exact)
   progress: true        # tqdm bar: episodes, success rate, steps
   snapshot_every: 5000  # episodes between resume snapshots (model, optimiser, RNG states, counters); 0: none
 

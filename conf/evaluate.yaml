@@ -2,14 +2,11 @@
 defaults:
   - env: paper
   - vocab: bundled
+  - compute: fastest        # reference | fast | fastest, and threads, device (conf/compute)
   - _self_
 
 policy: random          # a baseline name (keys_rl.baselines.BASELINES: random, oracle, oracle_prior, ...) or a checkpoint file
 seed: 0                 # env generator seed (and the baselines' own generator): same seed, same episodes
-device: cpu
-threads: null          # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/compute/process.py)
-malloc_reuse: true      # Linux/glibc: keep freed tensor memory for reuse (keys_rl/compute/process.py); false: glibc's defaults
-deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 
 eval:
   episodes: 1000

@@ -6,14 +6,11 @@ defaults:
   - env: paper           # only env.world (map sizes) and env.ontology (class list) are used
   - vocab: bundled
   - model: gcn
+  - compute: fastest      # reference | fast | fastest, and threads, device (conf/compute)
   - proxy: paper         # proxy=fast_transfer: ~16x faster, fine-tunes alike; proxy=fast: its checkpoints fine-tune worse (docs/pretraining.md)
   - _self_
 
 seed: 0
-device: cpu
-threads: null            # torch.set_num_threads; null: 1 thread for small updates, else all cores (keys_rl/compute/process.py)
-malloc_reuse: true       # Linux/glibc: keep freed tensor memory for reuse (keys_rl/compute/process.py); false: glibc's defaults
-deterministic_algorithms: true  # torch.use_deterministic_algorithms: same seed, same numbers with any thread count
 output: null             # null: the default location that `+experiment=pretrained` uses
 pretrain_seed: ${seed}   # part of the default location's name
 

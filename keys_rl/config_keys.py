@@ -13,16 +13,21 @@ Example:
 
 from __future__ import annotations
 
-__all__ = ["IMPLIED", "VOLATILE", "config_diff", "flatten"]
+__all__ = ["IMPLIED", "LEGACY_MODES", "VOLATILE", "config_diff", "flatten"]
 
-#: config fields that do not change a run's results (ignored when deciding to skip or resume it)
-VOLATILE = ("threads", "malloc_reuse", "device", "run_dir", "skip_existing", "resume", "train.snapshot_every",
-            "env.cache_dir", "train.progress", "eval.progress", "proxy.progress", "log.logger", "log.plot",
-            "eval.baseline_cache")
+#: config fields that do not change a run's results (ignored when deciding to skip or resume it); ``threads``,
+#: ``device`` and ``malloc_reuse`` are where configs recorded before the ``compute`` group held them
+VOLATILE = ("compute.threads", "compute.device", "threads", "malloc_reuse", "device", "run_dir", "skip_existing",
+            "resume", "train.snapshot_every", "env.cache_dir", "train.progress", "eval.progress", "proxy.progress",
+            "log.logger", "log.plot", "eval.baseline_cache")
 
 #: config fields added after runs were recorded, with the value those runs had without it: a recorded config that
 #: lacks one counts as holding this value (so a finished run of an older version is still skipped or resumed)
-IMPLIED = {"model.dedup_nodes": False, "loss.normalisers": "masks"}
+IMPLIED = {"model.dedup_nodes": False, "loss.normalisers": "masks", "train.reuse_logits": True}
+
+#: the ``compute`` mode of a config recorded before the group existed, by its ``(model.dedup_nodes,
+#: loss.normalisers, train.reuse_logits)``; any other combination matches no mode of today
+LEGACY_MODES = {(False, "masks", True): "fast", (True, "visits", True): "fastest"}
 
 
 def flatten(d, prefix=""):
@@ -33,18 +38,32 @@ def flatten(d, prefix=""):
     return out
 
 
+def _upgraded(flat: dict) -> dict:
+    """A flat config recorded before the ``compute`` group, in today's keys (others as they are)."""
+    if "compute.name" in flat:
+        return flat
+    flat = dict(flat)
+    old = tuple(flat.pop(k, IMPLIED[k]) for k in ("model.dedup_nodes", "loss.normalisers", "train.reuse_logits"))
+    flat["compute.name"] = LEGACY_MODES.get(old, f"recorded before compute modes: {old}")
+    if "deterministic_algorithms" in flat:
+        flat["compute.deterministic_algorithms"] = flat.pop("deterministic_algorithms")
+    return flat
+
+
 def config_diff(old: dict, new: dict) -> list[str]:
     """Dotted keys whose values differ between two resolved configs, ignoring :data:`VOLATILE`.
 
-    A key of :data:`IMPLIED` that ``old`` (a recorded config) lacks counts as its value there.
+    A config recorded before the ``compute`` group counts as holding the mode its settings gave
+    (:data:`LEGACY_MODES`; a key of :data:`IMPLIED` that it lacks counts as its value there).
 
     Example:
         >>> config_diff({"seed": 0, "threads": 1, "train": {"lr": 0.1}}, {"seed": 0, "threads": 2, "train": {"lr": 0.2}})
         ['train.lr']
-        >>> config_diff({"loss": {"gamma": 0.5}}, {"loss": {"gamma": 0.5, "normalisers": "masks"}})
+        >>> config_diff({"loss": {"gamma": 0.5}}, {"loss": {"gamma": 0.5}, "compute": {"name": "fast"}})
         []
+        >>> config_diff({"loss": {"gamma": 0.5}}, {"loss": {"gamma": 0.5}, "compute": {"name": "fastest"}})
+        ['compute.name']
     """
-    a, b = flatten(old), flatten(new)
-    a = {**{k: v for k, v in IMPLIED.items() if k in b}, **a}
+    a, b = _upgraded(flatten(old)), _upgraded(flatten(new))
     return [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)
             and not any(k == v or k.startswith(v + ".") for v in VOLATILE)]

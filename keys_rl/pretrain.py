@@ -62,7 +62,8 @@ from keys_rl.errors import ConfigError, check_int
 from keys_rl.store.jsonio import plain
 from keys_rl.nn import build_actor, policy_net
 from keys_rl.objectives import ProxyLoss
-from keys_rl.compute.process import configure_process
+from keys_rl.compute import Compute
+from keys_rl.conf import CONF_DIR
 from keys_rl.world import Ontology, WorldConfig, generate_layouts
 
 try:
@@ -224,16 +225,19 @@ def proxy_metrics(net, batches: list[TensorDict]) -> dict:
 def default_checkpoint(cfg) -> Path:
     """Where ``+experiment=pretrained`` looks for (and writes) the pre-trained network.
 
-    One file per vector source, preprocessing, architecture, ontology, proxy world and
+    One file per vector source, preprocessing, architecture, ontology, proxy world,
     proxy-task settings (``proxy``: its length and a short hash of the settings that change
-    the result, so a changed setting never reuses an old checkpoint), under
-    ``outputs/pretrained/``.
+    the result, so a changed setting never reuses an old checkpoint) and compute mode (its
+    name, unless ``fast``), under ``outputs/pretrained/``.
     """
     m, v, e = cfg.model, cfg.vocab, cfg.env
     name = (f"{v.source}-{v.preprocess}_{Path(str(e.ontology)).stem}_{_architecture_tag(m)}"
             f"_mlp{'x'.join(map(str, m.mlp_channels))}_P{e.world.num_poses}_seed{cfg.get('pretrain_seed', 0)}")
     if cfg.get("proxy") is not None:
         name += f"_proxy{_proxy_tag(cfg.proxy)}"
+    mode = Compute.from_config(cfg.get("compute")).name
+    if mode != "fast":  # fast made the first checkpoints: their location stays; the others differ in the low bits
+        name += f"_{mode}"
     return Path(cfg.get("pretrained_dir") or "outputs/pretrained") / name / "policy.pt"
 
 
@@ -263,18 +267,19 @@ def pretrain(cfg) -> dict:
 
     Args:
         cfg: the composed ``conf/pretrain.yaml`` (``env``, ``vocab``, ``model``, ``proxy``,
-            ``seed``, ``device``, ``output``).
+            ``seed``, ``compute``, ``output``).
     """
     # ------------------------------------------------------------------ build
     p = cfg.proxy
     for field in ("steps", "batch_size", "eval_batches", "eval_maps"):
         check_int(p[field], f"proxy.{field}")
-    configure_process(cfg)
+    compute = Compute.from_config(cfg.compute)
+    compute.configure_process(cfg)
     torch.manual_seed(cfg.seed)
-    device = torch.device(cfg.device)
+    device = compute.torch_device
     ontology = Ontology.load(cfg.env.ontology)
     world = WorldConfig.from_config(cfg.env.world)
-    actor = build_actor(cfg.model, cfg.vocab, ontology).to(device)
+    actor = build_actor(cfg.model, cfg.vocab, ontology, compute).to(device)
     net = policy_net(actor)
     loss_fn = ProxyLoss(actor, pos_weight=p.pos_weight, label_smoothing=float(p.label_smoothing))
     wd = float(p.weight_decay)  # 0: the paper's Adam; > 0: AdamW's decoupled decay (smaller weights)
@@ -349,9 +354,7 @@ def resolve_pretrained(cfg) -> Path | None:
                 raise ConfigError("pretrained", "auto", "a config with a `proxy` section",
                                   "use +experiment=pretrained, which adds it, or pretrained=<checkpoint path>")
             pcfg = OmegaConf.create({
-                "seed": int(cfg.get("pretrain_seed", 0)), "device": cfg.device, "threads": cfg.get("threads"),
-                "malloc_reuse": cfg.malloc_reuse, "deterministic_algorithms": cfg.deterministic_algorithms,
-                "output": str(path), "env": cfg.env, "vocab": cfg.vocab, "model": cfg.model, "proxy": cfg.proxy,
+                "seed": int(cfg.get("pretrain_seed", 0)), "compute": cfg.compute, "output": str(path), "env": cfg.env, "vocab": cfg.vocab, "model": cfg.model, "proxy": cfg.proxy,
             })
             print(f"pre-training the policy network first (no checkpoint at {path}) ...", flush=True)
             with torch.random.fork_rng():  # the run's own RNG stream must not depend on who pre-trained
@@ -359,7 +362,7 @@ def resolve_pretrained(cfg) -> Path | None:
     return path
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="pretrain")
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="pretrain")
 @run_cli
 def main(cfg) -> dict:
     """``python -m keys_rl.pretrain`` (``conf/pretrain.yaml``): :func:`pretrain`, then its summary."""

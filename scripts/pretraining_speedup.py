@@ -38,7 +38,7 @@ def run(variant: str, seed: int, args) -> dict:
     run_dir = args.out / f"{variant}_s{seed}"
     if (run_dir / "metrics.json").is_file():
         return json.loads((run_dir / "metrics.json").read_text())
-    ov = [f"train.episodes={args.episodes}", "log.every=500", f"threads={args.threads}", "train.progress=false",
+    ov = [f"train.episodes={args.episodes}", "log.every=500", f"compute.threads={args.threads}", "train.progress=false",
           "log.logger=none", f"seed={seed}", f"env.id={args.env_id}", f"run_dir={run_dir}",
           f"+pretrained_dir={args.out / 'pretrained'}"]
     if variant == "pretrained":

@@ -152,12 +152,10 @@ def test_a_stack_large_enough_for_partial_steps_still_matches_its_single_runs(tm
     assert len(calls) == n  # the single runs (128 rows) never did
 
 
-@pytest.mark.parametrize("options", [[], ["model.dedup_nodes=true"], ["model.dedup_nodes=true", "loss.normalisers=visits"]],
-                         ids=["default", "dedup_nodes", "dedup_nodes+visits"])
+@pytest.mark.parametrize("options", [["compute=fast"], ["compute=fastest"]], ids=["fast", "fastest"])
 def test_agents_on_one_environment_share_its_map_and_still_match_their_single_runs(tmp_path, options):
     """The paper_stacked case: every agent on the same env id. The stacked state holds the map once (broadcast
-    views, not K copies) and each agent still ends bit for bit as its single run (also with model.dedup_nodes and
-    loss.normalisers=visits)."""
+    views, not K copies) and each agent still ends bit for bit as its single run (in both fast modes)."""
     world = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
     same = AgentStackEnv([SemanticMapEnv(batch_size=3, env_id=0, seed=s, world=world) for s in (0, 1)])
     same.reset()

@@ -19,7 +19,7 @@ def test_env_state_and_observations_live_on_the_gpu(tiny_world):
 @pytest.mark.parametrize("agents", [1, 2])
 def test_training_on_the_gpu_learns_like_on_the_cpu(tmp_path, agents):
     extra = ["train.episodes=1536", f"agents={agents}", "eval.baselines=[]"]
-    gpu = train(tiny_cfg(tmp_path / "gpu", "device=cuda", *extra))
+    gpu = train(tiny_cfg(tmp_path / "gpu", "compute.device=cuda", *extra))
     cpu = train(tiny_cfg(tmp_path / "cpu", *extra))
     runs = zip(gpu.get("agents", [gpu]), cpu.get("agents", [cpu]))
     for g, c in runs:  # different kernels, so different numbers; the same quality within sampling noise

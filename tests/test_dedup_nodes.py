@@ -1,15 +1,15 @@
-"""model.dedup_nodes: the MLP runs once per distinct node embedding of a row. The grouping is exact (bit for bit,
-integer hashing), the logits and gradients are the plain fast net's up to float rounding, the MLP really sees fewer
-rows on a paper map, training with it is seeded like any run, and checkpoints do not record it."""
+"""dedup_nodes (compute=fastest): the MLP runs once per distinct node embedding of a row. The grouping is exact (bit
+for bit, integer hashing), the logits and gradients are the plain fast net's up to float rounding, the MLP really sees
+fewer rows on a paper map, and checkpoints do not record it (tests/test_compute.py compares whole modes)."""
 
 import pytest
 import torch
-from test_train import compose_cfg, short_run_weights
+from test_train import compose_cfg
 
 from keys_rl import keys as K
-from keys_rl.store.checkpoint import load_checkpoint, load_weights, model_spec, save_checkpoint
+from keys_rl.store.checkpoint import load_checkpoint, load_weights, save_checkpoint
 from keys_rl.envs.make import make_env
-from keys_rl.errors import ConfigError
+from keys_rl.compute import Compute
 from keys_rl.nn import build_actor, build_net, policy_net
 from keys_rl.nn.shared_maps import distinct_rows, distinct_slots
 from keys_rl.world import Ontology
@@ -78,19 +78,18 @@ def test_on_a_paper_map_the_mlp_sees_far_fewer_rows_for_the_same_logits(env_set)
     assert seen[True] < 0.4 * seen[False], seen
 
 
-def test_the_option_needs_one_gcn_layer_and_is_not_part_of_a_checkpoint(tmp_path):
+def test_the_compute_mode_chooses_it_and_it_is_not_part_of_a_checkpoint(tmp_path):
     vectors = torch.randn(len(ONTO.classes), 8).index_fill(0, torch.tensor([0]), 0.0)
-    with pytest.raises(ConfigError, match=r"model\.dedup_nodes.*2 GCN layers"):
-        build_net({"gcn_channels": [16, 8], "dedup_nodes": True}, vectors)
-    assert build_net({"dedup_nodes": True}, vectors).dedup_nodes and not build_net({}, vectors).dedup_nodes
-    assert "dedup_nodes" not in model_spec({"dedup_nodes": True})
-    actor = build_actor({"dedup_nodes": True}, None, ONTO)
-    path = save_checkpoint(tmp_path / "p.pt", actor, model_cfg={"dedup_nodes": True}, vocab_cfg=None, ontology=ONTO)
+    assert build_net({}, vectors, Compute("fastest")).dedup_nodes and not build_net({}, vectors, Compute("fast")).dedup_nodes
+    deep = build_net({"gcn_channels": [16, 8]}, vectors, Compute("fastest"))  # two layers: the option does not apply
+    assert deep.dedup_nodes and len(deep.convs) == 2
+    actor = build_actor({}, None, ONTO, Compute("fastest"))
+    path = save_checkpoint(tmp_path / "p.pt", actor, model_cfg={}, vocab_cfg=None, ontology=ONTO)
     assert "dedup_nodes" not in load_checkpoint(path)["model"]
-    load_weights(build_actor({}, None, ONTO), path, model_cfg={})  # how it computes is no architecture: it loads
+    load_weights(build_actor({}, None, ONTO, Compute("fast")), path, model_cfg={})  # how it computes: no architecture
 
 
-def test_the_training_loss_has_the_plain_gradients_and_a_seeded_run_the_same_weights(tmp_path):
+def test_the_training_loss_has_the_plain_gradients():
     from keys_rl.envs.rollout import rollout_episodes
     from keys_rl.train.builders import build_loss
 
@@ -104,15 +103,12 @@ def test_the_training_loss_has_the_plain_gradients_and_a_seeded_run_the_same_wei
     grads = []
     for dedup in (False, True):  # the real loss on the real rollout (one network pass per episode)
         net.dedup_nodes = dedup
-        out = build_loss(cfg.loss, actor, env.budget)(td)
+        out = build_loss(cfg.loss, actor, Compute("fast"), env.budget)(td)
         total = sum(v for k, v in out.items() if k.startswith("loss_"))  # the default's: the objective only
         grads.append((total.detach(), torch.autograd.grad(total, list(net.parameters()))))
     torch.testing.assert_close(grads[0][0], grads[1][0], atol=1e-6, rtol=1e-6)
     for a, b in zip(grads[0][1], grads[1][1]):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
-
-    a, b = (short_run_weights(tmp_path / name, "model.dedup_nodes=true") for name in "ab")
-    assert all(torch.equal(a[k], b[k]) for k in a)  # the same seed, the same weights
 
 
 def test_a_target_blind_net_runs_its_mlp_once_per_map_whatever_the_targets():

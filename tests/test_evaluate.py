@@ -268,6 +268,6 @@ def test_a_map_without_visibility_links_is_refused_with_a_clear_message(tmp_path
 
 
 def test_evaluate_takes_threads(tmp_path):
-    proc = run_evaluate_cli("policy=random", "threads=1", tmp_path=tmp_path, episodes=10)
+    proc = run_evaluate_cli("policy=random", "compute.threads=1", tmp_path=tmp_path, episodes=10)
     assert proc.returncode == 0, proc.stderr
-    assert json.loads((tmp_path / "metrics.json").read_text())["config"]["threads"] == 1
+    assert json.loads((tmp_path / "metrics.json").read_text())["config"]["compute"]["threads"] == 1

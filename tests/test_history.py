@@ -155,9 +155,9 @@ def test_checkpoint_records_history_and_refuses_a_mismatch(tmp_path):
         load_policy(path, model_cfg={"history": False})
 
 
-@pytest.mark.parametrize("extra, field", [(["env.history=true", "model.history=true"], "train.reuse_logits"),
-                                          (["model.history=true", "train.reuse_logits=false"], "env.history")])
-def test_train_refuses_a_history_net_without_its_inputs_or_with_cached_logits(tmp_path, extra, field):
+@pytest.mark.parametrize("extra, field", [(["model.history=true"], "env.history"),
+                                          (["env.history=true", "model.history=true", "agents=2"], "agents")])
+def test_train_refuses_a_history_net_without_its_inputs_or_in_a_stack(tmp_path, extra, field):
     with pytest.raises(ConfigError, match=field):
         train_module().train(tiny_cfg(tmp_path, *extra))
 

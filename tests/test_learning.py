@@ -15,7 +15,7 @@ def test_default_recipe_learns_env0_close_to_the_oracle(tmp_path):
     """20,000 episodes of the default config on env 0: near-perfect success on the training environment, steps
     within 1.5x of the exact oracle's on the same episodes, and far better than random on unseen environments."""
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=["threads=1", "train.episodes=20000", f"run_dir={tmp_path}",
+        cfg = compose("config", overrides=["compute.threads=1", "train.episodes=20000", f"run_dir={tmp_path}",
                                            "train.progress=false", "eval.episodes=500", "log.plot=false",
                                            "eval.baselines=[random,oracle]"])
     m = train(cfg)

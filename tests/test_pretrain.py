@@ -18,7 +18,7 @@ MODEL = {"gcn_channels": [64], "mlp_channels": [64, 32]}
 CONF = Path(__file__).resolve().parent.parent / "conf"
 SMALL = WorldConfig(num_poses=40, landmarks_min=8, landmarks_max=20, edges_per_landmark=8)
 TINY = ["env.world.num_poses=40", "env.world.landmarks_min=8", "env.world.landmarks_max=20",
-        "env.world.edges_per_landmark=8", "proxy.progress=false", "proxy.eval_batches=2", "threads=1"]
+        "env.world.edges_per_landmark=8", "proxy.progress=false", "proxy.eval_batches=2", "compute.threads=1"]
 
 
 def compose_pretrain(*overrides):

@@ -166,7 +166,7 @@ def test_train_gat_end_to_end_then_query_the_checkpoint(tmp_path):
         return train(compose_cfg(*TINY, "model=pyg", "model.conv=GATConv", "model.heads=4", f"run_dir={d}",
                                  "train.episodes=128", "train.batch_size=32", "train.progress=false", "log.every=64",
                                  "eval.episodes=64", "eval.batch_size=64", "eval.env_sets=[train,unseen_env]",
-                                 "eval.baselines=[]", "log.plot=false", "log.logger=none", "threads=1"))
+                                 "eval.baselines=[]", "log.plot=false", "log.logger=none", "compute.threads=1"))
 
     first, again = run(tmp_path / "a"), run(tmp_path / "b")
     assert first["training"]["episodes"] == 128 and 0.0 <= first["train"]["success_rate"] <= 1.0

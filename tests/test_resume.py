@@ -14,7 +14,7 @@ from keys_rl.train.curves import format_run_summary
 TINY = ["env.world.num_poses=40", "env.world.landmarks_min=5", "env.world.landmarks_max=15",
         "env.world.edges_per_landmark=8", "env.unseen_ids.count=4", "train.batch_size=8", "train.episodes=4000",
         "train.snapshot_every=80", "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none",
-        "train.progress=false", "threads=1", "seed=3"]
+        "train.progress=false", "compute.threads=1", "seed=3"]
 
 
 def run(run_dir, *extra, wait=True):

@@ -64,17 +64,18 @@ def test_configure_process_sets_the_threads_of_every_entry_points_config():
     import torch
     from hydra import compose, initialize_config_dir
 
+    from keys_rl.compute import Compute
     from keys_rl.compute.process import configure_process
 
     with initialize_config_dir(config_dir=str(Path(__file__).resolve().parent.parent / "conf"), version_base="1.3"):
-        for name in ("config", "evaluate", "pretrain"):  # train, evaluate and pretrain all take threads=N
-            assert compose(name, overrides=["threads=1"]).threads == 1
+        for name in ("config", "evaluate", "pretrain"):  # train, evaluate and pretrain all take compute.threads=N
+            assert compose(name, overrides=["compute.threads=1"]).compute.threads == 1
     before = torch.get_num_threads()
     try:
-        assert configure_process({"threads": 1, "malloc_reuse": False, "deterministic_algorithms": True}) == 1 and torch.get_num_threads() == 1
-        assert configure_process({"threads": 2, "malloc_reuse": False, "deterministic_algorithms": True}) == 2 and torch.get_num_threads() == 2
-        with pytest.raises(ConfigError, match="threads=0"):  # e.g. pretrain threads=0: an error, not ignored
-            configure_process({"threads": 0, "malloc_reuse": False, "deterministic_algorithms": True})
+        assert configure_process(1, True) == 1 and torch.get_num_threads() == 1
+        assert Compute(threads=2).configure_process(None) == 2 and torch.get_num_threads() == 2
+        with pytest.raises(ConfigError, match="compute.threads=0"):  # e.g. pretrain threads=0: an error, not ignored
+            configure_process(0, True)
     finally:
         torch.set_num_threads(before)
 
@@ -91,7 +92,7 @@ def test_same_seed_same_weights_with_two_threads(tmp_path):
 
     before = torch.get_num_threads()
     try:
-        configure_process({"threads": 2, "malloc_reuse": True, "deterministic_algorithms": True})
+        configure_process(2, True)
         g = torch.Generator().manual_seed(0)
         idx, v = torch.randint(0, 1000, (64, 1000), generator=g), torch.randn(64, 1000, 64, generator=g)
         base = torch.randn(1000, 64, requires_grad=True)
@@ -107,7 +108,7 @@ def test_same_seed_same_weights_with_two_threads(tmp_path):
         weights = []
         for k in range(2):
             with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
-                cfg = compose("config", overrides=["threads=2", "train.episodes=640", f"run_dir={tmp_path / str(k)}",
+                cfg = compose("config", overrides=["compute.threads=2", "train.episodes=640", f"run_dir={tmp_path / str(k)}",
                                                    "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false",
                                                    "train.progress=false", "log.logger=none"])
             train(cfg)
@@ -127,7 +128,7 @@ def test_threads_null_uses_one_thread_for_a_small_update_and_every_core_for_a_la
         default, large = compose("config"), compose("config", overrides=["train.batch_size=1024"])
         stack = compose("config", overrides=["agents=16"])
         proxy, evaluation = compose("pretrain"), compose("evaluate")
-    assert default.threads is None and update_work(default) == 64 * 1500  # rows x node slots x layers
+    assert default.compute.threads is None and update_work(default) == 64 * 1500  # rows x node slots x layers
     assert update_work(large) == update_work(stack) == 1024 * 1500
     assert update_work(proxy) == 16 * 1500 and update_work(evaluation) == 1000 * 1500
     assert update_work(default) < AUTO_THREADS_MIN_WORK <= update_work(large)
@@ -136,16 +137,15 @@ def test_threads_null_uses_one_thread_for_a_small_update_and_every_core_for_a_la
     assert auto_threads(None, cores=3) == 3  # unknown work: every core, as before
     before = torch.get_num_threads()
     try:
-        assert configure_process(default) == 1 and torch.get_num_threads() == 1  # the default run: one thread
-        assert "threads=null -> 1" in capsys.readouterr().out  # the choice is printed
-        default.threads = 2
-        assert configure_process(default) == 2  # threads=N forces N
+        assert configure_process(None, True, default) == 1 and torch.get_num_threads() == 1  # the default run: 1 thread
+        assert "compute.threads=null -> 1" in capsys.readouterr().out  # the choice is printed
+        assert configure_process(2, True, default) == 2  # compute.threads=N forces N
     finally:
         torch.set_num_threads(before)
 
 
-@pytest.mark.parametrize("extra", [(), ("agents=2", "model.dedup_nodes=true", "+variant=target_blind")],
-                         ids=["default", "stack, dedup_nodes, target-blind"])
+@pytest.mark.parametrize("extra", [("compute=fast",), ("agents=2", "+variant=target_blind")],
+                         ids=["fast", "stack, fastest, target-blind"])
 def test_training_without_the_fill_of_new_tensors_gives_the_weights_of_training_with_it(tmp_path, monkeypatch, extra):
     """configure_process turns PyTorch's filling of uninitialised memory off (FILL_UNINITIALIZED_MEMORY). With the fill
     a read of memory never written sees NaN (floats) or the largest integer; the same weights, bit for bit, show that

@@ -72,7 +72,7 @@ def _cfg(run_dir, *extra):
         return compose("config", overrides=[*TINY, f"run_dir={run_dir}", "train.episodes=64", "train.batch_size=32",
                                             "train.progress=false", "log.every=32", "eval.episodes=16",
                                             "eval.batch_size=16", "eval.env_sets=[train]", "eval.baselines=[]",
-                                            "log.plot=false", "log.logger=none", "threads=1", *extra])
+                                            "log.plot=false", "log.logger=none", "compute.threads=1", *extra])
 
 
 def test_skip_existing_only_when_the_config_is_the_same(tmp_path, capsys):
@@ -80,7 +80,7 @@ def test_skip_existing_only_when_the_config_is_the_same(tmp_path, capsys):
 
     first = train(_cfg(tmp_path))
     stamp = (tmp_path / "metrics.json").stat().st_mtime_ns
-    again = train(_cfg(tmp_path, "threads=2"))  # a volatile field: still the same run
+    again = train(_cfg(tmp_path, "compute.threads=2"))  # a volatile field: still the same run
     assert "skipping" in capsys.readouterr().out
     assert again == json.loads((tmp_path / "metrics.json").read_text())
     assert again["train"]["success_rate"] == first["train"]["success_rate"]
@@ -90,12 +90,15 @@ def test_skip_existing_only_when_the_config_is_the_same(tmp_path, capsys):
     assert changed["config"]["train"]["lr"] == 1e-2 and (tmp_path / "metrics.json").stat().st_mtime_ns != stamp
     train(_cfg(tmp_path, "train.lr=1e-2", "skip_existing=false"))
     assert "skipping" not in capsys.readouterr().out
-    # a run recorded before a config field existed (keys_rl.config_keys.IMPLIED) ran with its implied value: skipped
+    # a run recorded before the compute group (keys_rl.config_keys.LEGACY_MODES) counts as the mode its settings gave
     old = json.loads((tmp_path / "metrics.json").read_text())
-    del old["config"]["loss"]["normalisers"], old["config"]["model"]["dedup_nodes"]
+    compute = old["config"].pop("compute")
+    old["config"].update(threads=compute["threads"], device="cpu", malloc_reuse=True,
+                         deterministic_algorithms=compute["deterministic_algorithms"])
+    old["config"]["train"]["reuse_logits"] = True  # model.dedup_nodes / loss.normalisers absent: their old defaults
     (tmp_path / "metrics.json").write_text(json.dumps(old))
     stamp = (tmp_path / "metrics.json").stat().st_mtime_ns
-    train(_cfg(tmp_path, "train.lr=1e-2"))
+    train(_cfg(tmp_path, "train.lr=1e-2", "compute=fast"))  # what such a run computed with: skipped
     assert "skipping" in capsys.readouterr().out and (tmp_path / "metrics.json").stat().st_mtime_ns == stamp
-    train(_cfg(tmp_path, "train.lr=1e-2", "loss.normalisers=visits"))  # but not a run that sets another value
-    assert "another config (loss.normalisers)" in capsys.readouterr().out
+    train(_cfg(tmp_path, "train.lr=1e-2", "compute=fastest"))  # but not with another mode
+    assert "another config (compute.name)" in capsys.readouterr().out

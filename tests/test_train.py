@@ -33,14 +33,14 @@ def short_run_weights(run_dir, *overrides):
     from keys_rl.train import train
 
     train(compose_cfg(f"run_dir={run_dir}", "train.episodes=128", "eval.env_sets=[]", "eval.baselines=[]",
-                      "log.plot=false", "log.logger=none", "train.progress=false", "threads=1", *overrides))
+                      "log.plot=false", "log.logger=none", "train.progress=false", "compute.threads=1", *overrides))
     return load_checkpoint(Path(run_dir) / "policy.pt")["state_dict"]
 
 
 def tiny_cfg(run_dir, *extra):
     return compose_cfg(*TINY, f"run_dir={run_dir}", "train.episodes=1536", "train.batch_size=32", "train.lr=1e-2",
                        "train.progress=false", "log.every=256", "eval.episodes=400", "eval.batch_size=400",
-                       "eval.env_sets=[train]", "threads=1", *extra)
+                       "eval.env_sets=[train]", "compute.threads=1", *extra)
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,8 @@ defaults:
   - /architecture: gcn1
   - _self_
 
-threads: 1                # one torch thread per job: jobs run in parallel (joblib: one per core)
+compute:
+  threads: 1                # one torch thread per job: jobs run in parallel (joblib: one per core)
 skip_existing: true
 resume: true
 

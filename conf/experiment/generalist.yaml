@@ -15,7 +15,8 @@ defaults:
   - /layouts: fresh
   - _self_
 
-threads: 1
+compute:
+  threads: 1
 env:
   id: 0                   # not used for training (train_ids); kept outside the held-out range
   train_ids:

@@ -8,5 +8,3 @@ env:
   history: true
 model:
   history: true
-train:
-  reuse_logits: false   # the logits change every step (refused with model.history=true)

@@ -18,7 +18,8 @@ defaults:
   - /layouts: fixed
   - _self_
 
-threads: 1                # one torch thread per job: jobs run in parallel (joblib: one per core)
+compute:
+  threads: 1                # one torch thread per job: jobs run in parallel (joblib: one per core)
 skip_existing: true
 resume: true              # a killed job continues from <run_dir>/resume.pt (none yet: starts fresh)
 

@@ -18,6 +18,5 @@ model:
   history: true
 train:
   episodes: 80000       # twice the paper's budget: at 40,000 success was 0.945, below the 0.95 bar (docs/travel.md)
-  reuse_logits: false   # the logits change every step (refused with model.history=true)
 eval:
   baselines: [oracle, oracle_travel]

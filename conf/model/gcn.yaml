@@ -9,5 +9,3 @@ history: false          # true: also read the env's history features (env.histor
 similarity: false       # cosine | bilinear: also feed the MLP the target-landmark word-vector similarity (keys_rl/nn/similarity.py)
 similarity_rank: 8      # rank of the learned bilinear similarity (model.similarity=bilinear)
 history_gate: false     # with history: zero the word vector of every checked landmark (it holds no target; keys_rl/nn/gcn.py)
-dedup_nodes: false      # fast form: run the MLP once per distinct node embedding of a row (the logits up to float
-                        # rounding; gradients summed in another order, so the weights differ in the low bits; one GCN layer)

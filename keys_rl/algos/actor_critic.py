@@ -45,6 +45,7 @@ from keys_rl.store.checkpoint import load_weights
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.store.jsonio import plain
+from keys_rl.compute import Compute
 from keys_rl.nn import build_actor, build_critic
 from keys_rl.pretrain import resolve_pretrained
 from keys_rl.store.resume import load_snapshot, save_snapshot
@@ -74,7 +75,8 @@ def build_objective(algo_cfg, actor: nn.Module, critic: nn.Module) -> tuple[nn.M
     Example:
         >>> from hydra import compose, initialize_config_dir
         >>> from keys_rl.conf import CONF_DIR
-        >>> from keys_rl.nn import build_actor, build_critic
+        >>> from keys_rl.compute import Compute
+from keys_rl.nn import build_actor, build_critic
         >>> from keys_rl.world import Ontology
         >>> with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
         ...     cfg = compose("config", ["algo=ppo"]).algo  # conf/algo/ppo.yaml on conf/algo/_actor_critic.yaml
@@ -253,24 +255,25 @@ def _resume(run_dir: Path, parts: dict) -> dict | None:
     return {**state, "loop": extra["loop"]}
 
 
-def train_actor_critic(cfg, run_dir: Path, threads: int) -> dict:
+def train_actor_critic(cfg, run_dir: Path, threads: int, compute: Compute) -> dict:
     """Trains ``cfg.algo`` (ppo or a2c) on one environment; returns what :mod:`keys_rl.train` finishes the run with.
 
     Args:
         cfg: the composed ``conf/config.yaml`` with ``algo=ppo`` or ``algo=a2c``.
         run_dir: the run directory (``critic.pt`` is written there; the caller writes the rest).
         threads: the torch threads the process runs with (recorded).
+        compute: the run's compute mode (:class:`~keys_rl.compute.Compute`): the actor's form and the device.
 
     Returns:
         ``{"actor", "critic", "ontology", "curve", "info"}``: ``info`` holds the same
         fields as REINFORCE's ``metrics.json["training"]`` plus ``algo`` and ``frames``.
     """
     _check(cfg)
-    ac, tc, device = cfg.algo, cfg.train, torch.device(cfg.device)
+    ac, tc, device = cfg.algo, cfg.train, compute.torch_device
     B = tc.batch_size
     torch.manual_seed(cfg.seed)
     env = make_env(cfg.env, "train", batch_size=B, seed=cfg.seed, device=device)
-    actor = build_actor(cfg.model, cfg.vocab, env.ontology).to(device)
+    actor = build_actor(cfg.model, cfg.vocab, env.ontology, compute).to(device)
     path = resolve_pretrained(cfg)
     if path is not None:
         load_weights(actor, path, model_cfg=cfg.model, vocab_cfg=cfg.vocab, ontology=env.ontology)

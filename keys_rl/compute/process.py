@@ -144,7 +144,7 @@ def set_threads(threads) -> int:
     """``torch.set_num_threads``: ``threads`` (a positive int) or, for None, every core this process may use."""
     if threads is None:
         threads = available_cores()
-    check_int(threads, "threads", expected="a positive integer or null", fix="threads=1, or threads=null for all cores")
+    check_int(threads, "compute.threads", expected="a positive integer or null", fix="compute.threads=1, or compute.threads=null for all cores")
     torch.set_num_threads(threads)
     return threads
 
@@ -153,21 +153,20 @@ def set_threads(threads) -> int:
 FILL_UNINITIALIZED_MEMORY = False
 
 
-def configure_process(cfg) -> int:
-    """What the entry points (``train``, ``evaluate``, ``pretrain``) set from their config.
+def configure_process(threads: int | None, deterministic_algorithms: bool, cfg=None) -> int:
+    """What the entry points (``train``, ``evaluate``, ``pretrain``) set from their ``compute`` settings.
 
-    ``malloc_reuse``: :func:`keep_freed_memory`; ``deterministic_algorithms``:
-    ``torch.use_deterministic_algorithms``, with :data:`FILL_UNINITIALIZED_MEMORY`;
-    ``threads``: :func:`set_threads`, where ``null`` is :func:`auto_threads` of the config's
-    :func:`update_work` (printed, with why). Returns the thread count set.
+    :func:`keep_freed_memory`; ``torch.use_deterministic_algorithms(deterministic_algorithms)``,
+    with :data:`FILL_UNINITIALIZED_MEMORY`; :func:`set_threads`, where ``threads=None`` is
+    :func:`auto_threads` of ``cfg``'s :func:`update_work` (printed, with why). Returns the
+    thread count set.
     """
-    keep_freed_memory(bool(cfg["malloc_reuse"]))
-    torch.use_deterministic_algorithms(bool(cfg["deterministic_algorithms"]))
+    keep_freed_memory()
+    torch.use_deterministic_algorithms(bool(deterministic_algorithms))
     torch.utils.deterministic.fill_uninitialized_memory = FILL_UNINITIALIZED_MEMORY
-    threads = cfg["threads"]
     if threads is None:
         work, cores = update_work(cfg), available_cores()
         threads = auto_threads(work, cores)
-        print(f"threads=null -> {threads} of {cores} cores (update work {work if work is not None else 'unknown'}, "
-              f"more than one thread from {AUTO_THREADS_MIN_WORK}; threads=N forces N)", flush=True)
+        print(f"compute.threads=null -> {threads} of {cores} cores (update work {work if work is not None else 'unknown'}, "
+              f"more than one thread from {AUTO_THREADS_MIN_WORK}; compute.threads=N forces N)", flush=True)
     return set_threads(threads)

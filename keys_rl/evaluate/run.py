@@ -61,7 +61,7 @@ from keys_rl.evaluate.episodes import format_class_table, run_episodes, summariz
 from keys_rl.store.jsonio import plain
 from keys_rl.store.result_cache import cached_result
 from keys_rl.nn import POLICY_NETS, EpisodeParamsCache, reads_history
-from keys_rl.compute.process import configure_process
+from keys_rl.compute import Compute
 from keys_rl.config_keys import VOLATILE
 from keys_rl.world import SemanticMap, as_ontology, load_map
 
@@ -69,7 +69,7 @@ __all__ = ["baseline_spec", "episode_cached", "evaluate", "evaluate_run", "extra
            "needs_privileged", "new_class_note", "resolve_policy"]
 
 
-def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None):
+def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None, compute: Compute | None = None):
     """Loads a learned policy from a checkpoint file (:func:`keys_rl.store.checkpoint.load_policy`).
 
     Args:
@@ -79,11 +79,13 @@ def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None):
             (:func:`~keys_rl.store.checkpoint.match_policy_classes`; new classes need word vectors).
         vectors: the vector file the checkpoint was trained with, if it moved (only classes
             new to the checkpoint read it).
+        compute: the form of the rebuilt network and sampler (default ``fastest``).
     """
-    return _with_ontology(load_policy(path, device=device), ontology, vectors)
+    return _with_ontology(load_policy(path, device=device, compute=compute), ontology, vectors)
 
 
-def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vectors=None, world=None):
+def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vectors=None, world=None,
+                   compute: Compute | None = None):
     """A policy module from a baseline name, a checkpoint path, or a module (returned as is).
 
     A learned policy (from a checkpoint or passed in) gets its class table matched to ``ontology`` by name,
@@ -100,7 +102,7 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vector
         return make_baseline(text, seed=seed, ontology=ontology, world=world), text
     path = Path(text).expanduser()
     if path.is_file():
-        return load_policy_checkpoint(path, device, ontology, vectors), text
+        return load_policy_checkpoint(path, device, ontology, vectors, compute), text
     if path.suffix or "/" in text or "\\" in text:
         raise ConfigError("policy", text, "a baseline name or the path of an existing checkpoint file",
                           f"no file {path.resolve()} exists; check the path")
@@ -108,11 +110,14 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vector
     raise AssertionError("unreachable")
 
 
-def episode_cached(policy):
+def episode_cached(policy, compute: Compute | None = None):
     """A learned policy actor (one of :data:`~keys_rl.nn.POLICY_NETS` inside) wrapped in
     :class:`~keys_rl.nn.EpisodeParamsCache` (logits once per episode: same actions, about
-    ``steps`` times less network work); other policies as they are."""
+    ``steps`` times less network work) where ``compute.reuse_logits`` (default: yes); other policies, and every
+    policy under ``compute=reference``, as they are."""
     if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, POLICY_NETS) for m in policy.modules()):
+        return policy
+    if compute is not None and not compute.reuse_logits:  # compute=reference: the network at every step
         return policy
     if reads_history(policy):  # its logits change within an episode: nothing to cache
         return policy
@@ -131,7 +136,8 @@ def needs_privileged(policy) -> tuple[str, ...] | bool:
 
 
 def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, seed: int = 0,
-             batch_size: int = 1000, device="cpu", fresh_layouts: bool | None = None, progress: bool = True,
+             batch_size: int = 1000, compute: Compute | None = None, fresh_layouts: bool | None = None,
+             progress: bool = True,
              deterministic: bool = False, policy_name: str | None = None, path: bool = True,
              map=None, allow_extra_classes: bool = True, vectors=None) -> dict:
     """Evaluates ``policy`` on one evaluation set; returns :func:`~keys_rl.evaluate.episodes.summarize`'s metrics.
@@ -143,7 +149,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         episodes: number of episodes.
         seed: seed of the env's generator (and of a baseline built from a name).
         batch_size: parallel episodes per wave (capped at ``episodes``).
-        device: torch device.
+        compute: the compute mode (:class:`~keys_rl.compute.Compute`: the device, and the forms of a policy
+            loaded from a checkpoint; default ``fastest`` on the CPU).
         fresh_layouts: ``None`` keeps ``env_cfg.fresh_layouts``.
         progress: tqdm progress bar.
         deterministic: act with the policy distribution's mode.
@@ -166,9 +173,11 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         classes its checkpoint did not know (embedded with its vocabulary) ``new_classes``.
     """
     # ------------------------------------------------------------------ build
+    compute = Compute() if compute is None else compute
+    device = compute.torch_device
     onto = as_ontology(env_cfg["ontology"])
     module, name = resolve_policy(policy, seed=seed, device=device, ontology=onto, vectors=vectors,
-                                  world=env_cfg["world"])
+                                  world=env_cfg["world"], compute=compute)
     env, smap = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
                           fresh_layouts=fresh_layouts, path=path, map_=map, allow_extra_classes=allow_extra_classes)
     if smap is not None and smap.extra_classes:
@@ -177,7 +186,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     if hasattr(module, "to"):
         module = module.to(device)
     # ------------------------------------------------------------------ play
-    results = run_episodes(env, episode_cached(module), episodes, progress=progress, deterministic=deterministic)
+    results = run_episodes(env, episode_cached(module, compute), episodes, progress=progress,
+                           deterministic=deterministic)
     # ------------------------------------------------------------------ finish
     extra = {"seed": seed, "batch_size": env.batch_size[0], "deterministic": deterministic,
              "budget": env.budget, "mask_visited": env.mask_visited, "env_id": env_cfg["id"]}
@@ -198,13 +208,13 @@ def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
     (baseline, env set, env id); with ``eval.baseline_cache`` (a folder) they are also shared between
     the jobs of a sweep (:func:`keys_rl.store.result_cache.cached_result`).
     """
-    ev, device = cfg.eval, torch.device(cfg.device)
+    ev, compute = cfg.eval, Compute.from_config(cfg.compute)
     metrics: dict = {}
     actor.eval()
     for env_set in ev.env_sets:
         torch.manual_seed(ev.seed)
         metrics[env_set] = evaluate(actor, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
-                                    device=device, progress=ev.progress, policy_name=name)
+                                    compute=compute, progress=ev.progress, policy_name=name)
     metrics["baselines"] = {}
     for baseline in ev.baselines or []:
         metrics["baselines"][baseline] = {}
@@ -214,7 +224,7 @@ def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
                 torch.manual_seed(ev.seed)
                 baseline_cache[key] = cached_result(ev.get("baseline_cache"), baseline_spec(cfg, baseline, env_set), partial(
                     evaluate, baseline, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
-                    device=device, progress=False))
+                    compute=compute, progress=False))
             metrics["baselines"][baseline][env_set] = baseline_cache[key]
     for baseline, per_set in metrics["baselines"].items():  # steps_ratio_to_oracle, steps_ratio_to_oracle_prior, ...
         metrics[f"steps_ratio_to_{baseline}"] = {
@@ -232,14 +242,14 @@ def baseline_spec(cfg, baseline: str, env_set: str) -> dict:
 
     Example:
         >>> from omegaconf import OmegaConf
-        >>> cfg = OmegaConf.create({"env": {"id": 0, "cache_dir": "/tmp/a"}, "device": "cpu",
+        >>> cfg = OmegaConf.create({"env": {"id": 0, "cache_dir": "/tmp/a"}, "compute": {"device": "cpu"},
         ...                         "eval": {"episodes": 10, "seed": 0, "batch_size": 10}})
         >>> baseline_spec(cfg, "oracle", "train")["env"]
         {'id': 0}
     """
     env = {k: v for k, v in plain(cfg.env).items() if f"env.{k}" not in VOLATILE}
     return {"baseline": baseline, "env": env, "env_set": env_set, "episodes": cfg.eval.episodes, "seed": cfg.eval.seed,
-            "batch_size": cfg.eval.batch_size, "device": str(torch.device(cfg.device))}
+            "batch_size": cfg.eval.batch_size, "device": str(Compute.from_config(cfg.compute).torch_device)}
 
 
 def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_size: int, device, fresh_layouts,
@@ -352,12 +362,13 @@ def _with_classes(module, classes, vectors, what: str):
 def main(cfg) -> dict:
     """``python -m keys_rl.evaluate`` (``conf/evaluate.yaml``): evaluate ``cfg.policy``, write ``metrics.json``."""
     # ------------------------------------------------------------------ build
-    configure_process(cfg)
+    compute = Compute.from_config(cfg.compute)
+    compute.configure_process(cfg)
     torch.manual_seed(cfg.seed)
     e = cfg.eval
     # ------------------------------------------------------------------ evaluate
     metrics = evaluate(
-        cfg.policy, cfg.env, e.env_set, e.episodes, seed=cfg.seed, batch_size=e.batch_size, device=cfg.device,
+        cfg.policy, cfg.env, e.env_set, e.episodes, seed=cfg.seed, batch_size=e.batch_size, compute=compute,
         fresh_layouts=e.fresh_layouts, progress=e.progress, deterministic=e.deterministic,
         path=e.path, map=e.map, allow_extra_classes=e.allow_extra_classes, vectors=e.vectors,
     )

@@ -11,9 +11,10 @@ from collections.abc import Callable, Mapping, Sequence
 
 from tensordict.nn import InteractionType, TensorDictModule
 from torch import Tensor, nn
-from torchrl.modules import ProbabilisticActor
+from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from keys_rl import keys as K
+from keys_rl.compute import Compute
 from keys_rl.errors import ConfigError
 from keys_rl.nn.distributions import InverseCDFMaskedCategorical
 from keys_rl.nn.fast_gcn import FastGCNPolicyNet
@@ -21,7 +22,7 @@ from keys_rl.nn.gcn import GCNPolicyNet
 from keys_rl.nn.pyg import PyGPolicyNet
 from keys_rl.world import class_vectors
 
-__all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "build_actor", "build_net", "make_actor", "policy_in_keys",
+__all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "SAMPLERS", "build_actor", "build_net", "make_actor", "policy_in_keys",
            "policy_net", "reads_history"]
 
 #: the keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`: the observations and ``done``
@@ -40,7 +41,7 @@ def reads_history(module: nn.Module) -> bool:
 
 
 def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.ACTION_MASK,
-               uniform: Callable | None = None) -> ProbabilisticActor:
+               uniform: Callable | None = None, sampler: str = "inverse_cdf") -> ProbabilisticActor:
     """Wraps a logits network as a TorchRL actor that samples allowed nodes.
 
     The network becomes ``TensorDictModule(net, in_keys, out_keys=["logits"])``; the
@@ -67,6 +68,9 @@ def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.AC
         mask_key: the boolean key of allowed actions.
         uniform: the sampler's source of uniform numbers (default: the global torch RNG;
             see :class:`InverseCDFMaskedCategorical`).
+        sampler: ``"inverse_cdf"`` (:class:`InverseCDFMaskedCategorical`, the fast modes) or ``"torchrl"``
+            (TorchRL's ``MaskedCategorical`` as it is, ``compute=reference``; ``uniform`` must then be None):
+            :attr:`keys_rl.compute.Compute.sampler`.
 
     Example:
         >>> import torch
@@ -76,13 +80,16 @@ def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.AC
         >>> env.rollout(10, actor, break_when_all_done=True)["action"].shape[0]
         3
     """
+    if sampler not in SAMPLERS or (sampler == "torchrl" and uniform is not None):
+        raise ConfigError("sampler", sampler, f"one of {', '.join(SAMPLERS)} ('torchrl' draws from the global RNG: "
+                          "no uniform source)", "sampler='inverse_cdf'")
     module = TensorDictModule(net, in_keys=list(policy_in_keys(net) if in_keys is None else in_keys),
                               out_keys=[K.LOGITS])
     return ProbabilisticActor(
         module,
         in_keys={"logits": K.LOGITS, "mask": mask_key},
         out_keys=[K.ACTION],
-        distribution_class=InverseCDFMaskedCategorical,
+        distribution_class=SAMPLERS[sampler],
         distribution_kwargs=None if uniform is None else {"uniform": uniform},
         return_log_prob=True,
         log_prob_key=K.SAMPLE_LOG_PROB,
@@ -90,20 +97,23 @@ def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.AC
     )
 
 
+#: the action distributions of :func:`make_actor` by :attr:`~keys_rl.compute.Compute.sampler`
+SAMPLERS = {"inverse_cdf": InverseCDFMaskedCategorical, "torchrl": MaskedCategorical}
 #: the networks of the ``model`` config group (``model.name``), as :func:`build_net` builds them
 MODELS = {"gcn": FastGCNPolicyNet, "pyg": PyGPolicyNet}
 #: the network classes :func:`policy_net` finds inside an actor
 POLICY_NETS = (GCNPolicyNet, PyGPolicyNet)
 
 
-def build_net(model_cfg: Mapping, vectors: Tensor) -> GCNPolicyNet | PyGPolicyNet:
+def build_net(model_cfg: Mapping, vectors: Tensor, compute: Compute | None = None) -> GCNPolicyNet | PyGPolicyNet:
     """The policy network of a ``model`` config node on the class table ``vectors [C, d]``.
 
-    The one place that picks the network's form for training, evaluation and checkpoints:
-    ``model.name`` ``gcn`` (the default when absent) gives
-    :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet`, the reference
-    :class:`~keys_rl.nn.gcn.GCNPolicyNet` (whose parameters and ``state_dict`` it has)
-    with exact shortcuts; ``pyg`` gives :class:`~keys_rl.nn.pyg.PyGPolicyNet`.
+    The one place that picks the network's form for training, evaluation and checkpoints, by
+    ``compute`` (default :class:`~keys_rl.compute.Compute`'s ``fastest``): ``model.name`` ``gcn``
+    (the default when absent) gives :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet` (with
+    ``compute.dedup_nodes``) where ``compute.fast_net``, else the reference
+    :class:`~keys_rl.nn.gcn.GCNPolicyNet` (the same parameters and ``state_dict``); ``pyg`` gives
+    :class:`~keys_rl.nn.pyg.PyGPolicyNet` in every mode.
 
     Raises:
         ConfigError: an unknown ``model.name`` (the message names :data:`MODELS`).
@@ -111,16 +121,23 @@ def build_net(model_cfg: Mapping, vectors: Tensor) -> GCNPolicyNet | PyGPolicyNe
     Example:
         >>> import torch
         >>> net = build_net({"gcn_channels": [64], "mlp_channels": [64, 32]}, torch.zeros(5, 8))
-        >>> isinstance(net, GCNPolicyNet), [tuple(m.weight.shape) for m in net.mlp]
-        (True, [(64, 128), (32, 64), (1, 32)])
+        >>> type(net).__name__, [tuple(m.weight.shape) for m in net.mlp]
+        ('FastGCNPolicyNet', [(64, 128), (32, 64), (1, 32)])
+        >>> type(build_net({}, torch.zeros(5, 8), Compute("reference"))).__name__
+        'GCNPolicyNet'
     """
+    compute = Compute() if compute is None else compute
     name = model_cfg.get("name", "gcn")
     if name not in MODELS:
         raise ConfigError("model.name", name, f"one of {', '.join(MODELS)} (conf/model/<name>.yaml)", "model=pyg")
+    if name == "gcn":
+        if not compute.fast_net:
+            return GCNPolicyNet.from_config(model_cfg, vectors)
+        return FastGCNPolicyNet.from_config(model_cfg, vectors, dedup_nodes=compute.dedup_nodes)
     return MODELS[name].from_config(model_cfg, vectors)
 
 
-def build_actor(model_cfg: Mapping, vocab_cfg, ontology) -> ProbabilisticActor:
+def build_actor(model_cfg: Mapping, vocab_cfg, ontology, compute: Compute | None = None) -> ProbabilisticActor:
     """The actor of a run's config: class vectors of ``ontology`` from ``vocab_cfg``, net from ``model_cfg``.
 
     Example:
@@ -129,7 +146,9 @@ def build_actor(model_cfg: Mapping, vocab_cfg, ontology) -> ProbabilisticActor:
         >>> sum(p.numel() for p in actor.parameters())
         13633
     """
-    return make_actor(build_net(model_cfg, class_vectors(list(ontology.classes), vocab_cfg)))
+    compute = Compute() if compute is None else compute
+    return make_actor(build_net(model_cfg, class_vectors(list(ontology.classes), vocab_cfg), compute),
+                      sampler=compute.sampler)
 
 
 def policy_net(actor: nn.Module) -> GCNPolicyNet | PyGPolicyNet:

@@ -87,13 +87,16 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         True
     """
 
-    #: compute the GCN embedding once per distinct map of a batch (see :meth:`embed`)
-    dedup_layouts: bool = True
-    #: run the MLP once per distinct node embedding of a row (``model.dedup_nodes``; see :meth:`_logits`)
-    dedup_nodes: bool = False
-    #: keep what the forward pass computes from the map alone for the next call on the same map
-    #: (:mod:`keys_rl.nn.map_cache`; exact: the inputs are compared entry by entry)
-    cache_maps: bool = True
+    def __init__(self, *args, dedup_nodes: bool = False, **kwargs):
+        """:class:`GCNPolicyNet`'s arguments, and ``dedup_nodes``: run the MLP once per distinct node embedding of a
+        row (``compute=fastest``; see :meth:`_logits`; one GCN layer without history only, else ignored)."""
+        super().__init__(*args, **kwargs)
+        self.dedup_nodes = bool(dedup_nodes)
+        #: compute the GCN embedding once per distinct map of a batch (see :meth:`embed`; tests turn it off)
+        self.dedup_layouts = True
+        #: keep what the forward pass computes from the map alone for the next call on the same map
+        #: (:mod:`keys_rl.nn.map_cache`; exact: the inputs are compared entry by entry; tests turn it off)
+        self.cache_maps = True
 
     def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None = None,
               used: Tensor | None = None, dedup: bool | None = None) -> Tensor:

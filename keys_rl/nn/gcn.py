@@ -369,18 +369,16 @@ class GCNPolicyNet(ClassTablePolicy):
         return f"classes={self.num_classes}, dim={self.embedding_dim}, target_bias={self.target_bias}{blind}"
 
     @classmethod
-    def from_config(cls, model_cfg: Mapping, class_vectors: Tensor) -> GCNPolicyNet:
-        """Builds from a ``model`` config node (``conf/model/gcn.yaml``; fields it lacks come from that file)."""
+    def from_config(cls, model_cfg: Mapping, class_vectors: Tensor, **form) -> GCNPolicyNet:
+        """Builds from a ``model`` config node (``conf/model/gcn.yaml``; fields it lacks come from that file).
+
+        ``form``: keyword arguments of how a subclass computes (``dedup_nodes`` of the fast form), given by
+        :func:`keys_rl.nn.build_net` from the run's :class:`~keys_rl.compute.Compute`.
+        """
         cfg = {**group_defaults("model", "gcn"), **model_cfg}
         if cfg["name"] != "gcn":
             raise ConfigError("model.name", cfg["name"], "'gcn' (the only network keys_rl ships)", "model=gcn")
-        if cfg["dedup_nodes"] and len(cfg["gcn_channels"]) != 1:
-            raise ConfigError("model.dedup_nodes", True, f"false with {len(cfg['gcn_channels'])} GCN layers (it shares "
-                              "the embeddings of one layer, whose nodes with equal neighbourhoods are equal)",
-                              "model.dedup_nodes=false")
-        net = cls(class_vectors, gcn_channels=list(cfg["gcn_channels"]), mlp_channels=list(cfg["mlp_channels"]),
-                  target_bias=bool(cfg["target_bias"]), target_blind=bool(cfg["target_blind"]),
-                  history=bool(cfg["history"]), similarity=cfg["similarity"] or False,
-                  similarity_rank=cfg["similarity_rank"], history_gate=bool(cfg["history_gate"]))
-        net.dedup_nodes = bool(cfg["dedup_nodes"])  # how the fast form computes (FastGCNPolicyNet), not what
-        return net
+        return cls(class_vectors, gcn_channels=list(cfg["gcn_channels"]), mlp_channels=list(cfg["mlp_channels"]),
+                   target_bias=bool(cfg["target_bias"]), target_blind=bool(cfg["target_blind"]),
+                   history=bool(cfg["history"]), similarity=cfg["similarity"] or False,
+                   similarity_rank=cfg["similarity_rank"], history_gate=bool(cfg["history_gate"]), **form)

@@ -22,7 +22,7 @@ actor. The shortcuts give the same numbers up to float rounding:
 * **per-episode normalisers** (:func:`episode_log_prob_entropy`): with episode-static
   logits every step's softmax differs only in its mask, so its normaliser and mean logit
   are two mask-vector products per step;
-* **visit normalisers** (:func:`visit_log_prob_entropy`, opt-in: ``loss.normalisers=visits``):
+* **visit normalisers** (:func:`visit_log_prob_entropy`, ``compute=fastest``):
   where each step's mask is the first one less the episode's earlier actions (the env's
   ``mask_visited``), a step's normaliser is the first one less the weights of the nodes
   visited before it: no product over the masks, one check of them. Equal up to float

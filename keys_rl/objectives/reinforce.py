@@ -182,12 +182,12 @@ class ReinforceLoss(LossModule):
         check_int(horizon, "loss.horizon", expected="a positive number of steps (the env budget)")
         check_int(groups, "agents", expected="a positive number of agents")
         if normalisers not in NORMALISERS:
-            raise ConfigError("loss.normalisers", normalisers, f"one of {', '.join(NORMALISERS)}",
-                              "e.g. loss.normalisers=masks (the default)")
+            raise ConfigError("normalisers", normalisers, f"one of {', '.join(NORMALISERS)}",
+                              "normalisers='masks' (compute=fast) or 'visits' (compute=fastest)")
         if normalisers != "masks" and not episode_static:
-            raise ConfigError("loss.normalisers", normalisers, "'masks' for logits that change within an episode "
-                              "(model.history=true: there are no per-episode normalisers to sum otherwise)",
-                              "loss.normalisers=masks")
+            raise ConfigError("normalisers", normalisers, "'masks' for logits that change within an episode "
+                              "(episode_static=False: there are no per-episode normalisers to sum otherwise)",
+                              "normalisers='masks'")
         super().__init__()
         self.normalisers = normalisers
         self.actor_network = actor_network

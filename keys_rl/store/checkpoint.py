@@ -47,6 +47,7 @@ import torch
 from torch import nn
 
 from keys_rl.store.atomic import atomic_torch_save
+from keys_rl.compute import Compute
 from keys_rl.conf import group_defaults
 from keys_rl.errors import KeysRLError
 from keys_rl.store.jsonio import plain
@@ -72,13 +73,9 @@ class CheckpointMismatchError(KeysRLError, ValueError):
     """A checkpoint does not fit: its architecture, vectors or ontology differ from the expected ones."""
 
 
-#: ``model`` fields that choose how the network computes, not what: not part of a checkpoint's architecture
-COMPUTE_FIELDS = ("dedup_nodes",)
-
-
 def model_spec(model_cfg) -> dict:
-    """The architecture fields of a ``model`` config: those of ``conf/model/<name>.yaml`` (less
-    :data:`COMPUTE_FIELDS`), its defaults filled in.
+    """The architecture fields of a ``model`` config: those of ``conf/model/<name>.yaml``, its defaults filled in
+    (how the network computes is the run's ``compute``, never part of a checkpoint).
 
     ``name`` defaults to ``gcn`` (checkpoints written before it was stored); a name that no
     ``conf/model`` file has keeps only itself.
@@ -86,7 +83,7 @@ def model_spec(model_cfg) -> dict:
     cfg = plain(model_cfg or {})
     name = cfg.get("name", "gcn")
     fields = group_defaults("model", name) if name in MODELS else {"name": name}
-    return {k: cfg.get(k, v) for k, v in fields.items() if k not in COMPUTE_FIELDS}
+    return {k: cfg.get(k, v) for k, v in fields.items()}
 
 
 def vocab_spec(vocab_cfg) -> dict:
@@ -200,13 +197,13 @@ def check_compatible(payload: dict, *, model_cfg=None, vocab_cfg=None, ontology=
                             f"{tuple(class_vectors.shape)} table", "use the vocab config the checkpoint was trained with.")
 
 
-def _net_from_payload(payload: dict, path) -> nn.Module:
+def _net_from_payload(payload: dict, path, compute: Compute | None = None) -> nn.Module:
     state = payload["state_dict"]
     spec = payload["model"]
     if spec.get("name", "gcn") not in MODELS:
         raise _mismatch(path, "model.name", spec.get("name"), " or ".join(MODELS),
                         "a newer keys_rl wrote it; upgrade keys_rl.")
-    net = build_net(spec, state["class_vectors"])
+    net = build_net(spec, state["class_vectors"], compute)
     expected = net.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
@@ -220,7 +217,7 @@ def _net_from_payload(payload: dict, path) -> nn.Module:
     return net
 
 
-def load_policy(path, device="cpu", *, model_cfg=None, vocab_cfg=None, ontology=None):
+def load_policy(path, device="cpu", *, model_cfg=None, vocab_cfg=None, ontology=None, compute: Compute | None = None):
     """Rebuilds the trained actor of a checkpoint, ready to act on env observations.
 
     Args:
@@ -228,6 +225,7 @@ def load_policy(path, device="cpu", *, model_cfg=None, vocab_cfg=None, ontology=
         device: where to put the actor.
         model_cfg, vocab_cfg, ontology: if given, the checkpoint must match them
             (see :func:`check_compatible`).
+        compute: the form of the rebuilt network and sampler (:func:`keys_rl.nn.build_net`; default ``fastest``).
 
     Returns:
         A :func:`~keys_rl.nn.make_actor` actor in eval mode that samples goals (use
@@ -237,7 +235,8 @@ def load_policy(path, device="cpu", *, model_cfg=None, vocab_cfg=None, ontology=
     """
     payload = load_checkpoint(path)
     check_compatible(payload, model_cfg=model_cfg, vocab_cfg=vocab_cfg, ontology=ontology, path=path)
-    actor = make_actor(_net_from_payload(payload, path)).to(device).eval()
+    compute = Compute() if compute is None else compute
+    actor = make_actor(_net_from_payload(payload, path, compute), sampler=compute.sampler).to(device).eval()
     actor.checkpoint = {k: v for k, v in payload.items() if k != "state_dict"}
     actor.class_names = tuple(payload["ontology"]["classes"])
     return actor

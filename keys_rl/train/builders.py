@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import torch
 
+from keys_rl.compute import Compute
 from keys_rl.errors import ConfigError
 from keys_rl.nn import reads_history
 from keys_rl.objectives import ReinforceLoss
@@ -16,25 +17,27 @@ def check_history_config(cfg) -> None:
     """A network that reads the history features (``model.history=true``) needs them observed and a per-step forward.
 
     Raises:
-        ConfigError: ``model.history`` without ``env.history``, with ``train.reuse_logits`` (the once-per-episode
-            logits cache would be wrong: the logits change every step) or with ``agents > 1``.
+        ConfigError: ``model.history`` without ``env.history``, or with ``agents > 1``.
     """
     if not cfg.model.get("history", False):
         return
     if not cfg.env.get("history", False):
         raise ConfigError("env.history", cfg.env.get("history"), "true with model.history=true (the network reads "
                           "the env's history features)", "add env.history=true, or +experiment=history")
-    if cfg.train.reuse_logits:
-        raise ConfigError("train.reuse_logits", cfg.train.reuse_logits,
-                          "false with model.history=true: the logits change every step, so they cannot be computed "
-                          "once per episode", "add train.reuse_logits=false, or +experiment=history")
     if cfg.agents != 1:
         raise ConfigError("agents", cfg.agents, "1 with model.history=true (a stack runs the logits once per episode)",
                           "agents=1")
 
 
-def build_loss(loss_cfg, actor, horizon: int, groups: int = 1) -> ReinforceLoss:
-    """The loss of a ``loss`` config node (``conf/loss/reinforce.yaml``); ``groups``: agents in a stack."""
+def build_loss(loss_cfg, actor, compute: Compute, horizon: int, groups: int = 1) -> ReinforceLoss:
+    """The loss of a ``loss`` config node (``conf/loss/reinforce.yaml``) in ``compute``'s form; ``groups``: agents in a
+    stack.
+
+    ``compute=reference`` recomputes every step's log-probability from the actor (the paper's sum as written);
+    the fast modes compute the logits once per episode (exact for logits that depend on the map and the target
+    only: not for a network that reads the history features) with ``compute.normalisers``.
+    """
+    episode_static = compute.reuse_logits and not reads_history(actor)
     if loss_cfg.name != "reinforce":
         raise ConfigError("loss.name", loss_cfg.name, "'reinforce' for keys_rl.train", "loss=reinforce")
     return ReinforceLoss(
@@ -44,10 +47,9 @@ def build_loss(loss_cfg, actor, horizon: int, groups: int = 1) -> ReinforceLoss:
         baseline_decay=loss_cfg.baseline_decay,
         entropy_coeff=loss_cfg.entropy_coeff,
         horizon=horizon,
-        # GCNPolicyNet's logits depend only on the map and the target, unless it reads the history features
-        episode_static=not reads_history(actor),
+        episode_static=episode_static,
         groups=groups,
-        normalisers=loss_cfg.normalisers,
+        normalisers=compute.normalisers if episode_static else "masks",
     )
 
 

@@ -14,7 +14,7 @@ One update is:
    break_when_all_done=True)``). Every episode is complete and sampled by the current
    weights, so the REINFORCE returns are exact and the update is on-policy (a
    :class:`~torchrl.collectors.Collector` with a fixed ``frames_per_batch`` cuts episodes
-   at batch borders). With ``train.reuse_logits`` the actor is wrapped in
+   at batch borders). With ``compute.reuse_logits`` (``compute=fast|fastest``) the actor is wrapped in
    :class:`~keys_rl.nn.EpisodeParamsCache`: the network runs once per episode, every step
    samples from those logits with its current mask (the same distribution), and the
    logits, computed with gradients, serve the loss too. The sampler draws the wave's
@@ -63,12 +63,13 @@ from keys_rl.conf import CONF_DIR
 from keys_rl.envs import AgentStackEnv, make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
 from keys_rl.evaluate import evaluate_run
-from keys_rl.nn import EpisodeParamsCache, StackedPolicyNet, WaveUniforms, build_actor, make_actor, policy_net
+from keys_rl.nn import (EpisodeParamsCache, StackedPolicyNet, WaveUniforms, build_actor, make_actor, policy_net,
+                        reads_history)
 from keys_rl.objectives import episode_stats
 from keys_rl.pretrain import resolve_pretrained
 from keys_rl.store.resume import load_snapshot, save_snapshot
 from keys_rl.envs.rollout import EPISODE_STATIC_KEYS, rollout_episodes
-from keys_rl.compute.process import configure_process
+from keys_rl.compute import Compute
 from keys_rl.config_keys import config_diff
 from keys_rl.train.builders import build_loss, check_history_config, make_schedule
 from keys_rl.train.curves import CURVE_KEYS, CurveWindow, format_run_summary, make_logger, plot_curves
@@ -113,20 +114,22 @@ def train(cfg) -> dict:
             print(f"skipping {d}: its metrics.json is final (skip_existing=true)", flush=True)
     todo = [k for k, r in enumerate(results) if r is None]
     if todo:
-        threads = configure_process(cfg)
-        _check_train_config(cfg)
+        compute = Compute.from_config(cfg.compute)
+        threads = compute.configure_process(cfg)
+        _check_train_config(cfg, compute)
         _prepare_dirs([members[k][1] for k in todo], [resolved[k] for k in todo], run_dir, stacked)
         if cfg.algo.name != "reinforce":  # ppo | a2c: TorchRL's stock losses on a Collector (keys_rl.algos)
-            run = train_actor_critic(cfg, run_dir, threads)
+            run = train_actor_critic(cfg, run_dir, threads, compute)
             return _finish(cfg, run_dir, resolved[0], run["actor"], run["ontology"], run["curve"], run["info"], {},
                            t_start)
-        run = _build(cfg, [members[k] for k in todo], stacked)  # build
+        run = _build(cfg, [members[k] for k in todo], stacked, compute)  # build
         t_loop = time.perf_counter()
         curve, done_eps, resumed_at = _loop(cfg, run, run_dir)  # loop
         seconds = time.perf_counter() - t_loop
         baseline_cache: dict = {}
         for j, k in enumerate(todo):  # finish
             info = {"episodes": done_eps, "updates": run.updates, "batch_size": run.batch, "threads": threads,
+                    "compute": compute.name,
                     "seconds": seconds, "episodes_per_second": (done_eps - resumed_at) / seconds,
                     "resumed_at": resumed_at, "pretrained": run.pretrained[j],
                     "final_window": curve.curves[j][-1] if curve.curves[j] else None,
@@ -138,7 +141,7 @@ def train(cfg) -> dict:
     return {"agents": results, "run_dir": str(run_dir)} if stacked else results[0]
 
 
-def _check_train_config(cfg) -> None:
+def _check_train_config(cfg, compute: Compute) -> None:
     check_int(cfg.train.episodes, "train.episodes", fix="e.g. train.episodes=50000")
     check_int(cfg.train.batch_size, "train.batch_size", fix="e.g. train.batch_size=64")
     check_int(cfg.log.every, "log.every", fix="e.g. log.every=1000")
@@ -146,6 +149,10 @@ def _check_train_config(cfg) -> None:
         raise ConfigError("train.lr", cfg.train.lr, "a positive learning rate", "e.g. train.lr=3e-3")
     check_history_config(cfg)
     check_baseline_names(cfg.eval.baselines)
+    if cfg.agents > 1 and compute.sampler == "torchrl":
+        raise ConfigError("compute", compute.name, "fast or fastest with agents > 1 (a stack draws each agent's goals "
+                          "from that agent's own random stream, which TorchRL's sampler cannot)",
+                          "compute=fast, or agents=1")
 
 
 def _prepare_dirs(dirs: list[Path], resolved: list[dict], stack_dir: Path, stacked: bool) -> None:
@@ -171,13 +178,14 @@ class _Run:
     env: object
     actor: object
     policy: object
-    uniforms: WaveUniforms
+    uniforms: WaveUniforms | None
     generators: list | None
     loss_fn: object
     optim: torch.optim.Optimizer
     schedule: object
     loggers: list
     static: tuple
+    lean_rollout: bool
     updates: int
     batch: int
     config: dict
@@ -191,23 +199,26 @@ class _Run:
         return self.generators is not None
 
 
-def _build(cfg, members: list[tuple], stacked: bool) -> _Run:
+def _build(cfg, members: list[tuple], stacked: bool, compute: Compute) -> _Run:
     """Every agent exactly as its single run builds it (seed, env, initial weights, then the RNG state that samples
-    its actions), then the shared actor, loss, optimiser and schedule."""
-    tc, device, B = cfg.train, torch.device(cfg.device), cfg.train.batch_size
+    its actions), then the shared actor, loss, optimiser and schedule, in the forms ``compute`` names."""
+    tc, device, B = cfg.train, compute.torch_device, cfg.train.batch_size
     configs = [c for c, _ in members]
     envs, actors, pretrained, rng_states = [], [], [], []
     for c in configs:
         torch.manual_seed(c.seed)
         envs.append(make_env(c.env, "train", batch_size=B, seed=c.seed, device=device))
-        actors.append(build_actor(c.model, c.vocab, envs[-1].ontology).to(device))
+        actors.append(build_actor(c.model, c.vocab, envs[-1].ontology, compute).to(device))
         path = resolve_pretrained(c)  # a path, or "auto": pre-trains first if needed
         if path is not None:
             load_weights(actors[-1], path, model_cfg=c.model, vocab_cfg=c.vocab, ontology=envs[-1].ontology)
         pretrained.append(None if path is None else str(path))
         rng_states.append(torch.cuda.get_rng_state(device) if device.type == "cuda" else torch.get_rng_state())
     generators = None
-    if not stacked:  # the sampler's wave uniforms come from the global RNG
+    if compute.sampler == "torchrl":  # compute=reference: TorchRL's sampler, the global RNG (one agent)
+        env, uniforms = envs[0], None
+        actor = make_actor(policy_net(actors[0]), sampler="torchrl")
+    elif not stacked:  # the sampler's wave uniforms come from the global RNG
         env, uniforms = envs[0], WaveUniforms(envs[0].budget)
         actor = make_actor(policy_net(actors[0]), uniform=uniforms)
     else:  # one generator per agent, holding the state its single run's global RNG would have
@@ -217,18 +228,19 @@ def _build(cfg, members: list[tuple], stacked: bool) -> _Run:
         env = AgentStackEnv(envs)
         uniforms = WaveUniforms(env.budget, generators, B)
         actor = make_actor(StackedPolicyNet([policy_net(a) for a in actors], B), uniform=uniforms)
-    loss_fn = build_loss(cfg.loss, actor, horizon=env.budget, groups=len(configs)).to(device)
+    loss_fn = build_loss(cfg.loss, actor, compute, horizon=env.budget, groups=len(configs)).to(device)
     optim = torch.optim.Adam(actor.parameters(), lr=float(tc.lr))
     updates = -(-tc.episodes // B)
     # with reuse_logits the network runs once per update: the wave's logits, with gradients, serve the loss too;
-    # the map, the target and those logits are stored once per rollout
-    policy = EpisodeParamsCache(actor, keep_graph=True, waves=True) if tc.reuse_logits else actor
-    static = (*EPISODE_STATIC_KEYS, K.LOGITS) if tc.reuse_logits else EPISODE_STATIC_KEYS
+    # the map, the target and those logits are stored once per rollout (not for logits that read the history)
+    reuse = compute.reuse_logits and not reads_history(actor)
+    policy = EpisodeParamsCache(actor, keep_graph=True, waves=True) if reuse else actor
+    static = (*EPISODE_STATIC_KEYS, K.LOGITS) if reuse else EPISODE_STATIC_KEYS
     resolved = [OmegaConf.to_container(c, resolve=True) for c in configs]
     return _Run(envs=envs, actors=actors, pretrained=pretrained, env=env, actor=actor, policy=policy,
                 uniforms=uniforms, generators=generators, loss_fn=loss_fn, optim=optim,
                 schedule=make_schedule(tc, optim, updates), loggers=[make_logger(cfg.log, d) for _, d in members],
-                static=static, updates=updates, batch=B,
+                static=static, lean_rollout=compute.lean_rollout, updates=updates, batch=B,
                 config=resolved[0] if not stacked else {"agents": resolved})
 
 
@@ -262,12 +274,16 @@ def _loop(cfg, run: _Run, stack_dir: Path) -> tuple[CurveWindow, int, int]:
 
 def _collect(run: _Run):
     """One wave: a full episode per row, sampled by the current weights; with the episode cache, also its logits."""
-    run.uniforms.new_wave()
+    if run.uniforms is not None:
+        run.uniforms.new_wave()
     cache = run.policy if isinstance(run.policy, EpisodeParamsCache) else None
     if cache is not None:
         cache.reset_cache()
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-        rollout = rollout_episodes(run.env, run.env.budget, run.policy, static_keys=run.static)
+        if run.lean_rollout:
+            rollout = rollout_episodes(run.env, run.env.budget, run.policy, static_keys=run.static)
+        else:  # compute=reference: TorchRL's own rollout
+            rollout = run.env.rollout(run.env.budget, run.policy, break_when_all_done=True)
     kept = None
     if cache is not None and cache.graph_params is not None:  # the wave's logits with gradients
         kept, cache.graph_params = cache.graph_params, None
