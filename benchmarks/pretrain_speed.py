@@ -35,7 +35,7 @@ from hydra import compose, initialize_config_dir
 from keys_rl.nn import build_actor
 from keys_rl.objectives import ProxyLoss
 from keys_rl.pretrain import pretrain, proxy_batch
-from keys_rl.compute.process import configure_process
+from keys_rl.compute import Compute
 from keys_rl.world import Ontology, WorldConfig
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,9 +82,10 @@ def breakdown(steps: int, recipes: dict) -> None:
     state, total = {}, {r: dict.fromkeys(phases, 0.0) for r in recipes}
     for name, overrides in recipes.items():
         cfg = recipe_config(overrides)
-        configure_process(cfg)
+        compute = Compute.from_config(cfg.compute)
+        compute.configure_process(cfg)
         onto = Ontology.load(cfg.env.ontology)
-        loss_fn = ProxyLoss(build_actor(cfg.model, cfg.vocab, onto), pos_weight=cfg.proxy.pos_weight)
+        loss_fn = ProxyLoss(build_actor(cfg.model, cfg.vocab, onto, compute), pos_weight=cfg.proxy.pos_weight)
         state[name] = (cfg.proxy, WorldConfig.from_config(cfg.env.world), onto, torch.Generator().manual_seed(0),
                        loss_fn, torch.optim.Adam(loss_fn.parameters(), lr=cfg.proxy.lr))
     order = list(recipes)

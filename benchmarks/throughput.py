@@ -5,7 +5,6 @@ Run by hand (not part of the tests; the machine must be otherwise idle for stabl
     python benchmarks/throughput.py                    # all parts, 3 repeats, 1 thread
     python benchmarks/throughput.py --parts env eval --repeats 5 --threads 2
     python benchmarks/throughput.py --json out.json
-    python benchmarks/throughput.py --parts train --no-malloc-reuse   # glibc's allocator defaults
 
 Every part runs on the same maps and seeds in one process; each figure is the median of
 ``--repeats`` runs. The two sides of a ratio (framework and bare loop, one agent and the
@@ -51,7 +50,6 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
-_MALLOC_REUSE = "true"  # what train(cfg) is told (main() sets it from --no-malloc-reuse)
 
 
 def median_of(fn, repeats):
@@ -123,7 +121,7 @@ def bench_train(episodes: int, threads: int, agents: int = 1, overrides=()) -> d
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"compute.threads={threads}", "eval.env_sets=[]",
                        "eval.baselines=[]", "log.plot=false", "log.logger=none", "train.progress=false",
-                       f"agents={agents}", "train.snapshot_every=0", f"malloc_reuse={_MALLOC_REUSE}", *overrides])
+                       f"agents={agents}", "train.snapshot_every=0", *overrides])
         m = train(cfg)
     if agents > 1:
         return {"episodes_per_s": m["agents"][0]["training"]["stack_episodes_per_second"]}
@@ -171,7 +169,7 @@ def bench_train_evaluated(episodes: int, threads: int) -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         train(compose([f"train.episodes={episodes}", f"run_dir={tmp}", f"compute.threads={threads}", "log.plot=false",
-                       "train.progress=false", f"malloc_reuse={_MALLOC_REUSE}"]))
+                       "train.progress=false"]))
 
 
 def peak_rss_mib() -> float:
@@ -197,9 +195,9 @@ def peak_rss_mib() -> float:
 def bench_memory(episodes: int, threads: int) -> dict:
     """Peak resident memory of a default training run with its final evaluation, in a subprocess of its own."""
     code = (
-        "import sys; sys.path.insert(0, %r); import throughput; throughput._MALLOC_REUSE = %r; "
+        "import sys; sys.path.insert(0, %r); import throughput; "
         "throughput.bench_train_evaluated(%d, %d); print(throughput.peak_rss_mib())"
-    ) % (str(ROOT / "benchmarks"), _MALLOC_REUSE, episodes, threads)
+    ) % (str(ROOT / "benchmarks"), episodes, threads)
     out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, check=True)
     return {"peak_rss_mb": float(out.stdout.strip().splitlines()[-1])}
 
@@ -213,16 +211,12 @@ def main():
     ap.add_argument("--eval-episodes", type=int, default=5000)
     ap.add_argument("--agents", type=int, default=10)
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--no-malloc-reuse", action="store_true",
-                    help="keep glibc's allocator defaults (every part, the bare loop included; see keys_rl/compute/process.py)")
     args = ap.parse_args()
     from keys_rl.compute.process import keep_freed_memory
 
     torch.set_num_threads(args.threads)
-    # one allocator setting for every part of the run, the bare loop included (train(cfg) would set it anyway)
-    reuse = keep_freed_memory(not args.no_malloc_reuse)
-    global _MALLOC_REUSE
-    _MALLOC_REUSE = "false" if args.no_malloc_reuse else "true"
+    # the allocator setting of every entry point, for every part of the run, the bare loop included
+    reuse = keep_freed_memory()
     res: dict = {"threads": args.threads, "cpu": os.cpu_count(), "torch": torch.__version__, "malloc_reuse": reuse}
     if "env" in args.parts:
         res["env_fixed"] = median_of(lambda: bench_env(1000, args.eval_episodes, False), args.repeats)

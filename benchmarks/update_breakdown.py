@@ -5,7 +5,7 @@ Run by hand (the machine must be otherwise idle):
     python benchmarks/update_breakdown.py                        # 12,800 episodes, 2 threads
     python benchmarks/update_breakdown.py --episodes 3200 --threads 1
     python benchmarks/update_breakdown.py --agents 10             # a stack of 10 agents (agents=10)
-    python benchmarks/update_breakdown.py --threads 1 model.dedup_nodes=true   # with config overrides
+    python benchmarks/update_breakdown.py --threads 1 compute=fast   # with config overrides
     python benchmarks/update_breakdown.py --fill-uninitialized   # with PyTorch's NaN fill of new tensors
     python benchmarks/update_breakdown.py --no-map-cache         # the fast net without its map cache
 
@@ -57,10 +57,10 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--agents", type=int, default=1, help="train a stack of this many agents (agents=K)")
     ap.add_argument("--no-map-cache", action="store_true",
-                    help="FastGCNPolicyNet.cache_maps = False: recompute the map-only work at every call")
+                    help="every FastGCNPolicyNet with cache_maps = False: recompute the map-only work at every call")
     ap.add_argument("--fill-uninitialized", action="store_true",
                     help="keep PyTorch's NaN fill of new tensors (keys_rl.compute.process.FILL_UNINITIALIZED_MEMORY=True)")
-    ap.add_argument("overrides", nargs="*", help="more config overrides, e.g. model.dedup_nodes=true")
+    ap.add_argument("overrides", nargs="*", help="more config overrides, e.g. compute=fast")
     args = ap.parse_args()
     import keys_rl.compute.process as R
     import keys_rl.train.loop as T
@@ -68,7 +68,13 @@ def main():
     R.FILL_UNINITIALIZED_MEMORY = args.fill_uninitialized
     from keys_rl.nn import FastGCNPolicyNet
 
-    FastGCNPolicyNet.cache_maps = not args.no_map_cache
+    init = FastGCNPolicyNet.__init__
+
+    def init_with_cache_setting(self, *a, **k):
+        init(self, *a, **k)
+        self.cache_maps = not args.no_map_cache
+
+    FastGCNPolicyNet.__init__ = init_with_cache_setting
     from throughput import compose
 
     total, calls = collections.defaultdict(float), collections.Counter()

@@ -19,6 +19,8 @@ from keys_rl.train import train
 from keys_rl.train.builders import build_loss
 from keys_rl.world import Ontology
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 ONTO = Ontology.load("paper")
 PAIRS = [("reference", "fast"), ("fast", "fastest"), ("reference", "fastest")]
 

@@ -14,6 +14,8 @@ from keys_rl.nn import build_actor, build_net, policy_net
 from keys_rl.nn.shared_maps import distinct_rows, distinct_slots
 from keys_rl.world import Ontology
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 ONTO = Ontology.load("paper")
 MAP = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK)
 

@@ -1,10 +1,13 @@
 """Tests of keys_rl.nn.distributions: the inverse-CDF sampler, masked_probs, masked_categorical_keys."""
 
+import pytest
 import torch
 from torchrl.modules import MaskedCategorical
 
 from keys_rl import keys as K
 from keys_rl.nn import InverseCDFMaskedCategorical, make_actor, masked_categorical_keys, masked_probs
+
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
 
 
 def test_inverse_cdf_sampler_draws_from_the_masked_categorical():

@@ -13,6 +13,8 @@ from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet, GCNPolicyNet, inver
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.envs.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 
 def test_episode_cache_reproduces_the_plain_actor(tiny_world, vectors):
     env = tiny_env(tiny_world, batch_size=7)

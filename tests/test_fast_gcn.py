@@ -10,6 +10,8 @@ import keys_rl.nn.fast_gcn as fast_gcn
 from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.nn import POLICY_IN_KEYS, FastGCNPolicyNet, GCNPolicyNet, layout_groups
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 
 def maps_of(kind, tiny_world):
     """Observations of a batch of random small maps: several maps, each repeated ("mixed"), one map as the

@@ -8,6 +8,8 @@ from torch_geometric.nn import GCNConv
 from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.nn import POLICY_IN_KEYS, FastGCNPolicyNet, GCNLayer, GCNPolicyNet
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 
 def tiny_env(tiny_world, batch_size=5, seed=0, **kw):
     return SemanticMapEnv(batch_size=batch_size, seed=seed, world=tiny_world, fresh_layouts=True, **kw)

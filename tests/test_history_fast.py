@@ -15,6 +15,8 @@ from keys_rl.objectives import ReinforceLoss
 from keys_rl.envs.rollout import rollout_episodes
 from keys_rl.world import class_vectors, visible_from
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 WORLD = {"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15}
 MAP_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK)
 

@@ -19,6 +19,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "keys_rl"
 #: level of each module, by its dotted name below ``keys_rl`` (a package's entry covers its modules)
 LEVELS = {
     "keys": 0, "errors": 0, "conf": 0, "config_keys": 0, "masks": 0, "compute": 0, "plotting": 0, "cli": 0,
+    "curves": 0,
     "store": 0, "store.checkpoint": 5, "store.resume": 5,
     "world": 1,
     "envs": 2,
@@ -140,7 +141,19 @@ def _module_file(dotted: str) -> Path | None:
 def test_no_import_cycles():
     """No module imports, directly or through others, a module that imports it back (package ``__init__`` files count)."""
     files = sorted(PACKAGE.rglob("*.py"))
-    graph = {f: {_module_file(mod) for _, mod in _imports(ast.parse(f.read_text()))} - {None, f} for f in files}
+
+    def targets(f: Path) -> set:
+        """What importing ``f`` runs: each module it names and the ``__init__`` of every package above it (less the
+        packages ``f`` itself sits in, which are being imported already)."""
+        own = {d / "__init__.py" for d in f.parents}
+        out = set()
+        for _, mod in _imports(ast.parse(f.read_text())):
+            parts = mod.split(".")
+            out |= {PACKAGE.joinpath(*parts[:k], "__init__.py") for k in range(1, len(parts))} - own
+            out.add(_module_file(mod))
+        return {g for g in out if g is not None and g.is_file()} - {f}
+
+    graph = {f: targets(f) for f in files}
     state, cycles = {}, []
 
     def visit(f, path):

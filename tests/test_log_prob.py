@@ -14,6 +14,8 @@ from keys_rl.objectives.log_prob import (broadcast_params, dist_log_prob_entropy
 from keys_rl.objectives.returns import valid_steps
 from keys_rl.envs.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 
 def rollout_of(tiny_world, vectors, seed=2):
     torch.manual_seed(seed)

@@ -11,6 +11,8 @@ from keys_rl import SemanticMapEnv
 from keys_rl.nn import FastGCNPolicyNet
 from keys_rl.nn.map_cache import MapCache
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 
 def test_a_value_is_reused_only_while_every_input_is_equal():
     cache, calls = MapCache(entries=1), []

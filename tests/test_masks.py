@@ -14,6 +14,8 @@ from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet, StackedPolicyNet, W
 from keys_rl.envs.rollout import _Steps, rollout_episodes
 from keys_rl.train import train
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 
 def test_masked_sums_in_blocks_and_outside_equal_the_plain_expressions(monkeypatch):
     g = torch.Generator().manual_seed(0)

@@ -9,6 +9,8 @@ from keys_rl.errors import ConfigError
 from keys_rl.nn import GCNPolicyNet, make_actor
 from keys_rl.objectives import ReinforceLoss, episode_stats, valid_steps
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 
 def rollout_of(tiny_world, vectors, batch_size=8, seed=0, budget=10):
     torch.manual_seed(seed)

@@ -18,6 +18,8 @@ from keys_rl.nn import CONVS, HETERO_CONVS, MODELS, EpisodeParamsCache, PyGPolic
 from keys_rl.query import query
 from keys_rl.world import Ontology, load_map
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["env.world.num_poses=60", "env.world.landmarks_min=8", "env.world.landmarks_max=24",
         "env.world.max_visibility=8", "env.world.edges_per_landmark=8"]
@@ -97,7 +99,9 @@ def test_done_rows_get_no_logits_and_blind_nets_ignore_the_target(obs, vectors):
     args = [obs[k] for k in KEYS]
     done = torch.tensor([[True], [False], [False], [False], [False], [True]])
     out = net(*args, done)
-    assert bool((out[done[:, 0]] == 0).all()) and torch.equal(out[~done[:, 0]], net(*args)[~done[:, 0]])
+    assert bool((out[done[:, 0]] == 0).all())
+    # the rows not done: the full batch's logits, to float rounding (a smaller batch may take other BLAS kernels)
+    torch.testing.assert_close(out[~done[:, 0]], net(*args)[~done[:, 0]], rtol=1e-5, atol=1e-5)
     blind = pyg(vectors, "SAGEConv", target_blind=True)
     assert torch.equal(blind(*args), blind(*args[:3], torch.zeros_like(args[3]), args[4]))
 

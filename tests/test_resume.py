@@ -9,7 +9,7 @@ import time
 import pytest
 import torch
 
-from keys_rl.train.curves import format_run_summary
+from keys_rl.curves import format_run_summary
 
 TINY = ["env.world.num_poses=40", "env.world.landmarks_min=5", "env.world.landmarks_max=15",
         "env.world.edges_per_landmark=8", "env.unseen_ids.count=4", "train.batch_size=8", "train.episodes=4000",

@@ -15,6 +15,8 @@ from keys_rl.evaluate import evaluate
 from keys_rl.nn import (FastGCNPolicyNet, GCNPolicyNet, StackedPolicyNet, build_net, layout_groups, make_actor,
                         shared_maps)
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 ROWS = (0, 1, 0, 2, 1, 0)  # a batch repeating three distinct maps: row b holds map ROWS[b]
 SMALL_NET = {"gcn_channels": [8], "mlp_channels": [8]}
 

@@ -13,6 +13,8 @@ from keys_rl.errors import ConfigError
 from keys_rl.nn import FastGCNPolicyNet, GCNPolicyNet, build_actor, policy_net
 from keys_rl.world import Ontology
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 ONTO = Ontology.load("paper")
 
 

@@ -13,6 +13,8 @@ from keys_rl.objectives.log_prob import _not_less_visited, episode_log_prob_entr
 from keys_rl.objectives.returns import valid_steps
 from keys_rl.envs.rollout import rollout_episodes
 
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
+
 
 def random_rollout(rows=48, seed=0, **env_kw):
     """``(mask, action, valid)`` of a rollout of random allowed actions on the paper's env 0."""
@@ -55,7 +57,9 @@ def test_a_sharp_policys_gradients_keep_their_small_terms():
         logits[steps.nonzero().squeeze(-1), action[steps, t]] = 20.0 - 6.0 * t
     assert valid.sum(1).max() >= 4
     (lp, h, g), (lp0, h0, g0) = both(logits, mask, action, valid)
-    torch.testing.assert_close(lp, lp0, rtol=1e-5, atol=1e-5)
+    # log-probabilities of logits near 20 are differences of numbers near 20: float32's rounding there is ~2e-6 per
+    # operation, and the reference's log-sum-exp over 1,500 nodes takes several (the old bug was off by 1.25)
+    torch.testing.assert_close(lp, lp0, rtol=1e-5, atol=1e-4)
     torch.testing.assert_close(g, g0, rtol=1e-4, atol=1e-4)
 
 

@@ -1,8 +1,11 @@
 """Tests of keys_rl.nn.wave_uniforms: a wave's uniform numbers do not depend on the wave's length."""
 
+import pytest
 import torch
 
 from keys_rl.nn import WaveUniforms
+
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
 
 
 def test_a_waves_numbers_and_the_generator_after_it_do_not_depend_on_how_long_the_wave_lasted():

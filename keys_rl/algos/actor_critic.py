@@ -50,7 +50,7 @@ from keys_rl.nn import build_actor, build_critic
 from keys_rl.pretrain import resolve_pretrained
 from keys_rl.store.resume import load_snapshot, save_snapshot
 from keys_rl.config_keys import config_diff
-from keys_rl.train.curves import CURVE_KEYS, CurveWindow, make_logger
+from keys_rl.curves import CURVE_KEYS, CurveWindow, make_logger
 
 __all__ = ["ACTOR_CRITIC", "EpisodeTracker", "build_objective", "load_critic", "save_critic", "train_actor_critic"]
 

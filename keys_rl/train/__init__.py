@@ -2,7 +2,7 @@
 
 :mod:`~keys_rl.train.loop` is the loop, :mod:`~keys_rl.train.builders` the loss and
 schedule it builds, :mod:`~keys_rl.train.runs` the run directories and
-:mod:`~keys_rl.train.curves` the curves and the summary printed at the end.
+:mod:`~keys_rl.curves` the curves and the summary printed at the end.
 """
 
 from keys_rl.train.loop import train

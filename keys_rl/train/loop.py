@@ -4,7 +4,7 @@
 scripts call :func:`train` directly with a composed config. It reads top to bottom as
 **build** (the env, the actor, the loss, the optimiser: :func:`_build`), **loop** (collect,
 update, log: :func:`_loop`) and **finish** (checkpoint, evaluation, ``metrics.json``:
-:func:`_finish`); the builders and bookkeeping live beside it (:mod:`keys_rl.train.builders`, :mod:`~keys_rl.train.runs`, :mod:`~keys_rl.train.curves`).
+:func:`_finish`); the builders and bookkeeping live beside it (:mod:`keys_rl.train.builders`, :mod:`~keys_rl.train.runs`, :mod:`~keys_rl.curves`).
 
 One update is:
 
@@ -72,7 +72,7 @@ from keys_rl.envs.rollout import EPISODE_STATIC_KEYS, rollout_episodes
 from keys_rl.compute import Compute
 from keys_rl.config_keys import config_diff
 from keys_rl.train.builders import build_loss, check_history_config, make_schedule
-from keys_rl.train.curves import CURVE_KEYS, CurveWindow, format_run_summary, make_logger, plot_curves
+from keys_rl.curves import CURVE_KEYS, CurveWindow, format_run_summary, make_logger, plot_curves
 from keys_rl.train.runs import agent_configs, finished_metrics, run_directory, write_metrics
 
 __all__ = ["train"]
