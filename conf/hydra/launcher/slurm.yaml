@@ -1,4 +1,4 @@
-# SLURM through submitit, one CPU per agent (the grid presets set threads=1):
+# SLURM through submitit, one CPU per agent (the grid presets set compute.threads=1):
 #   python -m keys_rl.train -m +experiment=paper hydra/launcher=slurm hydra.launcher.partition=<name>
 # One job array; a failed agent writes failed.json and does not stop the others.
 defaults:
