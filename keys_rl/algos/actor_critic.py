@@ -75,8 +75,7 @@ def build_objective(algo_cfg, actor: nn.Module, critic: nn.Module) -> tuple[nn.M
     Example:
         >>> from hydra import compose, initialize_config_dir
         >>> from keys_rl.conf import CONF_DIR
-        >>> from keys_rl.compute import Compute
-from keys_rl.nn import build_actor, build_critic
+        >>> from keys_rl.nn import build_actor, build_critic
         >>> from keys_rl.world import Ontology
         >>> with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
         ...     cfg = compose("config", ["algo=ppo"]).algo  # conf/algo/ppo.yaml on conf/algo/_actor_critic.yaml
