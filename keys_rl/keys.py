@@ -17,8 +17,10 @@ key                shape         meaning
                                  visited poses are masked); never all False
 ``goal_count``     [B, 1] int64  goals already chosen in this episode (not ``step_count``:
                                  TorchRL's ``StepCounter`` owns that name)
-``map_id``         [B] int64     compact observations (``compact=True``) only, instead of
-                                 the five map entries: the row of ``env.map_bank``
+``map_id``         [B] int64     which map the row shows: rows with the same id hold the same
+                                 map (the row of ``env.map_bank`` for fixed maps, a new id for
+                                 every fresh layout); compact observations (``compact=True``)
+                                 hold it instead of the five map entries
 ``oracle_prob``    [B, N] float  privileged (``privileged=True`` only): exact posterior
                                  probability that the pose sees the target
 ``oracle_paper``   [B, N] float  privileged: probability of the single most likely

@@ -27,7 +27,7 @@ def test_sampled_actions_respect_mask_and_masked_logits_are_irrelevant(tiny_worl
     assert (dist.probs[~mask] == 0).all()
     # huge logits on masked nodes (landmarks, visited poses) do not change the distribution
     net = policy_net(actor)
-    logits = net(*(td[k] for k in POLICY_IN_KEYS[:-1]))
+    logits = net(*(td[k] for k in POLICY_IN_KEYS[:5]))
     poisoned = torch.where(mask, logits, torch.tensor(1e4))
     torch.testing.assert_close(MaskedCategorical(logits=poisoned, mask=mask).probs, dist.probs)
 

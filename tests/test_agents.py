@@ -10,6 +10,7 @@ from test_train import tiny_cfg
 
 from keys_rl import SemanticMapEnv
 from keys_rl.envs import AgentStackEnv
+from keys_rl.envs.stack import MAP_ID_STRIDE
 from keys_rl.errors import ConfigError
 from keys_rl.nn import EpisodeParamsCache, GCNPolicyNet, StackedPolicyNet, WaveUniforms, make_actor
 from keys_rl.objectives import ReinforceLoss
@@ -192,8 +193,12 @@ def test_every_reset_of_a_stack_gives_each_agent_the_episodes_of_its_own_env(ids
                 value = got.get(key)[rows]
                 if key in ("edge_index", "edge_mask") and value.shape != td.get(key).shape:  # padded to the widest map
                     value = value[..., :td.get(key).shape[-1]]
+                if key == "map_id" and ids != (0, 0):  # agents on other maps: agent k's ids moved past the others'
+                    value = value - k * MAP_ID_STRIDE
                 assert torch.equal(value, td.get(key)), (k, key)
             assert torch.equal(stack._state["found"][rows], env._state["found"]), k
+        if ids != (0, 0):  # the two agents' maps are told apart by their ids
+            assert not set(got["map_id"][:3].tolist()) & set(got["map_id"][3:].tolist())
 
 
 def test_the_stack_rollout_equals_env_rollout():

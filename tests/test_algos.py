@@ -132,21 +132,27 @@ def test_critic_reads_shared_maps_in_place_with_the_values_of_per_row_maps():
 @pytest.mark.parametrize("model", [MODEL, {"name": "pyg"}])
 @pytest.mark.parametrize("max_shared_maps", [8, 0])
 def test_critic_groups_the_maps_once_per_forward(monkeypatch, model, max_shared_maps):
-    from keys_rl.nn import critic as critic_module, fast_gcn, pyg, shared_maps
+    from keys_rl.nn import critic as critic_module, fast_gcn, shared_maps
 
-    calls = []
+    calls, compared = [], []
 
-    def counting(*maps):
-        calls.append(maps[0].shape[0])
+    def counting(map_id, *maps):
+        calls.append((maps[0].shape[0], map_id is not None))
+        return shared_maps.map_groups(map_id, *maps)
+
+    def comparing(*maps):
+        compared.append(maps[0].shape[0])
         return shared_maps.layout_groups(*maps)
 
-    for module in (critic_module, fast_gcn, pyg):
-        monkeypatch.setattr(module, "layout_groups", counting)
+    for module in (critic_module, fast_gcn):
+        monkeypatch.setattr(module, "map_groups", counting)
+    monkeypatch.setattr(shared_maps, "layout_groups", comparing)
     env = SemanticMapEnv(batch_size=6, env_id=[0, 1], seed=0)  # two maps: grouped, then shared or copied per row
     critic = build_critic({"share_trunk": False, "hidden": 16}, build_actor(model, None, env.ontology))
     critic.module.max_shared_maps = max_shared_maps
     critic(env.reset())
-    assert calls == [6]  # the critic's own search of the six rows, and no second one inside the trunk
+    assert calls == [(6, True)]  # the critic's own grouping of the six rows, by the env's map ids, and no second one
+    assert compared == []  # the ids said it: no map was compared
 
 
 #: a short run that writes a snapshot every 100 episodes (a batch of 32 rows x 5 steps finishes ~30-60)

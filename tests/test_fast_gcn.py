@@ -9,6 +9,7 @@ from test_shared_maps import mixed_batch, obs
 import keys_rl.nn.fast_gcn as fast_gcn
 from keys_rl import SemanticMapEnv, keys as K
 from keys_rl.nn import POLICY_IN_KEYS, FastGCNPolicyNet, GCNPolicyNet, layout_groups
+from keys_rl.nn.shared_maps import map_groups
 
 pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
 
@@ -86,7 +87,7 @@ def test_done_rows_are_skipped_and_batch_dims_are_flattened(tiny_world, vectors)
     torch.manual_seed(3)
     td = tiny_env(tiny_world, batch_size=6).reset()
     net = FastGCNPolicyNet(vectors)
-    args = [td[k] for k in POLICY_IN_KEYS[:-1]]
+    args = [td[k] for k in POLICY_IN_KEYS[:5]]
     full = net(*args)
     done = torch.tensor([True, False, True, False, False, True])[:, None]
     part = net(*args, done)
@@ -183,7 +184,7 @@ def test_one_map_as_broadcast_views_gets_the_plain_logits_and_gradients(tiny_wor
 def test_the_network_looks_for_shared_maps_once_per_forward_pass(tiny_world, vectors, fixed, monkeypatch):
     td = SemanticMapEnv(batch_size=6, seed=0, world=tiny_world).reset() if fixed else mixed_batch(tiny_world)
     calls = []
-    monkeypatch.setattr(fast_gcn, "layout_groups", lambda *a: calls.append(1) or layout_groups(*a))
+    monkeypatch.setattr(fast_gcn, "map_groups", lambda *a: calls.append(1) or map_groups(*a))
     net = FastGCNPolicyNet(vectors)
     out = net(*obs(td), td[K.TARGET], td[K.ACTION_MASK])
     assert len(calls) == 1  # the pairs' representatives and their embedding reuse the groups found

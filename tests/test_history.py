@@ -132,14 +132,14 @@ def test_reference_and_fast_nets_agree_with_history():
     assert td[K.HISTORY].any()
     args = [td[k] for k in (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK)]
     mask = td[K.ACTION_MASK]
-    a, b = ref(*args, None, td[K.HISTORY]), fast(*args, None, td[K.HISTORY])
+    a, b = ref(*args, None, history=td[K.HISTORY]), fast(*args, None, history=td[K.HISTORY])
     torch.testing.assert_close(a[mask], b[mask], atol=1e-5, rtol=1e-5)
     ga = torch.autograd.grad(a[mask].sum(), list(ref.parameters()))
     gb = torch.autograd.grad(b[mask].sum(), list(fast.parameters()))
     for x, y in zip(ga, gb):
         torch.testing.assert_close(x, y, atol=1e-4, rtol=1e-4)
     # the logits follow the history: the same map and target with other features give other logits
-    assert not torch.allclose(ref(*args, None, torch.zeros_like(td[K.HISTORY]))[mask], a[mask])
+    assert not torch.allclose(ref(*args, None, history=torch.zeros_like(td[K.HISTORY]))[mask], a[mask])
     with pytest.raises(ConfigError, match="env.history=true"):
         fast(*args)
 

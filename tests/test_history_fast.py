@@ -68,7 +68,7 @@ def test_one_layer_fast_net_with_history_equals_the_reference(fresh, distance, w
     td = env.rollout(6, make_actor(fast), break_when_any_done=False)
     assert td[K.HISTORY][:, 1:].any()
     args, mask, hist = [td[k] for k in MAP_KEYS], td[K.ACTION_MASK], td[K.HISTORY]
-    a, b = ref(*args, None, hist), fast(*args, None, hist)
+    a, b = ref(*args, None, history=hist), fast(*args, None, history=hist)
     torch.testing.assert_close(a[mask], b[mask], atol=1e-5, rtol=1e-5)
     assert bool((b[~mask] == 0).all())
     ga = torch.autograd.grad((a[mask] * torch.linspace(-1, 1, int(mask.sum()))).sum(), list(ref.parameters()))
@@ -78,7 +78,7 @@ def test_one_layer_fast_net_with_history_equals_the_reference(fresh, distance, w
     # done rows are skipped (logits 0), the others unchanged
     done = torch.zeros(*mask.shape[:-1], 1, dtype=torch.bool)
     done[0] = True
-    c = fast(*args, done, hist)
+    c = fast(*args, done, history=hist)
     assert bool((c[0] == 0).all())
     torch.testing.assert_close(c[1:][mask[1:]], b[1:][mask[1:]], atol=1e-6, rtol=1e-6)
 
@@ -90,7 +90,7 @@ def test_the_mlp_runs_once_per_map_and_target_plus_the_nodes_the_history_reaches
     rows = []
     hook = fast.mlp[1].register_forward_hook(lambda m, i, o: rows.append(i[0].reshape(-1, i[0].shape[-1]).shape[0]))
     args, mask = [td[k] for k in MAP_KEYS], td[K.ACTION_MASK]
-    fast(*args, None, td[K.HISTORY])
+    fast(*args, None, history=td[K.HISTORY])
     hook.remove()
     # one fixed layout: one (map, target) pair per target, run once on the union of its rows' masks
     unions = torch.stack([mask[td[K.TARGET] == t].any(0) for t in torch.unique(td[K.TARGET])])
@@ -132,7 +132,7 @@ def test_history_gate_is_the_map_without_its_checked_landmarks():
     checked = hist[..., CHECKED] > 0
     assert checked.any()
     erased = td[K.NODE_CLASS].masked_fill(checked, 0)  # class 0: the pose token, the zero vector
-    torch.testing.assert_close(gated(*args, None, hist), plain_net(erased, *args[1:], None, hist))
-    assert not torch.allclose(gated(*args, None, hist), plain_net(*args, None, hist))
+    torch.testing.assert_close(gated(*args, None, history=hist), plain_net(erased, *args[1:], None, history=hist))
+    assert not torch.allclose(gated(*args, None, history=hist), plain_net(*args, None, history=hist))
     with pytest.raises(ConfigError, match="model.history_gate"):
         GCNPolicyNet(gated.class_vectors, history_gate=True)

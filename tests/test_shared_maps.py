@@ -10,10 +10,12 @@ from torchrl.collectors import Collector
 from torchrl.objectives.value import GAE
 
 from keys_rl import SemanticMapEnv, keys as K
+from keys_rl.compute import Compute
 from keys_rl.envs import AgentStackEnv, make_env
 from keys_rl.evaluate import evaluate
 from keys_rl.nn import (FastGCNPolicyNet, GCNPolicyNet, StackedPolicyNet, build_net, layout_groups, make_actor,
                         shared_maps)
+from keys_rl.nn.shared_maps import map_groups
 
 pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
 
@@ -115,6 +117,9 @@ def test_layout_groups_refuses_float_maps():
 
 # ---------------------------------------------------------------- distinct GCN passes
 
+#: the mode whose GCN passes these tests count (:meth:`FastGCNPolicyNet._embed`; fastest shares nodes too)
+FAST = Compute("fast")
+
 
 @pytest.fixture
 def propagated(monkeypatch):
@@ -138,13 +143,13 @@ def logits(net, td):
 def test_one_net_on_a_stack_propagates_each_layout_once(tiny_world, vectors, propagated, env_ids, maps):
     stack = AgentStackEnv([SemanticMapEnv(batch_size=4, env_id=i, seed=k, world=tiny_world)
                            for k, i in enumerate(env_ids)])
-    logits(build_net(SMALL_NET, vectors), stack.reset())
+    logits(build_net(SMALL_NET, vectors, FAST), stack.reset())
     assert propagated == [maps]
 
 
 def test_stacked_nets_each_propagate_their_agents_layout_once(tiny_world, vectors, propagated):
     stack = AgentStackEnv([SemanticMapEnv(batch_size=4, env_id=i, seed=i, world=tiny_world) for i in (5, 6, 7)])
-    nets = StackedPolicyNet([build_net(SMALL_NET, vectors) for _ in range(3)], rows=4)
+    nets = StackedPolicyNet([build_net(SMALL_NET, vectors, FAST) for _ in range(3)], rows=4)
     logits(nets, stack.reset())
     assert propagated == [1, 1, 1]
 
@@ -153,10 +158,10 @@ def test_evaluation_on_held_out_layouts_propagates_each_layout_once(tiny_world, 
     U = 4
     cfg = OmegaConf.load("conf/env/paper.yaml")
     cfg.world, cfg.unseen_ids.count = tiny_world, U
-    logits(build_net(SMALL_NET, vectors), make_env(cfg, "unseen_env", batch_size=3 * U).reset())
+    logits(build_net(SMALL_NET, vectors, FAST), make_env(cfg, "unseen_env", batch_size=3 * U).reset())
     assert propagated == [U]
     propagated.clear()  # the whole protocol: every network pass of an evaluation shares the held-out maps
-    evaluate(make_actor(build_net(SMALL_NET, vectors)), cfg, "unseen_env", 3 * U, batch_size=3 * U, progress=False)
+    evaluate(make_actor(build_net(SMALL_NET, vectors, FAST)), cfg, "unseen_env", 3 * U, batch_size=3 * U, progress=False)
     assert propagated and propagated[0] == U and max(propagated) <= U
 
 
@@ -206,3 +211,24 @@ def test_stock_gae_with_vmap_on_runs_a_critic_on_the_gcn(tiny_world, vectors):
     assert out["advantage"].shape == (2, 8, 1) and bool(out["advantage"].isfinite().all())
     torch.testing.assert_close(out["advantage"], loop["advantage"], rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(out["state_value"], loop["state_value"], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("case", ["fixed", "fresh", "several ids", "stack, one map", "stack, two maps", "unseen_env"])
+def test_the_envs_map_ids_group_its_rows_exactly_as_comparing_the_maps_does(tiny_world, case):
+    """The env says which rows share a map (``map_id``); grouping by it is :func:`layout_groups`' grouping, reset after
+    reset, so the network's shared-map path needs no comparison of env batches."""
+    def env(**kw):
+        return SemanticMapEnv(batch_size=4, seed=kw.pop("seed", 0), world=tiny_world, **kw)
+
+    make = {"fixed": lambda: env(), "fresh": lambda: env(fresh_layouts=True), "several ids": lambda: env(env_id=[0, 1, 2]),
+            "stack, one map": lambda: AgentStackEnv([env(seed=0), env(seed=1)]),
+            "stack, two maps": lambda: AgentStackEnv([env(env_id=0), env(env_id=1)]),
+            "unseen_env": lambda: make_env(OmegaConf.merge(OmegaConf.load("conf/env/paper.yaml"), {"world": tiny_world,
+                                                           "cache_dir": None, "unseen_ids": {"count": 3}}),
+                                           "unseen_env", batch_size=6)}[case]()
+    for _ in range(3):
+        td = make.reset()
+        by_id, by_maps = map_groups(td[K.MAP_ID], *obs(td)), layout_groups(*obs(td))
+        assert (by_id is None) == (by_maps is None)
+        if by_id is not None:
+            assert all(torch.equal(a, b) for a, b in zip(by_id, by_maps))

@@ -66,7 +66,7 @@ from keys_rl.world import Ontology, SpawnSampler, WorldConfig, as_ontology, gene
 __all__ = ["EPISODE_STATIC_KEYS", "SemanticMapEnv"]
 
 #: observation entries the env never changes within an episode (the map and the target)
-EPISODE_STATIC_KEYS = (*_LAYOUT_KEYS, K.TARGET, K.ROOM, K.EDGE_LENGTH)
+EPISODE_STATIC_KEYS = (*_LAYOUT_KEYS, K.MAP_ID, K.TARGET, K.ROOM, K.EDGE_LENGTH)
 # state entries no step changes (the layout, the episode's draw): a partial step leaves them as they are
 _EPISODE_STATIC_STATE = frozenset((*EPISODE_STATIC_KEYS, "found", "lm_src", "lm_dst", "lm_edge_mask", *ORACLE_STATE,
                                    "pose_coord", "optimal", "bank", K.MAP_ID))
@@ -172,6 +172,7 @@ class SemanticMapEnv(EnvBase):
         self._episodes = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self._id_table = torch.tensor(self.env_ids, dtype=torch.long, device=self.device)
         self._row_bank = torch.zeros(batch_size, dtype=torch.long, device=self.device)
+        self._fresh_maps = 0  # fresh layouts drawn so far: the next one's map_id
         self._state: TensorDict | None = None
         self.start_pose, self.travel_cost, self.track_path = check_path_args(
             start_pose, travel_cost, track_path, num_poses=self.world.num_poses,
@@ -197,7 +198,7 @@ class SemanticMapEnv(EnvBase):
     def _set_seed(self, seed: int | None):
         """Reseeds the env's generators; the next reset starts every row anew (as a fresh env with ``seed``)."""
         seed = int(seed) if seed is not None else int(torch.randint(2**62, ()))  # (torch.seed() would reseed torch)
-        self._state, self._episodes = None, torch.zeros_like(self._episodes)
+        self._state, self._episodes, self._fresh_maps = None, torch.zeros_like(self._episodes), 0
         self._rng = torch.Generator(device=self.device)
         self._rng.manual_seed(seed)
         self._start_rng = torch.Generator(device=self.device)
@@ -216,8 +217,6 @@ class SemanticMapEnv(EnvBase):
         episode = self._episode_state(layouts, *draws)
         if K.ORACLE_BLIND in self.privileged_keys:
             episode.update(blind_state(self._spawner, self._row_bank[idx], layouts))
-        if self.compact:
-            episode.set(K.MAP_ID, self._row_bank[idx])
         if self._paths:
             episode.update(self._lengths.new_paths(layouts, self._row_bank[idx], episode["found"],
                                                    self.start_pose, self._start_rng))
@@ -251,8 +250,12 @@ class SemanticMapEnv(EnvBase):
         if self.fresh_layouts:
             layouts = generate_layouts(len(idx), self.world, self.ontology, self._rng).select(*_LAYOUT_KEYS)
             layouts.update(landmark_edges(layouts, self._lm_capacity))
+            ids = torch.arange(self._fresh_maps, self._fresh_maps + len(idx), device=self.device)
+            self._fresh_maps += len(idx)
         else:  # one layout (a single id): every row shows it, as broadcast views instead of copies
             layouts = self._layouts.expand(len(idx)) if self._layouts.batch_size[0] == 1 else self._layouts[bank]
+            ids = bank
+        layouts.set(K.MAP_ID, ids)  # the env knows which rows share a map: it says so (the network groups by it)
         return idx, layouts, self._spawn_draws(layouts, bank)
 
     def _spawn_draws(self, layouts: TensorDict, bank: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -343,7 +346,7 @@ class SemanticMapEnv(EnvBase):
     def _observation(self, s, done, terminated=None, truncated=None) -> TensorDict:
         terminated = done if terminated is None else terminated
         truncated = done if truncated is None else truncated
-        out = s.select(*((K.MAP_ID,) if self.compact else _LAYOUT_KEYS), K.TARGET, K.GOAL_COUNT)
+        out = s.select(*((K.MAP_ID,) if self.compact else (*_LAYOUT_KEYS, K.MAP_ID)), K.TARGET, K.GOAL_COUNT)
         s[K.ACTION_MASK] = mask = self._action_mask(s)  # kept in the state: validation reuses it
         out.update({K.ACTION_MASK: mask, K.DONE: done, K.TERMINATED: terminated, K.TRUNCATED: truncated})
         if self.privileged:

@@ -173,8 +173,9 @@ def env_specs(B: int, N: int, E: int, C: int, *, budget: int, privileged_keys=()
         K.EDGE_INDEX: Categorical(N, shape=(B, 2, E), dtype=torch.long, device=device),
         K.EDGE_MASK: Binary(n=E, shape=(B, E), dtype=torch.bool, device=device),
     }
-    if banked is not None:
-        obs[K.MAP_ID] = Categorical(banked, shape=(B,), dtype=torch.long, device=device)
+    # which map a row shows: an index into the M banked maps, else an id that only says which rows share a map
+    obs[K.MAP_ID] = (Categorical(banked, shape=(B,), dtype=torch.long, device=device) if banked is not None
+                     else Unbounded(shape=(B,), dtype=torch.long, device=device))
     obs.update({
         K.TARGET: Categorical(C, shape=(B,), dtype=torch.long, device=device),
         K.ACTION_MASK: mask(),

@@ -50,10 +50,14 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDictBase
 
+from keys_rl import keys as K
 from keys_rl.envs.semantic_map import SemanticMapEnv
 from keys_rl.errors import ConfigError
 
-__all__ = ["AgentStackEnv"]
+__all__ = ["MAP_ID_STRIDE", "AgentStackEnv"]
+
+#: the ``map_id`` range of each agent of a stack whose agents hold different maps (agent ``k``: ``k`` times this on)
+MAP_ID_STRIDE = 2**40
 
 
 class AgentStackEnv(SemanticMapEnv):
@@ -132,10 +136,14 @@ class AgentStackEnv(SemanticMapEnv):
         """The members' layouts of a reset, one after the other (see :func:`_stack_states`).
 
         Members that each show one fixed layout show the same ones at every reset: those
-        are stacked once and reused (the env never writes into a state's tensors).
+        are stacked once and reused (the env never writes into a state's tensors). Members on
+        different maps get disjoint ``map_id`` ranges (agent ``k``'s ids plus ``k`` times
+        :data:`MAP_ID_STRIDE`), members on one map keep its id.
         """
         if self._fixed_layouts is not None:
             return self._fixed_layouts
+        if not self._shared_map_keys:  # agent k's maps are its own: its map ids move past the others'
+            layouts = [lay.set(K.MAP_ID, lay.get(K.MAP_ID) + k * MAP_ID_STRIDE) for k, lay in enumerate(layouts)]
         stacked = _stack_states(layouts, self._shared_map_keys)
         if self._one_layout_each:
             self._fixed_layouts = stacked

@@ -25,9 +25,9 @@ from keys_rl.world import class_vectors
 __all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "SAMPLERS", "build_actor", "build_net", "make_actor", "policy_in_keys",
            "policy_net", "reads_history"]
 
-#: the keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`: the observations and ``done``
-#: (not an observation, only which rows to skip: see :func:`make_actor`)
-POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)
+#: the keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`: the observations, ``done``
+#: (not an observation, only which rows to skip: see :func:`make_actor`) and ``map_id`` (which rows share a map)
+POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE, K.MAP_ID)
 
 
 def policy_in_keys(net: nn.Module) -> tuple:

@@ -16,7 +16,7 @@ allowed nodes twice, once attending to the target and once uniformly,
 
 so the value depends on the target, on the map around the poses still open, and on how
 many are left. Every term is linear in :math:`\mathbf{z}`, so rows holding the same map
-(:func:`~keys_rl.nn.shared_maps.layout_groups`: the fixed training layout) read one
+(:func:`~keys_rl.nn.shared_maps.map_groups`: the fixed training layout) read one
 ``[N, F]`` embedding without copying it per row.
 
 The trunk (the graph layers) is either **separate** (default): a copy of the actor's
@@ -40,12 +40,12 @@ from torch import Tensor, nn
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError, check_int
 from keys_rl.nn.actor import policy_net
-from keys_rl.nn.shared_maps import layout_groups
+from keys_rl.nn.shared_maps import map_groups
 
 __all__ = ["CRITIC_IN_KEYS", "GCNValueNet", "build_critic"]
 
 #: observation keys the critic reads, in the order of :meth:`GCNValueNet.forward`
-CRITIC_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK)
+CRITIC_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.MAP_ID)
 
 
 class GCNValueNet(nn.Module):
@@ -87,12 +87,12 @@ class GCNValueNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(3 * F, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor,
-                action_mask: Tensor) -> Tensor:
+                action_mask: Tensor, map_id: Tensor | None = None) -> Tensor:
         *batch, N = node_class.shape
         E = edge_mask.shape[-1]
         maps = (node_class.reshape(-1, N), edge_index.reshape(-1, 2, E), edge_mask.reshape(-1, E))
         B = maps[0].shape[0]
-        z, inverse = self._embed(maps)
+        z, inverse = self._embed(maps, None if map_id is None else map_id.reshape(-1))
         z_target = self.trunk.embed_target(target.reshape(-1))  # [B, F]
         mask = action_mask.reshape(B, N)
         open_ = mask | ~mask.any(-1, keepdim=True)  # a row without allowed nodes (never from the env) attends to all
@@ -101,17 +101,17 @@ class GCNValueNet(nn.Module):
         pooled = [self._pool(z, inverse, w) for w in (attend, uniform)]
         return self.head(torch.cat([*pooled, z_target], -1)).view(*batch, 1)
 
-    def _embed(self, maps: tuple[Tensor, Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+    def _embed(self, maps: tuple[Tensor, Tensor, Tensor], map_id: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """``(z [U, N, F], inverse [B])``: the trunk's embeddings of the maps, row ``b`` reading ``z[inverse[b]]``.
 
-        The maps are grouped here once (:func:`layout_groups`); a trunk that shares maps
+        The maps are grouped here once (by the env's ``map_id``, else compared: :func:`map_groups`); a trunk that shares maps
         itself (its ``embed`` takes ``dedup``) is told they are already distinct, so it does
         not search them again. With more than :attr:`max_shared_maps` distinct maps every
         row gets its own copy of its map's embedding (``U == B``).
         """
         B = maps[0].shape[0]
         rows = torch.arange(B, device=maps[0].device)
-        groups = layout_groups(*maps)
+        groups = map_groups(map_id, *maps)
         if groups is None:
             return self.trunk.embed(*maps, **self._distinct), rows  # [B, N, F]
         first, inverse = groups

@@ -7,9 +7,10 @@ that ``action_mask`` allows, in every row not ``done``, its logits are the refer
 gradients (``tests/test_fast_gcn.py``). It is the network :func:`keys_rl.nn.build_net`
 builds for training, evaluation and checkpoints. The shortcuts:
 
-* **Shared maps.** Rows that hold the same map (:func:`~keys_rl.nn.shared_maps.layout_groups`:
-  a fixed training layout, or evaluation episodes on the same held-out layouts) are
-  propagated once; rows with the same map *and* target share their whole logits.
+* **Shared maps.** Rows that hold the same map (the env's ``map_id``,
+  :func:`~keys_rl.nn.shared_maps.map_groups`, or where none is given the maps compared,
+  :func:`~keys_rl.nn.shared_maps.layout_groups`: a fixed training layout, or evaluation
+  episodes on the same held-out layouts) are propagated once; rows with the same map *and* target share their whole logits.
 * **Class table.** Node features are rows of the class table, so the first layer
   aggregates per class and multiplies once:
   :math:`\mathbf{Y}\boldsymbol{\Theta} = (\mathbf{T}\boldsymbol{\Theta})[c]` with
@@ -52,7 +53,8 @@ from torch import Tensor
 from keys_rl.nn.gcn import GCNPolicyNet, gcn_norm
 from keys_rl.nn.history_delta import HistoryDelta
 from keys_rl.nn.map_cache import map_cache
-from keys_rl.nn.shared_maps import distinct_rows, grouped_nodes, layout_groups, packed_nodes, row_slots, under_vmap
+from keys_rl.nn.shared_maps import (distinct_rows, grouped_nodes, layout_groups, map_groups, packed_nodes, row_slots,
+                                    under_vmap)
 
 __all__ = ["FastGCNPolicyNet"]
 
@@ -70,6 +72,7 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         - **target:** ``[*]`` class id of the target
         - **action_mask:** ``[*, N]`` nodes whose logits are needed
         - **done:** ``[*, 1]`` or ``None``; rows already done are skipped
+        - **map_id:** ``[*]`` or ``None``: rows with one id hold one map (the env's; None: the maps are compared)
         - **history:** ``[*, N, 3]`` float (``history=True`` only)
         - **output:** logits ``[*, N]`` (0 outside ``action_mask`` and on done rows)
 
@@ -307,7 +310,7 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         return (own * sw[:, None]).index_add(0, t, x.index_select(0, s) * ww[:, None])
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor, action_mask: Tensor,
-                done: Tensor | None = None, history: Tensor | None = None) -> Tensor:
+                done: Tensor | None = None, map_id: Tensor | None = None, history: Tensor | None = None) -> Tensor:
         if under_vmap():  # the reference forward (no host reads), with the fast form's zeros
             logits = super().forward(node_class, edge_index, edge_mask, target, history=history)
             keep = action_mask if done is None else action_mask & ~done.reshape(*action_mask.shape[:-1], 1)
@@ -317,6 +320,7 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         edge_index = edge_index.reshape(-1, 2, edge_index.shape[-1])
         edge_mask = edge_mask.reshape(-1, edge_mask.shape[-1])
         target, action_mask = target.reshape(-1), action_mask.reshape(-1, N)
+        map_id = None if map_id is None else map_id.reshape(-1)
         if self.history:
             history = self._checked_history(history, node_class.shape)
         else:
@@ -328,13 +332,14 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
                 if active.any():
                     idx = active.nonzero().squeeze(-1)
                     part = self.forward(node_class[idx], edge_index[idx], edge_mask[idx], target[idx], action_mask[idx],
+                                        map_id=None if map_id is None else map_id[idx],
                                         history=None if history is None else history[idx])
                     logits = logits.index_put((idx,), part)
                 return logits.view(*batch_shape, N)
         maps = (node_class, edge_index, edge_mask)
         if history is not None and len(self.convs) > 1:  # deeper GCNs: every row on its own
             return self._logits(maps, None, target, action_mask, history).reshape(*batch_shape, N)
-        groups = layout_groups(*maps) if self.dedup_layouts else None
+        groups = map_groups(map_id, *maps) if self.dedup_layouts else None  # by the env's map ids, where given
         if history is not None:
             return self._history_logits(maps, groups, target, action_mask, history).reshape(*batch_shape, N)
         return self._logits(maps, groups, target, action_mask).reshape(*batch_shape, N)

@@ -258,6 +258,7 @@ class GCNPolicyNet(ClassTablePolicy):
         - **target:** ``[*]`` class id of the target
         - **action_mask:** ``[*, N]`` the nodes that can be drawn (read by the fast form only)
         - **done:** ``[*, 1]`` or ``None`` (read by the fast form only)
+        - **map_id:** ``[*]`` or ``None``: rows with one id hold one map (read by the fast form only)
         - **history:** ``[*, N, 3]`` float (``history=True`` only)
         - **output:** logits ``[*, N]`` of every node
 
@@ -339,7 +340,8 @@ class GCNPolicyNet(ClassTablePolicy):
         return history.reshape(*shape, NUM_HISTORY_FEATURES).to(self.class_vectors.dtype)
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor,
-                action_mask: Tensor | None = None, done: Tensor | None = None, history: Tensor | None = None) -> Tensor:
+                action_mask: Tensor | None = None, done: Tensor | None = None, map_id: Tensor | None = None,
+                history: Tensor | None = None) -> Tensor:
         *batch, N = node_class.shape
         E = edge_mask.shape[-1]
         z = self.embed(node_class.reshape(-1, N), edge_index.reshape(-1, 2, E), edge_mask.reshape(-1, E),

@@ -258,7 +258,7 @@ class PyGPolicyNet(ClassTablePolicy):
         return torch.zeros_like(z) if self.target_blind else z
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor,
-                action_mask: Tensor | None = None, done: Tensor | None = None) -> Tensor:
+                action_mask: Tensor | None = None, done: Tensor | None = None, map_id: Tensor | None = None) -> Tensor:
         batch_shape, N = node_class.shape[:-1], node_class.shape[-1]
         nc, ei = node_class.reshape(-1, N), edge_index.reshape(-1, 2, edge_index.shape[-1])
         em, target = edge_mask.reshape(-1, edge_mask.shape[-1]), target.reshape(-1)

@@ -22,7 +22,8 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch._C._functorch import TransformType, get_interpreter_stack
 
-__all__ = ["distinct_rows", "distinct_slots", "grouped_nodes", "layout_groups", "packed_nodes", "row_slots", "under_vmap"]
+__all__ = ["distinct_rows", "distinct_slots", "grouped_nodes", "layout_groups", "map_groups", "packed_nodes", "row_slots",
+           "under_vmap"]
 
 _HASH_WEIGHTS: dict = {}
 _SEED = 0x6B657973  # a fixed private generator: the global RNG is never touched
@@ -99,6 +100,43 @@ def _first_occurrence(inverse: Tensor, B: int) -> tuple[Tensor, Tensor]:
     first, order = first.sort()
     rank = torch.empty_like(order).index_put_((order,), torch.arange(U, device=order.device))
     return first, rank[inverse]
+
+
+def map_groups(map_id: Tensor | None, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor
+               ) -> tuple[Tensor, Tensor] | None:
+    """:func:`layout_groups`' groups, read from the env's ``map_id [B]`` where given (rows with one id hold one map).
+
+    The env knows which rows share a map by construction and says so in ``map_id``
+    (:class:`~keys_rl.envs.SemanticMapEnv`, also in a stack): grouping by it needs no
+    comparison of the maps and gives exactly :func:`layout_groups`' ``(first, inverse)`` (the
+    same order: groups by their first row). Without ``map_id`` (tensors from elsewhere) the
+    maps are compared as :func:`layout_groups` does.
+
+    Example:
+        >>> import torch
+        >>> nc = torch.tensor([[0, 4], [0, 3], [0, 4]])
+        >>> ei, em = torch.zeros(3, 2, 1, dtype=torch.long), torch.zeros(3, 1, dtype=torch.bool)
+        >>> first, inverse = map_groups(torch.tensor([7, 2, 7]), nc, ei, em)
+        >>> first.tolist(), inverse.tolist()
+        ([0, 1], [0, 1, 0])
+    """
+    if map_id is None:
+        return layout_groups(node_class, edge_index, edge_mask)
+    ids = map_id.reshape(-1)
+    B = ids.shape[0]
+    if B < 2 or under_vmap():
+        return None
+    if torch.equal(ids, ids[:1].expand(B)):  # one map (a fixed training layout): no sort
+        return torch.zeros(1, dtype=torch.long, device=ids.device), torch.zeros(B, dtype=torch.long, device=ids.device)
+    _, group = torch.unique(ids, return_inverse=True)  # by id; renumbered below by each group's first row
+    U = int(group.max()) + 1
+    if U == B:
+        return None
+    rows = torch.arange(B, device=ids.device)
+    first = torch.full((U,), B, dtype=torch.long, device=ids.device).scatter_reduce(0, group, rows, "amin")
+    first, order = first.sort()
+    rank = torch.empty_like(order).index_put_((order,), torch.arange(U, device=ids.device))
+    return first, rank[group]
 
 
 def layout_groups(node_class: Tensor, edge_index: Tensor, edge_mask: Tensor) -> tuple[Tensor, Tensor] | None:
