@@ -3,7 +3,7 @@
 The format, parser and converters live in :mod:`keys_rl.world.maps`; ``convert`` reads a
 Hydra / Kimera 3D scene graph (:mod:`keys_rl.world.maps.dsg`, ``pip install 'keys_rl[dsg]'``)::
 
-    python -m keys_rl.maps_io convert dsg.json home.json --labels hydra --visibility-radius 2.0
+    python -m keys_rl.maps_io convert dsg.json home.json --labels uhumans2_apartment --visibility-radius 2.0
 """
 
 from __future__ import annotations
@@ -33,7 +33,9 @@ def main(argv=None) -> int:
     c = sub.add_parser("convert", help="convert a Hydra/Kimera 3D scene graph (dsg.json) into a map file")
     c.add_argument("scene")
     c.add_argument("out")
-    c.add_argument("--labels", default="hydra", help="label map: conf/labels/<name>.yaml or a YAML path (default hydra)")
+    c.add_argument("--labels", default=None, help="label map: a Hydra label space (uhumans2_apartment, mpcat40, ...), "
+                   "another conf/labels/<name>.yaml or a YAML path (default: the label space the file's metadata "
+                   "names, else the hydra name table)")
     c.add_argument("--places-layer", default="PLACES", help="the scene-graph layer whose nodes become poses")
     c.add_argument("--visibility-radius", type=float, default=2.0,
                    help="metres: objects without an object-place edge are seen from the places this close (default 2)")
@@ -56,7 +58,7 @@ def main(argv=None) -> int:
                   f"{meta['objects_without_place_edges']} objects without object-place edges (visibility within "
                   f"{meta['visibility_radius']} m); labels kept unmapped {meta['labels_kept_unmapped']}, "
                   f"dropped {meta['labels_dropped']}; {meta['place_components']} connected piece(s) of places"
-                  + ("" if meta["place_components"] == 1 else " (path metrics need one: eval.path=false)"))
+                  + ("" if meta["place_components"] == 1 else " (evaluate with path metrics plays on the largest)"))
         else:
             onto = Ontology.load(args.ontology)
             world = WorldConfig()

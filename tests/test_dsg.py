@@ -105,7 +105,7 @@ def test_label_map_file_integer_labels_and_rooms(tmp_path):
     m = from_scene_graph(home(labelspace=False), "paper", labels=str(labels))
     assert sorted(m.landmark_classes) == ["TV", "fridge", "kitchen-table", "sofa"] and m.extra_classes == ()
     assert set(m.pose_rooms) == {"R(0)", "R(1)"}  # unnamed rooms: their node symbol
-    with pytest.raises(KeysRLError, match="semantic label 1, which .* does not name.*Fix: add `1: <class>`"):
+    with pytest.raises(KeysRLError, match="semantic label 1, which .* does not name.*uhumans2_apartment.*add `1: <class>`"):
         from_scene_graph(home(labelspace=False), "paper")  # integer labels unknown to the hydra map
 
 
@@ -132,7 +132,7 @@ def test_bad_inputs_name_the_fix(tmp_path):
 def test_shipped_label_map_targets_the_paper_ontology():
     onto = Ontology.load("paper")
     lm = load_label_map("hydra")
-    assert {c for c in lm.classes.values() if c is not None} <= set(onto.furniture)
+    assert {c for c in lm.classes.values() if c is not None} <= {*onto.furniture, *onto.targets}
     assert load_label_map(CONF_DIR / "labels" / "hydra.yaml").classes == lm.classes
 
 

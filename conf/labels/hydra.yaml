@@ -11,7 +11,10 @@
 # rooms: room label (labelspace name or the room node's name) -> room name of the poses under it.
 #
 # The defaults cover the MP3D (mpcat40) and the ADE20K names that Hydra's label spaces use, mapped to
-# the paper ontology (conf/ontology/paper.yaml).
+# the paper ontology (conf/ontology/paper.yaml). A label mapped to a *target* class (books -> book) is a
+# known instance of that target (keys_rl/world/spawn.py: env.instance_stays).
+# This table is also the paper ontology's table of Hydra's label spaces by name (conf/labels/<space>.yaml,
+# written by scripts/hydra_label_spaces.py: rerun it after editing this file).
 name: hydra
 classes:
   # the paper ontology's furniture
@@ -56,6 +59,35 @@ classes:
   shelf: shelf
   bookshelf: shelf
   bookcase: shelf
+  # ADE20K names that Hydra's ade20k_full label space cuts to their first word
+  coffee: dining-table       # coffee table
+  kitchen: benchtop          # kitchen island
+  # the paper ontology's targets seen as objects: known instances
+  books: book
+  # coarse labels (a category, not one kind of thing): dropped. The hidden spawn model has no row for
+  # them, and the word names no place a target would be.
+  furniture: null
+  appliance: null
+  appliances: null
+  thing: null
+  things: null
+  stuff: null
+  structure: null
+  storage: null
+  deformable: null
+  wall decoration: null
+  decor: null
+  clothes: null
+  apparel: null
+  flora: null
+  food: null
+  vehicle: null
+  animal: null
+  dynamic nonhuman: null
+  # people: not landmarks
+  human: null
+  humans: null
+  person: null
   # structure and stuff: not landmarks
   wall: null
   floor: null
@@ -73,6 +105,8 @@ classes:
   lighting: null
   light: null
   picture: null
+  painting: null
+  poster: null
   misc: null
   objects: null
   void: null

@@ -29,10 +29,15 @@ object–room edges, edge weights (lengths come from the positions), the agent t
 
 **Labels.** An object's label is the name the scene graph's labelspace for the objects
 layer gives its ``semantic_label``, else the integer label itself. The label map
-(``conf/labels/<name>.yaml``, or a path) maps labels to classes; a class may be an ontology
-class, any other word (an extra class) or ``null`` (the object is dropped); a label the
-map does not list is kept as a landmark class of its own name. The result is validated by
-the map parser like a file, so a kept label without a word vector is an error that names it.
+(:mod:`keys_rl.world.maps.labels`) maps labels to classes: a label space of Hydra by name
+(``labels="uhumans2_apartment"``, ``--labels mpcat40``: its ids and names, each name mapped to
+the ontology's classes), a name table (``conf/labels/hydra.yaml``), or a path. Without one the
+label space that the file's metadata names (``label_space``) is used, else the ``hydra`` name
+table; an integer label that neither the file nor the map names is an error that lists the
+shipped label spaces. A class may be an ontology class, any other word (an extra class) or
+``null`` (the object is dropped); a label the map does not list is kept as a landmark class of
+its own name. The result is validated by the map parser like a file, so a kept label without
+a word vector is an error that names it.
 
 Example:
     >>> import numpy as np, spark_dsg as dsg
@@ -54,24 +59,16 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
-from keys_rl.conf import CONF_DIR
 from keys_rl.errors import KeysRLError
 from keys_rl.world.maps.format import FORMAT, VERSION
+from keys_rl.world.maps.labels import LABELS_DIR, LabelMap, label_key, label_spaces, load_label_map
 from keys_rl.world.maps.parse import parse_map
 from keys_rl.world.maps.semantic_map import SemanticMap
 from keys_rl.world.ontology import Ontology, as_ontology
-from keys_rl.world.vocab import split_name
 
 __all__ = ["LABELS_DIR", "LabelMap", "from_scene_graph", "import_spark_dsg", "load_label_map", "scene_graph_data"]
-
-LABELS_DIR = CONF_DIR / "labels"
-
 
 def import_spark_dsg():
     """The ``spark_dsg`` module, or a :class:`KeysRLError` that says how to install it."""
@@ -81,79 +78,6 @@ def import_spark_dsg():
         raise KeysRLError(f"reading 3D scene graphs needs the spark-dsg package ({err}). Fix: "
                           "pip install 'keys_rl[dsg]' (or pip install spark-dsg).") from None
     return spark_dsg
-
-
-def _key(label) -> str | int:
-    return label if isinstance(label, int) else " ".join(split_name(str(label)))
-
-
-@dataclass(frozen=True)
-class LabelMap:
-    """A validated label map (:func:`load_label_map`).
-
-    Attributes:
-        name: its name; source: where it was read from.
-        classes: ``{label key: class name or None (drop)}``; keys are token-normalised names or ints.
-        rooms: ``{room label key: room name}``.
-    """
-
-    name: str
-    source: str
-    classes: Mapping
-    rooms: Mapping
-
-    def object_class(self, label) -> str | None:
-        """The landmark class of ``label``: the mapped class, ``label`` itself if unlisted, or None (dropped)."""
-        mapped = self.classes.get(_key(label), label)
-        return None if mapped is None else str(mapped)
-
-    def room(self, label: str) -> str:
-        return str(self.rooms.get(_key(label), label))
-
-
-def load_label_map(labels: str | os.PathLike | Mapping | LabelMap = "hydra") -> LabelMap:
-    """Reads a label map: a name (``conf/labels/<name>.yaml``), a YAML path, or a mapping.
-
-    The file has ``classes`` (label -> class or null) and optionally ``name`` and ``rooms``
-    (room label -> room name); see ``conf/labels/hydra.yaml``.
-
-    Example:
-        >>> lm = load_label_map("hydra")
-        >>> lm.object_class("chest_of_drawers"), lm.object_class("wall"), lm.object_class("lamp")
-        ('drawers', None, 'lamp')
-    """
-    if isinstance(labels, LabelMap):
-        return labels
-    if isinstance(labels, Mapping):
-        data, source = labels, "<dict>"
-    else:
-        text = str(labels)
-        path = Path(text) if text.endswith((".yaml", ".yml")) or os.sep in text else LABELS_DIR / f"{text}.yaml"
-        if not path.is_file():
-            known = sorted(p.stem for p in LABELS_DIR.glob("*.yaml"))
-            raise KeysRLError(f"label map {text!r} not found (looked for {str(path)!r}). Fix: pass one of {known} "
-                              "or the path of a YAML file like conf/labels/hydra.yaml.")
-        source = str(path)
-        try:
-            data = yaml.safe_load(path.read_text(encoding="utf-8"))
-        except yaml.YAMLError as err:
-            raise KeysRLError(f"label map {source!r} is not valid YAML ({err}).") from None
-    if not isinstance(data, Mapping) or not isinstance(data.get("classes"), Mapping):
-        raise KeysRLError(f"label map {source!r} must be a mapping with a 'classes' mapping (label -> class or null); "
-                          "see conf/labels/hydra.yaml.")
-    unknown = sorted(set(data) - {"name", "classes", "rooms"})
-    if unknown:
-        raise KeysRLError(f"label map {source!r}: unknown entries {unknown}; allowed: name, classes, rooms.")
-    rooms = data.get("rooms") or {}
-    for section, table, nullable in (("classes", data["classes"], True), ("rooms", rooms, False)):
-        if not isinstance(table, Mapping):
-            raise KeysRLError(f"label map {source!r}: '{section}' must be a mapping, got {type(table).__name__}.")
-        for k, v in table.items():
-            if not ((v is None and nullable) or (isinstance(v, str) and v.strip())):
-                raise KeysRLError(f"label map {source!r}: {section}.{k} = {v!r}; expected a class name"
-                                  + (" or null (drop the label)." if nullable else "."))
-    return LabelMap(str(data.get("name", Path(source).stem)), source, {_key(k): v for k, v in data["classes"].items()},
-                    {_key(k): v for k, v in rooms.items()})
 
 
 def _load_graph(scene):
@@ -203,16 +127,64 @@ def _components(nodes: list, edges) -> int:
     return len({find(n) for n in nodes})
 
 
-def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", objects_layer: str = "OBJECTS",
-                     rooms_layer: str = "ROOMS", visibility_radius: float = 2.0) -> dict:
+def _label_map(G, labels, ontology: str | None) -> LabelMap:
+    """The label map of a conversion: ``labels``, or (None) the label space the file's metadata names
+    (``label_space``), else the ``hydra`` name table."""
+    if labels is None:
+        named = (G.metadata.get() or {}).get("label_space")
+        labels = named if isinstance(named, str) and named in label_spaces() else "hydra"
+    return load_label_map(labels, ontology)
+
+
+def _unnamed_label(node, label: int, source: str, lm_map: LabelMap) -> KeysRLError:
+    return KeysRLError(
+        f"object {node.id} of {source!r} has semantic label {label}, which the scene graph's labelspace does not "
+        f"name and label map {lm_map.source!r} does not list. Fix: name the label space the segmenter used "
+        f"(--labels NAME, labels=NAME; shipped: {', '.join(label_spaces())}), or add `{label}: <class>` "
+        f"(or `{label}: null` to drop it) to a label map's classes (--labels PATH).")
+
+
+def _objects(dsg, G, objects_layer: str, names: dict, lm_map: LabelMap, pos: dict, radius: float, source: str):
+    """``(landmarks, visibility, meta entries)`` of the objects layer (module docstring)."""
+    landmarks, vis, dropped, kept, derived = [], [], {}, set(), 0
+    objects = list(G.get_layer(objects_layer).nodes) if G.has_layer(objects_layer) else []
+    for node in objects:
+        label = names.get(node.attributes.semantic_label, node.attributes.semantic_label)
+        if isinstance(label, int) and not lm_map.knows(label):
+            raise _unnamed_label(node, label, source, lm_map)
+        cls = lm_map.object_class(label)
+        if isinstance(label, int) and label in lm_map.names:
+            label = lm_map.names[label]
+        if cls is None:
+            dropped[str(label)] = dropped.get(str(label), 0) + 1
+            continue
+        if label_key(label) not in lm_map.classes:
+            kept.add(cls)
+        oid, p = str(node.id), _position(node)
+        landmarks.append({"id": oid, "class": cls, "position": p})
+        seen = sorted({s for s in (*node.parents(), *node.children(), *node.siblings()) if s in pos})
+        if not seen:
+            derived += 1
+            dist = {s: math.dist(p, q) for s, q in pos.items()}
+            seen = [s for s, d in dist.items() if d <= radius] or [min(dist, key=dist.get)]
+        vis += [{"landmark": oid, "pose": str(dsg.NodeSymbol(s))} for s in seen]
+    return landmarks, vis, {"objects_without_place_edges": derived, "labels_kept_unmapped": sorted(kept),
+                            "labels_dropped": dict(sorted(dropped.items()))}
+
+
+def scene_graph_data(scene, labels=None, *, places_layer: str = "PLACES", objects_layer: str = "OBJECTS",
+                     rooms_layer: str = "ROOMS", visibility_radius: float = 2.0, ontology: str | None = None) -> dict:
     """The ``keys_rl.map`` mapping of a scene graph (the module docstring says what is carried over).
 
     Args:
         scene: a ``spark_dsg.DynamicSceneGraph`` or the path of a file it can load.
-        labels: the label map (:func:`load_label_map`).
+        labels: the label map (:func:`~keys_rl.world.maps.labels.load_label_map`: a label space such as
+            ``"uhumans2_apartment"``, a name table such as ``"hydra"``, a path or a mapping); None: the
+            label space the file's metadata names (``label_space``), else ``"hydra"``.
         places_layer, objects_layer, rooms_layer: the layer names to read.
         visibility_radius: metres; objects without an object–place edge are seen from the
             places this close (else from their nearest place).
+        ontology: the ontology's name, which picks a label space's table (default ``"paper"``).
 
     Returns:
         The map as a mapping (not yet validated: :func:`from_scene_graph` validates it).
@@ -220,8 +192,10 @@ def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", obj
     if not isinstance(visibility_radius, (int, float)) or isinstance(visibility_radius, bool) \
             or not visibility_radius >= 0 or math.isinf(visibility_radius):
         raise KeysRLError(f"visibility_radius {visibility_radius!r} is invalid: expected metres >= 0, e.g. 2.0.")
-    lm_map = load_label_map(labels)
+    if labels is not None:
+        load_label_map(labels, ontology)  # a bad label map fails before the file is read
     dsg, G, source = _load_graph(scene)
+    lm_map = _label_map(G, labels, ontology)
     places = _layer(G, places_layer, source)
     if places.num_nodes() == 0:
         raise KeysRLError(f"scene graph {source!r} has no nodes in layer {places_layer!r}, so the map would have no "
@@ -238,39 +212,17 @@ def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", obj
         poses.append(rec)
         pos[node.id.value] = rec["position"]
     edges = [{"source": str(dsg.NodeSymbol(e.source)), "target": str(dsg.NodeSymbol(e.target))} for e in places.edges]
-    names = _label_names(G, objects_layer)
-    landmarks, vis, dropped, kept, derived = [], [], {}, set(), 0
-    objects = list(G.get_layer(objects_layer).nodes) if G.has_layer(objects_layer) else []
-    for node in objects:
-        label = names.get(node.attributes.semantic_label, node.attributes.semantic_label)
-        if isinstance(label, int) and label not in lm_map.classes:
-            raise KeysRLError(f"object {node.id} of {source!r} has semantic label {label}, which the scene graph's "
-                              f"labelspace does not name and label map {lm_map.source!r} does not list. Fix: add "
-                              f"`{label}: <class>` (or `{label}: null` to drop it) to the label map's classes.")
-        cls = lm_map.object_class(label)
-        if cls is None:
-            dropped[str(label)] = dropped.get(str(label), 0) + 1
-            continue
-        if _key(label) not in lm_map.classes:
-            kept.add(cls)
-        oid, p = str(node.id), _position(node)
-        landmarks.append({"id": oid, "class": cls, "position": p})
-        seen = sorted({s for s in (*node.parents(), *node.children(), *node.siblings()) if s in pos})
-        if not seen:
-            derived += 1
-            dist = {s: math.dist(p, q) for s, q in pos.items()}
-            seen = [s for s, d in dist.items() if d <= visibility_radius] or [min(dist, key=dist.get)]
-        vis += [{"landmark": oid, "pose": str(dsg.NodeSymbol(s))} for s in seen]
+    landmarks, vis, counts = _objects(dsg, G, objects_layer, _label_names(G, objects_layer), lm_map, pos,
+                                      visibility_radius, source)
     meta = {"source": "spark_dsg scene graph", "file": source, "label_map": lm_map.source, "units": "m",
             "places_layer": places_layer, "place_components": _components(list(pos), places.edges),
-            "objects_without_place_edges": derived, "visibility_radius": visibility_radius,
-            "labels_kept_unmapped": sorted(kept), "labels_dropped": dict(sorted(dropped.items()))}
+            "visibility_radius": visibility_radius, **counts}
     name = Path(source).stem if source != "scene graph" else "scene graph"
     return {"format": FORMAT, "version": VERSION, "name": name, "meta": meta, "poses": poses, "landmarks": landmarks,
             "edges": edges, "visibility": vis}
 
 
-def from_scene_graph(scene, ontology: Ontology | str = "paper", vocab=None, *, labels="hydra",
+def from_scene_graph(scene, ontology: Ontology | str = "paper", vocab=None, *, labels=None,
                      places_layer: str = "PLACES", visibility_radius: float = 2.0,
                      allow_extra_classes: bool = True) -> SemanticMap:
     """A Hydra / Kimera scene graph as a validated :class:`SemanticMap` (see the module docstring).
@@ -284,6 +236,8 @@ def from_scene_graph(scene, ontology: Ontology | str = "paper", vocab=None, *, l
         KeysRLError: spark_dsg missing, an unreadable file, a missing layer, a bad label
             map; :class:`~keys_rl.world.MapFormatError` when the result breaks the format.
     """
-    data = scene_graph_data(scene, labels, places_layer=places_layer, visibility_radius=visibility_radius)
-    return parse_map(data, as_ontology(ontology), vocab, allow_extra_classes=allow_extra_classes,
+    onto = as_ontology(ontology)
+    data = scene_graph_data(scene, labels, places_layer=places_layer, visibility_radius=visibility_radius,
+                            ontology=onto.name)
+    return parse_map(data, onto, vocab, allow_extra_classes=allow_extra_classes,
                      source=data["meta"]["file"])
