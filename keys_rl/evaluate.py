@@ -17,7 +17,8 @@ Command line::
 policy checkpoint file. ``eval.path`` (default true) starts every episode at a random pose
 and adds the path metrics; ``eval.path=false`` turns them off. ``eval.map`` replaces the
 generated layouts by one map file (:mod:`keys_rl.world.maps`; every environment id of the
-set keeps its hidden spawn model ``P``, on that map). Landmark classes the ontology lacks
+set keeps its hidden spawn model ``P``, on that map; with path metrics on a pose graph in pieces, on its
+largest piece, with a note: :mod:`keys_rl.world.maps.pieces`). Landmark classes the ontology lacks
 (a ``lamp``) are kept as extra classes (``eval.allow_extra_classes``, default true; a note
 names them): never spawn sites, so the oracles score them 0, and a learned policy reads
 their word vectors from its checkpoint's vocabulary. The summary is printed and written
@@ -63,6 +64,7 @@ from keys_rl.nn import POLICY_NETS, EpisodeParamsCache, reads_history
 from keys_rl.runtime import configure_process
 from keys_rl.train_utils import VOLATILE
 from keys_rl.world import SemanticMap, as_ontology, load_map
+from keys_rl.world.maps.pieces import path_piece, piece_note
 
 __all__ = ["baseline_spec", "episode_cached", "evaluate", "evaluate_run", "extra_class_note", "load_policy_checkpoint", "main",
            "needs_privileged", "new_class_note", "resolve_policy"]
@@ -161,7 +163,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         The metrics dict, plus ``seed``, ``batch_size``, ``deterministic``, ``budget``,
         ``mask_visited`` and ``env_id`` (the training id of ``env_cfg``); with ``path`` or
         ``map`` also ``path``, ``start_pose`` and ``map`` (the map's source, or None); with ``map``
-        also ``extra_classes`` (the map's classes outside the ontology); for a learned policy that met
+        also ``extra_classes`` (the map's classes outside the ontology) and, where paths were measured on a
+        map in pieces, ``map_piece`` (the piece played: :mod:`keys_rl.world.maps.pieces`); for a learned policy that met
         classes its checkpoint did not know (embedded with its vocabulary) ``new_classes``.
     """
     # ------------------------------------------------------------------ build
@@ -184,6 +187,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         extra.update({"path": path, "start_pose": env.start_pose, "map": None if smap is None else smap.source})
     if smap is not None:
         extra["extra_classes"] = list(smap.extra_classes)
+        if "piece" in smap.meta:
+            extra["map_piece"] = smap.meta["piece"]
     if getattr(module, "new_classes", ()):
         extra["new_classes"] = list(module.new_classes)
     return summarize(results, env.ontology, policy_name or name, env_set, extra)
@@ -253,15 +258,19 @@ def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_
         start = env_cfg.get("start_pose") if hasattr(env_cfg, "get") else None
         path_kw = {"start_pose": "random" if start is None else start, "track_path": True}
     layouts, smap = None, None
+    env_cfg = _trained_history_settings(module, env_cfg)
     if map_ is not None:
         smap = _load_eval_map(map_, env_cfg["ontology"], allow_extra_classes)
+        if path or _measures_paths(env_cfg, module):  # path lengths need one piece of the pose graph
+            smap = path_piece(smap)
+            if piece_note(smap):
+                print(piece_note(smap), flush=True)
         layouts = smap.to_layout()
         if fresh_layouts:
             raise ConfigError("eval.fresh_layouts", fresh_layouts,
                               "null or false with eval.map (a map is one fixed layout)",
                               "drop eval.fresh_layouts or eval.map")
         fresh_layouts = False
-    env_cfg = _trained_history_settings(module, env_cfg)
     env = make_env(env_cfg, env_set, batch_size=min(batch_size, episodes), seed=seed, device=device,
                    privileged=needs_privileged(module), fresh_layouts=fresh_layouts, layouts=layouts, **path_kw,
                    history=True if reads_history(module) else None)
@@ -269,6 +278,14 @@ def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_
 
 
 HISTORY_ENV_KEYS = ("history_distance", "history_window")  # what a history policy was trained to observe
+
+
+def _measures_paths(env_cfg, module) -> bool:
+    """Whether the env of ``env_cfg`` measures paths without ``eval.path`` (a start pose, travel costs, or the
+    history's distance column: ``+experiment=travel``)."""
+    history = bool(env_cfg.get("history")) or reads_history(module)
+    return (env_cfg.get("start_pose") is not None or bool(env_cfg.get("travel_cost"))
+            or (history and bool(env_cfg.get("history_distance"))))
 
 
 def _trained_history_settings(module, env_cfg):

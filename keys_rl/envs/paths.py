@@ -177,6 +177,7 @@ def _check_connected(graph: SegmentDistances, row: TensorDict, env_id: int, m: i
             f"the layout of environment id {env_id} (row {m}) has {int(cut.sum())} of its "
             f"{int(pose.sum())} poses unreachable from pose node {first} (e.g. node "
             f"{int(cut.nonzero()[0, 0])}): path lengths need a connected pose graph. Fix: add the missing "
-            "pose–pose edges to the map, or turn path tracking off (start_pose=None, travel_cost=0, "
-            "track_path=False; eval.path=false for python -m keys_rl.evaluate)."
+            "pose–pose edges to the map, play on one piece (keys_rl.world.maps.pieces.path_piece(map), "
+            "as python -m keys_rl.evaluate does with eval.map), or turn path tracking off (start_pose=None, "
+            "travel_cost=0, track_path=False)."
         )
