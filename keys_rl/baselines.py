@@ -192,7 +192,9 @@ class OraclePriorPolicy(GreedyMaskedPolicy):
         checked = visible_from(visited, dst, src, emask)
         if len(self._log_moments) < cls.shape[-1] + 2:
             self._log_moments = prior_log_moments(cls.shape[-1] + 1, self.world.spawn_low, self.world.spawn_high)
-        score = prior_scores(src, dst, emask, cls, relevant, checked, self._log_moments)
+        known = lm & seen & (cls == target[:, None])  # known instances of the target (keys_rl.world.known)
+        score = prior_scores(src, dst, emask, cls, relevant, checked, self._log_moments, known,
+                             self.world.instance_stays)
         return score.to(torch.float32).reshape(*batch, -1)
 
     def _landmark_edges(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

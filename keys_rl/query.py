@@ -47,7 +47,7 @@ Example:
     >>> m = load_map("examples/apartment.json", "paper")
     >>> best = rank(m, "keys", "oracle", top=3)
     >>> [r["rank"] for r in best], sorted(best[0])
-    ([1, 2, 3], ['index', 'landmarks', 'pose', 'probability', 'rank', 'room'])
+    ([1, 2, 3], ['index', 'known_instance', 'landmarks', 'pose', 'position', 'probability', 'rank', 'room'])
 """
 
 from __future__ import annotations
@@ -68,8 +68,9 @@ from keys_rl.cli import run_cli
 from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import policy_net
 from keys_rl.query_plot import format_ranking, plot_file, plot_query
-from keys_rl.world import (Ontology, SemanticMap, as_ontology, format_plausibility, load_map, map_oracle_scores,
-                           plausibility)
+from keys_rl.world import (Ontology, SemanticMap, WorldConfig, as_ontology, format_plausibility, load_map,
+                           map_oracle_scores, plausibility)
+from keys_rl.world.known import check_stays, known_instance_scores, known_poses, position_of
 
 __all__ = ["DEFAULT_CHECKPOINT", "QueryResult", "format_ranking", "main", "plausibility_of", "query", "rank"]
 
@@ -83,6 +84,10 @@ MEANING = {
     "oracle_paper": "largest spawn probability of {target} at one landmark seen (hidden model of environment {env_id})",
     "random": "uniform over the poses",
 }
+#: what the scores mean where the map holds a known instance of the target (by whether the policy is an oracle)
+KNOWN_MEANING = {False: "; first the poses that see a known instance of {target}: probability that it is still there "
+                        "(instance_stays={s}), the rest times the chance that every known instance moved",
+                 True: "; a known instance of {target} holds it with instance_stays={s}"}
 
 
 @dataclass
@@ -112,19 +117,31 @@ class QueryResult:
     logits: torch.Tensor | None = None
     env_id: int | None = None
     target_status: str = ""
+    known: torch.Tensor | None = None
+    instance_stays: float | None = None
 
     @property
     def meaning(self) -> str:
-        return MEANING[self.kind].format(target=self.target, env_id=self.env_id)
+        text = MEANING[self.kind].format(target=self.target, env_id=self.env_id)
+        if self.known is None or not bool(self.known.any()):
+            return text
+        return text + KNOWN_MEANING[self.kind in ("oracle", "oracle_paper")].format(target=self.target,
+                                                                                    s=self.instance_stays)
 
     def order(self) -> torch.Tensor:
-        """``[P]`` pose indices, best first (ties in map order)."""
-        return torch.sort(-self.probabilities.double(), stable=True).indices
+        """``[P]`` pose indices, best first (ties in map order); a learned or random policy's known-instance
+        poses (:func:`~keys_rl.world.known.known_instance_scores`) first."""
+        score = -self.probabilities.double()
+        if self.known is not None and self.kind in ("learned", "random"):
+            score = score - 2.0 * self.known.double()  # (probabilities are in [0, 1])
+        return torch.sort(score, stable=True).indices
 
     def ranking(self, top: int | None = None) -> list[dict]:
-        """The ranked poses: ``rank``, ``pose`` (id from the file), ``index``, ``probability``,
-        ``room``, ``landmarks`` (``[{"id", "class"}]`` seen from the pose) and, for a learned
-        policy, ``logit``."""
+        """The ranked poses (the rows of ``query --json``'s stable schema, docs/real_maps.md): ``rank``,
+        ``pose`` (id from the file), ``index``, ``position`` (the pose's coordinates, or None),
+        ``probability``, ``known_instance`` (the pose sees a landmark of the target's class),
+        ``room``, ``landmarks`` (``[{"id", "class", "position", "known_instance"}]`` seen from the
+        pose) and, for a learned policy, ``logit``."""
         m = self.map
         seen: list[list[int]] = [[] for _ in range(m.num_poses)]
         for j, i in m.visibility.t().tolist():
@@ -132,15 +149,20 @@ class QueryResult:
         order = self.order().tolist()
         if top is not None:
             order = order[:top]
+        known_lm = [c == self.target for c in m.landmark_classes]
         out = []
         for r, i in enumerate(order, start=1):
             row = {
                 "rank": r,
                 "pose": m.pose_ids[i],
                 "index": i,
+                "position": position_of(m.pose_positions, i),
                 "probability": float(self.probabilities[i]),
+                "known_instance": bool(self.known[i]) if self.known is not None else False,
                 "room": m.pose_rooms[i] if m.pose_rooms else None,
-                "landmarks": [{"id": m.landmark_ids[j], "class": m.landmark_classes[j]} for j in seen[i]],
+                "landmarks": [{"id": m.landmark_ids[j], "class": m.landmark_classes[j],
+                               "position": position_of(m.landmark_positions, j), "known_instance": known_lm[j]}
+                              for j in seen[i]],
             }
             if self.logits is not None:
                 row["logit"] = float(self.logits[i])
@@ -191,7 +213,8 @@ def _target_status(onto: Ontology, name: str, cid: int) -> str:
     return "ontology class" if cid < len(onto.classes) else "new word"
 
 
-def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=None) -> QueryResult:
+def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=None,
+          instance_stays: float | None = None) -> QueryResult:
     """Scores every pose of ``map`` for ``target`` under ``policy`` (see the module docstring).
 
     Args:
@@ -206,6 +229,9 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         vocab: vocabulary config for an actor without checkpoint metadata (default: bundled); for a
             checkpoint, fields that replace its stored ones, e.g. ``{"path": FILE}`` when its vector
             file moved (only classes new to the policy need the file).
+        instance_stays: the probability that a landmark of the target's class (a known instance)
+            still holds it (default ``WorldConfig.instance_stays``, 0.8): the oracles' posterior
+            includes it, a learned or random policy ranks its poses first (:func:`~keys_rl.world.known.known_instance_scores`).
 
     Returns:
         A :class:`QueryResult`.
@@ -216,6 +242,7 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
     """
     if not isinstance(target, str) or not target.strip():
         raise KeysRLError(f"target {target!r} is invalid: expected a word such as 'keys'.")
+    stays = check_stays(WorldConfig.instance_stays if instance_stays is None else instance_stays)
     kind = policy if isinstance(policy, str) and policy in BASELINES else "learned"
     if kind == "learned" and isinstance(policy, (str, Path)) and not Path(policy).expanduser().is_file():
         text = str(policy)
@@ -247,10 +274,13 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         probs = torch.softmax(logits, 0)
     elif kind == "random":
         probs = torch.full((P,), 1.0 / P)
-    else:
-        probs = map_oracle_scores(extended, onto, cid, name, kind, env_id)
+    known, count = known_poses(extended, cid)
+    if kind in ("oracle", "oracle_paper"):
+        probs = map_oracle_scores(extended, onto, cid, name, kind, env_id, stays)
+    elif count:
+        probs = known_instance_scores(probs, extended, cid, stays)
     return QueryResult(extended, name, cid, kind, description, probs, logits,
-                       env_id if kind in ("oracle", "oracle_paper") else None, status)
+                       env_id if kind in ("oracle", "oracle_paper") else None, status, known, float(stays))
 
 
 def _load(map_, onto: Ontology, vocab) -> SemanticMap:
@@ -299,6 +329,18 @@ def plausibility_of(map, policy=DEFAULT_CHECKPOINT, *, env_id: int = 0, ontology
     return plausibility(smap, onto, lambda t: query(smap, t, policy, env_id=env_id, ontology=onto, vocab=vocab).order())
 
 
+JSON_SCHEMA = "keys_rl.query/1"
+
+
+def json_answer(result: QueryResult, rows: list[dict], map_path) -> dict:
+    """``query --json``'s object (schema :data:`JSON_SCHEMA`, docs/real_maps.md): ``schema``, ``map``, ``target``, ``target_status``, ``policy``, ``meaning``,
+    ``instance_stays``, ``known_instance`` (the map holds one) and ``poses`` (:meth:`QueryResult.ranking`)."""
+    known = result.known is not None and bool(result.known.any())
+    return {"schema": JSON_SCHEMA, "map": str(map_path), "target": result.target, "target_status": result.target_status,
+            "policy": result.policy, "meaning": result.meaning, "instance_stays": result.instance_stays,
+            "known_instance": known, "poses": rows}
+
+
 # ----------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
     """``python -m keys_rl.query --map FILE --target WORD (--checkpoint FILE | --policy NAME) ...``."""
@@ -321,7 +363,10 @@ def main(argv=None) -> int:
     parser.add_argument("--vectors", metavar="FILE", default=None,
                         help="the word-vector file the checkpoint was trained with, if it moved (default: the path "
                              "stored in the checkpoint; only words new to the policy need it)")
-    parser.add_argument("--json", action="store_true", help="print the ranking as JSON")
+    parser.add_argument("--instance-stays", type=float, default=None, metavar="P",
+                        help="probability that a known instance (a landmark of the target's class) is still there "
+                             f"(default {WorldConfig.instance_stays})")
+    parser.add_argument("--json", action="store_true", help="print the answer as JSON (schema: docs/real_maps.md)")
     args = parser.parse_args(argv)
     if args.top < 0 or (args.target is None) != args.all_targets:
         parser.error(f"argument --top: expected a number >= 0, got {args.top}" if args.top < 0 else
@@ -336,11 +381,11 @@ def main(argv=None) -> int:
             report = plausibility_of(args.map, policy, env_id=args.env_id, ontology=args.ontology, vocab=vocab)
             print(json.dumps(report, indent=2) if args.json else format_plausibility(report, f"{args.map}: {policy}"))
             return 0
-        result = query(args.map, args.target, policy, env_id=args.env_id, ontology=args.ontology, vocab=vocab)
+        result = query(args.map, args.target, policy, env_id=args.env_id, ontology=args.ontology, vocab=vocab,
+                       instance_stays=args.instance_stays)
         rows = result.ranking(args.top or None)
         if args.json:
-            print(json.dumps({"map": str(args.map), "target": result.target, "target_status": result.target_status,
-                              "policy": result.policy, "meaning": result.meaning, "poses": rows}, indent=2))
+            print(json.dumps(json_answer(result, rows, args.map), indent=2))
         else:
             print(format_ranking(result, rows))
         if plot is not None:

@@ -263,7 +263,8 @@ def _legend(fig, marked: int) -> None:
 
 
 def _landmark_text(lms: list[dict]) -> str:
-    parts = [str(l["class"]) if str(l["id"]) == str(l["class"]) else f"{l['id']} ({l['class']})" for l in lms]
+    parts = [(str(l["class"]) if str(l["id"]) == str(l["class"]) else f"{l['id']} ({l['class']})")
+             + (" [known instance]" if l.get("known_instance") else "") for l in lms]
     return ", ".join(parts) or "-"
 
 

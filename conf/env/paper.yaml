@@ -29,3 +29,6 @@ world:
   edges_per_landmark: 4
   spawn_low: 0.1
   spawn_high: 0.9
+  instance_stays: 0.8  # a landmark of the target's own class (a known instance: a real map's cup) still holds it with
+                       # this probability (assumed; 0: no evidence). The paper's world has none (keys_rl/world/spawn.py)
+  sightings: 0         # stale sightings per generated map: landmarks of a training target class (keys_rl/world/sightings.py)

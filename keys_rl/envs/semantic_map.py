@@ -167,8 +167,8 @@ class SemanticMapEnv(EnvBase):
         self._layouts.update(landmark_edges(self._layouts, None if not fresh_layouts else self._lm_capacity))
         self._models = models.to(self.device)
         self._target_ids = self.ontology.target_ids(targets).to(self.device)
-        self._spawner = SpawnSampler(self._models, self._target_ids, targets,
-                                     None if self.fresh_layouts else self._layouts, self.world.num_poses)
+        self._spawner = SpawnSampler(self._models, self._target_ids, targets, None if self.fresh_layouts else
+                                     self._layouts, self.world.num_poses, self.world.instance_stays)
         self._episodes = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self._id_table = torch.tensor(self.env_ids, dtype=torch.long, device=self.device)
         self._row_bank = torch.zeros(batch_size, dtype=torch.long, device=self.device)

@@ -46,6 +46,7 @@ from tensordict import TensorDict
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError, check_int
 from keys_rl.world.ontology import Ontology
+from keys_rl.world.sightings import add_sightings
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,12 @@ class WorldConfig:
         edges_per_landmark: edge slots reserved per landmark (mean use is about 2);
             a map that needs more is an error that says to raise it.
         spawn_low, spawn_high: range of the hidden spawn probabilities (0.1, 0.9).
+        instance_stays: probability that an object of the target class already in the map (a
+            landmark of that class: a *known instance*, :mod:`keys_rl.world.spawn`) still holds
+            one (0.8, assumed; 0: such a sighting is no evidence). The paper's world has none.
+        sightings: stale sightings added to every generated map (0, the paper's world):
+            landmarks of a training target class seen where a furniture landmark that allows
+            it is seen (:mod:`keys_rl.world.sightings`).
     """
 
     num_poses: int = 1000
@@ -73,6 +80,8 @@ class WorldConfig:
     edges_per_landmark: int = 4
     spawn_low: float = 0.1
     spawn_high: float = 0.9
+    instance_stays: float = 0.8
+    sightings: int = 0
 
     def __post_init__(self):
         f = "env.world."
@@ -83,7 +92,8 @@ class WorldConfig:
                 f + "landmarks_min", self.landmarks_min, f"<= {f}landmarks_max ({self.landmarks_max})",
                 "swap the two values so that the range reads low..high",
             )
-        for name in ("room_stay_prob", "visibility_prob", "spawn_low", "spawn_high"):
+        check_int(self.sightings, f + "sightings", minimum=0, fix=f"set {f}sightings=<int >= 0>")
+        for name in ("room_stay_prob", "visibility_prob", "spawn_low", "spawn_high", "instance_stays"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1.0 or math.isnan(v):
                 raise ConfigError(f + name, v, "a probability in [0, 1]", f"set {f}{name}=<value in [0, 1]>")
@@ -107,11 +117,12 @@ class WorldConfig:
 
     @property
     def num_nodes(self) -> int:
-        return self.num_poses + self.landmarks_max
+        return self.num_poses + self.landmarks_max + self.sightings
 
     @property
     def num_edges(self) -> int:
-        return self.num_poses - 1 + self.landmarks_max * min(self.edges_per_landmark, self.max_visibility)
+        return self.num_poses - 1 + (self.landmarks_max + self.sightings) * min(self.edges_per_landmark,
+                                                                               self.max_visibility)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -181,7 +192,7 @@ def generate_layouts(
     lm_edge_mask = valid[..., None] & (v <= extra[..., None])
     # pack the (landmark, pose) edges into cfg.num_edges - (P - 1) slots
     lm_edge_mask = lm_edge_mask.reshape(n, -1)
-    cap = cfg.num_edges - (P - 1)
+    cap = L * min(cfg.edges_per_landmark, V)  # (cfg.num_edges - (P - 1), less the sightings' slots)
     used = lm_edge_mask.sum(1)
     if int(used.max()) > cap:
         raise ConfigError(
@@ -205,7 +216,7 @@ def generate_layouts(
     node_mask = torch.cat([torch.ones(n, P, dtype=torch.bool, device=dev), valid], 1)
     pose_mask = torch.zeros_like(node_mask)
     pose_mask[:, :P] = True
-    return TensorDict(
+    layouts = TensorDict(
         {
             K.NODE_CLASS: node_class,
             K.NODE_MASK: node_mask,
@@ -217,6 +228,7 @@ def generate_layouts(
         batch_size=[n],
         device=dev,
     )
+    return add_sightings(layouts, cfg.sightings, min(cfg.edges_per_landmark, V), ontology, generator)
 
 
 def sample_spawn_model(cfg: WorldConfig, ontology: Ontology, generator: torch.Generator) -> torch.Tensor:

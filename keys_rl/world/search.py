@@ -89,7 +89,7 @@ def prior_log_moments(max_count: int, low: float, high: float) -> Tensor:
 
 
 def prior_scores(lm_src: Tensor, lm_dst: Tensor, lm_edge_mask: Tensor, node_class: Tensor, relevant: Tensor,
-                 checked: Tensor, log_moments: Tensor) -> Tensor:
+                 checked: Tensor, log_moments: Tensor, known: Tensor | None = None, instance_stays: float = 0.0) -> Tensor:
     """The prior searcher's exact posterior that each pose sees an instance (module docstring).
 
     Args:
@@ -99,6 +99,9 @@ def prior_scores(lm_src: Tensor, lm_dst: Tensor, lm_edge_mask: Tensor, node_clas
         relevant: ``[n, N]`` bool, the landmarks that may hold the target (allowed class, seen from a pose).
         checked: ``[n, N]`` bool, the landmarks seen from a visited pose (known empty).
         log_moments: :func:`prior_log_moments` up to at least ``N``.
+        known: ``[n, N]`` bool, the known instances seen from a pose (landmarks of the target's class),
+            each holding it with the known probability ``instance_stays``: a factor
+            :math:`1 - s` per unchecked one in :math:`A` (no unknown :math:`\\theta`).
 
     Returns:
         ``[n, N]`` float64 in ``[0, 1]``: 0 on landmarks and on poses that see nothing unchecked.
@@ -124,7 +127,19 @@ def prior_scores(lm_src: Tensor, lm_dst: Tensor, lm_edge_mask: Tensor, node_clas
     v = (m + rank).clamp_max(len(lm) - 2)
     step = torch.where(o.bool(), lm[v + 1] - lm[v], 0.0)
     log_s = torch.zeros(n, N, dtype=torch.float64, device=cls.device).scatter_add(1, lm_dst.gather(1, order), step)
+    if known is not None and instance_stays > 0 and bool(known.any()):
+        log_r, log_s = _with_known(log_r, log_s, lm_src, lm_dst, lm_edge_mask, known & ~checked, instance_stays)
     return (0.0 - torch.expm1(log_s)) / (0.0 - torch.expm1(log_r)).clamp_min(_TINY)[:, None]
+
+
+def _with_known(log_r: Tensor, log_s: Tensor, lm_src: Tensor, lm_dst: Tensor, lm_edge_mask: Tensor, open_known: Tensor,
+                stays: float) -> tuple[Tensor, Tensor]:
+    """:func:`prior_scores`' ``log R`` and ``log S_i`` with the factor :math:`(1 - s)^k` of ``k`` open known instances."""
+    log_miss = torch.log1p(torch.tensor(-stays, dtype=torch.float64, device=log_r.device))  # -inf for s = 1
+    count = open_known.sum(-1).double()
+    per_pose = torch.zeros_like(log_s).scatter_add(1, lm_dst, (lm_edge_mask & open_known.gather(1, lm_src)).double())
+    times = lambda k: torch.where(k > 0, k * log_miss, 0.0)  # noqa: E731 (0 * -inf would be nan)
+    return log_r + times(count), log_s + times(per_pose)
 
 
 def blind_weights(presence: Tensor) -> Tensor:

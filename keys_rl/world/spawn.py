@@ -8,8 +8,11 @@ class of landmark :math:`l` and :math:`\mathcal{N}(i)` the landmarks seen from p
 :math:`i`:
 
 * landmark :math:`l` holds :math:`t` with probability :math:`p_l = P(t \mid c_l)`, poses
-  hold nothing (:func:`landmark_probs`); so do landmarks of a map's *extra* classes (outside
-  the ontology, :mod:`keys_rl.world.maps`: ``P`` has no row for them) and, on fixed
+  hold nothing (:func:`landmark_probs`); a landmark of class :math:`t` itself (a *known
+  instance*: a real map's cup, a stale sighting of :mod:`keys_rl.world.sightings`) holds
+  it with :math:`p_l = s`, ``WorldConfig.instance_stays`` (the paper's world has none);
+  landmarks of a map's *extra* classes (outside the ontology, :mod:`keys_rl.world.maps`:
+  ``P`` has no row for them) hold nothing, and so do, on fixed
   layouts, landmarks that no pose sees (an object there could never be found, so an
   episode whose only instances sat there would be unsolvable: :class:`SpawnSampler`);
 * the map holds at least one instance of :math:`t` with probability
@@ -57,22 +60,30 @@ from keys_rl.world.visibility import visible_from
 __all__ = ["SpawnSampler", "draw_until_any", "landmark_probs", "oracle_paper", "oracle_prob", "presence_probs", "map_oracle_scores"]
 
 
-def landmark_probs(node_class: Tensor, pose_mask: Tensor, models: Tensor, targets: Tensor) -> Tensor:
+def landmark_probs(node_class: Tensor, pose_mask: Tensor, models: Tensor, targets: Tensor,
+                   instance_stays: float = 0.0) -> Tensor:
     """``P(target | class of node)`` of every target on every node: ``p_l`` on landmarks, 0 on poses.
 
     Class ids beyond the models' ``C`` classes (a map's extra classes) are never spawn sites: 0.
+    A landmark of the target's own class (a known instance) holds it with ``instance_stays``.
 
     Args:
         node_class: ``[n, N]`` class ids of the nodes.
         pose_mask: ``[n, N]`` bool, the pose nodes.
         models: ``[n, C, C]`` hidden spawn models of the rows.
         targets: ``[T]`` class ids of the target set.
+        instance_stays: the probability that a known instance still holds its target
+            (``WorldConfig.instance_stays``; 0: no evidence, as ``P(t | t) = 0``).
 
     Returns:
         ``[n, T, N]`` float.
     """
     cls = torch.where(pose_mask | (node_class >= models.shape[-1]), 0, node_class)  # class 0 never holds a target
-    return models[:, targets].gather(2, cls[:, None].expand(-1, len(targets), -1))
+    prob = models[:, targets].gather(2, cls[:, None].expand(-1, len(targets), -1))
+    if instance_stays:
+        known = (node_class[:, None, :] == targets[:, None]) & ~pose_mask[:, None, :]
+        prob = prob.masked_fill(known, instance_stays)
+    return prob
 
 
 def presence_probs(prob: Tensor) -> Tensor:
@@ -158,6 +169,8 @@ class SpawnSampler:
             nothing, and each layout is checked to hold some target.
         first_landmark: with fresh layouts, the slot of their first landmark (the
             generator's layouts hold their poses in slots ``[0, num_poses)``).
+        instance_stays: the probability that a known instance (a landmark of the target's
+            class) still holds the target (:func:`landmark_probs`).
 
     Raises:
         KeysRLError: a fixed layout has no visibility link at all, or it (or, at a draw, a
@@ -165,8 +178,9 @@ class SpawnSampler:
     """
 
     def __init__(self, models: Tensor, targets: Tensor, target_set: str, layouts: TensorDictBase | None = None,
-                 first_landmark: int = 0):
+                 first_landmark: int = 0, instance_stays: float = 0.0):
         self.models, self.targets, self.target_set = models, targets, target_set
+        self.instance_stays = float(instance_stays)
         self.fixed, self.first_landmark = layouts is not None, first_landmark
         if self.fixed:
             seen = _seen_landmarks(layouts)
@@ -175,7 +189,8 @@ class SpawnSampler:
                     f"{int((~rows_any(seen)).sum())} of the {len(seen)} fixed layouts have no visibility link: no pose "
                     "sees any landmark, so no target could ever be found. Fix: give the map 'visibility' records "
                     "({\"landmark\": ..., \"pose\": ...}: which poses see which furniture).")
-            lm_prob = landmark_probs(layouts[K.NODE_CLASS], layouts[K.POSE_MASK], models, targets) * seen[:, None]
+            lm_prob = landmark_probs(layouts[K.NODE_CLASS], layouts[K.POSE_MASK], models, targets,
+                                     self.instance_stays) * seen[:, None]
             self._bank_probs = (lm_prob, presence_probs(lm_prob))
             if not (self._bank_probs[1] > 0).any(-1).all():  # checked once here, not at every draw
                 raise self.no_target_error("target class")
@@ -199,7 +214,7 @@ class SpawnSampler:
         if not self.fixed:  # fresh generator layouts: landmarks live in slots [first_landmark, N)
             P = self.first_landmark
             lm_prob = landmark_probs(layouts[K.NODE_CLASS][:, P:], layouts[K.POSE_MASK][:, P:], self.models[bank],
-                                     self.targets)  # [n, T, L]
+                                     self.targets, self.instance_stays)  # [n, T, L]
             p_present = presence_probs(lm_prob)  # [n, T]
             if not (p_present > 0).any(-1).all():
                 raise self.no_target_error("target class")
@@ -225,7 +240,8 @@ class SpawnSampler:
         :meth:`draw` spawns them (0 on landmarks no pose sees of fixed layouts), and its presence probability."""
         if self.fixed:
             return self._bank_probs[0][bank], self._bank_probs[1][bank]
-        prob = landmark_probs(layouts[K.NODE_CLASS], layouts[K.POSE_MASK], self.models[bank], self.targets)
+        prob = landmark_probs(layouts[K.NODE_CLASS], layouts[K.POSE_MASK], self.models[bank], self.targets,
+                              self.instance_stays)
         return prob, presence_probs(prob)
 
     def no_target_error(self, what: str) -> KeysRLError:
@@ -237,12 +253,14 @@ class SpawnSampler:
         )
 
 
-def map_oracle_scores(m: SemanticMap, onto: Ontology, cid: int, name: str, kind: str, env_id) -> torch.Tensor:
+def map_oracle_scores(m: SemanticMap, onto: Ontology, cid: int, name: str, kind: str, env_id,
+                      instance_stays: float = WorldConfig.instance_stays) -> torch.Tensor:
     """``[P]`` scores of a map's poses for target class ``cid`` (``name``) under environment ``env_id``'s hidden model.
 
     ``kind``: ``"oracle"`` (:func:`oracle_prob`, the exact probability that the pose sees an
     instance) or ``"oracle_paper"`` (:func:`oracle_paper`). Classes outside the ontology are
-    never spawn sites. Refuses a target the ontology gives no spawn rules.
+    never spawn sites; a landmark of class ``cid`` (a known instance) holds it with
+    ``instance_stays``. Refuses a target the ontology gives no spawn rules.
     """
     targets = [*onto.targets, *onto.unseen_targets]
     if name not in targets:
@@ -255,7 +273,8 @@ def map_oracle_scores(m: SemanticMap, onto: Ontology, cid: int, name: str, kind:
     check_int(env_id, "env id", minimum=0, expected="a non-negative integer", fix="e.g. --env-id 0")
     _, models = environment(env_id, WorldConfig(), onto)
     cls = m.landmark_class_ids[None]  # extra classes: never spawn sites (landmark_probs)
-    p_lm = landmark_probs(cls, torch.zeros_like(cls, dtype=torch.bool), models, torch.tensor([cid]))[0, 0]
+    p_lm = landmark_probs(cls, torch.zeros_like(cls, dtype=torch.bool), models, torch.tensor([cid]),
+                          instance_stays)[0, 0]
     lm, pose = m.visibility
     p = p_lm[lm]
     if kind == "oracle":
