@@ -149,7 +149,7 @@ class QueryResult:
         order = self.order().tolist()
         if top is not None:
             order = order[:top]
-        known_lm = [c == self.target for c in m.landmark_classes]
+        known_lm = (m.landmark_class_ids == self.target_id).tolist()
         out = []
         for r, i in enumerate(order, start=1):
             row = {

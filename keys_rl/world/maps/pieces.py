@@ -4,8 +4,9 @@ A real places graph often falls apart (Hydra's uHumans2 apartment: 181 + 4 place
 and evaluation without path metrics use the whole map; a path length between two pieces is
 infinite, so every episode that measures paths (``eval.path=true``, ``+experiment=travel``:
 a start pose, travel costs, the history's distance column) plays on **one** piece:
-:func:`path_piece` keeps the **largest** (the most poses; a tie goes to the piece that holds
-the earliest pose of the file), with its edges, the landmarks its poses see and their
+:func:`path_piece` keeps the **largest** of the pieces whose poses see some landmark (the
+most poses; a tie goes to the piece that holds the earliest pose of the file; the largest
+of all where no piece sees one), with its edges, the landmarks its poses see and their
 visibility links. The robot starts there and the targets spawn there, since no other pose
 can be reached from it.
 
@@ -23,6 +24,9 @@ Example:
     >>> one = path_piece(m)
     >>> one.pose_ids, one.landmark_classes, one.meta["piece"]["sizes"]
     (('c', 'd', 'e'), ('sofa',), [3, 2])
+    >>> import dataclasses
+    >>> path_piece(dataclasses.replace(m, visibility=m.visibility[:, :1])).pose_ids  # only 'a' sees a landmark
+    ('a', 'b')
 """
 
 from __future__ import annotations
@@ -53,14 +57,15 @@ def pose_pieces(m: SemanticMap) -> list[list[int]]:
 
 
 def path_piece(m: SemanticMap) -> SemanticMap:
-    """``m`` itself on one piece; else its largest piece as a map (module docstring), with ``meta["piece"]``
+    """``m`` itself on one piece; else the piece that paths play on as a map (module docstring), with ``meta["piece"]``
     = ``{"poses", "of_poses", "pieces", "sizes", "landmarks", "of_landmarks"}``."""
     pieces = pose_pieces(m)
     if len(pieces) <= 1:
         return m
-    keep = sorted(pieces[0])
-    new_pose = {p: k for k, p in enumerate(keep)}
     lm, pose = m.visibility
+    seeing = set(pose.tolist())
+    keep = sorted(next((p for p in pieces if seeing.intersection(p)), pieces[0]))
+    new_pose = {p: k for k, p in enumerate(keep)}
     vis_keep = [e for e, p in enumerate(pose.tolist()) if p in new_pose]
     landmarks = sorted({int(lm[e]) for e in vis_keep})
     new_lm = {j: k for k, j in enumerate(landmarks)}
@@ -86,6 +91,7 @@ def piece_note(m: SemanticMap) -> str | None:
     if not info:
         return None
     return (f"note: the pose graph of map {m.source!r} has {info['pieces']} pieces ({info['sizes']} poses); path "
-            f"lengths need one, so the episodes start and their targets spawn in the largest: {info['poses']} of "
+            f"lengths need one, so the episodes start and their targets spawn in the largest that sees a landmark: "
+            f"{info['poses']} of "
             f"{info['of_poses']} poses, {info['landmarks']} of {info['of_landmarks']} landmarks "
             "(an evaluation that measures no paths plays the whole map).")
