@@ -103,6 +103,23 @@ def test_shipped_label_spaces_follow_the_stated_rule():
     assert table == {"furniture": (None, "table"), "zqxwv": (None, "no word vector"), "vase": ("vase", "own word")}
 
 
+def test_the_build_script_reads_a_hydra_checkout(tmp_path):
+    spec = importlib.util.spec_from_file_location("hydra_label_spaces", ROOT / "scripts" / "hydra_label_spaces.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    spaces = tmp_path / "config" / "label_spaces"
+    spaces.mkdir(parents=True)
+    (spaces / "tiny_label_space.yaml").write_text(
+        "total_semantic_labels: 3\nlabel_names:\n  - {label: 0, name: wall}\n  - {label: 1, name: couch}\n"
+        "  - {label: 2, name: Books}\n")
+    found, where = script.read_hydra(tmp_path, git=False)
+    assert found == {"tiny": {0: "wall", 1: "couch", 2: "Books"}} and where == str(tmp_path)
+    text = script.render("tiny", found["tiny"], {"paper": "hydra"}, where)
+    (tmp_path / "tiny.yaml").write_text(text)
+    lm = load_label_map(str(tmp_path / "tiny.yaml"))
+    assert [lm.object_class(i) for i in range(3)] == [None, "sofa", "book"]
+
+
 def test_a_second_ontology_table_is_data():
     space = {"names": {1: "couch", 2: "pillow"},
              "ontologies": {"paper": {"classes": {"couch": "sofa"}}, "mine": {"classes": {"couch": "settee"}}}}
