@@ -123,7 +123,7 @@ class QueryResult:
     @property
     def meaning(self) -> str:
         text = MEANING[self.kind].format(target=self.target, env_id=self.env_id)
-        if self.known is None or not bool(self.known.any()):
+        if self.known is None or not bool(self.known.any()) or not self.instance_stays:
             return text
         return text + KNOWN_MEANING[self.kind in ("oracle", "oracle_paper")].format(target=self.target,
                                                                                     s=self.instance_stays)
@@ -132,7 +132,7 @@ class QueryResult:
         """``[P]`` pose indices, best first (ties in map order); a learned or random policy's known-instance
         poses (:func:`~keys_rl.world.known.known_instance_scores`) first."""
         score = -self.probabilities.double()
-        if self.known is not None and self.kind in ("learned", "random"):
+        if self.known is not None and self.kind in ("learned", "random") and (self.instance_stays or 0.0) > 0:
             score = score - 2.0 * self.known.double()  # (probabilities are in [0, 1])
         return torch.sort(score, stable=True).indices
 

@@ -173,7 +173,9 @@ def test_query_ranks_the_pose_that_sees_a_known_instance_first(bedroom):
         assert first["pose"] == "p(8)" and first["known_instance"], policy
         assert first["probability"] == pytest.approx(0.8, abs=1e-6) or policy == "oracle"
         assert first["probability"] >= 0.8 - 1e-6
-    assert query(str(bedroom), "pillow", "oracle", instance_stays=0.0).ranking(1)[0]["pose"] != "p(8)"
+    for policy in ("oracle", "keys_rl/data/generalist.pt"):  # no evidence: the ranking as without the pillow
+        assert query(str(bedroom), "pillow", str(ROOT / policy) if policy.endswith(".pt") else policy,
+                     instance_stays=0.0).ranking(1)[0]["pose"] != "p(8)"
     with pytest.raises(KeysRLError, match="instance_stays 1.5 is invalid"):
         query(str(bedroom), "pillow", "oracle", instance_stays=1.5)
 
