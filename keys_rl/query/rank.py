@@ -47,7 +47,7 @@ Example:
     >>> m = load_map("examples/apartment.json", "paper")
     >>> best = rank(m, "keys", "oracle", top=3)
     >>> [r["rank"] for r in best], sorted(best[0])
-    ([1, 2, 3], ['index', 'landmarks', 'pose', 'probability', 'rank', 'room'])
+    ([1, 2, 3], ['index', 'known_instance', 'landmarks', 'pose', 'position', 'probability', 'rank', 'room'])
 """
 
 from __future__ import annotations
@@ -68,8 +68,9 @@ from keys_rl.errors import KeysRLError, check_int
 from keys_rl.nn import policy_net
 from keys_rl.query.plot import format_ranking, plot_file, plot_query
 from keys_rl.query.result import QueryResult
-from keys_rl.world import (Ontology, SemanticMap, as_ontology, format_plausibility, load_map, map_oracle_scores,
-                           plausibility)
+from keys_rl.world import (Ontology, SemanticMap, WorldConfig, as_ontology, format_plausibility, load_map,
+                           map_oracle_scores, plausibility)
+from keys_rl.world.known import check_stays, known_instance_scores, known_poses
 
 __all__ = ["DEFAULT_CHECKPOINT", "QueryResult", "format_ranking", "main", "plausibility_of", "query", "rank"]
 
@@ -119,7 +120,8 @@ def _target_status(onto: Ontology, name: str, cid: int) -> str:
     return "ontology class" if cid < len(onto.classes) else "new word"
 
 
-def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=None) -> QueryResult:
+def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=None,
+          instance_stays: float | None = None) -> QueryResult:
     """Scores every pose of ``map`` for ``target`` under ``policy`` (see the module docstring).
 
     Args:
@@ -134,6 +136,9 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         vocab: vocabulary config for an actor without checkpoint metadata (default: bundled); for a
             checkpoint, fields that replace its stored ones, e.g. ``{"path": FILE}`` when its vector
             file moved (only classes new to the policy need the file).
+        instance_stays: the probability that a landmark of the target's class (a known instance)
+            still holds it (default ``WorldConfig.instance_stays``, 0.8): the oracles' posterior
+            includes it, a learned or random policy ranks its poses first (:func:`~keys_rl.world.known.known_instance_scores`).
 
     Returns:
         A :class:`QueryResult`.
@@ -144,6 +149,7 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
     """
     if not isinstance(target, str) or not target.strip():
         raise KeysRLError(f"target {target!r} is invalid: expected a word such as 'keys'.")
+    stays = check_stays(WorldConfig.instance_stays if instance_stays is None else instance_stays)
     kind = policy if isinstance(policy, str) and policy in BASELINES else "learned"
     if kind == "learned" and isinstance(policy, (str, Path)) and not Path(policy).expanduser().is_file():
         text = str(policy)
@@ -175,10 +181,13 @@ def query(map, target: str, policy, *, env_id: int = 0, ontology=None, vocab=Non
         probs = torch.softmax(logits, 0)
     elif kind == "random":
         probs = torch.full((P,), 1.0 / P)
-    else:
-        probs = map_oracle_scores(extended, onto, cid, name, kind, env_id)
+    known, count = known_poses(extended, cid)
+    if kind in ("oracle", "oracle_paper"):
+        probs = map_oracle_scores(extended, onto, cid, name, kind, env_id, stays)
+    elif count:
+        probs = known_instance_scores(probs, extended, cid, stays)
     return QueryResult(extended, name, cid, kind, description, probs, logits,
-                       env_id if kind in ("oracle", "oracle_paper") else None, status)
+                       env_id if kind in ("oracle", "oracle_paper") else None, status, known, float(stays))
 
 
 def _load(map_, onto: Ontology, vocab) -> SemanticMap:
@@ -227,6 +236,18 @@ def plausibility_of(map, policy=DEFAULT_CHECKPOINT, *, env_id: int = 0, ontology
     return plausibility(smap, onto, lambda t: query(smap, t, policy, env_id=env_id, ontology=onto, vocab=vocab).order())
 
 
+JSON_SCHEMA = "keys_rl.query/1"
+
+
+def json_answer(result: QueryResult, rows: list[dict], map_path) -> dict:
+    """``query --json``'s object (schema :data:`JSON_SCHEMA`, docs/real_maps.md): ``schema``, ``map``, ``target``, ``target_status``, ``policy``, ``meaning``,
+    ``instance_stays``, ``known_instance`` (the map holds one) and ``poses`` (:meth:`QueryResult.ranking`)."""
+    known = result.known is not None and bool(result.known.any())
+    return {"schema": JSON_SCHEMA, "map": str(map_path), "target": result.target, "target_status": result.target_status,
+            "policy": result.policy, "meaning": result.meaning, "instance_stays": result.instance_stays,
+            "known_instance": known, "poses": rows}
+
+
 # ----------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
     """``python -m keys_rl.query --map FILE --target WORD (--checkpoint FILE | --policy NAME) ...``."""
@@ -249,7 +270,10 @@ def main(argv=None) -> int:
     parser.add_argument("--vectors", metavar="FILE", default=None,
                         help="the word-vector file the checkpoint was trained with, if it moved (default: the path "
                              "stored in the checkpoint; only words new to the policy need it)")
-    parser.add_argument("--json", action="store_true", help="print the ranking as JSON")
+    parser.add_argument("--instance-stays", type=float, default=None, metavar="P",
+                        help="probability that a known instance (a landmark of the target's class) is still there "
+                             f"(default {WorldConfig.instance_stays})")
+    parser.add_argument("--json", action="store_true", help="print the answer as JSON (schema: docs/real_maps.md)")
     args = parser.parse_args(argv)
     if args.top < 0 or (args.target is None) != args.all_targets:
         parser.error(f"argument --top: expected a number >= 0, got {args.top}" if args.top < 0 else
@@ -264,11 +288,11 @@ def main(argv=None) -> int:
             report = plausibility_of(args.map, policy, env_id=args.env_id, ontology=args.ontology, vocab=vocab)
             print(json.dumps(report, indent=2) if args.json else format_plausibility(report, f"{args.map}: {policy}"))
             return 0
-        result = query(args.map, args.target, policy, env_id=args.env_id, ontology=args.ontology, vocab=vocab)
+        result = query(args.map, args.target, policy, env_id=args.env_id, ontology=args.ontology, vocab=vocab,
+                       instance_stays=args.instance_stays)
         rows = result.ranking(args.top or None)
         if args.json:
-            print(json.dumps({"map": str(args.map), "target": result.target, "target_status": result.target_status,
-                              "policy": result.policy, "meaning": result.meaning, "poses": rows}, indent=2))
+            print(json.dumps(json_answer(result, rows, args.map), indent=2))
         else:
             print(format_ranking(result, rows))
         if plot is not None:
