@@ -5,7 +5,7 @@ prints and draws a ranking.
 """
 
 from keys_rl.query.plot import format_ranking, plot_file, plot_query
-from keys_rl.query.rank import DEFAULT_CHECKPOINT, QueryResult, main, plausibility_of, query, rank
+from keys_rl.query.rank import DEFAULT_CHECKPOINT, JSON_SCHEMA, QueryResult, main, plausibility_of, query, rank
 
-__all__ = ["DEFAULT_CHECKPOINT", "QueryResult", "format_ranking", "main", "plausibility_of", "plot_file", "plot_query",
+__all__ = ["DEFAULT_CHECKPOINT", "JSON_SCHEMA", "QueryResult", "format_ranking", "main", "plausibility_of", "plot_file", "plot_query",
            "query", "rank"]

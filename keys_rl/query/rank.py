@@ -72,7 +72,7 @@ from keys_rl.world import (Ontology, SemanticMap, WorldConfig, as_ontology, form
                            map_oracle_scores, plausibility)
 from keys_rl.world.known import check_stays, known_instance_scores, known_poses
 
-__all__ = ["DEFAULT_CHECKPOINT", "QueryResult", "format_ranking", "main", "plausibility_of", "query", "rank"]
+__all__ = ["DEFAULT_CHECKPOINT", "JSON_SCHEMA", "QueryResult", "format_ranking", "main", "plausibility_of", "query", "rank"]
 
 #: the policy a query uses when none is named: the shipped generalist (docs/real_maps_slam.md)
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "data" / "generalist.pt"
