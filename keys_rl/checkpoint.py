@@ -75,6 +75,11 @@ class CheckpointMismatchError(KeysRLError, ValueError):
 #: ``model`` fields that choose how the network computes, not what: not part of a checkpoint's architecture
 COMPUTE_FIELDS = ("dedup_nodes",)
 
+#: ``model`` settings removed in issue #31 (measured not to pay, docs/results.md), each with the value whose network
+#: keys_rl no longer builds: a checkpoint recorded with it is refused; any other recorded value (e.g. an old
+#: ``history_gate: false``) is the network of today and loads
+REMOVED_SETTINGS = {"history_gate": True, "similarity": "cosine"}
+
 
 def model_spec(model_cfg) -> dict:
     """The architecture fields of a ``model`` config: those of ``conf/model/<name>.yaml`` (less
@@ -150,7 +155,18 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     if payload.get("version", 0) > VERSION:
         raise KeysRLError(f"checkpoint {str(path)!r} has format version {payload['version']}, newer than this "
                           f"keys_rl reads ({VERSION}). Fix: upgrade keys_rl.")
+    _check_removed_settings(payload.get("model") or {}, path)
     return payload
+
+
+def _check_removed_settings(spec: dict, path) -> None:
+    """Refuses a checkpoint whose network used a setting of :data:`REMOVED_SETTINGS` (it would load as another one)."""
+    for key, value in REMOVED_SETTINGS.items():
+        if isinstance(spec, dict) and spec.get(key) == value:
+            raise CheckpointMismatchError(
+                f"checkpoint {str(path)!r} holds a network trained with model.{key}={value}, an option removed from "
+                "keys_rl (issue #31: it did not pay, docs/results.md), so this keys_rl cannot rebuild it. Fix: train "
+                f"a new one, or load it with a keys_rl from before the removal (git log -S {key}).")
 
 
 def _mismatch(path, what: str, found, expected, fix: str) -> CheckpointMismatchError:

@@ -107,24 +107,30 @@ def _flatten(d, prefix=""):
     return out
 
 
-#: config fields added after runs were recorded, with the value those runs had without it: a recorded config that
-#: lacks one counts as holding this value (so a finished run of an older version is still skipped or resumed)
-IMPLIED = {"model.dedup_nodes": False, "loss.normalisers": "masks"}
+#: config fields added after runs were recorded, or removed since (issue #31: options that did not pay), with the
+#: value a config without the field computes with: a config that lacks one counts as holding this value (so a
+#: finished run of an older version is still skipped or resumed, and one recorded with a removed option's other
+#: value, e.g. ``model.history_gate: true``, is told apart by that field)
+IMPLIED = {"model.dedup_nodes": False, "loss.normalisers": "masks",
+           "model.history_gate": False, "loss.baseline_decay": 0.9, "proxy.lr_final": None,
+           "proxy.label_smoothing": 0.0, "proxy.pos_weight": 1.0}
 
 
 def config_diff(old: dict, new: dict) -> list[str]:
     """Dotted keys whose values differ between two resolved configs, ignoring :data:`VOLATILE`.
 
-    A key of :data:`IMPLIED` that ``old`` (a recorded config) lacks counts as its value there.
+    A key of :data:`IMPLIED` that one side lacks (and the other holds) counts as its value there.
 
     Example:
         >>> config_diff({"seed": 0, "threads": 1, "train": {"lr": 0.1}}, {"seed": 0, "threads": 2, "train": {"lr": 0.2}})
         ['train.lr']
         >>> config_diff({"loss": {"gamma": 0.5}}, {"loss": {"gamma": 0.5, "normalisers": "masks"}})
         []
+        >>> config_diff({"model": {"history_gate": True}}, {"model": {}})  # a removed option's other value
+        ['model.history_gate']
     """
     a, b = _flatten(old), _flatten(new)
-    a = {**{k: v for k, v in IMPLIED.items() if k in b}, **a}
+    a, b = ({**{k: v for k, v in IMPLIED.items() if k in other}, **mine} for mine, other in ((a, b), (b, a)))
     return [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)
             and not any(k == v or k.startswith(v + ".") for v in VOLATILE)]
 

@@ -8,8 +8,7 @@ from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
 from keys_rl.envs import HistoryFeatures
 from keys_rl.nn import FastGCNPolicyNet, GCNPolicyNet, make_actor
-from keys_rl.errors import ConfigError
-from keys_rl.nn.gcn import CHECKED, gcn_norm
+from keys_rl.nn.gcn import gcn_norm
 from keys_rl.nn.history_delta import history_messages
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.rollout import rollout_episodes
@@ -55,13 +54,12 @@ def test_history_messages_are_the_dense_normalised_adjacency_times_the_history()
     assert sorted((t1 % N)[t1 < N].tolist()) == sorted((to[to < N]).tolist())
 
 
-@pytest.mark.parametrize("fresh, distance, window, gate", [(False, False, None, False), (True, False, None, False),
-                                                           (False, True, None, False), (False, True, 3.0, False),
-                                                           (False, False, None, True), (True, True, 3.0, True)])
+@pytest.mark.parametrize("fresh, distance, window", [(False, False, None), (True, False, None), (False, True, None),
+                                                     (False, True, 3.0), (True, True, 3.0)])
 @pytest.mark.parametrize("dedup_nodes", [False, True])
-def test_one_layer_fast_net_with_history_equals_the_reference(fresh, distance, window, gate, dedup_nodes):
+def test_one_layer_fast_net_with_history_equals_the_reference(fresh, distance, window, dedup_nodes):
     env = _env(fresh=fresh, distance=distance, window=window)
-    ref, fast = _nets(env, history_gate=gate)  # the paper's one GCN layer: the shortcut's case
+    ref, fast = _nets(env)  # the paper's one GCN layer: the shortcut's case
     fast.dedup_nodes = dedup_nodes  # the memoryless part's MLP once per distinct embedding
     td = env.rollout(6, make_actor(fast), break_when_any_done=False)
     assert td[K.HISTORY][:, 1:].any()
@@ -101,10 +99,9 @@ def test_the_mlp_runs_once_per_map_and_target_plus_the_nodes_the_history_reaches
     assert 0 < reached < int(mask.sum())  # the history reaches some allowed nodes, not all: the shortcut shows
 
 
-@pytest.mark.parametrize("gate", [False, True])
-def test_reinforce_loss_with_the_fast_history_net_equals_the_reference(gate):
+def test_reinforce_loss_with_the_fast_history_net_equals_the_reference():
     env = _env(batch=6)
-    ref, fast = _nets(env, history_gate=gate)
+    ref, fast = _nets(env)
     torch.manual_seed(1)
     with torch.no_grad():
         td = rollout_episodes(env, env.base_env.budget, make_actor(fast))
@@ -118,19 +115,3 @@ def test_reinforce_loss_with_the_fast_history_net_equals_the_reference(gate):
     for x, y in zip(grads[0][1], grads[1][1]):
         torch.testing.assert_close(x, y, atol=1e-4, rtol=1e-4)
 
-
-def test_history_gate_is_the_map_without_its_checked_landmarks():
-    env = _env(batch=4)
-    torch.manual_seed(0)
-    gated = GCNPolicyNet(class_vectors(env.ontology.classes), history=True, history_gate=True)
-    plain_net = GCNPolicyNet(gated.class_vectors, history=True)
-    plain_net.load_state_dict(gated.state_dict())
-    td = env.rollout(5, break_when_any_done=False)[:, -1]
-    args, hist = [td[k] for k in MAP_KEYS], td[K.HISTORY]
-    checked = hist[..., CHECKED] > 0
-    assert checked.any()
-    erased = td[K.NODE_CLASS].masked_fill(checked, 0)  # class 0: the pose token, the zero vector
-    torch.testing.assert_close(gated(*args, None, hist), plain_net(erased, *args[1:], None, hist))
-    assert not torch.allclose(gated(*args, None, hist), plain_net(*args, None, hist))
-    with pytest.raises(ConfigError, match="model.history_gate"):
-        GCNPolicyNet(gated.class_vectors, history_gate=True)

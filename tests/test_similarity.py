@@ -17,12 +17,11 @@ ONTO = Ontology.load("paper")
 
 
 @pytest.mark.parametrize("kind", ["mixed", "fixed", "distinct"])
-@pytest.mark.parametrize("mode,channels,dedup_nodes",  # dedup_nodes needs one GCN layer
-                         [("cosine", [64], False), ("bilinear", [64], False), ("bilinear", [16, 8], False),
-                          ("cosine", [64], True), ("bilinear", [64], True)])
-def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind, mode, channels, dedup_nodes):
+@pytest.mark.parametrize("channels,dedup_nodes", [([64], False), ([16, 8], False), ([64], True)])  # dedup: 1 layer
+def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind, channels, dedup_nodes):
     td = maps_of(kind, tiny_world)
     B, N = td[K.NODE_CLASS].shape
+    mode = "bilinear"
     g = torch.Generator().manual_seed(len(kind) + len(mode))
     ref = GCNPolicyNet(vectors, channels, similarity=mode, similarity_rank=4)
     for p in ref.target_similarity.parameters():  # larger weights than the init, so the feature moves the logits
@@ -52,12 +51,12 @@ def test_fast_logits_and_gradients_equal_the_reference(tiny_world, vectors, kind
     assert all(grads[0][k].abs().sum() > 0 for k in grads[0] if k.startswith("target_similarity"))
 
 
-def test_cosine_feature_is_the_propagated_cosine(tiny_world, vectors):
-    """s_i = sum_j A_n,ij cos(y_target, y_j): checked against a dense normalised adjacency built by hand."""
+def test_bilinear_feature_is_the_propagated_bilinear_form(tiny_world, vectors):
+    """s_i = (sum_j A_n,ij y_j V) * (y_target U): checked against a dense normalised adjacency built by hand."""
     td = maps_of("distinct", tiny_world)
     node_class, edge_index, edge_mask = obs(td)
-    net = GCNPolicyNet(vectors, similarity="cosine")
-    target = td[K.TARGET]
+    net = GCNPolicyNet(vectors, similarity="bilinear", similarity_rank=4)
+    sim, target = net.target_similarity, td[K.TARGET]
     s = net.similarity_features(node_class, edge_index, edge_mask, target)
     for b in range(node_class.shape[0]):
         N = node_class.shape[1]
@@ -65,20 +64,22 @@ def test_cosine_feature_is_the_propagated_cosine(tiny_world, vectors):
         e = edge_index[b][:, edge_mask[b]]
         A[e[0], e[1]] = A[e[1], e[0]] = 1.0
         d = A.sum(1).rsqrt()
-        cos = torch.nn.functional.cosine_similarity(vectors[node_class[b]], vectors[target[b]][None], dim=-1)
-        torch.testing.assert_close(s[b, :, 0], (d[:, None] * A * d[None]) @ cos, atol=1e-5, rtol=1e-5)
-    assert s[..., 0].abs().max() > 0.1
+        g = (d[:, None] * A * d[None]) @ sim.node_proj(vectors[node_class[b]])
+        torch.testing.assert_close(s[b], g * sim.target_proj(vectors[target[b]]), atol=1e-5, rtol=1e-5)
+    assert s.abs().max() > 0.01
 
 
 def test_option_is_off_by_default_and_checked():
     assert group_defaults("model", "gcn")["similarity"] is False
     assert policy_net(build_actor({}, None, ONTO)).target_similarity is None
-    with pytest.raises(ConfigError, match="model.similarity='dot'.*cosine, bilinear"):
+    with pytest.raises(ConfigError, match="model.similarity='dot'.*false or bilinear"):
         build_actor({"similarity": "dot"}, None, ONTO)
+    with pytest.raises(ConfigError, match="model.similarity='cosine'.*removed in issue #31"):
+        build_actor({"similarity": "cosine"}, None, ONTO)
     with pytest.raises(ConfigError, match="model.similarity_rank=0"):
         build_actor({"similarity": "bilinear", "similarity_rank": 0}, None, ONTO)
     with pytest.raises(ConfigError, match="model.history"):
-        build_actor({"similarity": "cosine", "history": True}, None, ONTO)
+        build_actor({"similarity": "bilinear", "history": True}, None, ONTO)
 
 
 def test_similarity_is_an_architecture_field_of_checkpoints(tmp_path):
@@ -93,3 +94,20 @@ def test_similarity_is_an_architecture_field_of_checkpoints(tmp_path):
     with pytest.raises(CheckpointMismatchError, match=r"model\.similarity_rank"):
         load_weights(build_actor({**cfg, "similarity_rank": 2}, None, ONTO), path,
                      model_cfg={**cfg, "similarity_rank": 2})
+
+
+@pytest.mark.parametrize("key,old", [("history_gate", False), ("similarity", False)])
+def test_checkpoints_recording_a_removed_setting_load_unless_it_was_on(tmp_path, key, old):
+    """issue #31 removed model.history_gate and model.similarity=cosine: a checkpoint that records the setting at
+    today's network (e.g. ``history_gate: false``) loads; one trained with the removed network is refused, named."""
+    actor = build_actor({}, None, ONTO)
+    path = save_checkpoint(tmp_path / "old.pt", actor, model_cfg={}, vocab_cfg=None, ontology=ONTO)
+    payload = load_checkpoint(path)
+    for value, name in ((old, "kept.pt"), ({"history_gate": True, "similarity": "cosine"}[key], "removed.pt")):
+        payload["model"][key] = value
+        torch.save(payload, tmp_path / name)
+    restored = policy_net(load_policy(tmp_path / "kept.pt"))
+    assert all(torch.equal(v, policy_net(actor).state_dict()[k]) for k, v in restored.state_dict().items())
+    load_weights(build_actor({}, None, ONTO), tmp_path / "kept.pt", model_cfg={})
+    with pytest.raises(CheckpointMismatchError, match=rf"model\.{key}=.*removed from keys_rl \(issue #31"):
+        load_policy(tmp_path / "removed.pt")

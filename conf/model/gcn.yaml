@@ -6,8 +6,7 @@ mlp_channels: [64, 32]  # hidden sizes after the concatenation (paper: 64, 32); 
 target_bias: false      # add the GCN bias to the target embedding (paper formula: no bias)
 target_blind: false     # true: zero the target embedding (the target-blind control, variant=target_blind)
 history: false          # true: also read the env's history features (env.history=true): the network runs every step
-similarity: false       # cosine | bilinear: also feed the MLP the target-landmark word-vector similarity (keys_rl/nn/similarity.py)
+similarity: false       # bilinear: also feed the MLP the target-landmark word-vector similarity (keys_rl/nn/similarity.py)
 similarity_rank: 8      # rank of the learned bilinear similarity (model.similarity=bilinear)
-history_gate: false     # with history: zero the word vector of every checked landmark (it holds no target; keys_rl/nn/gcn.py)
 dedup_nodes: false      # fast form: run the MLP once per distinct node embedding of a row (the logits up to float
                         # rounding; gradients summed in another order, so the weights differ in the low bits; one GCN layer)

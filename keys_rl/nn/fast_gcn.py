@@ -254,7 +254,6 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
         """:meth:`embed` of every row on its own (with ``history [B, N, 3]`` when the network reads it)."""
         B, N = node_class.shape
         norm = gcn_norm(edge_index, edge_mask, N) if len(self.convs) > 1 or history is not None else None
-        cls = node_class.reshape(-1)
         last = len(self.convs) - 1
         x = None
         for k, conv in enumerate(self.convs):
@@ -264,7 +263,7 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
                 x = self._map_class_weights(node_class, edge_index, edge_mask, out_rows, out_used) @ h
                 if self.history and history is not None:  # None: the memoryless embedding (history 0), see _history_logits
                     hist = self._checked_history(history, (B, N)).reshape(B * N, -1)
-                    x = x + self._propagate_sparse(hist, (cls, h), *norm, out_rows, out_used)
+                    x = x + self._propagate_sparse(hist, *norm, out_rows, out_used)
             else:
                 x = self._propagate_edges(conv.lin(x), *norm, out_rows, out_used)
             x = torch.relu(x + conv.bias)

@@ -55,13 +55,12 @@ import torch
 from torch import Tensor, nn
 
 from keys_rl.conf import group_defaults
-from keys_rl.envs.history import HISTORY_FEATURES, NUM_HISTORY_FEATURES
+from keys_rl.envs.history import NUM_HISTORY_FEATURES
 from keys_rl.errors import ConfigError
 from keys_rl.nn.similarity import TargetSimilarity
 
 __all__ = ["GCNLayer", "GCNPolicyNet", "gcn_norm", "gcn_propagate"]
 
-CHECKED = HISTORY_FEATURES.index("checked")  # the history column history_gate reads
 
 
 def gcn_norm(edge_index: Tensor, edge_mask: Tensor, num_nodes: int, *, padded: bool = False
@@ -242,15 +241,10 @@ class GCNPolicyNet(ClassTablePolicy):
             (:class:`~keys_rl.envs.history.HistoryFeatures`: visited, checked, distance), concatenated
             to the word vectors, :math:`[\mathbf{Y} \,\|\, \mathbf{H}]`; the target's own features
             are zero there. The logits then change within an episode (the network runs every step).
-        similarity: ``False`` (the paper), ``"cosine"`` or ``"bilinear"``: also feed the MLP's first layer
+        similarity: ``False`` (the paper) or ``"bilinear"``: also feed the MLP's first layer
             the target-landmark similarity feature :math:`\mathbf{W}_s \mathbf{s}_i`
             (:mod:`keys_rl.nn.similarity`), held by :attr:`target_similarity` (``None`` when off).
         similarity_rank: the rank :math:`r` of ``"bilinear"``.
-        history_gate: with ``history``, also zero the word vector of every *checked* landmark (seen from a
-            visited pose, so it holds no target): :math:`[(1 - \mathbf{c}) \odot \mathbf{Y} \,\|\, \mathbf{H}]`
-            with :math:`\mathbf{c}` the ``checked`` column. The GCN then sees the map without the ruled-out
-            landmarks, the structure of the exact posterior (``oracle``); the concatenation alone can only add a
-            class-independent shift per checked landmark. Same parameters as ``history`` alone.
 
     Shapes:
         - **node_class:** ``[*, N]`` int64 class ids
@@ -283,7 +277,6 @@ class GCNPolicyNet(ClassTablePolicy):
         history: bool = False,
         similarity: str | bool = False,
         similarity_rank: int = 8,
-        history_gate: bool = False,
     ):
         super().__init__()
         gcn_channels, mlp_channels = list(gcn_channels), list(mlp_channels)
@@ -294,10 +287,6 @@ class GCNPolicyNet(ClassTablePolicy):
         self._set_class_table(class_vectors)
         self.gcn_channels, self.mlp_channels, self.target_bias = gcn_channels, mlp_channels, bool(target_bias)
         self.target_blind, self.history = bool(target_blind), bool(history)
-        if history_gate and not history:
-            raise ConfigError("model.history_gate", history_gate, "false without model.history=true (it gates the "
-                              "word vectors by the history's checked column)", "model.history=true model.history_gate=true")
-        self.history_gate = bool(history_gate)
         dims = [class_vectors.shape[1] + (NUM_HISTORY_FEATURES if self.history else 0), *gcn_channels]
         self.convs = nn.ModuleList(GCNLayer(a, b) for a, b in zip(dims[:-1], dims[1:]))
         self.mlp = self._mlp_head(gcn_channels[-1], mlp_channels)
@@ -312,10 +301,7 @@ class GCNPolicyNet(ClassTablePolicy):
         r"""The GCN embeddings :math:`\mathbf{Z}` ``[B, N, F]`` (after the last ReLU) of maps ``[B, N]``."""
         x = self.class_vectors[node_class]  # Y: the word vector of every node's class
         if self.history:
-            h = self._checked_history(history, node_class.shape)
-            if self.history_gate:  # a checked landmark holds no target: (1 - c) Y
-                x = x * (1 - h[..., CHECKED, None])
-            x = torch.cat([x, h], -1)  # [Y || H]
+            x = torch.cat([x, self._checked_history(history, node_class.shape)], -1)  # [Y || H]
         for conv in self.convs:
             x = torch.relu(conv(x, edge_index, edge_mask))
         return x
@@ -365,7 +351,6 @@ class GCNPolicyNet(ClassTablePolicy):
         blind = ", target_blind=True" if self.target_blind else ""
         blind += ", history=True" if self.history else ""
         blind += f", similarity={self.target_similarity.mode}" if self.target_similarity is not None else ""
-        blind += ", history_gate=True" if self.history_gate else ""
         return f"classes={self.num_classes}, dim={self.embedding_dim}, target_bias={self.target_bias}{blind}"
 
     @classmethod
@@ -381,6 +366,6 @@ class GCNPolicyNet(ClassTablePolicy):
         net = cls(class_vectors, gcn_channels=list(cfg["gcn_channels"]), mlp_channels=list(cfg["mlp_channels"]),
                   target_bias=bool(cfg["target_bias"]), target_blind=bool(cfg["target_blind"]),
                   history=bool(cfg["history"]), similarity=cfg["similarity"] or False,
-                  similarity_rank=cfg["similarity_rank"], history_gate=bool(cfg["history_gate"]))
+                  similarity_rank=cfg["similarity_rank"])
         net.dedup_nodes = bool(cfg["dedup_nodes"])  # how the fast form computes (FastGCNPolicyNet), not what
         return net

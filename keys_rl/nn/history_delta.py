@@ -28,7 +28,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from keys_rl.nn.gcn import CHECKED, gcn_norm
+from keys_rl.nn.gcn import gcn_norm
 
 __all__ = ["HistoryDelta", "history_messages"]
 
@@ -70,23 +70,18 @@ class HistoryDelta:
     """The history's part of :class:`~keys_rl.nn.fast_gcn.FastGCNPolicyNet` (a mixin of it): the first layer's
     history term and the logits of the nodes it reaches, on top of the memoryless logits."""
 
-    def _history_term(self, hist: Tensor, cls: Tensor, table: Tensor) -> Tensor:
-        r"""The first layer's input term of some nodes' history rows ``hist [S, 3]`` (classes ``cls [S]``):
-        :math:`\mathbf{h}_j \boldsymbol{\Theta}_H`, minus :math:`c_j \mathbf{y}_j \boldsymbol{\Theta}_Y` with
-        ``history_gate`` (``table [C, F]`` is :math:`\mathbf{Y}_C \boldsymbol{\Theta}_Y`)."""
-        out = hist @ self.convs[0].lin.weight[:, self.embedding_dim:].T
-        if self.history_gate:
-            out = out - hist[:, CHECKED, None] * table.index_select(0, cls)
-        return out
+    def _history_term(self, hist: Tensor) -> Tensor:
+        r"""The first layer's input term :math:`\mathbf{h}_j \boldsymbol{\Theta}_H` of some nodes' history rows
+        ``hist [S, 3]``."""
+        return hist @ self.convs[0].lin.weight[:, self.embedding_dim:].T
 
-    def _propagate_sparse(self, values, gate, tgt, src, w, self_w, rows, used):
+    def _propagate_sparse(self, values, tgt, src, w, self_w, rows, used):
         """:meth:`_propagate_edges` of the history term (:meth:`_history_term`) of ``values [B N, f]``, reading only
-        the nonzero rows of ``values`` (the history features: a few visited poses and checked landmarks per map);
-        ``gate``: the ``(cls [B N], table [C, F])`` it reads."""
+        the nonzero rows of ``values`` (the history features: a few visited poses and checked landmarks per map)."""
         t, s, ww, sw, rows = self._select(tgt, src, w, self_w, rows, used, values.shape[0])
         nonzero = values.ne(0).any(-1)
         ids = nonzero.nonzero().squeeze(-1)
-        h = self._history_term(values.index_select(0, ids), gate[0].index_select(0, ids), gate[1])  # [S, out]
+        h = self._history_term(values.index_select(0, ids))  # [S, out]
         pos = torch.full((values.shape[0],), -1, dtype=torch.long, device=values.device).index_put_(
             (ids,), torch.arange(ids.numel(), device=values.device))
         own_pos = pos if rows is None else pos.index_select(0, rows)
@@ -114,8 +109,7 @@ class HistoryDelta:
             return logits
         ids, slot = torch.unique(to, return_inverse=True)  # the nodes whose logit the history changes
         conv, table = self.convs[0], self._word_term(self.class_vectors)
-        entry_cls = unique[0].reshape(-1).index_select(0, inverse[entry // N] * N + entry % N)
-        values = self._history_term(history.reshape(B * N, -1).index_select(0, entry), entry_cls, table)  # [S, F]
+        values = self._history_term(history.reshape(B * N, -1).index_select(0, entry))  # [S, F]
         x = torch.zeros(ids.numel(), values.shape[1], dtype=values.dtype, device=values.device).index_add(
             0, slot, values.index_select(0, frm) * weight[:, None])
         shared, back = torch.unique(inverse[ids // N] * N + ids % N, return_inverse=True)

@@ -13,13 +13,12 @@ vector is zero, reads the landmarks it sees), and feeds it to the MLP's first la
     \mathbf{s}_i = \mathbf{g}_i \odot (\mathbf{y}_t \mathbf{U}), \qquad
     f_1 = \mathbf{W}_z \mathbf{z}_i + \mathbf{W}_t \mathbf{z}_{\mathrm{target}} + \mathbf{W}_s \mathbf{s}_i + \mathbf{b}
 
-* ``similarity="bilinear"``: :math:`\mathbf{U}, \mathbf{V} \in \mathbb{R}^{d \times r}` learned
-  (``similarity_rank`` :math:`r`), so each output of :math:`\mathbf{W}_s \mathbf{s}_i` is a rank-:math:`r`
-  bilinear form :math:`\sum_j \hat{A}_{n,ij}\, \mathbf{y}_t^\top \mathbf{U} \mathrm{diag}(\mathbf{w}) \mathbf{V}^\top
-  \mathbf{y}_j`, linear in the target's vector: an unseen target scores the landmarks as the
-  training targets near it in word-vector space do.
-* ``similarity="cosine"``: no learned comparison, :math:`s_i = \sum_j \hat{A}_{n,ij} \cos(\mathbf{y}_t,
-  \mathbf{y}_j)` (one feature; the pose token's zero vector has cosine 0).
+``similarity="bilinear"`` (the one form): :math:`\mathbf{U}, \mathbf{V} \in \mathbb{R}^{d \times r}` learned
+(``similarity_rank`` :math:`r`), so each output of :math:`\mathbf{W}_s \mathbf{s}_i` is a rank-:math:`r`
+bilinear form :math:`\sum_j \hat{A}_{n,ij}\, \mathbf{y}_t^\top \mathbf{U} \mathrm{diag}(\mathbf{w}) \mathbf{V}^\top
+\mathbf{y}_j`, linear in the target's vector: an unseen target scores the landmarks as the
+training targets near it in word-vector space do. (A parameter-free ``"cosine"`` form was removed in
+issue #31: it did not help, ``docs/results.md``.)
 
 :math:`\mathbf{W}_s` is :attr:`TargetSimilarity.lin` (no bias), kept apart from the first MLP layer so
 that layer keeps the paper's shape. :class:`~keys_rl.nn.gcn.GCNPolicyNet` computes it on every node,
@@ -28,15 +27,15 @@ that layer keeps the paper's shape. :class:`~keys_rl.nn.gcn.GCNPolicyNet` comput
 
 Example:
     >>> import torch
-    >>> sim = TargetSimilarity("cosine", dim=4, rank=8, hidden=3)
+    >>> sim = TargetSimilarity("bilinear", dim=4, rank=2, hidden=3)
     >>> vectors = torch.tensor([[0.0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0]])  # pose token, two classes
-    >>> sim.node_table(vectors).shape, sim.combine(sim.node_table(vectors)[None], sim.target_vectors(vectors, torch.tensor([1]))).tolist()
-    (torch.Size([3, 4]), [[[0.0], [1.0], [0.0]]])
+    >>> g = sim.node_table(vectors)[None]  # one map whose nodes are the three classes, not propagated
+    >>> s = sim.combine(g, sim.target_vectors(vectors, torch.tensor([1])))
+    >>> s.shape, bool(s[0, 0].eq(0).all())  # the pose token's zero vector compares to nothing
+    (torch.Size([1, 3, 2]), True)
 """
 
 from __future__ import annotations
-
-import difflib
 
 import torch
 from torch import Tensor, nn
@@ -46,53 +45,48 @@ from keys_rl.errors import ConfigError, check_int
 __all__ = ["SIMILARITIES", "TargetSimilarity"]
 
 #: the values of ``model.similarity`` that turn the feature on
-SIMILARITIES = ("cosine", "bilinear")
+SIMILARITIES = ("bilinear",)
 
 
 class TargetSimilarity(nn.Module):
     r"""The similarity feature :math:`\mathbf{s}_i` and its weights :math:`\mathbf{W}_s` (see the module docstring).
 
     Args:
-        mode: ``"cosine"`` or ``"bilinear"``.
+        mode: ``"bilinear"``.
         dim: word-vector size :math:`d`.
-        rank: :math:`r`, the bilinear form's rank (``"bilinear"`` only).
+        rank: :math:`r`, the bilinear form's rank.
         hidden: output size of :attr:`lin`, the first MLP layer's width.
 
     Shapes:
-        - :meth:`node_table`: ``[C, d] -> [C, m]`` (``m = d`` cosine, ``r`` bilinear)
-        - :meth:`target_vectors`: ``[C, d], [B] -> [B, m]``
-        - :meth:`combine`: ``[B, N, m]`` or ``[N, m]``, ``[B, m] -> [B, N, k]`` (``k = 1`` cosine, ``r`` bilinear)
+        - :meth:`node_table`: ``[C, d] -> [C, r]``
+        - :meth:`target_vectors`: ``[C, d], [B] -> [B, r]``
+        - :meth:`combine`: ``[B, N, r]`` or ``[N, r]``, ``[B, r] -> [B, N, r]``
     """
 
     def __init__(self, mode: str, dim: int, rank: int, hidden: int):
         super().__init__()
         if mode not in SIMILARITIES:
-            closest = difflib.get_close_matches(str(mode), SIMILARITIES, n=1) or ["bilinear"]
-            raise ConfigError("model.similarity", mode, f"false or one of {', '.join(SIMILARITIES)}",
-                              f"model.similarity={closest[0]}")
+            removed = " (the cosine form was removed in issue #31: it did not help, docs/results.md)" \
+                if mode == "cosine" else ""
+            raise ConfigError("model.similarity", mode, f"false or {' or '.join(SIMILARITIES)}{removed}",
+                              "model.similarity=bilinear")
         self.mode = mode
-        if mode == "bilinear":
-            rank = check_int(rank, "model.similarity_rank", fix="model.similarity_rank=8")
-            self.target_proj = nn.Linear(dim, rank, bias=False)  # U
-            self.node_proj = nn.Linear(dim, rank, bias=False)  # V
-        self.lin = nn.Linear(rank if mode == "bilinear" else 1, hidden, bias=False)  # W_s
+        rank = check_int(rank, "model.similarity_rank", fix="model.similarity_rank=8")
+        self.target_proj = nn.Linear(dim, rank, bias=False)  # U
+        self.node_proj = nn.Linear(dim, rank, bias=False)  # V
+        self.lin = nn.Linear(rank, hidden, bias=False)  # W_s
 
     def node_table(self, class_vectors: Tensor) -> Tensor:
-        """Each class's comparison vector (``Y V``, or the unit word vector), before the propagation."""
-        if self.mode == "cosine":
-            return torch.nn.functional.normalize(class_vectors, dim=-1)
+        """Each class's comparison vector ``Y V``, before the propagation."""
         return self.node_proj(class_vectors)
 
     def target_vectors(self, class_vectors: Tensor, target: Tensor) -> Tensor:
-        """The targets' comparison vectors (``y_t U``, or the unit word vector)."""
-        y = class_vectors[target]
-        return torch.nn.functional.normalize(y, dim=-1) if self.mode == "cosine" else self.target_proj(y)
+        """The targets' comparison vectors ``y_t U``."""
+        return self.target_proj(class_vectors[target])
 
     def combine(self, g: Tensor, u: Tensor) -> Tensor:
-        """:math:`\\mathbf{s}` ``[B, N, k]`` from propagated node vectors ``g [B, N, m]`` (or ``[N, m]``, the same for
-        every row) and target vectors ``u [B, m]``."""
-        if self.mode == "cosine":
-            return (u @ g.T)[..., None] if g.ndim == 2 else g @ u[..., None]
+        """:math:`\\mathbf{s}` ``[B, N, r]`` from propagated node vectors ``g [B, N, r]`` (or ``[N, r]``, the same for
+        every row) and target vectors ``u [B, r]``."""
         return (g[None] if g.ndim == 2 else g) * u[:, None]
 
     def extra_repr(self) -> str:
