@@ -1,4 +1,4 @@
-"""Proxy pre-training time of several recipes against the paper's (``conf/proxy/{paper,fast}.yaml``).
+"""Proxy pre-training time of several recipes against the paper's (``conf/proxy/{paper,fast_transfer}.yaml``).
 
 Runs :func:`keys_rl.pretrain.pretrain` for every recipe in one process, interleaved (A, B, B, A,
 ...), each on ``--fraction`` of its ``proxy.steps``, and prints per recipe the time per step,
@@ -9,7 +9,7 @@ batches, their scoring and the checkpoint, the same for every recipe, are report
 time of the loop are both reported (CPU time is less disturbed by other jobs on a shared
 machine). With ``--fraction 1`` the runs are the real pre-trainings and their held-out AUC /
 R-precision are printed too. A recipe is ``NAME=OVERRIDES`` (space-separated Hydra overrides of
-``conf/pretrain.yaml``); the default compares ``paper="proxy=paper"`` with ``fast="proxy=fast"``::
+``conf/pretrain.yaml``); the default compares ``paper="proxy=paper"`` with ``fast_transfer="proxy=fast_transfer"``::
 
     python benchmarks/pretrain_speed.py                              # 3 rounds, 10 % of the steps
     python benchmarks/pretrain_speed.py --fraction 1 --rounds 1      # full runs, with proxy quality
@@ -39,7 +39,7 @@ from keys_rl.runtime import configure_process
 from keys_rl.world import Ontology, WorldConfig
 
 ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_RECIPES = {"paper": ["proxy=paper"], "fast": ["proxy=fast"]}
+DEFAULT_RECIPES = {"paper": ["proxy=paper"], "fast_transfer": ["proxy=fast_transfer"]}
 
 
 def recipe_config(overrides: list[str]):
@@ -84,7 +84,7 @@ def breakdown(steps: int, recipes: dict) -> None:
         cfg = recipe_config(overrides)
         configure_process(cfg)
         onto = Ontology.load(cfg.env.ontology)
-        loss_fn = ProxyLoss(build_actor(cfg.model, cfg.vocab, onto), pos_weight=cfg.proxy.pos_weight)
+        loss_fn = ProxyLoss(build_actor(cfg.model, cfg.vocab, onto))
         state[name] = (cfg.proxy, WorldConfig.from_config(cfg.env.world), onto, torch.Generator().manual_seed(0),
                        loss_fn, torch.optim.Adam(loss_fn.parameters(), lr=cfg.proxy.lr))
     order = list(recipes)

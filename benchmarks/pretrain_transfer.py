@@ -2,8 +2,8 @@
 
 Run by hand (not part of the tests):
 
-    python benchmarks/pretrain_transfer.py --recipe paper=proxy=paper --recipe fast=proxy=fast
-    python benchmarks/pretrain_transfer.py --recipe wd="proxy=fast proxy.weight_decay=0.1" \\
+    python benchmarks/pretrain_transfer.py --recipe paper=proxy=paper --recipe fast_transfer=proxy=fast_transfer
+    python benchmarks/pretrain_transfer.py --recipe wd03="proxy=fast_transfer proxy.weight_decay=0.3" \\
         --checkpoints 0,1,2 --seeds 0,1,2 --episodes 6000 --out /tmp/transfer
 
 A recipe is ``NAME=OVERRIDES`` (Hydra overrides of ``conf/pretrain.yaml``). For every recipe
@@ -58,7 +58,8 @@ def main(argv=None) -> int:
     p.add_argument("--threshold", type=float, default=0.9)
     p.add_argument("--out", type=Path, default=Path("outputs/pretrain_transfer"))
     args = p.parse_args(argv)
-    recipes = dict(r.split("=", 1) for r in args.recipe) or {"paper": "proxy=paper", "fast": "proxy=fast"}
+    recipes = (dict(r.split("=", 1) for r in args.recipe)
+               or {"paper": "proxy=paper", "fast_transfer": "proxy=fast_transfer"})
     ckpts, seeds = [int(c) for c in args.checkpoints.split(",")], [int(s) for s in args.seeds.split(",")]
     summary = {}
     for name, overrides in recipes.items():

@@ -6,7 +6,7 @@ defaults:
   - env: paper           # only env.world (map sizes) and env.ontology (class list) are used
   - vocab: bundled
   - model: gcn
-  - proxy: paper         # proxy=fast_transfer: ~16x faster, fine-tunes alike; proxy=fast: its checkpoints fine-tune worse (docs/pretraining.md)
+  - proxy: paper         # proxy=fast_transfer: ~16x faster, fine-tunes alike (docs/pretraining.md)
   - _self_
 
 seed: 0

@@ -8,14 +8,13 @@ per-pose logits of the same :class:`GCNPolicyNet` that the navigation task train
 
 Recipes of the same task (``conf/proxy/``; the held-out batches that score them are
 the same): ``proxy=paper`` (the default), the paper's protocol, draws one class per
-minibatch of 16 fresh maps for 3,000 steps; ``proxy=fast`` draws 32 classes for each fresh
-map (``queries_per_map``: the rows of one map share its GCN pass), scores the poses that
-see no landmark once with their count as weight (``merge_blank_poses``: the same loss) and
-takes 500 steps at a higher learning rate: the same held-out AUC and R-precision in a
-fraction of the time, but a sharper network that fine-tunes worse on the navigation task,
-so it is not the default. ``proxy=fast_transfer`` is ``proxy=fast`` with weight decay and an
-exponential average of the weights (``proxy.weight_decay``, ``proxy.ema``): as fast, and its
-checkpoints fine-tune like ``proxy=paper``'s (figures and commands: ``docs/pretraining.md``).
+minibatch of 16 fresh maps for 3,000 steps; ``proxy=fast_transfer`` draws 32 classes for each
+fresh map (``queries_per_map``: the rows of one map share its GCN pass), scores the poses that
+see no landmark once with their count as weight (``merge_blank_poses``: the same loss), takes
+500 steps at a higher learning rate with weight decay, and saves an exponential average of the
+weights (``proxy.weight_decay``, ``proxy.ema``): the same held-out AUC and R-precision in 1/16 of
+the time, and its checkpoints fine-tune like ``proxy=paper``'s (figures and commands:
+``docs/pretraining.md``).
 
 Why the proxy world has no ontology rules and no hidden model ``P``: the navigation
 agent must *learn* where target objects appear near furniture, and its success on
@@ -75,8 +74,7 @@ __all__ = ["default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels
 
 _SETS = ("furniture", "targets")
 #: proxy settings added after the first checkpoints, with the value that reproduces those
-_LATER_SETTINGS = {"queries_per_map": None, "merge_blank_poses": False, "weight_decay": 0.0,
-                   "lr_final": None, "ema": None, "label_smoothing": 0.0}
+_LATER_SETTINGS = {"queries_per_map": None, "merge_blank_poses": False, "weight_decay": 0.0, "ema": None}
 
 
 def proxy_classes(ontology: Ontology, sets=_SETS) -> torch.Tensor:
@@ -114,16 +112,6 @@ def _check_queries_per_map(value, num_classes: int) -> int | None:
     if value > num_classes:
         raise ConfigError("proxy.queries_per_map", value, f"at most the {num_classes} proxy classes", fix)
     return value
-
-
-def _lr_schedule(optim, p):
-    """``None`` (a constant ``proxy.lr``, the paper), or a cosine decay to ``proxy.lr_final`` over ``proxy.steps``."""
-    final = p["lr_final"]
-    if final is None:
-        return None
-    if not 0 <= float(final) <= float(p["lr"]):
-        raise ConfigError("proxy.lr_final", final, f"null or a rate in [0, proxy.lr = {p['lr']}]", "proxy.lr_final=3e-3")
-    return torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=p["steps"], eta_min=float(final))
 
 
 def _check_ema(value) -> float | None:
@@ -249,8 +237,8 @@ def _architecture_tag(m) -> str:
 def _proxy_tag(proxy) -> str:
     """``<steps>-<hash>`` of the proxy settings that change the pre-trained weights."""
     p = OmegaConf.to_container(proxy, resolve=True) if OmegaConf.is_config(proxy) else dict(proxy)
-    keys = ("steps", "batch_size", "lr", "pos_weight", "classes")
-    settings = {k: p.get(k) for k in keys}
+    keys = ("steps", "batch_size", "lr", "classes")
+    settings = {**{k: p.get(k) for k in keys}, "pos_weight": 1.0}  # pos_weight: removed in #31, kept in the hash
     # settings added later count only away from the value that gives the earlier weights, so the paper's
     # protocol keeps the location (and checkpoint) it had before they existed
     settings.update({k: p.get(k) for k, old in _LATER_SETTINGS.items() if p.get(k, old) != old})
@@ -276,11 +264,10 @@ def pretrain(cfg) -> dict:
     world = WorldConfig.from_config(cfg.env.world)
     actor = build_actor(cfg.model, cfg.vocab, ontology).to(device)
     net = policy_net(actor)
-    loss_fn = ProxyLoss(actor, pos_weight=p.pos_weight, label_smoothing=float(p.label_smoothing))
+    loss_fn = ProxyLoss(actor)
     wd = float(p.weight_decay)  # 0: the paper's Adam; > 0: AdamW's decoupled decay (smaller weights)
     optim = (torch.optim.AdamW(loss_fn.parameters(), lr=p.lr, weight_decay=wd) if wd
              else torch.optim.Adam(loss_fn.parameters(), lr=p.lr))
-    schedule = _lr_schedule(optim, p)
     params = [t for t in loss_fn.parameters() if t.requires_grad]
     decay = _check_ema(p.ema)
     average = [t.detach().clone() for t in params] if decay is not None else None
@@ -302,8 +289,6 @@ def pretrain(cfg) -> dict:
         optim.zero_grad()
         loss.backward()
         optim.step()
-        if schedule is not None:
-            schedule.step()
         if average is not None:
             for avg, t in zip(average, params):
                 avg.lerp_(t.detach(), 1.0 - decay)

@@ -24,6 +24,9 @@ from keys_rl.atomic import atomic_torch_save
 from keys_rl.errors import KeysRLError
 
 SNAPSHOT = "resume.pt"
+#: loss buffers of snapshots written before issue #31 removed ``loss.baseline=running_mean`` (its running average of
+#: the returns; unused by every other baseline), skipped when such a snapshot is restored
+REMOVED_LOSS_STATE = ("running_return", "running_weight")
 
 
 def save_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env, update: int, done_eps: int,
@@ -73,7 +76,7 @@ def load_snapshot(run_dir: Path, *, actor, optim, loss_fn, schedule, env,
             return None
         actor.load_state_dict(s["actor"])
         optim.load_state_dict(s["optim"])
-        loss_fn.load_state_dict(s["loss"])
+        loss_fn.load_state_dict({k: v for k, v in s["loss"].items() if k not in REMOVED_LOSS_STATE})
     except Exception as err:  # noqa: BLE001 - any failure here is a bad or foreign snapshot
         raise KeysRLError(f"the training snapshot {path} cannot be restored ({err}). Fix: delete it to start "
                           "the run over, or resume with the config it was written with.") from None

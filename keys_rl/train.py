@@ -215,7 +215,7 @@ def _build(cfg, members: list[tuple], stacked: bool) -> _Run:
         env = AgentStackEnv(envs)
         uniforms = WaveUniforms(env.budget, generators, B)
         actor = make_actor(StackedPolicyNet([policy_net(a) for a in actors], B), uniform=uniforms)
-    loss_fn = build_loss(cfg.loss, actor, horizon=env.budget, groups=len(configs)).to(device)
+    loss_fn = build_loss(cfg.loss, actor, groups=len(configs)).to(device)
     optim = torch.optim.Adam(actor.parameters(), lr=float(tc.lr))
     updates = -(-tc.episodes // B)
     # with reuse_logits the network runs once per update: the wave's logits, with gradients, serve the loss too;

@@ -180,7 +180,7 @@ def check_history_config(cfg) -> None:
                           "agents=1")
 
 
-def build_loss(loss_cfg, actor, horizon: int, groups: int = 1) -> ReinforceLoss:
+def build_loss(loss_cfg, actor, groups: int = 1) -> ReinforceLoss:
     """The loss of a ``loss`` config node (``conf/loss/reinforce.yaml``); ``groups``: agents in a stack."""
     if loss_cfg.name != "reinforce":
         raise ConfigError("loss.name", loss_cfg.name, "'reinforce' for keys_rl.train", "loss=reinforce")
@@ -188,9 +188,7 @@ def build_loss(loss_cfg, actor, horizon: int, groups: int = 1) -> ReinforceLoss:
         actor,
         gamma=loss_cfg.gamma,
         baseline=loss_cfg.baseline,
-        baseline_decay=loss_cfg.baseline_decay,
         entropy_coeff=loss_cfg.entropy_coeff,
-        horizon=horizon,
         # GCNPolicyNet's logits depend only on the map and the target, unless it reads the history features
         episode_static=not reads_history(actor),
         groups=groups,

@@ -30,15 +30,10 @@ def test_batch_mean_baseline_is_leave_one_out_per_step():
     assert (b[0, 1].item(), b[2, 1].item()) == (0.0, 1.0)  # step 1: only rows 0 and 2 run, each sees the other
 
 
-def test_running_mean_baseline_uses_only_earlier_batches(tiny_world, vectors):
-    actor, ro = rollout_of(tiny_world, vectors)
-    loss = ReinforceLoss(actor, baseline="running_mean", baseline_decay=0.5)
-    first = loss(ro)
-    assert first["baseline"].item() == 0.0  # nothing seen before the first batch
-    g0 = episode_stats(ro)["return"].mean()  # gamma = 1: G_0 is the episode reward
-    torch.testing.assert_close(loss.running_return[0] / loss.running_weight[0], g0)  # bias-corrected
-    second = loss(ro)
-    assert second["baseline"].item() > 0
+def test_the_removed_running_mean_baseline_is_refused_by_name():
+    actor = make_actor(GCNPolicyNet(torch.zeros(3, 2)))
+    with pytest.raises(ConfigError, match="loss.baseline='running_mean'.*none, batch_mean.*removed in issue #31"):
+        ReinforceLoss(actor, baseline="running_mean")
 
 
 def test_padding_after_done_carries_no_weight(tiny_world, vectors):

@@ -130,16 +130,16 @@ def test_pretrained_preset_fine_tunes_with_entropy_bonus_scratch_does_not():
         pre = compose("config", overrides=["+experiment=pretrained"])
         grid = compose("config", overrides=["+experiment=paper", "variant=pretrained"])
         standalone = compose("pretrain")
-        fast, paper = compose("pretrain", overrides=["proxy=fast"]), compose("pretrain", overrides=["proxy=paper"])
+        fast, paper = (compose("pretrain", overrides=[f"proxy={name}"]) for name in ("fast_transfer", "paper"))
     assert scratch.loss.entropy_coeff == 0.0 and "proxy" not in scratch and not scratch.pretrained
-    for cfg in (pre, grid):  # the paper's protocol: proxy=fast's checkpoints fine-tune worse (docs/pretraining.md)
+    for cfg in (pre, grid):  # the paper's protocol, so the published figures reproduce (docs/pretraining.md)
         assert cfg.pretrained == "auto" and cfg.loss.entropy_coeff == 0.01 and cfg.proxy == paper.proxy
     # python -m keys_rl.pretrain writes the same default checkpoint the preset reads: same proxy settings
     assert standalone.proxy == pre.proxy
     # the fast recipe is the paper's task with several query classes per map; proxy=paper is the paper's protocol
     assert fast.proxy.queries_per_map > 1 and paper.proxy.queries_per_map is None and paper.proxy.steps == 3000
     assert not paper.proxy.merge_blank_poses
-    recipe = ("steps", "batch_size", "queries_per_map", "merge_blank_poses", "lr")
+    recipe = ("steps", "batch_size", "queries_per_map", "merge_blank_poses", "lr", "weight_decay", "ema")
     assert {k: v for k, v in fast.proxy.items() if k not in recipe} == {
         k: v for k, v in paper.proxy.items() if k not in recipe}  # same task, classes and held-out batches
 
@@ -155,8 +155,9 @@ def test_default_checkpoint_changes_with_the_proxy_settings():
     with initialize_config_dir(config_dir=str(Path("conf").resolve()), version_base="1.3"):
         base = compose("config", overrides=["+experiment=pretrained"])
         paths = {default_checkpoint(base)}
-        for ov in ("proxy.steps=100", "proxy.lr=1e-3", "proxy.classes=[furniture]", "proxy.pos_weight=2.0",
-                   "proxy.batch_size=8", "proxy.queries_per_map=4", "proxy.merge_blank_poses=true", "proxy=fast"):
+        for ov in ("proxy.steps=100", "proxy.lr=1e-3", "proxy.classes=[furniture]", "proxy.weight_decay=0.1",
+                   "proxy.batch_size=8", "proxy.queries_per_map=4", "proxy.merge_blank_poses=true",
+                   "proxy=fast_transfer"):
             paths.add(default_checkpoint(compose("config", overrides=["+experiment=pretrained", ov])))
         same = [default_checkpoint(compose("config", overrides=["+experiment=pretrained", ov]))
                 for ov in ("proxy.progress=false", "proxy.eval_batches=2", "proxy.eval_maps=4")]
@@ -208,7 +209,8 @@ def test_the_paper_protocol_draws_the_same_minibatches_as_before_the_fast_recipe
 
 def test_same_seed_same_checkpoint_and_the_held_out_batches_do_not_depend_on_the_recipe(tmp_path):
     runs = {}
-    for name, ov in (("a", ["proxy=fast"]), ("b", ["proxy=fast"]), ("seed1", ["proxy=fast", "seed=1"]),
+    fast = "proxy=fast_transfer"
+    for name, ov in (("a", [fast]), ("b", [fast]), ("seed1", [fast, "seed=1"]),
                      ("paper", ["proxy=paper", "proxy.batch_size=3"])):
         metrics = pretrain(compose_pretrain(*ov, "proxy.steps=15", f"output={tmp_path / name / 'policy.pt'}"))
         runs[name] = (metrics, torch.load(tmp_path / name / "policy.pt", weights_only=False)["state_dict"])
@@ -221,7 +223,7 @@ def test_same_seed_same_checkpoint_and_the_held_out_batches_do_not_depend_on_the
 
 
 def test_merging_blank_poses_is_refused_for_a_deeper_gcn(tmp_path):
-    cfg = compose_pretrain("proxy=fast", "proxy.merge_blank_poses=true", "model.gcn_channels=[32,32]",
+    cfg = compose_pretrain("proxy=fast_transfer", "proxy.merge_blank_poses=true", "model.gcn_channels=[32,32]",
                            f"output={tmp_path / 'p.pt'}")
     with pytest.raises(ConfigError, match="proxy.merge_blank_poses"):
         pretrain(cfg)

@@ -53,7 +53,7 @@ def test_a_network_that_is_no_gcn_trains_on_the_proxy_task():
     for network in (net, make_actor(net)):
         torch.testing.assert_close(ProxyLoss.pose_logits(network, td),
                                    torch.where(td[K.POSE_MASK], net.score(td[K.NODE_CLASS]).squeeze(-1), 0.0))
-    loss_fn = ProxyLoss(make_actor(net), pos_weight=2.0)
+    loss_fn = ProxyLoss(make_actor(net))
     opt = torch.optim.SGD(loss_fn.parameters(), lr=1.0)
     before = loss_fn(td)["loss_proxy"].item()
     for _ in range(20):
@@ -104,13 +104,13 @@ def test_merged_blank_poses_give_the_loss_and_gradients_of_all_poses():
     weight = merged[K.PROXY_WEIGHT]
     assert torch.equal(weight.sum(1), full[K.POSE_MASK].sum(1).float())
     assert (weight > 0).sum() < 0.8 * full[K.POSE_MASK].sum()  # a fifth of the poses or more see no landmark here
-    assert_same_loss_and_grads(*(proxy_loss_and_grads(actor, td, pos_weight=3.0) for td in (full, merged)))
+    assert_same_loss_and_grads(*(proxy_loss_and_grads(actor, td) for td in (full, merged)))
 
 
-def proxy_loss_and_grads(module, td, **loss_kw):
+def proxy_loss_and_grads(module, td):
     """``(loss, [grad of each parameter])`` of :class:`ProxyLoss` on ``td``, from zeroed gradients."""
     module.zero_grad()
-    loss = ProxyLoss(module, **loss_kw)(td)["loss_proxy"]
+    loss = ProxyLoss(module)(td)["loss_proxy"]
     loss.backward()
     return loss.detach(), [p.grad.clone() for p in module.parameters()]
 

@@ -74,7 +74,7 @@ def reference_loss(actor, batch, episodes, gamma, baseline):
 @pytest.mark.parametrize("baseline", ["none", "batch_mean"])
 def test_a_collector_batch_uses_every_frame_of_its_complete_episodes(tiny_world, vectors, baseline):
     actor, batches = collect(tiny_world, vectors)
-    loss = ReinforceLoss(actor, gamma=0.9, baseline=baseline, horizon=BUDGET)
+    loss = ReinforceLoss(actor, gamma=0.9, baseline=baseline)
     for k, batch in enumerate(batches):
         episodes = reference_episodes(batch)
         used = sum(len(e) for e in episodes)
@@ -85,14 +85,14 @@ def test_a_collector_batch_uses_every_frame_of_its_complete_episodes(tiny_world,
         out = loss(batch)
         assert out["episodes"].item() == len(episodes) and out["frames_dropped"].item() == batch.numel() - used
         torch.testing.assert_close(out["loss_objective"], reference_loss(actor, batch, episodes, 0.9, baseline))
-        static = ReinforceLoss(actor, gamma=0.9, baseline=baseline, horizon=BUDGET, episode_static=True)(batch)
+        static = ReinforceLoss(actor, gamma=0.9, baseline=baseline, episode_static=True)(batch)
         torch.testing.assert_close(static["loss_objective"], out["loss_objective"])  # each episode's first step
 
 
 def test_init_tracker_marks_the_starts_as_the_step_counter_does(tiny_world, vectors):
     actor, (batch,) = collect(tiny_world, vectors, batches=1, init_tracker=True)
     assert K.IS_INIT in batch.keys()
-    loss = ReinforceLoss(actor, horizon=BUDGET)
+    loss = ReinforceLoss(actor)
     out = loss(batch)
     no_counter = loss(batch.exclude(K.GOAL_COUNT, ("next", K.GOAL_COUNT)))
     assert out["episodes"].item() == len(reference_episodes(batch)) == no_counter["episodes"].item()
@@ -118,7 +118,7 @@ def test_split_episodes_finds_torchrl_s_split_trajectories(tiny_world, vectors):
 
 def test_rows_that_are_not_whole_episodes_are_refused_without_trajectory_ids(tiny_world, vectors):
     actor, (first, second) = collect(tiny_world, vectors)
-    loss = ReinforceLoss(actor, horizon=BUDGET)
+    loss = ReinforceLoss(actor)
     with pytest.raises(KeysRLError, match="go on after their first done"):  # rows start at a reset: several episodes
         loss(first.exclude(K.TRAJ_IDS))
     with pytest.raises(KeysRLError, match="start mid-episode"):
@@ -139,7 +139,7 @@ def test_a_batch_with_no_whole_episode_is_refused():
 
 def test_replay_buffer_layout_in_the_message_works(tiny_world, vectors):
     actor, (batch, _) = collect(tiny_world, vectors)
-    loss = ReinforceLoss(actor, horizon=BUDGET)
+    loss = ReinforceLoss(actor)
     with pytest.raises(ValueError, match=r"rb.add\(batch\)"):
         loss(batch.reshape(-1))
     rb = ReplayBuffer(storage=LazyTensorStorage(4))

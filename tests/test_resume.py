@@ -1,5 +1,6 @@
 """Kill a real training process with SIGKILL, resume it, and get the uninterrupted run's weights."""
 
+import json
 import os
 import signal
 import subprocess
@@ -32,6 +33,17 @@ def weights(run_dir):
     return torch.load(run_dir / "policy.pt", weights_only=True)["state_dict"]
 
 
+def _as_written_before_issue_31(snap):
+    """The snapshot as the code before issue #31 wrote it: the removed running-mean baseline's buffers in the loss
+    state, and the removed options at their defaults in the config (``loss.baseline_decay``, ``model.history_gate``)."""
+    s = torch.load(snap, weights_only=True)
+    s["loss"] = {**s["loss"], "running_return": torch.zeros(10), "running_weight": torch.zeros(10)}
+    config = json.loads(s["config"])
+    config["loss"]["baseline_decay"], config["model"]["history_gate"] = 0.9, False
+    s["config"] = json.dumps(config)
+    torch.save(s, snap)
+
+
 def test_sigkill_then_resume_gives_the_uninterrupted_weights(tmp_path):
     full, killed = tmp_path / "full", tmp_path / "killed"
     run(full)
@@ -47,6 +59,7 @@ def test_sigkill_then_resume_gives_the_uninterrupted_weights(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (killed / "policy.pt").exists(), "the run finished before it was killed; make it longer"
+    _as_written_before_issue_31(snap)
     run_log = run(killed, "resume=true").output
     resumed = weights(killed)
     reference = weights(full)

@@ -6,8 +6,8 @@
 # proxy settings below) if it is missing. All training seeds share it unless pretrain_seed
 # is set per run (e.g. pretrain_seed='${seed}').
 defaults:
-  - /proxy: paper        # the paper's recipe; `proxy=fast_transfer` pre-trains ~16x faster and fine-tunes alike,
-                         # `proxy=fast` fine-tunes worse (docs/pretraining.md)
+  - /proxy: paper        # the paper's recipe; `proxy=fast_transfer` pre-trains ~16x faster and fine-tunes alike
+                         # (docs/pretraining.md)
 pretrained: auto
 pretrain_seed: 0
 # Fine-tuning from the pre-trained network: an entropy bonus (scratch runs: 0). unseen_env after

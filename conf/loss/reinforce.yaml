@@ -1,8 +1,7 @@
 # REINFORCE with reward-to-go (keys_rl.objectives.ReinforceLoss).
 name: reinforce
 gamma: 0.5              # discount of the reward-to-go; < 1 rewards finding the target in fewer goals (0.9: ~0.2 more steps)
-baseline: batch_mean    # none | batch_mean (leave-one-out, per step) | running_mean (EMA per step)
-baseline_decay: 0.9     # running_mean only: decay per update
+baseline: batch_mean    # none | batch_mean (leave-one-out, per step)
 entropy_coeff: 0.0      # weight of the entropy bonus (0: off)
 normalisers: masks      # masks (each step's softmax normaliser summed over its mask) | visits (opt-in: the first
                         #   step's less the visited nodes' weights, checked against the masks; fewer passes, same

@@ -19,7 +19,6 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from keys_rl import keys as K
-from keys_rl.errors import ConfigError
 from keys_rl.nn import masked_categorical_keys
 
 __all__ = ["NETWORK_IN_KEYS", "ProxyLoss"]
@@ -38,10 +37,9 @@ class ProxyLoss(LossModule):
     .. math::
 
         \mathcal{L} = -\frac{1}{|\mathcal{X}|}\sum_{i \in \mathcal{X}}
-            w\, y_i \log \sigma(p_i) + (1 - y_i) \log(1 - \sigma(p_i))
+            y_i \log \sigma(p_i) + (1 - y_i) \log(1 - \sigma(p_i))
 
-    over the pose nodes :math:`\mathcal{X}` only, with ``pos_weight`` :math:`w` (1 in
-    the paper). Landmark nodes never enter the loss. With a ``proxy_weight`` entry
+    over the pose nodes :math:`\mathcal{X}` only. Landmark nodes never enter the loss. With a ``proxy_weight`` entry
     :math:`m_i` (optional; :func:`keys_rl.pretrain.proxy_batch` writes it when it merges
     poses that have the same logits) only the poses with :math:`m_i > 0` are scored and the
     mean is weighted, :math:`\sum_i m_i \ell_i / \sum_i m_i`: a pose that stands for
@@ -53,11 +51,6 @@ class ProxyLoss(LossModule):
             :func:`keys_rl.nn.make_actor`'s; it is run with the poses as its mask) or a
             logits network ``network(node_class, edge_index, edge_mask, target, mask)``
             (e.g. :class:`~keys_rl.nn.GCNPolicyNet`; see :meth:`pose_logits`).
-
-    Keyword Args:
-        pos_weight: weight of positive poses (positives are rare: a few percent).
-        label_smoothing: :math:`\varepsilon`: the targets become :math:`y_i (1 - \varepsilon) + \varepsilon / 2`
-            (0: plain labels, the paper), which bounds the logits.
 
     Input keys (rename with :meth:`set_keys`): ``proxy_label`` (``[B, N]`` bool),
     ``pose_mask``, optionally ``proxy_weight`` (``[B, N]`` float) and the network's
@@ -97,15 +90,9 @@ class ProxyLoss(LossModule):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
 
-    def __init__(self, actor_network, *, pos_weight: float = 1.0, label_smoothing: float = 0.0):
-        if not float(pos_weight) > 0:
-            raise ConfigError("pretrain.pos_weight", pos_weight, "a positive weight", "pretrain.pos_weight=1.0")
-        if not 0 <= float(label_smoothing) < 1:
-            raise ConfigError("proxy.label_smoothing", label_smoothing, "a value in [0, 1)", "proxy.label_smoothing=0.1")
+    def __init__(self, actor_network):
         super().__init__()
-        self.label_smoothing = float(label_smoothing)
         self.actor_network = actor_network
-        self.register_buffer("pos_weight", torch.tensor(float(pos_weight)))
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -139,12 +126,10 @@ class ProxyLoss(LossModule):
         scored = pose if weight is None else pose & (weight > 0)
         logits = self.pose_logits(self.actor_network, tensordict, scored)[scored]
         label = tensordict.get(self.tensor_keys.label)[scored].to(logits.dtype)
-        if self.label_smoothing:
-            label = label * (1 - self.label_smoothing) + self.label_smoothing / 2
         bce = torch.nn.functional.binary_cross_entropy_with_logits
         if weight is None:
-            loss = bce(logits, label, pos_weight=self.pos_weight)
+            loss = bce(logits, label)
         else:
             w = weight[scored].to(logits.dtype)
-            loss = bce(logits, label, weight=w, pos_weight=self.pos_weight, reduction="sum") / w.sum()
+            loss = bce(logits, label, weight=w, reduction="sum") / w.sum()
         return TensorDict({"loss_proxy": loss}, batch_size=[])

@@ -25,7 +25,7 @@ from keys_rl.objectives.trajectories import check_episode_rows, split_episodes
 __all__ = ["ADVANTAGE_BASELINES", "ReinforceLoss"]
 
 #: the baselines :class:`ReinforceLoss` subtracts from the returns (not the policies of :mod:`keys_rl.baselines`)
-ADVANTAGE_BASELINES = ("none", "batch_mean", "running_mean")
+ADVANTAGE_BASELINES = ("none", "batch_mean")
 
 
 class ReinforceLoss(LossModule):
@@ -48,9 +48,7 @@ class ReinforceLoss(LossModule):
 
     * ``"none"``: :math:`\beta = 0` (plain REINFORCE, the paper);
     * ``"batch_mean"``: leave-one-out mean of :math:`G_{\cdot,t}` over the *other* episodes
-      of the batch that are still running at step ``t`` (0 if there is none);
-    * ``"running_mean"``: exponential moving average of :math:`G_{\cdot,t}` per step ``t``
-      over earlier batches (bias-corrected; 0 before the first update).
+      of the batch that are still running at step ``t`` (0 if there is none).
 
     The entropy bonus is
     :math:`\mathcal{L}_{\mathrm{entropy}} = -\frac{c}{B}\sum_{b,t} \mathcal{H}[\pi_\theta(\cdot \mid s_{b,t})]`.
@@ -65,10 +63,7 @@ class ReinforceLoss(LossModule):
     Keyword Args:
         gamma: discount :math:`\gamma` of the reward-to-go (1.0: undiscounted).
         baseline: one of :data:`ADVANTAGE_BASELINES`.
-        baseline_decay: decay of the ``running_mean`` baseline per update.
         entropy_coeff: weight :math:`c` of the entropy bonus; 0 disables ``loss_entropy``.
-        horizon: longest episode the ``running_mean`` baseline has slots for (the env's
-            budget).
         episode_static: the actor's distribution parameters (the logits, not the mask)
             stay the same within an episode, so they are computed once per episode from
             its first observation and combined with every step's stored mask
@@ -163,23 +158,20 @@ class ReinforceLoss(LossModule):
         *,
         gamma: float = 1.0,
         baseline: str = "none",
-        baseline_decay: float = 0.9,
         entropy_coeff: float = 0.0,
-        horizon: int = 10,
         episode_static: bool = False,
         groups: int = 1,
         normalisers: str = "masks",
     ):
         if baseline not in ADVANTAGE_BASELINES:
-            raise ConfigError("loss.baseline", baseline, f"one of {', '.join(ADVANTAGE_BASELINES)}",
+            removed = " (running_mean was removed in issue #31, never measured to pay)" \
+                if baseline == "running_mean" else ""
+            raise ConfigError("loss.baseline", baseline, f"one of {', '.join(ADVANTAGE_BASELINES)}{removed}",
                               "e.g. loss.baseline=batch_mean")
         if not 0.0 <= float(gamma) <= 1.0:
             raise ConfigError("loss.gamma", gamma, "a discount in [0, 1]", "e.g. loss.gamma=0.9")
-        if not 0.0 <= float(baseline_decay) < 1.0:
-            raise ConfigError("loss.baseline_decay", baseline_decay, "a decay in [0, 1)", "e.g. loss.baseline_decay=0.9")
         if float(entropy_coeff) < 0.0:
             raise ConfigError("loss.entropy_coeff", entropy_coeff, "a non-negative weight", "loss.entropy_coeff=0 disables it")
-        check_int(horizon, "loss.horizon", expected="a positive number of steps (the env budget)")
         check_int(groups, "agents", expected="a positive number of agents")
         if normalisers not in NORMALISERS:
             raise ConfigError("loss.normalisers", normalisers, f"one of {', '.join(NORMALISERS)}",
@@ -191,13 +183,10 @@ class ReinforceLoss(LossModule):
         super().__init__()
         self.normalisers = normalisers
         self.actor_network = actor_network
-        self.gamma, self.baseline, self.baseline_decay = float(gamma), baseline, float(baseline_decay)
+        self.gamma, self.baseline = float(gamma), baseline
         self.entropy_coeff = float(entropy_coeff)
         self.episode_static = bool(episode_static)
         self.groups = groups
-        shape = (horizon,) if groups == 1 else (groups, horizon)  # one running baseline per agent
-        self.register_buffer("running_return", torch.zeros(shape))
-        self.register_buffer("running_weight", torch.zeros(shape))
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator
@@ -246,8 +235,6 @@ class ReinforceLoss(LossModule):
         out.update(self._statistics(terms, entropy, returns, baseline, valid))
         out["episodes"] = torch.tensor(tensordict.shape[0])
         out["frames_dropped"] = torch.tensor(dropped)
-        if self.baseline == "running_mean" and self.training:
-            self._update_running(self._per_agent(returns), self._per_agent(valid))
         return TensorDict(out, batch_size=[])
 
     def _check(self, tensordict: TensorDictBase, episode_params: TensorDictBase | None) -> None:
@@ -296,29 +283,11 @@ class ReinforceLoss(LossModule):
         """``[..., B, T]`` baselines of ``[..., B, T]`` returns (leading dims: agents of a stack)."""
         if self.baseline == "none":
             return torch.zeros_like(returns)
-        if self.baseline == "batch_mean":
-            n = valid.sum(-2, keepdim=True)
-            total = returns.sum(-2, keepdim=True)  # returns are 0 on invalid steps
-            others = torch.where(valid, total - returns, total)
-            count = torch.where(valid, n - 1, n)
-            return torch.where(count > 0, others / count.clamp_min(1), 0.0)
-        T = returns.shape[-1]
-        if T > self.running_return.shape[-1]:
-            raise ConfigError("loss.horizon", self.running_return.shape[-1],
-                              f">= the rollout length {T} for baseline=running_mean", f"loss.horizon={T}")
-        w = self.running_weight[..., :T]
-        mean = torch.where(w > 0, self.running_return[..., :T] / w.clamp_min(1e-12), 0.0)
-        return mean.unsqueeze(-2).expand_as(returns)
-
-    @torch.no_grad()
-    def _update_running(self, returns: torch.Tensor, valid: torch.Tensor) -> None:
-        T, d = returns.shape[-1], self.baseline_decay
-        n = valid.sum(-2)
-        batch = torch.where(n > 0, returns.sum(-2) / n.clamp_min(1), 0.0)
-        seen = (n > 0).to(returns.dtype)
-        ret, wt = self.running_return[..., :T], self.running_weight[..., :T]
-        ret.copy_(torch.where(n > 0, d * ret + (1 - d) * batch, ret))
-        wt.copy_(d * wt * seen + (1 - d) * seen + wt * (1 - seen))
+        n = valid.sum(-2, keepdim=True)  # batch_mean
+        total = returns.sum(-2, keepdim=True)  # returns are 0 on invalid steps
+        others = torch.where(valid, total - returns, total)
+        count = torch.where(valid, n - 1, n)
+        return torch.where(count > 0, others / count.clamp_min(1), 0.0)
 
     # ------------------------------------------------------------- log-probabilities
     def _log_prob_entropy(self, tensordict: TensorDictBase, valid: torch.Tensor, action: torch.Tensor,
