@@ -180,7 +180,7 @@ def check_history_config(cfg) -> None:
                           "agents=1")
 
 
-def build_loss(loss_cfg, actor, groups: int = 1) -> ReinforceLoss:
+def build_loss(loss_cfg, actor, *, groups: int = 1) -> ReinforceLoss:
     """The loss of a ``loss`` config node (``conf/loss/reinforce.yaml``); ``groups``: agents in a stack."""
     if loss_cfg.name != "reinforce":
         raise ConfigError("loss.name", loss_cfg.name, "'reinforce' for keys_rl.train", "loss=reinforce")
