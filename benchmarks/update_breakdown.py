@@ -5,7 +5,7 @@ Run by hand (the machine must be otherwise idle):
     python benchmarks/update_breakdown.py                        # 12,800 episodes, 2 threads
     python benchmarks/update_breakdown.py --episodes 3200 --threads 1
     python benchmarks/update_breakdown.py --agents 10             # a stack of 10 agents (agents=10)
-    python benchmarks/update_breakdown.py --threads 1 model.dedup_nodes=true   # with config overrides
+    python benchmarks/update_breakdown.py --threads 1 compute=fast   # with config overrides
     python benchmarks/update_breakdown.py --fill-uninitialized   # with PyTorch's NaN fill of new tensors
     python benchmarks/update_breakdown.py --no-map-cache         # the fast net without its map cache
 
@@ -41,7 +41,7 @@ def timed_parts():
     import keys_rl.envs.semantic_map as E
     from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet
     import keys_rl.objectives.reinforce as O
-    import keys_rl.rollout as R
+    import keys_rl.envs.rollout as R
 
     return [(R, "rollout_episodes", "rollout"), (EpisodeParamsCache, "forward", "policy calls"),
             (EpisodeParamsCache, "_sample", "  sampler"), (FastGCNPolicyNet, "forward", "  network forward"),
@@ -57,18 +57,24 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--agents", type=int, default=1, help="train a stack of this many agents (agents=K)")
     ap.add_argument("--no-map-cache", action="store_true",
-                    help="FastGCNPolicyNet.cache_maps = False: recompute the map-only work at every call")
+                    help="every FastGCNPolicyNet with cache_maps = False: recompute the map-only work at every call")
     ap.add_argument("--fill-uninitialized", action="store_true",
-                    help="keep PyTorch's NaN fill of new tensors (keys_rl.runtime.FILL_UNINITIALIZED_MEMORY=True)")
-    ap.add_argument("overrides", nargs="*", help="more config overrides, e.g. model.dedup_nodes=true")
+                    help="keep PyTorch's NaN fill of new tensors (keys_rl.compute.process.FILL_UNINITIALIZED_MEMORY=True)")
+    ap.add_argument("overrides", nargs="*", help="more config overrides, e.g. compute=fast")
     args = ap.parse_args()
-    import keys_rl.runtime as R
-    import keys_rl.train as T
+    import keys_rl.compute.process as R
+    import keys_rl.train.loop as T
 
     R.FILL_UNINITIALIZED_MEMORY = args.fill_uninitialized
     from keys_rl.nn import FastGCNPolicyNet
 
-    FastGCNPolicyNet.cache_maps = not args.no_map_cache
+    init = FastGCNPolicyNet.__init__
+
+    def init_with_cache_setting(self, *a, **k):
+        init(self, *a, **k)
+        self.cache_maps = not args.no_map_cache
+
+    FastGCNPolicyNet.__init__ = init_with_cache_setting
     from throughput import compose
 
     total, calls = collections.defaultdict(float), collections.Counter()
@@ -95,10 +101,10 @@ def main():
     for owner, name, label in timed_parts():
         wrap(owner, name, label)
     rollout = T.rollout_episodes
-    T.rollout_episodes = sys.modules["keys_rl.rollout"].rollout_episodes  # train's own reference, timed
+    T.rollout_episodes = sys.modules["keys_rl.envs.rollout"].rollout_episodes  # train's own reference, timed
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            cfg = compose([f"train.episodes={args.episodes}", f"run_dir={tmp}", f"threads={args.threads}",
+            cfg = compose([f"train.episodes={args.episodes}", f"run_dir={tmp}", f"compute.threads={args.threads}",
                            "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false", "log.logger=none",
                            "train.progress=false", "train.snapshot_every=0", f"agents={args.agents}", *args.overrides])
             m = T.train(cfg)

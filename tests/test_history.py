@@ -9,7 +9,7 @@ from torchrl.envs.utils import check_env_specs
 
 from keys_rl import SemanticMapEnv
 from keys_rl import keys as K
-from keys_rl.checkpoint import CheckpointMismatchError, load_policy, save_checkpoint
+from keys_rl.store.checkpoint import CheckpointMismatchError, load_policy, save_checkpoint
 from keys_rl.envs import HistoryFeatures, make_env, pose_distances
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.nn import FastGCNPolicyNet, GCNPolicyNet, build_actor, make_actor, policy_net
@@ -155,9 +155,9 @@ def test_checkpoint_records_history_and_refuses_a_mismatch(tmp_path):
         load_policy(path, model_cfg={"history": False})
 
 
-@pytest.mark.parametrize("extra, field", [(["env.history=true", "model.history=true"], "train.reuse_logits"),
-                                          (["model.history=true", "train.reuse_logits=false"], "env.history")])
-def test_train_refuses_a_history_net_without_its_inputs_or_with_cached_logits(tmp_path, extra, field):
+@pytest.mark.parametrize("extra, field", [(["model.history=true"], "env.history"),
+                                          (["env.history=true", "model.history=true", "agents=2"], "agents")])
+def test_train_refuses_a_history_net_without_its_inputs_or_in_a_stack(tmp_path, extra, field):
     with pytest.raises(ConfigError, match=field):
         train_module().train(tiny_cfg(tmp_path, *extra))
 
@@ -172,7 +172,7 @@ def test_evaluate_observes_the_history_columns_the_checkpoint_was_trained_with(t
     """A policy trained with the local distance column is evaluated with it, whatever env config is given."""
     import importlib
 
-    ev = importlib.import_module("keys_rl.evaluate")
+    ev = importlib.import_module("keys_rl.evaluate.run")
     cfg = tiny_cfg(tmp_path, "+experiment=history", "train.episodes=64", "env.history_distance=true",
                    "env.history_window=5", "eval.env_sets=[]", "eval.baselines=[]")
     train_module().train(cfg)

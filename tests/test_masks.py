@@ -11,8 +11,10 @@ import keys_rl.masks as M
 from keys_rl import SemanticMapEnv
 from keys_rl.envs import AgentStackEnv
 from keys_rl.nn import EpisodeParamsCache, FastGCNPolicyNet, StackedPolicyNet, WaveUniforms, make_actor
-from keys_rl.rollout import _Steps, rollout_episodes
+from keys_rl.envs.rollout import _Steps, rollout_episodes
 from keys_rl.train import train
+
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
 
 
 def test_masked_sums_in_blocks_and_outside_equal_the_plain_expressions(monkeypatch):

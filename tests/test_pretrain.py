@@ -18,7 +18,7 @@ MODEL = {"gcn_channels": [64], "mlp_channels": [64, 32]}
 CONF = Path(__file__).resolve().parent.parent / "conf"
 SMALL = WorldConfig(num_poses=40, landmarks_min=8, landmarks_max=20, edges_per_landmark=8)
 TINY = ["env.world.num_poses=40", "env.world.landmarks_min=8", "env.world.landmarks_max=20",
-        "env.world.edges_per_landmark=8", "proxy.progress=false", "proxy.eval_batches=2", "threads=1"]
+        "env.world.edges_per_landmark=8", "proxy.progress=false", "proxy.eval_batches=2", "compute.threads=1"]
 
 
 def compose_pretrain(*overrides):
@@ -92,7 +92,7 @@ def test_train_with_auto_pretraining(tmp_path):
     """`+experiment=pretrained` pre-trains once into the default location, then starts from it."""
     from hydra import compose, initialize_config_dir
 
-    from keys_rl.checkpoint import load_checkpoint
+    from keys_rl.store.checkpoint import load_checkpoint
     from keys_rl.pretrain import default_checkpoint
     from keys_rl.train import train
 

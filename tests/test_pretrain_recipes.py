@@ -77,8 +77,8 @@ def test_fast_transfer_preset_has_weight_decay_and_ema_and_is_deterministic(tmp_
                  for name, ov in recipes.items()}
     assert preset.weight_decay > 0 and 0 < preset.ema < 1
     assert len(set(where.values())) == 3  # never reuses the paper's or the former fast recipe's checkpoint
-    assert str(where["fast"]).endswith("_proxy500-adfb68/policy.pt")  # the former proxy=fast's location, as before
-    assert str(where["fast_transfer"]).endswith("_proxy500-f76400/policy.pt")  # its location, as before
+    assert "_proxy500-adfb68" in str(where["fast"])  # the former proxy=fast's settings hash, as before
+    assert "_proxy500-f76400" in str(where["fast_transfer"])  # its settings hash, as before
     runs = {}
     for name, recipe in (("a", FORMER_FAST[:1]), ("b", FORMER_FAST[:1]), ("fast", FORMER_FAST)):
         pretrain(compose_pretrain(*recipe, "proxy.steps=15", f"output={tmp_path / name / 'policy.pt'}"))

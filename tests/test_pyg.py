@@ -10,13 +10,15 @@ from conftest import TINY_WORLD
 from torchrl.collectors import Collector
 
 from keys_rl import SemanticMapEnv
-from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, save_checkpoint
+from keys_rl.store.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, save_checkpoint
 from keys_rl.errors import ConfigError
 from keys_rl.evaluate import episode_cached
-from keys_rl.jsonio import plain
+from keys_rl.store.jsonio import plain
 from keys_rl.nn import CONVS, HETERO_CONVS, MODELS, EpisodeParamsCache, PyGPolicyNet, build_net, make_actor, policy_net
 from keys_rl.query import query
 from keys_rl.world import Ontology, load_map
+
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["env.world.num_poses=60", "env.world.landmarks_min=8", "env.world.landmarks_max=24",
@@ -97,7 +99,9 @@ def test_done_rows_get_no_logits_and_blind_nets_ignore_the_target(obs, vectors):
     args = [obs[k] for k in KEYS]
     done = torch.tensor([[True], [False], [False], [False], [False], [True]])
     out = net(*args, done)
-    assert bool((out[done[:, 0]] == 0).all()) and torch.equal(out[~done[:, 0]], net(*args)[~done[:, 0]])
+    assert bool((out[done[:, 0]] == 0).all())
+    # the rows not done: the full batch's logits, to float rounding (a smaller batch may take other BLAS kernels)
+    torch.testing.assert_close(out[~done[:, 0]], net(*args)[~done[:, 0]], rtol=1e-5, atol=1e-5)
     blind = pyg(vectors, "SAGEConv", target_blind=True)
     assert torch.equal(blind(*args), blind(*args[:3], torch.zeros_like(args[3]), args[4]))
 
@@ -166,7 +170,7 @@ def test_train_gat_end_to_end_then_query_the_checkpoint(tmp_path):
         return train(compose_cfg(*TINY, "model=pyg", "model.conv=GATConv", "model.heads=4", f"run_dir={d}",
                                  "train.episodes=128", "train.batch_size=32", "train.progress=false", "log.every=64",
                                  "eval.episodes=64", "eval.batch_size=64", "eval.env_sets=[train,unseen_env]",
-                                 "eval.baselines=[]", "log.plot=false", "log.logger=none", "threads=1"))
+                                 "eval.baselines=[]", "log.plot=false", "log.logger=none", "compute.threads=1"))
 
     first, again = run(tmp_path / "a"), run(tmp_path / "b")
     assert first["training"]["episodes"] == 128 and 0.0 <= first["train"]["success_rate"] <= 1.0

@@ -1,4 +1,4 @@
-"""Tests of keys_rl.train / keys_rl.checkpoint: a tiny real run, its files, checkpoints, the CLI."""
+"""Tests of keys_rl.train / keys_rl.store.checkpoint: a tiny real run, its files, checkpoints, the CLI."""
 
 import json
 import os
@@ -11,7 +11,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from keys_rl import keys as K
-from keys_rl.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
+from keys_rl.store.checkpoint import CheckpointMismatchError, load_checkpoint, load_policy, load_weights, save_checkpoint
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate
 from keys_rl.nn import build_actor, policy_net
@@ -29,18 +29,18 @@ def compose_cfg(*overrides):
 
 def short_run_weights(run_dir, *overrides):
     """The trained weights of a 128-episode run of the default config (no evaluation) with ``overrides``."""
-    from keys_rl.checkpoint import load_checkpoint
+    from keys_rl.store.checkpoint import load_checkpoint
     from keys_rl.train import train
 
     train(compose_cfg(f"run_dir={run_dir}", "train.episodes=128", "eval.env_sets=[]", "eval.baselines=[]",
-                      "log.plot=false", "log.logger=none", "train.progress=false", "threads=1", *overrides))
+                      "log.plot=false", "log.logger=none", "train.progress=false", "compute.threads=1", *overrides))
     return load_checkpoint(Path(run_dir) / "policy.pt")["state_dict"]
 
 
 def tiny_cfg(run_dir, *extra):
     return compose_cfg(*TINY, f"run_dir={run_dir}", "train.episodes=1536", "train.batch_size=32", "train.lr=1e-2",
                        "train.progress=false", "log.every=256", "eval.episodes=400", "eval.batch_size=400",
-                       "eval.env_sets=[train]", "threads=1", *extra)
+                       "eval.env_sets=[train]", "compute.threads=1", *extra)
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +51,9 @@ def tiny_run(tmp_path_factory):
 
 
 def train_module():
-    from keys_rl import train
+    import keys_rl.train.loop as loop
 
-    return train
+    return loop
 
 
 def test_tiny_training_beats_random_on_the_same_episodes(tiny_run):

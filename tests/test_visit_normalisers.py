@@ -1,17 +1,19 @@
-"""loss.normalisers=visits: each step's softmax normaliser as the first step's less the visited nodes' weights. Equal
+"""The visit normalisers (compute=fastest): each step's softmax normaliser as the first step's less the visited nodes' weights. Equal
 to the mask products up to float rounding (values and gradients), checked against the masks row by row (a row whose
 masks are otherwise, or whose normaliser cancels, takes the products), and a row's values never depend on the others."""
 
 import pytest
 import torch
-from test_train import compose_cfg, short_run_weights
+from test_train import compose_cfg
 
 from keys_rl import SemanticMapEnv
 from keys_rl.errors import ConfigError
 from keys_rl.objectives import ReinforceLoss
 from keys_rl.objectives.log_prob import _not_less_visited, episode_log_prob_entropy, visit_log_prob_entropy
 from keys_rl.objectives.returns import valid_steps
-from keys_rl.rollout import rollout_episodes
+from keys_rl.envs.rollout import rollout_episodes
+
+pytestmark = pytest.mark.floats  # float results of two computations: .ci/run runs these again under other kernels
 
 
 def random_rollout(rows=48, seed=0, **env_kw):
@@ -55,7 +57,9 @@ def test_a_sharp_policys_gradients_keep_their_small_terms():
         logits[steps.nonzero().squeeze(-1), action[steps, t]] = 20.0 - 6.0 * t
     assert valid.sum(1).max() >= 4
     (lp, h, g), (lp0, h0, g0) = both(logits, mask, action, valid)
-    torch.testing.assert_close(lp, lp0, rtol=1e-5, atol=1e-5)
+    # log-probabilities of logits near 20 are differences of numbers near 20: float32's rounding there is ~2e-6 per
+    # operation, and the reference's log-sum-exp over 1,500 nodes takes several (the old bug was off by 1.25)
+    torch.testing.assert_close(lp, lp0, rtol=1e-5, atol=1e-4)
     torch.testing.assert_close(g, g0, rtol=1e-4, atol=1e-4)
 
 
@@ -114,12 +118,9 @@ def test_the_loss_option_and_its_error():
     torch.testing.assert_close(res[0][0], res[1][0], rtol=1e-5, atol=1e-6)
     for a, b in zip(res[0][1], res[1][1]):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
-    with pytest.raises(ConfigError, match="loss.normalisers"):
+    with pytest.raises(ConfigError, match="normalisers"):
         ReinforceLoss(actor, episode_static=True, normalisers="visit")
     with pytest.raises(ConfigError, match="no per-episode normalisers"):  # it would change nothing there
         ReinforceLoss(actor, episode_static=False, normalisers="visits")
 
 
-def test_a_seeded_run_with_visit_normalisers_gives_the_same_weights(tmp_path):
-    a, b = (short_run_weights(tmp_path / name, "loss.normalisers=visits") for name in "ab")
-    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -8,5 +8,3 @@ target_blind: false     # true: zero the target embedding (the target-blind cont
 history: false          # true: also read the env's history features (env.history=true): the network runs every step
 similarity: false       # bilinear: also feed the MLP the target-landmark word-vector similarity (keys_rl/nn/similarity.py)
 similarity_rank: 8      # rank of the learned bilinear similarity (model.similarity=bilinear)
-dedup_nodes: false      # fast form: run the MLP once per distinct node embedding of a row (the logits up to float
-                        # rounding; gradients summed in another order, so the weights differ in the low bits; one GCN layer)

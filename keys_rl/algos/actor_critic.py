@@ -19,7 +19,7 @@ compared on the same episodes. One iteration, as in TorchRL's own PPO examples:
 Training stops after ``train.episodes`` finished episodes or ``algo.max_seconds`` of the
 loop, whichever comes first. The curve (success rate, steps, return, loss, entropy per
 ``log.every`` finished episodes) is logged as REINFORCE's is. Every ``train.snapshot_every``
-finished episodes a batch boundary writes ``resume.pt`` (:func:`keys_rl.resume.save_snapshot`, with the
+finished episodes a batch boundary writes ``resume.pt`` (:func:`keys_rl.store.resume.save_snapshot`, with the
 running episodes as ``extra``): ``resume=true`` continues from it to the uninterrupted run's weights.
 """
 
@@ -40,15 +40,17 @@ from torchrl.objectives import A2CLoss, ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from keys_rl import keys as K
-from keys_rl.atomic import atomic_torch_save
-from keys_rl.checkpoint import load_weights
+from keys_rl.store.atomic import atomic_torch_save
+from keys_rl.store.checkpoint import load_weights
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
-from keys_rl.jsonio import plain
+from keys_rl.store.jsonio import plain
+from keys_rl.compute import Compute
 from keys_rl.nn import build_actor, build_critic
 from keys_rl.pretrain import resolve_pretrained
-from keys_rl.resume import load_snapshot, save_snapshot
-from keys_rl.train_utils import CURVE_KEYS, CurveWindow, config_diff, make_logger
+from keys_rl.store.resume import load_snapshot, save_snapshot
+from keys_rl.config_keys import config_diff
+from keys_rl.curves import CURVE_KEYS, CurveWindow, make_logger
 
 __all__ = ["ACTOR_CRITIC", "EpisodeTracker", "build_objective", "load_critic", "save_critic", "train_actor_critic"]
 
@@ -212,7 +214,7 @@ def _update(cfg, loss_fn, gae, optim, buffer, data) -> tuple[float, float, int]:
 
 
 def _snapshot(run_dir: Path, parts: dict, loop: dict, curve: CurveWindow) -> None:
-    """:func:`~keys_rl.resume.save_snapshot` at a batch boundary, with the loop's running episodes in ``extra``.
+    """:func:`~keys_rl.store.resume.save_snapshot` at a batch boundary, with the loop's running episodes in ``extra``.
 
     Beyond REINFORCE's fields (whose every update starts from a full reset), a batch ends
     with episodes mid-way: the env's per-row state, its random-action
@@ -252,24 +254,25 @@ def _resume(run_dir: Path, parts: dict) -> dict | None:
     return {**state, "loop": extra["loop"]}
 
 
-def train_actor_critic(cfg, run_dir: Path, threads: int) -> dict:
+def train_actor_critic(cfg, run_dir: Path, threads: int, compute: Compute) -> dict:
     """Trains ``cfg.algo`` (ppo or a2c) on one environment; returns what :mod:`keys_rl.train` finishes the run with.
 
     Args:
         cfg: the composed ``conf/config.yaml`` with ``algo=ppo`` or ``algo=a2c``.
         run_dir: the run directory (``critic.pt`` is written there; the caller writes the rest).
         threads: the torch threads the process runs with (recorded).
+        compute: the run's compute mode (:class:`~keys_rl.compute.Compute`): the actor's form and the device.
 
     Returns:
         ``{"actor", "critic", "ontology", "curve", "info"}``: ``info`` holds the same
         fields as REINFORCE's ``metrics.json["training"]`` plus ``algo`` and ``frames``.
     """
     _check(cfg)
-    ac, tc, device = cfg.algo, cfg.train, torch.device(cfg.device)
+    ac, tc, device = cfg.algo, cfg.train, compute.torch_device
     B = tc.batch_size
     torch.manual_seed(cfg.seed)
     env = make_env(cfg.env, "train", batch_size=B, seed=cfg.seed, device=device)
-    actor = build_actor(cfg.model, cfg.vocab, env.ontology).to(device)
+    actor = build_actor(cfg.model, cfg.vocab, env.ontology, compute).to(device)
     path = resolve_pretrained(cfg)
     if path is not None:
         load_weights(actor, path, model_cfg=cfg.model, vocab_cfg=cfg.vocab, ontology=env.ontology)

@@ -22,7 +22,7 @@ actor. The shortcuts give the same numbers up to float rounding:
 * **per-episode normalisers** (:func:`episode_log_prob_entropy`): with episode-static
   logits every step's softmax differs only in its mask, so its normaliser and mean logit
   are two mask-vector products per step;
-* **visit normalisers** (:func:`visit_log_prob_entropy`, opt-in: ``loss.normalisers=visits``):
+* **visit normalisers** (:func:`visit_log_prob_entropy`, ``compute=fastest``):
   where each step's mask is the first one less the episode's earlier actions (the env's
   ``mask_visited``), a step's normaliser is the first one less the weights of the nodes
   visited before it: no product over the masks, one check of them. Equal up to float
@@ -238,7 +238,7 @@ def visit_log_prob_entropy(logits: torch.Tensor, mask: torch.Tensor, action: tor
     cancellation), instead of two mask-vector products per step. The masks are checked, not
     assumed: at every valid step the action is allowed and no earlier one is, and every
     step's mask with the earlier actions added back is the first mask (steps past an
-    episode's end repeat its last step, as :func:`~keys_rl.rollout.rollout_episodes` and
+    episode's end repeat its last step, as :func:`~keys_rl.envs.rollout.rollout_episodes` and
     TorchRL's rollout store them). Rows where that fails, or where a normaliser falls below
     :data:`CANCELLATION` of the first one (or underflows), get :func:`episode_log_prob_entropy`'s
     products, row by row, so a row's values never depend on the other rows (an agent of a

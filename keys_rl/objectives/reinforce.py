@@ -174,12 +174,12 @@ class ReinforceLoss(LossModule):
             raise ConfigError("loss.entropy_coeff", entropy_coeff, "a non-negative weight", "loss.entropy_coeff=0 disables it")
         check_int(groups, "agents", expected="a positive number of agents")
         if normalisers not in NORMALISERS:
-            raise ConfigError("loss.normalisers", normalisers, f"one of {', '.join(NORMALISERS)}",
-                              "e.g. loss.normalisers=masks (the default)")
+            raise ConfigError("normalisers", normalisers, f"one of {', '.join(NORMALISERS)}",
+                              "normalisers='masks' (compute=fast) or 'visits' (compute=fastest)")
         if normalisers != "masks" and not episode_static:
-            raise ConfigError("loss.normalisers", normalisers, "'masks' for logits that change within an episode "
-                              "(model.history=true: there are no per-episode normalisers to sum otherwise)",
-                              "loss.normalisers=masks")
+            raise ConfigError("normalisers", normalisers, "'masks' for logits that change within an episode "
+                              "(episode_static=False: there are no per-episode normalisers to sum otherwise)",
+                              "normalisers='masks'")
         super().__init__()
         self.normalisers = normalisers
         self.actor_network = actor_network
@@ -262,7 +262,7 @@ class ReinforceLoss(LossModule):
         if self.groups > 1 or episode_params is not None:
             raise KeysRLError(f"ReinforceLoss: a collector batch (it holds {keys.traj_ids!r}) is split into episodes, "
                               "so it takes neither groups > 1 (a stack's rows per agent) nor episode_params (one per "
-                              "row). Fix: pass whole-episode rows (keys_rl.rollout.rollout_episodes) for those.")
+                              "row). Fix: pass whole-episode rows (keys_rl.envs.rollout.rollout_episodes) for those.")
         return split_episodes(tensordict, done_key=done_key, traj_key=keys.traj_ids, init_key=keys.is_init,
                               step_key=keys.goal_count)
 

@@ -1,10 +1,10 @@
 """``python -m keys_rl.evaluate``: a policy on one evaluation set, the metrics written to ``metrics.json``.
 
 The protocol and its metrics (success, steps, path length, SPL) are those of
-:mod:`keys_rl.evaluation`; this module builds what they run on. :func:`evaluate` turns a
+:mod:`keys_rl.evaluate.episodes`; this module builds what they run on. :func:`evaluate` turns a
 baseline name, a checkpoint path or a module into a policy (:func:`resolve_policy`),
 builds the env of an ``env`` config for one evaluation set, plays the episodes and
-returns :func:`~keys_rl.evaluation.summarize`'s metrics. :func:`main` is the Hydra entry
+returns :func:`~keys_rl.evaluate.episodes.summarize`'s metrics. :func:`main` is the Hydra entry
 point: build (process settings, seed), evaluate, finish (``metrics.json`` and a table).
 
 Command line::
@@ -25,7 +25,7 @@ to ``metrics.json`` in the Hydra run directory (``outputs/evaluate/<date>/<time>
 
 **Another ontology** (``env.ontology=mine.yaml``, e.g. new unseen targets and furniture;
 docs/ontologies.md): a learned policy's class table is rebuilt by class name
-(:func:`~keys_rl.checkpoint.match_policy_classes`): classes the checkpoint knows keep their
+(:func:`~keys_rl.store.checkpoint.match_policy_classes`): classes the checkpoint knows keep their
 stored vectors, new ones get vectors from its vocabulary (``eval.vectors=FILE`` if its vector
 file moved), and only classes it cannot embed are refused. ``metrics.json`` lists the new
 ones under ``new_classes`` and a note names them.
@@ -52,37 +52,40 @@ from omegaconf import OmegaConf
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
-from keys_rl.checkpoint import load_policy, match_policy_classes
+from keys_rl.store.checkpoint import load_policy, match_policy_classes
 from keys_rl.cli import check_overrides, run_cli
+from keys_rl.conf import CONF_DIR
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
-from keys_rl.evaluation import format_summary, run_episodes, summarize
-from keys_rl.jsonio import plain
-from keys_rl.result_cache import cached_result
+from keys_rl.evaluate.episodes import format_class_table, run_episodes, summarize
+from keys_rl.store.jsonio import plain
+from keys_rl.store.result_cache import cached_result
 from keys_rl.nn import POLICY_NETS, EpisodeParamsCache, reads_history
-from keys_rl.runtime import configure_process
-from keys_rl.train_utils import VOLATILE
+from keys_rl.compute import Compute
+from keys_rl.config_keys import VOLATILE
 from keys_rl.world import SemanticMap, as_ontology, load_map
 
 __all__ = ["baseline_spec", "episode_cached", "evaluate", "evaluate_run", "extra_class_note", "load_policy_checkpoint", "main",
            "needs_privileged", "new_class_note", "resolve_policy"]
 
 
-def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None):
-    """Loads a learned policy from a checkpoint file (:func:`keys_rl.checkpoint.load_policy`).
+def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None, compute: Compute | None = None):
+    """Loads a learned policy from a checkpoint file (:func:`keys_rl.store.checkpoint.load_policy`).
 
     Args:
         path: the checkpoint file.
         device: where to put the policy.
         ontology: if given, the policy's class table is rebuilt for its classes by name
-            (:func:`~keys_rl.checkpoint.match_policy_classes`; new classes need word vectors).
+            (:func:`~keys_rl.store.checkpoint.match_policy_classes`; new classes need word vectors).
         vectors: the vector file the checkpoint was trained with, if it moved (only classes
             new to the checkpoint read it).
+        compute: the form of the rebuilt network and sampler (default ``fastest``).
     """
-    return _with_ontology(load_policy(path, device=device), ontology, vectors)
+    return _with_ontology(load_policy(path, device=device, compute=compute), ontology, vectors)
 
 
-def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vectors=None, world=None):
+def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vectors=None, world=None,
+                   compute: Compute | None = None):
     """A policy module from a baseline name, a checkpoint path, or a module (returned as is).
 
     A learned policy (from a checkpoint or passed in) gets its class table matched to ``ontology`` by name,
@@ -99,7 +102,7 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vector
         return make_baseline(text, seed=seed, ontology=ontology, world=world), text
     path = Path(text).expanduser()
     if path.is_file():
-        return load_policy_checkpoint(path, device, ontology, vectors), text
+        return load_policy_checkpoint(path, device, ontology, vectors, compute), text
     if path.suffix or "/" in text or "\\" in text:
         raise ConfigError("policy", text, "a baseline name or the path of an existing checkpoint file",
                           f"no file {path.resolve()} exists; check the path")
@@ -107,11 +110,14 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vector
     raise AssertionError("unreachable")
 
 
-def episode_cached(policy):
+def episode_cached(policy, compute: Compute | None = None):
     """A learned policy actor (one of :data:`~keys_rl.nn.POLICY_NETS` inside) wrapped in
     :class:`~keys_rl.nn.EpisodeParamsCache` (logits once per episode: same actions, about
-    ``steps`` times less network work); other policies as they are."""
+    ``steps`` times less network work) where ``compute.reuse_logits`` (default: yes); other policies, and every
+    policy under ``compute=reference``, as they are."""
     if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, POLICY_NETS) for m in policy.modules()):
+        return policy
+    if compute is not None and not compute.reuse_logits:  # compute=reference: the network at every step
         return policy
     if reads_history(policy):  # its logits change within an episode: nothing to cache
         return policy
@@ -130,10 +136,11 @@ def needs_privileged(policy) -> tuple[str, ...] | bool:
 
 
 def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, seed: int = 0,
-             batch_size: int = 1000, device="cpu", fresh_layouts: bool | None = None, progress: bool = True,
+             batch_size: int = 1000, compute: Compute | None = None, fresh_layouts: bool | None = None,
+             progress: bool = True,
              deterministic: bool = False, policy_name: str | None = None, path: bool = True,
              map=None, allow_extra_classes: bool = True, vectors=None) -> dict:
-    """Evaluates ``policy`` on one evaluation set; returns :func:`~keys_rl.evaluation.summarize`'s metrics.
+    """Evaluates ``policy`` on one evaluation set; returns :func:`~keys_rl.evaluate.episodes.summarize`'s metrics.
 
     Args:
         policy: a TensorDict module writing ``action``, a baseline name, or a checkpoint path.
@@ -142,12 +149,13 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         episodes: number of episodes.
         seed: seed of the env's generator (and of a baseline built from a name).
         batch_size: parallel episodes per wave (capped at ``episodes``).
-        device: torch device.
+        compute: the compute mode (:class:`~keys_rl.compute.Compute`: the device, and the forms of a policy
+            loaded from a checkpoint; default ``fastest`` on the CPU).
         fresh_layouts: ``None`` keeps ``env_cfg.fresh_layouts``.
         progress: tqdm progress bar.
         deterministic: act with the policy distribution's mode.
         policy_name: name reported in the metrics (default: the baseline name or class name).
-        path: also measure travelled path length and SPL (:mod:`keys_rl.evaluation`); episodes start
+        path: also measure travelled path length and SPL (:mod:`keys_rl.evaluate.episodes`); episodes start
             at ``env_cfg.start_pose`` if set, else at a uniformly random pose.
         map: play on this map instead of the generated layouts: a
             :class:`~keys_rl.world.maps.SemanticMap` or a map file path; the env set's ids
@@ -165,9 +173,11 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         classes its checkpoint did not know (embedded with its vocabulary) ``new_classes``.
     """
     # ------------------------------------------------------------------ build
+    compute = Compute() if compute is None else compute
+    device = compute.torch_device
     onto = as_ontology(env_cfg["ontology"])
     module, name = resolve_policy(policy, seed=seed, device=device, ontology=onto, vectors=vectors,
-                                  world=env_cfg["world"])
+                                  world=env_cfg["world"], compute=compute)
     env, smap = _eval_env(env_cfg, env_set, module, episodes, seed=seed, batch_size=batch_size, device=device,
                           fresh_layouts=fresh_layouts, path=path, map_=map, allow_extra_classes=allow_extra_classes)
     if smap is not None and smap.extra_classes:
@@ -176,7 +186,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     if hasattr(module, "to"):
         module = module.to(device)
     # ------------------------------------------------------------------ play
-    results = run_episodes(env, episode_cached(module), episodes, progress=progress, deterministic=deterministic)
+    results = run_episodes(env, episode_cached(module, compute), episodes, progress=progress,
+                           deterministic=deterministic)
     # ------------------------------------------------------------------ finish
     extra = {"seed": seed, "batch_size": env.batch_size[0], "deterministic": deterministic,
              "budget": env.budget, "mask_visited": env.mask_visited, "env_id": env_cfg["id"]}
@@ -195,15 +206,15 @@ def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
 
     ``baseline_cache`` (a dict, shared by the agents of a stack) holds the baselines' results per
     (baseline, env set, env id); with ``eval.baseline_cache`` (a folder) they are also shared between
-    the jobs of a sweep (:func:`keys_rl.result_cache.cached_result`).
+    the jobs of a sweep (:func:`keys_rl.store.result_cache.cached_result`).
     """
-    ev, device = cfg.eval, torch.device(cfg.device)
+    ev, compute = cfg.eval, Compute.from_config(cfg.compute)
     metrics: dict = {}
     actor.eval()
     for env_set in ev.env_sets:
         torch.manual_seed(ev.seed)
         metrics[env_set] = evaluate(actor, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
-                                    device=device, progress=ev.progress, policy_name=name)
+                                    compute=compute, progress=ev.progress, policy_name=name)
     metrics["baselines"] = {}
     for baseline in ev.baselines or []:
         metrics["baselines"][baseline] = {}
@@ -213,7 +224,7 @@ def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
                 torch.manual_seed(ev.seed)
                 baseline_cache[key] = cached_result(ev.get("baseline_cache"), baseline_spec(cfg, baseline, env_set), partial(
                     evaluate, baseline, cfg.env, env_set, ev.episodes, seed=ev.seed, batch_size=ev.batch_size,
-                    device=device, progress=False))
+                    compute=compute, progress=False))
             metrics["baselines"][baseline][env_set] = baseline_cache[key]
     for baseline, per_set in metrics["baselines"].items():  # steps_ratio_to_oracle, steps_ratio_to_oracle_prior, ...
         metrics[f"steps_ratio_to_{baseline}"] = {
@@ -225,20 +236,20 @@ def evaluate_run(cfg, actor, name: str, baseline_cache: dict) -> dict:
 def baseline_spec(cfg, baseline: str, env_set: str) -> dict:
     """What a baseline's evaluation result depends on besides the code: its key in ``eval.baseline_cache``.
 
-    The env config without the settings that change no result (:data:`~keys_rl.train_utils.VOLATILE`,
+    The env config without the settings that change no result (:data:`~keys_rl.config_keys.VOLATILE`,
     e.g. ``env.cache_dir``, a folder: jobs with their caches elsewhere share an entry), the evaluation
     set, ``eval.episodes``, ``eval.seed``, ``eval.batch_size`` and the device.
 
     Example:
         >>> from omegaconf import OmegaConf
-        >>> cfg = OmegaConf.create({"env": {"id": 0, "cache_dir": "/tmp/a"}, "device": "cpu",
+        >>> cfg = OmegaConf.create({"env": {"id": 0, "cache_dir": "/tmp/a"}, "compute": {"device": "cpu"},
         ...                         "eval": {"episodes": 10, "seed": 0, "batch_size": 10}})
         >>> baseline_spec(cfg, "oracle", "train")["env"]
         {'id': 0}
     """
     env = {k: v for k, v in plain(cfg.env).items() if f"env.{k}" not in VOLATILE}
     return {"baseline": baseline, "env": env, "env_set": env_set, "episodes": cfg.eval.episodes, "seed": cfg.eval.seed,
-            "batch_size": cfg.eval.batch_size, "device": str(torch.device(cfg.device))}
+            "batch_size": cfg.eval.batch_size, "device": str(Compute.from_config(cfg.compute).torch_device)}
 
 
 def _eval_env(env_cfg, env_set: str, module, episodes: int, *, seed: int, batch_size: int, device, fresh_layouts,
@@ -338,7 +349,7 @@ def _with_ontology(module, ontology, vectors):
 
 def _with_classes(module, classes, vectors, what: str):
     """``module``, or for a learned policy a copy whose class table is matched to ``classes`` by name
-    (:func:`~keys_rl.checkpoint.match_policy_classes`); an error says that ``what`` brought the new classes."""
+    (:func:`~keys_rl.store.checkpoint.match_policy_classes`); an error says that ``what`` brought the new classes."""
     try:
         return match_policy_classes(module, classes, None if vectors is None else {"path": vectors})
     except KeysRLError as err:
@@ -346,17 +357,18 @@ def _with_classes(module, classes, vectors, what: str):
                           f"vectors: {err}") from None
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="evaluate")
+@hydra.main(version_base=None, config_path=str(CONF_DIR), config_name="evaluate")
 @run_cli
 def main(cfg) -> dict:
     """``python -m keys_rl.evaluate`` (``conf/evaluate.yaml``): evaluate ``cfg.policy``, write ``metrics.json``."""
     # ------------------------------------------------------------------ build
-    configure_process(cfg)
+    compute = Compute.from_config(cfg.compute)
+    compute.configure_process(cfg)
     torch.manual_seed(cfg.seed)
     e = cfg.eval
     # ------------------------------------------------------------------ evaluate
     metrics = evaluate(
-        cfg.policy, cfg.env, e.env_set, e.episodes, seed=cfg.seed, batch_size=e.batch_size, device=cfg.device,
+        cfg.policy, cfg.env, e.env_set, e.episodes, seed=cfg.seed, batch_size=e.batch_size, compute=compute,
         fresh_layouts=e.fresh_layouts, progress=e.progress, deterministic=e.deterministic,
         path=e.path, map=e.map, allow_extra_classes=e.allow_extra_classes, vectors=e.vectors,
     )
@@ -367,11 +379,12 @@ def main(cfg) -> dict:
     for note in (extra_class_note(metrics), new_class_note(metrics)):
         if note:
             print(note)
-    print(format_summary(metrics))
+    print(format_class_table(metrics))
     print(f"metrics: {path}")
     return metrics
 
 
-if __name__ == "__main__":
-    check_overrides("evaluate")  # a typo in a key: did-you-mean, exit 2
+def hydra_entry():
+    """``python -m keys_rl.evaluate``: the overrides checked first (a typo in a key: did-you-mean, exit 2)."""
+    check_overrides("evaluate")
     main()
