@@ -7,7 +7,7 @@ defaults:
   - vocab: bundled
   - model: gcn
   - compute: fastest      # reference | fast | fastest, and threads, device (conf/compute)
-  - proxy: paper         # proxy=fast_transfer: ~16x faster, fine-tunes alike; proxy=fast: its checkpoints fine-tune worse (docs/pretraining.md)
+  - proxy: paper         # proxy=fast_transfer: ~16x faster, fine-tunes alike (docs/pretraining.md)
   - _self_
 
 seed: 0

@@ -4,7 +4,8 @@ A run is skipped (``skip_existing``) or resumed only when its recorded config ma
 new one (:func:`config_diff`). Process settings (:data:`VOLATILE`: threads, the device,
 directories, progress bars) change no number and are ignored; fields added to the configs
 after runs were recorded count as the value those runs had (:data:`IMPLIED`), so a finished
-run of an older version is still recognised. This module is the one place for both lists.
+run of an older version is still recognised; options removed since (:data:`REMOVED`) count
+there at the value that gave today's behaviour. This module is the one place for these lists.
 
 Example:
     >>> config_diff({"seed": 0, "compute": {"threads": 1}}, {"seed": 0, "compute": {"threads": 2}})
@@ -13,7 +14,7 @@ Example:
 
 from __future__ import annotations
 
-__all__ = ["IMPLIED", "LEGACY_MODES", "VOLATILE", "config_diff", "flatten"]
+__all__ = ["IMPLIED", "LEGACY_MODES", "REMOVED", "VOLATILE", "config_diff", "flatten"]
 
 #: config fields that do not change a run's results (ignored when deciding to skip or resume it); ``threads``,
 #: ``device`` and ``malloc_reuse`` are where configs recorded before the ``compute`` group held them
@@ -24,6 +25,12 @@ VOLATILE = ("compute.threads", "compute.device", "threads", "malloc_reuse", "dev
 #: config fields added after runs were recorded, with the value those runs had without it: a recorded config that
 #: lacks one counts as holding this value (so a finished run of an older version is still skipped or resumed)
 IMPLIED = {"model.dedup_nodes": False, "loss.normalisers": "masks", "train.reuse_logits": True}
+
+#: config fields removed since runs were recorded (issue #31: options that did not pay), with the value that computes
+#: what a config without them does: a recorded config holding that value is today's run; any other value (e.g.
+#: ``model.history_gate: true``) is told apart by that field
+REMOVED = {"model.history_gate": False, "loss.baseline_decay": 0.9, "proxy.lr_final": None,
+           "proxy.label_smoothing": 0.0, "proxy.pos_weight": 1.0}
 
 #: the ``compute`` mode of a config recorded before the group existed, by its ``(model.dedup_nodes,
 #: loss.normalisers, train.reuse_logits)``; any other combination matches no mode of today
@@ -39,10 +46,11 @@ def flatten(d, prefix=""):
 
 
 def _upgraded(flat: dict) -> dict:
-    """A flat config recorded before the ``compute`` group, in today's keys (others as they are)."""
+    """A flat config in today's keys: removed options at today's value dropped, a config recorded before the
+    ``compute`` group given its mode (others as they are)."""
+    flat = {k: v for k, v in flat.items() if k not in REMOVED or v != REMOVED[k]}
     if "compute.name" in flat:
         return flat
-    flat = dict(flat)
     old = tuple(flat.pop(k, IMPLIED[k]) for k in ("model.dedup_nodes", "loss.normalisers", "train.reuse_logits"))
     flat["compute.name"] = LEGACY_MODES.get(old, f"recorded before compute modes: {old}")
     if "deterministic_algorithms" in flat:
@@ -63,6 +71,10 @@ def config_diff(old: dict, new: dict) -> list[str]:
         []
         >>> config_diff({"loss": {"gamma": 0.5}}, {"loss": {"gamma": 0.5}, "compute": {"name": "fastest"}})
         ['compute.name']
+        >>> config_diff({"model": {"history_gate": False}}, {"model": {}})  # a removed option at today's value
+        []
+        >>> config_diff({"model": {"history_gate": True}}, {"model": {}})  # ... and at another one
+        ['model.history_gate']
     """
     a, b = _upgraded(flatten(old)), _upgraded(flatten(new))
     return [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)

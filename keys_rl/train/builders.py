@@ -29,7 +29,7 @@ def check_history_config(cfg) -> None:
                           "agents=1")
 
 
-def build_loss(loss_cfg, actor, compute: Compute, horizon: int, groups: int = 1) -> ReinforceLoss:
+def build_loss(loss_cfg, actor, compute: Compute, *, groups: int = 1) -> ReinforceLoss:
     """The loss of a ``loss`` config node (``conf/loss/reinforce.yaml``) in ``compute``'s form; ``groups``: agents in a
     stack.
 
@@ -44,9 +44,7 @@ def build_loss(loss_cfg, actor, compute: Compute, horizon: int, groups: int = 1)
         actor,
         gamma=loss_cfg.gamma,
         baseline=loss_cfg.baseline,
-        baseline_decay=loss_cfg.baseline_decay,
         entropy_coeff=loss_cfg.entropy_coeff,
-        horizon=horizon,
         episode_static=episode_static,
         groups=groups,
         normalisers=compute.normalisers if episode_static else "masks",

@@ -58,7 +58,6 @@ Example:
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 from keys_rl.errors import KeysRLError
