@@ -26,6 +26,7 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import functools
 import json
@@ -44,7 +45,7 @@ from omegaconf import OmegaConf
 
 from keys_rl.atomic import atomic_write
 from keys_rl.conf import CONF_DIR
-from keys_rl.errors import KeysRLError
+from keys_rl.errors import KeysRLError, file_error, printable
 
 __all__ = ["FAILED_FILE", "SweepJobError", "USER_ERROR_EXIT", "check_overrides", "format_user_error", "run_cli",
            "write_failure"]
@@ -67,7 +68,7 @@ def _job_error(err: BaseException, run_dir: Path) -> SweepJobError:
 
 def format_user_error(err: BaseException) -> str:
     """One paragraph: ``error: <message>``, whitespace collapsed, wrapped at 100 columns."""
-    text = " ".join(str(err).split())
+    text = printable(" ".join(str(err).split()))
     return textwrap.fill(f"error: {text}", width=100)
 
 
@@ -98,41 +99,62 @@ def write_failure(run_dir, err: BaseException, overrides=None) -> Path:
     return atomic_write(run_dir / FAILED_FILE, lambda tmp: tmp.write_text(json.dumps(record, indent=2) + "\n"))
 
 
+def _call(main_fn, args, kwargs):
+    """``main_fn(*args, **kwargs)``; an ``OSError`` on a named file or folder becomes a :func:`~keys_rl.errors.file_error`."""
+    try:
+        return main_fn(*args, **kwargs)
+    except OSError as err:
+        if err.filename is None:  # not about a path the user gave: a bug or the machine, keep the traceback
+            raise
+        raise file_error(err) from err
+
+
+def _record(job, err) -> None:
+    """:func:`write_failure` into the job's run directory, unless that directory is what cannot be written."""
+    try:
+        write_failure(job[0], err, job[2])
+    except OSError:
+        pass
+
+
 def run_cli(main_fn):
     """Decorates a CLI body so that a :class:`KeysRLError` exits 2 with a one-paragraph message.
 
     Put it *under* ``@hydra.main`` (so it runs inside Hydra's job and Hydra never sees the
     exception). The wrapped function keeps its name, docstring and return value. In a
     Hydra job, any failure also writes :data:`FAILED_FILE`; in a multirun job the error
-    is re-raised as an ordinary exception instead of exiting (see the module docstring).
+    is re-raised as an ordinary exception instead of exiting (see the module docstring). An
+    ``OSError`` that names a file or folder (unreadable, missing folder, read-only disk, a file
+    where a folder should be) is a user error too: one line with the path and the fix.
     """
 
     @functools.wraps(main_fn)
     def wrapper(*args, **kwargs):
         job = _hydra_job()
         if job is not None:
-            (job[0] / FAILED_FILE).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                (job[0] / FAILED_FILE).unlink(missing_ok=True)
         try:
-            result = main_fn(*args, **kwargs)
+            result = _call(main_fn, args, kwargs)
         except KeysRLError as err:
             sys.stdout.flush()
             print(format_user_error(err), file=sys.stderr, flush=True)
             if job is not None:
-                write_failure(job[0], err, job[2])
+                _record(job, err)
                 if job[1]:
                     raise _job_error(err, job[0]) from None
             sys.exit(USER_ERROR_EXIT)
         except SystemExit as err:
             if job is None or err.code in (None, 0):
                 raise
-            write_failure(job[0], err, job[2])
+            _record(job, err)
             if job[1]:
                 raise _job_error(err, job[0]) from None
             raise
         except Exception as err:
             if job is None:
                 raise
-            write_failure(job[0], err, job[2])
+            _record(job, err)
             if job[1]:
                 raise _job_error(err, job[0]) from err
             raise

@@ -9,7 +9,8 @@ import json
 import os
 from pathlib import Path
 
-from keys_rl.world.maps.format import MapFormatError, json_kind
+from keys_rl.errors import printable, shorten
+from keys_rl.world.maps.format import MAX_INT_ID, MapFormatError, json_kind
 from keys_rl.world.maps.parse import parse_map
 from keys_rl.world.maps.semantic_map import SemanticMap
 from keys_rl.world.ontology import Ontology, as_ontology
@@ -17,11 +18,16 @@ from keys_rl.world.ontology import Ontology, as_ontology
 __all__ = ["load_map", "save_map"]
 
 
+class _RepeatedKey(ValueError):
+    """A JSON object repeats a key (Python's ``json`` would keep the last value)."""
+
+
 def _reject_duplicate_keys(pairs):
     out = {}
     for key, value in pairs:
         if key in out:
-            raise ValueError(f"an object repeats the key {key!r} (first {json_kind(out[key])}, then {json_kind(value)})")
+            raise _RepeatedKey(f"an object repeats the key {printable(shorten(repr(key)))} (first {json_kind(out[key])}, "
+                               f"then {json_kind(value)})")
         out[key] = value
     return out
 
@@ -61,10 +67,13 @@ def load_map(path_or_dict, ontology: Ontology | str = "paper", vocab=None, *,
     if not path.is_file():
         raise MapFormatError(source, "the file", "an existing keys_rl.map JSON file",
                              hint="Check the path (relative paths start at the current directory).")
+    raw = path.read_bytes()
     try:
-        text = path.read_text(encoding="utf-8-sig")  # (a byte-order mark, as some Windows editors write, is skipped)
+        text = raw.decode("utf-8-sig")  # (a byte-order mark, as some Windows editors write, is skipped)
     except UnicodeDecodeError as err:
-        raise MapFormatError(source, "the file", "UTF-8 encoded JSON text", hint=str(err)) from None
+        raise MapFormatError(source, "the file", "UTF-8 encoded JSON text", hint=_encoding_hint(raw, err)) from None
+    if "\0" in text:
+        raise MapFormatError(source, "the file", "UTF-8 encoded JSON text", hint=_encoding_hint(raw, None))
     try:
         data = json.loads(text, object_pairs_hook=_reject_duplicate_keys)
     except RecursionError:
@@ -73,9 +82,20 @@ def load_map(path_or_dict, ontology: Ontology | str = "paper", vocab=None, *,
                              "write the map in the keys_rl.map schema (docs/map_format.md).") from None
     except json.JSONDecodeError as err:
         raise MapFormatError(source, f"line {err.lineno}, column {err.colno}", "valid JSON", hint=f"({err.msg})") from None
-    except ValueError as err:  # a repeated key
+    except _RepeatedKey as err:
         raise MapFormatError(source, "the file", "JSON objects with distinct keys", hint=f"{str(err)[0].upper()}{str(err)[1:]}.") from None
+    except ValueError as err:  # e.g. an integer of more digits than Python converts
+        raise MapFormatError(source, "the file", "JSON that Python can read", hint=f"({shorten(str(err), 200)}) "
+                             f"Integer ids have at most {len(str(MAX_INT_ID))} digits.") from None
     return parse_map(data, onto, vocab, allow_extra_classes=allow_extra_classes, source=source)
+
+
+def _encoding_hint(raw: bytes, err) -> str:
+    """Why ``raw`` is not UTF-8 text, and how to fix it (UTF-16 files are the usual case)."""
+    utf16 = raw[:2] in (b"\xff\xfe", b"\xfe\xff") or (len(raw) > 3 and (raw[1:2] == b"\0" or raw[0:1] == b"\0"))
+    if utf16:
+        return "The file looks UTF-16 encoded (zero bytes between the characters). Fix: save it as UTF-8."
+    return f"({err}) Fix: save the file as UTF-8." if err else "The file holds zero bytes. Fix: save it as UTF-8 text."
 
 
 def _dumps(data: dict, compact: bool) -> str:

@@ -11,9 +11,10 @@ Example:
 from __future__ import annotations
 
 import numbers
+import unicodedata
 from collections.abc import Mapping
 
-from keys_rl.errors import KeysRLError
+from keys_rl.errors import MESSAGE_VALUE_CHARS, KeysRLError, printable, shorten
 from keys_rl.world.vocab import split_name
 
 __all__ = ["FORMAT", "VERSION", "MapFormatError"]
@@ -32,6 +33,14 @@ FIELDS = {
 }
 #: how deep the free-form ``meta`` object may nest (it is kept verbatim, copied and written back)
 MAX_META_DEPTH = 32
+#: integer ids: a signed 64-bit integer, as every JSON reader and networkx/numpy can hold
+MAX_INT_ID = 2**63 - 1
+#: the largest coordinate magnitude (any unit): sums of lengths stay far from float32's limit (3.4e38)
+MAX_COORDINATE = 1e9
+#: the shortest edge length (given or computed from positions): well inside the env's float32, never rounded to 0
+MIN_LENGTH = 1e-6
+#: the longest edge length
+MAX_LENGTH = 1e9
 #: the fields a record must have
 REQUIRED_FIELDS = {"poses": ("id",), "landmarks": ("id", "class"), "edges": ("source", "target"),
                    "visibility": ("landmark", "pose")}
@@ -58,7 +67,7 @@ def json_kind(value) -> str:
         text = repr(value if not isinstance(value, tuple) else list(value))
     except RecursionError:  # nested deeper than Python's recursion limit
         text = "[[[[...]]]] (nested too deeply to print)" if isinstance(value, (list, tuple)) else "{...}"
-    text = text if len(text) <= 60 else text[:57] + "..."
+    text = printable(shorten(text, MESSAGE_VALUE_CHARS))
     if isinstance(value, str):
         return f"the string {text}"
     if isinstance(value, (list, tuple)):
@@ -86,7 +95,7 @@ class MapFormatError(KeysRLError, ValueError):
 
     def __init__(self, source: str, where: str, expected: str, *, got=MISSING, id=None, field: str | None = None,
                  hint: str | None = None, missing: bool = False):
-        loc = where + (f" (id {id!r})" if id is not None else "") + (f", field {field!r}" if field else "")
+        loc = where + (f" (id {show(id)})" if id is not None else "") + (f", field {show(field)}" if field else "")
         msg = f"{source}: {loc}: "
         if missing:
             msg += f"the field is missing; expected {expected}."
@@ -97,6 +106,32 @@ class MapFormatError(KeysRLError, ValueError):
         super().__init__(msg)
         self.source, self.where, self.id, self.field = source, where, id, field
 
+
+def text_problem(text: str) -> str | None:
+    """Why ``text`` (an id, room, class or map name) cannot be printed as it is, or None: it holds a control
+    character (newline, tab, NUL, ...) or a lone surrogate (not Unicode text; no UTF-8 file or terminal takes it).
+
+    Example:
+        >>> text_problem("küche 2"), text_problem("p\\ud800"), text_problem("a\\nb")
+        (None, 'a lone surrogate (\\\\ud800), which is no Unicode character', 'a control character (\\\\n)')
+    """
+    for c in text:
+        kind = unicodedata.category(c)
+        if kind == "Cs":
+            return f"a lone surrogate ({repr(c)[1:-1]}), which is no Unicode character"
+        if kind == "Cc":
+            return f"a control character ({repr(c)[1:-1]})"
+    return None
+
+
+def show(value) -> str:
+    """``repr(value)`` for a message: unprintable characters escaped, long values shortened.
+
+    Example:
+        >>> print(show("p\\n1"), show(7), show("x" * 1000))
+        'p\\n1' 7 'xxxxxxxxxxxxxxxxxxxxxxxxxx...(1002 characters)...xxxxxxxx'
+    """
+    return printable(shorten(repr(value), MESSAGE_VALUE_CHARS))
 
 
 def nesting_depth(value, limit: int) -> int:

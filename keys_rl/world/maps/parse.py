@@ -23,8 +23,9 @@ from collections.abc import Mapping
 
 import torch
 
-from keys_rl.world.maps.format import (FIELDS, FORMAT, MAX_META_DEPTH, MISSING, REQUIRED_FIELDS, TOP_FIELDS, VERSION,
-                                       MapFormatError, class_key, nesting_depth)
+from keys_rl.world.maps.format import (FIELDS, FORMAT, MAX_COORDINATE, MAX_INT_ID, MAX_LENGTH, MAX_META_DEPTH, MIN_LENGTH,
+                                       MISSING, REQUIRED_FIELDS, TOP_FIELDS, VERSION, MapFormatError, class_key,
+                                       nesting_depth, show, text_problem)
 from keys_rl.world.maps.semantic_map import SemanticMap
 from keys_rl.world.ontology import POSE_TOKEN, Ontology
 from keys_rl.world.vector_sources import load_vectors
@@ -35,6 +36,12 @@ __all__ = ["parse_map"]
 #: why an edge of length 0 is refused, and the fix
 ZERO_LENGTH_HINT = ("A move of length 0 would be free, and path lengths and SPL meaningless (two poses at one place "
                     "are one pose). Fix: merge the two poses into one, or give the edge its travel distance.")
+
+
+#: why numbers have a range, and the fix
+RANGE_HINT = (f"Coordinates are at most {MAX_COORDINATE:g} in magnitude and edge lengths in [{MIN_LENGTH:g}, "
+              f"{MAX_LENGTH:g}], in any one unit, so that every distance is exact enough and nonzero in the env's "
+              "float32 (docs/map_format.md, Numbers). Fix: write the map in a unit that puts it in range (e.g. metres).")
 
 
 def parse_map(data, ontology: Ontology, vocab, *, allow_extra_classes: bool, source: str) -> SemanticMap:
@@ -76,18 +83,35 @@ class _Parser:
         return MapFormatError(self.source, where, expected, **kw)
 
     # ----------------------------------------------------------------- fields
-    def node_id(self, value, where: str, field: str, rid=None):
-        if isinstance(value, str) and value.strip():
-            return value
-        if isinstance(value, numbers.Integral) and not isinstance(value, bool):
-            return int(value)
-        raise self.error(where, "an id: a non-empty string or an integer", got=value, id=rid, field=field)
+    def text(self, value, where: str, field: str, what: str, rid=None, noun: str = "a name") -> str:
+        """``value`` if it is a non-empty string without control characters or lone surrogates."""
+        if not (isinstance(value, str) and value.strip()):
+            raise self.error(where, what, got=value, id=rid, field=field)
+        problem = text_problem(value)
+        if problem:
+            raise self.error(where, f"{noun} of printable text", got=value, id=rid, field=field,
+                             hint=f"It holds {problem}. Fix: remove it or write it as plain text.")
+        return value
 
-    def number(self, value, where, rid, field, what="a finite number"):
+    def node_id(self, value, where: str, field: str, rid=None):
+        if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+            if not -MAX_INT_ID - 1 <= int(value) <= MAX_INT_ID:
+                raise self.error(where, "an integer id in [-2**63, 2**63 - 1] (a 64-bit integer)", got=value,
+                                 id=rid, field=field, hint="Fix: a shorter number, or a string id.")
+            return int(value)
+        if not isinstance(value, str):
+            raise self.error(where, "an id: a non-empty string or an integer", got=value, id=rid, field=field)
+        return self.text(value, where, field, "an id: a non-empty string or an integer", rid, "an id")
+
+    def number(self, value, where, rid, field, what="a finite number", *, low=-MAX_COORDINATE, high=MAX_COORDINATE):
+        """``value`` as a float, if it is a finite number in ``[low, high]`` (the stated ranges of the format)."""
         if not _is_number(value):
             raise self.error(where, what, got=value, id=rid, field=field)
         if not math.isfinite(value):
             raise self.error(where, what + " (NaN and infinities are not allowed)", got=value, id=rid, field=field)
+        if not low <= value <= high:
+            raise self.error(where, f"{what} in [{low:g}, {high:g}]", got=value, id=rid, field=field,
+                             hint=RANGE_HINT)
         return float(value)
 
     def position(self, value, where, rid):
@@ -131,17 +155,17 @@ class _Parser:
             hint = None
             twin = [x for x in self.ids if str(x) == str(value)]
             if twin:
-                hint = f"There is a node with id {twin[0]!r}: ids must match in type too (string vs integer)."
+                hint = f"There is a node with id {show(twin[0])}: ids must match in type too (string vs integer)."
             else:
                 close = _close(value, [x for x, h in self.ids.items() if h[0] == kind])
-                hint = f"Closest {noun} ids: {close}." if close else f"No {noun} id is close to it."
+                hint = f"Closest {noun} ids: [{', '.join(show(c) for c in close)}]." if close else f"No {noun} id is close to it."
             raise self.error(where, f"the id of a {noun} defined under '{kind}'", got=value, field=field, hint=hint)
         if hit[0] != kind:
             other = "pose" if hit[0] == "poses" else "landmark"
             hint = ("landmark–pose links belong under 'visibility'; 'edges' joins poses only."
                     if _section_of(where) == "edges" else "a visibility link joins one landmark and one pose.")
             raise self.error(where, f"the id of a {noun}", got=value, field=field,
-                             hint=f"{value!r} is a {other} ({hit[0]}[{hit[1]}]); {hint}")
+                             hint=f"{show(value)} is a {other} ({hit[0]}[{hit[1]}]); {hint}")
         return hit[1]
 
     # ------------------------------------------------------------------ whole
@@ -205,6 +229,8 @@ class _Parser:
         name = data.get("name")
         if name is not None and not isinstance(name, str):
             raise self.error(top, "a string or null", field="name", got=name)
+        if name:
+            self.text(name, top, "name", "a name")
         meta = data.get("meta")
         if meta is not None and not isinstance(meta, Mapping):
             raise self.error(top, "a JSON object or null", field="meta", got=meta)
@@ -231,8 +257,8 @@ class _Parser:
             where, rid = self.record("poses", i, rec)
             pid = self.add_id(rec["id"], "poses", i, where)
             room = rec.get("room")
-            if room is not None and not (isinstance(room, str) and room.strip()):
-                raise self.error(where, "a room name (a non-empty string) or null", id=pid, field="room", got=room)
+            if room is not None:
+                self.text(room, where, "room", "a room name (a non-empty string) or null", pid, "a room name")
             pose_ids.append(pid)
             rooms.append(room)
             pose_pos.append(self.position(rec["position"], where, pid) if rec.get("position") is not None else None)
@@ -247,6 +273,7 @@ class _Parser:
             cls = rec["class"]
             if not isinstance(cls, str) or not split_name(cls):
                 raise self.error(where, "a class name (a non-empty string of words)", id=lid, field="class", got=cls)
+            self.text(cls, where, "class", "a class name", lid, "a class name")
             if cls.strip() == POSE_TOKEN:
                 raise self.error(where, f"a landmark class; {POSE_TOKEN!r} is reserved for pose nodes", id=lid,
                                  field="class", got=cls)
@@ -271,9 +298,10 @@ class _Parser:
             seen[pair] = k
             length = None
             if rec.get("length") is not None:
-                length = self.number(rec["length"], where, None, "length")
-                if length <= 0:
-                    raise self.error(where, "a length > 0", field="length", got=rec["length"], hint=ZERO_LENGTH_HINT)
+                value = rec["length"]
+                if _is_number(value) and value <= 0:
+                    raise self.error(where, "a length > 0", field="length", got=value, hint=ZERO_LENGTH_HINT)
+                length = self.number(value, where, None, "length", "a length", low=MIN_LENGTH, high=MAX_LENGTH)
             edges.append((a, b))
             given.append(length)
         return edges, given
@@ -306,11 +334,13 @@ class _Parser:
         for (a, b), length in zip(edges, given):
             if length is None and pose_pos[a] is not None and pose_pos[b] is not None:
                 length = math.dist(pose_pos[a], pose_pos[b])
-                if length == 0:
+                if not MIN_LENGTH <= length <= MAX_LENGTH:
                     k = len(lengths)
-                    raise self.error(f"edges[{k}]", "a 'length' > 0, or two poses at different positions", field="length",
-                                     missing=True, hint=f"Its poses {pose_ids[a]!r} and {pose_ids[b]!r} have the same "
-                                                        f"position, so it would be 0 long. {ZERO_LENGTH_HINT}")
+                    same = "the same position, so it would be 0 long" if length == 0 else f"positions {length:g} apart"
+                    raise self.error(f"edges[{k}]", f"a 'length', or two poses between {MIN_LENGTH:g} and {MAX_LENGTH:g} "
+                                     "apart", field="length", missing=True,
+                                     hint=f"Its poses {show(pose_ids[a])} and {show(pose_ids[b])} have {same}. "
+                                          + (ZERO_LENGTH_HINT if length < MIN_LENGTH else RANGE_HINT))
             lengths.append(length)
         if all(x is None for x in lengths):
             return None
@@ -320,7 +350,7 @@ class _Parser:
             raise self.error(
                 f"edges[{k}]", "a 'length' (or positions on both of its poses), because other edges have lengths",
                 field="length", missing=True,
-                hint=f"It joins {pose_ids[edges[k][0]]!r} and {pose_ids[edges[k][1]]!r}, while e.g. edges[{m}] has "
+                hint=f"It joins {show(pose_ids[edges[k][0]])} and {show(pose_ids[edges[k][1]])}, while e.g. edges[{m}] has "
                      f"length {lengths[m]:g}. Give every pose–pose edge a length, or none "
                      "(then distances count hops).",
             )
