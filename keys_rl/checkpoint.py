@@ -132,7 +132,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     """Reads a checkpoint file safely (``weights_only=True``) and checks its format.
 
     Raises:
-        KeysRLError: the file is missing, not a torch file, or not a keys_rl policy checkpoint.
+        KeysRLError: the file is missing, not a torch file, not a keys_rl policy checkpoint, or its
+            weights are not all finite.
     """
     path = Path(path).expanduser()
     if not path.is_file():
@@ -150,7 +151,19 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     if payload.get("version", 0) > VERSION:
         raise KeysRLError(f"checkpoint {str(path)!r} has format version {payload['version']}, newer than this "
                           f"keys_rl reads ({VERSION}). Fix: upgrade keys_rl.")
+    _check_finite(payload.get("state_dict"), path)
     return payload
+
+
+def _check_finite(state, path) -> None:
+    """Refuses a state dict with NaN or infinite weights (a diverged run): it would score every pose NaN."""
+    bad = {k: int((~torch.isfinite(v)).sum()) for k, v in (state or {}).items()
+           if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())}
+    if bad:
+        first = next(iter(bad))
+        raise KeysRLError(f"checkpoint {str(path)!r} has non-finite weights (NaN or infinity) in {len(bad)} of its "
+                          f"tensors, e.g. {bad[first]} entries of {first!r}: the run that wrote it diverged. Fix: use "
+                          "an earlier checkpoint, or retrain (e.g. with a smaller train.lr or train.max_grad_norm=1).")
 
 
 def _mismatch(path, what: str, found, expected, fix: str) -> CheckpointMismatchError:

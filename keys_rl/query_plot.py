@@ -31,7 +31,7 @@ from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from keys_rl.errors import KeysRLError
+from keys_rl.errors import KeysRLError, printable, shorten
 from keys_rl.world import SemanticMap
 
 if TYPE_CHECKING:  # the query module imports this one for its command line
@@ -171,7 +171,7 @@ def plot_query(result: QueryResult, path, *, top: int = 10, label_landmarks: boo
     elif m.meta.get("units"):
         ax.set_xlabel(f"x [{m.meta['units']}]")
         ax.set_ylabel(f"y [{m.meta['units']}]")
-    name = m.name or Path(str(m.source)).name
+    name = printable(shorten(m.name or Path(str(m.source)).name, 80))  # (a name may be as long as the file)
     status = f" ({result.target_status})" if result.target_status else ""
     ax.set_title(f"Where to look for: {result.target}{status}   policy: {result.policy}\n"
                  f"map: {name}, {m.num_poses} poses, {m.num_landmarks} landmarks; drawn with {how}", fontsize=11)
@@ -271,7 +271,7 @@ def format_ranking(result: QueryResult, rows: list[dict]) -> str:
     """The CLI's table: a header paragraph, then one line per pose."""
     m = result.map
     status = f" ({result.target_status})" if result.target_status else ""
-    head = [f"Where to look for: {result.target}{status}; map {m.name or m.source!r}: {m.num_poses} poses, "
+    head = [f"Where to look for: {result.target}{status}; map {printable(shorten(repr(m.name or m.source), 80))}: {m.num_poses} poses, "
             f"{m.num_landmarks} landmarks",
             f"policy {result.policy}: {result.meaning}"]
     pw = max([4, *(len(str(r["pose"])) for r in rows)])

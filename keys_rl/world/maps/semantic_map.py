@@ -186,7 +186,8 @@ class SemanticMap:
         Args:
             world_capacity: pad to an env's sizes: a :class:`~keys_rl.world.WorldConfig`
                 (``N = num_nodes``, ``E = num_edges``) or ``(N, E)``; ``None``: no padding,
-                ``N = P + L`` and ``E = E_p + E_v``.
+                ``N = P + L`` and ``E = E_p + E_v``, at least 1 (a map without edges or landmarks
+                gets one masked slot, so that its edge dimension is never empty).
 
         Returns:
             A TensorDict of batch size ``[1]`` with ``node_class``, ``node_mask``,
@@ -200,7 +201,7 @@ class SemanticMap:
         P, L = self.num_poses, self.num_landmarks
         Ep, Ev = self.edges.shape[1], self.visibility.shape[1]
         if world_capacity is None:
-            N, E = P + L, Ep + Ev
+            N, E = P + L, max(Ep + Ev, 1)
         elif isinstance(world_capacity, WorldConfig):
             N, E = world_capacity.num_nodes, world_capacity.num_edges
         else:
