@@ -47,6 +47,7 @@ import sys
 
 import torch
 
+from keys_rl.config_values import check_config_values
 from keys_rl.errors import check_int
 
 __all__ = ["AUTO_THREADS_MIN_WORK", "MMAP_THRESHOLD", "auto_threads", "available_cores", "configure_process",
@@ -159,8 +160,10 @@ def configure_process(cfg) -> int:
     ``malloc_reuse``: :func:`keep_freed_memory`; ``deterministic_algorithms``:
     ``torch.use_deterministic_algorithms``, with :data:`FILL_UNINITIALIZED_MEMORY`;
     ``threads``: :func:`set_threads`, where ``null`` is :func:`auto_threads` of the config's
-    :func:`update_work` (printed, with why). Returns the thread count set.
+    :func:`update_work` (printed, with why). Returns the thread count set. First of all, every value
+    is checked against its rule (:func:`keys_rl.config_values.check_config_values`).
     """
+    check_config_values(cfg)
     keep_freed_memory(bool(cfg["malloc_reuse"]))
     torch.use_deterministic_algorithms(bool(cfg["deterministic_algorithms"]))
     torch.utils.deterministic.fill_uninitialized_memory = FILL_UNINITIALIZED_MEMORY

@@ -60,7 +60,7 @@ from keys_rl.baselines import check_baseline_names
 from keys_rl.checkpoint import load_weights, save_checkpoint
 from keys_rl.cli import check_overrides, run_cli
 from keys_rl.envs import AgentStackEnv, make_env
-from keys_rl.errors import ConfigError, KeysRLError, check_int
+from keys_rl.errors import KeysRLError
 from keys_rl.evaluate import evaluate_run
 from keys_rl.nn import EpisodeParamsCache, StackedPolicyNet, WaveUniforms, build_actor, make_actor, policy_net
 from keys_rl.objectives import episode_stats
@@ -136,12 +136,7 @@ def train(cfg) -> dict:
     return {"agents": results, "run_dir": str(run_dir)} if stacked else results[0]
 
 
-def _check_train_config(cfg) -> None:
-    check_int(cfg.train.episodes, "train.episodes", fix="e.g. train.episodes=50000")
-    check_int(cfg.train.batch_size, "train.batch_size", fix="e.g. train.batch_size=64")
-    check_int(cfg.log.every, "log.every", fix="e.g. log.every=1000")
-    if not float(cfg.train.lr) > 0:
-        raise ConfigError("train.lr", cfg.train.lr, "a positive learning rate", "e.g. train.lr=3e-3")
+def _check_train_config(cfg) -> None:  # (single values: keys_rl.config_values, checked by configure_process)
     check_history_config(cfg)
     check_baseline_names(cfg.eval.baselines)
 

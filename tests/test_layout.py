@@ -19,7 +19,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "keys_rl"
 #: level of each module, by its dotted name below ``keys_rl`` (a package's entry covers its modules)
 LEVELS = {
     "keys": 0, "errors": 0, "conf": 0, "masks": 0, "runtime": 0, "plotting": 0, "cli": 0, "jsonio": 0, "atomic": 0,
-    "result_cache": 0,
+    "result_cache": 0, "config_values": 0,
     "world": 1,
     "envs": 2,
     "nn": 3, "baselines": 3,
