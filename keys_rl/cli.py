@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import errno
 import functools
 import json
+import os
 import sys
 import textwrap
 import time
@@ -45,7 +47,7 @@ from omegaconf import OmegaConf
 
 from keys_rl.atomic import atomic_write
 from keys_rl.conf import CONF_DIR
-from keys_rl.errors import KeysRLError, file_error, printable
+from keys_rl.errors import KeysRLError, file_error, printable, shorten
 
 __all__ = ["FAILED_FILE", "SweepJobError", "USER_ERROR_EXIT", "check_overrides", "format_user_error", "run_cli",
            "write_failure"]
@@ -197,6 +199,101 @@ def _check_group_option(conf_dir: Path, group: str, option: str | None, prefix: 
     sys.exit(USER_ERROR_EXIT)
 
 
+#: config keys whose values are file or folder paths: taken as written (see :func:`quote_path_overrides`)
+PATH_KEYS = ("eval.map", "policy", "run_dir", "pretrained", "eval.vectors", "eval.baseline_cache", "output",
+             "hydra.run.dir", "hydra.sweep.dir")
+
+
+def _hydra_quote(value: str) -> str:
+    """``value`` as one quoted string of Hydra's override grammar."""
+    if "'" not in value:
+        return f"'{value}'"
+    if '"' not in value:
+        return f'"{value}"'
+    return "'" + value.replace("'", "\\'") + "'"
+
+
+def _parses_plain(arg: str) -> bool:
+    """Whether Hydra reads ``arg`` as one plain value (no parse error, sweep, list, dict or function)."""
+    try:
+        o = OverridesParser.create().parse_overrides([arg])[0]
+    except Exception:  # noqa: BLE001 - any grammar error
+        return False
+    return not o.is_sweep_override() and isinstance(o.value(), str)
+
+
+def quote_path_overrides(argv: list[str]) -> list[str]:
+    """``argv`` with the path-valued overrides (:data:`PATH_KEYS`) quoted for Hydra where it would misread them.
+
+    Hydra's override grammar reads ``,`` as a sweep, ``=`` and ``( )`` as syntax and refuses most
+    non-ASCII letters, so ``eval.map=/data/my flat (ü), v2.json`` would not reach keys_rl as written.
+    A path value that is not quoted already is quoted when Hydra cannot read it as one string, or when
+    a file or folder of exactly that name exists (``a.json,b.json`` stays a sweep unless a file is
+    named so).
+
+    Example:
+        >>> quote_path_overrides(["eval.map=/data/my flat (ü).json", "eval.episodes=5", "eval.map=a.json"])
+        ["eval.map='/data/my flat (ü).json'", 'eval.episodes=5', 'eval.map=a.json']
+    """
+    out = []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if sep and key in PATH_KEYS and value and value[0] not in "'\"" and (
+                not _parses_plain(arg) or Path(value).expanduser().exists()):
+            arg = f"{key}={_hydra_quote(value)}"
+        out.append(arg)
+    return out
+
+
+def _grammar_error(args: list[str]) -> str | None:
+    """The message for the first override Hydra's grammar cannot read, with how to quote it; None if all parse."""
+    for arg in args:
+        try:
+            OverridesParser.create().parse_overrides([arg])
+        except Exception as err:  # noqa: BLE001 - Hydra's own grammar errors
+            key, _, value = arg.partition("=")
+            why = " ".join(str(err).split())
+            return (f"the override {printable(arg)!r} is not valid in Hydra's override grammar ({shorten(why, 160)}). "
+                    f"Fix: quote the value for Hydra inside the shell's quotes, e.g. "
+                    f"\"{printable(key)}={printable(_hydra_quote(value))}\" (characters such as , = ( ) [ ] {{ }} "
+                    "spaces and non-ASCII letters need it).")
+    return None
+
+
+def _dir_problem(path: Path) -> OSError | None:
+    """Why the folder ``path`` cannot be created or written (an ``OSError`` naming it), or None; creates nothing."""
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    if not p.is_dir():
+        code = errno.EEXIST if p == path else errno.ENOTDIR
+        return OSError(code, os.strerror(code), str(p))
+    if not os.access(p, os.W_OK | os.X_OK):
+        return PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(p))
+    return None
+
+
+def _check_run_dirs(config_name: str, conf_dir: Path, overrides: list[str], multirun: bool) -> None:
+    """Exits 2 when the run directory (Hydra's, or ``run_dir``) cannot be made: a file in the way, no permission."""
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+            cfg = compose(config_name, overrides=overrides, return_hydra_config=True)
+        found = {key: OmegaConf.select(cfg, key) for key in ("hydra.sweep.dir" if multirun else "hydra.run.dir", "run_dir")}
+    except Exception:  # noqa: BLE001 - not ours to judge: Hydra reports it
+        return
+    for key, node in found.items():
+        if isinstance(node, str) and node:
+            err = _dir_problem(Path(node).expanduser())
+            if err is not None:
+                _exit_user_error(KeysRLError(f"{key}: {file_error(err)} (the run directory: {key}=<a folder you "
+                                             "may write>)"))
+
+
+def _exit_user_error(err: KeysRLError) -> None:
+    print(format_user_error(err), file=sys.stderr, flush=True)
+    sys.exit(USER_ERROR_EXIT)
+
+
 def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: Path = CONF_DIR) -> None:
     """Exits 2 with a did-you-mean message when a command-line override names a config key that does not exist.
 
@@ -206,19 +303,34 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
     unknown one prints ``error: unknown config key train.episods. Fix: did you mean
     train.episodes? ...`` and exits :data:`USER_ERROR_EXIT`; so does a group choice of a shared fragment
     (``algo=_actor_critic``) or of an option that does not exist (``proxy=fast_transfr``: did you
-    mean ``proxy=fast_transfer``?), with the group's real options. Anything it cannot judge (a
-    parse error, ``+key=`` additions, options on a ``hydra.searchpath``) is left to Hydra.
+    mean ``proxy=fast_transfer``?), with the group's real options. Anything it cannot judge (
+    ``+key=`` additions, options on a ``hydra.searchpath``) is left to Hydra.
+
+    Before that, path values are quoted where Hydra would misread them (:func:`quote_path_overrides`;
+    with ``argv=None`` in ``sys.argv`` itself, for ``hydra.main``); an override Hydra's grammar cannot
+    read exits 2 saying how to quote it; and a run directory that cannot be made (a file in its place,
+    a read-only folder) exits 2 naming it, before Hydra tries.
     """
-    argv = sys.argv[1:] if argv is None else argv
+    if argv is None:
+        sys.argv[1:] = quote_path_overrides(sys.argv[1:])
+        argv = sys.argv[1:]
+    else:
+        argv = quote_path_overrides(argv)
+    multirun = any(a in ("-m", "--multirun") for a in argv)
     args = [a for a in argv if not a.startswith("-") and "=" in a]
     if not args:
         return
+    bad = _grammar_error(args)
+    if bad:
+        _exit_user_error(KeysRLError(bad))
     searchpath = any(a.startswith("hydra.searchpath") for a in args)  # group options may live elsewhere too
     try:
         parsed = OverridesParser.create().parse_overrides(args)
-        choices, values = [], []
+        choices, values, dirs = [], [], []
         for o in parsed:
             key = o.key_or_group
+            if key in PATH_KEYS and key.endswith("dir") and o.type == OverrideType.CHANGE and not o.is_sweep_override():
+                dirs.append(o.input_line)
             if key.startswith("hydra") or o.package:
                 continue
             is_group = o.is_add() or o.is_delete() or (conf_dir / key).is_dir()
@@ -236,6 +348,7 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
         known = _flat_keys(OmegaConf.to_container(cfg, resolve=False))
     except Exception:  # noqa: BLE001 - not ours to judge: Hydra reports it
         return
+    _check_run_dirs(config_name, conf_dir, choices + dirs, multirun)
     for key in values:
         if key in known:
             continue
