@@ -54,7 +54,9 @@ def main(argv=None) -> int:
             meta = m.meta
             print(f"wrote {path}: {m!r}; rooms {list(m.rooms)}; extra classes {list(m.extra_classes)}; "
                   f"{meta['objects_without_place_edges']} objects without object-place edges (visibility within "
-                  f"{meta['visibility_radius']} m); labels kept unmapped {meta['labels_kept_unmapped']}, "
+                  f"{meta['visibility_radius']} m); objects without a position: "
+                  f"{meta['objects_without_position']['kept']} kept (seen from their places), "
+                  f"{meta['objects_without_position']['dropped']} dropped; labels kept unmapped {meta['labels_kept_unmapped']}, "
                   f"dropped {meta['labels_dropped']}; {meta['place_components']} connected piece(s) of places"
                   + ("" if meta["place_components"] == 1 else " (path metrics need one: eval.path=false)"))
         else:

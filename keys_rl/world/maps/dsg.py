@@ -22,7 +22,12 @@ Hydra's places graph may fall apart into several pieces (``meta.place_components
 queries and evaluation without path metrics work on any map, SPL and travel costs need one
 piece (``eval.path=false`` otherwise). An object with *no* object–place edge (some exports keep only object–room edges, or none)
 is made visible from every place within ``visibility_radius`` metres of it, or from its
-nearest place when none is that close; the map's ``meta`` counts such objects. Not carried
+nearest place when none is that close; the map's ``meta`` counts such objects. **Missing
+positions** (read from the ``dsg.json`` itself, since spark_dsg fills in ``[0, 0, 0]``): a place
+without one is an error (edge lengths and the radius need it); an object without one is kept,
+without a position, when object–place edges say where it is seen from, and dropped otherwise;
+``meta.objects_without_position`` counts both. A semantic label outside 0 to 2**32 - 1 is an
+error (spark_dsg would wrap it). Not carried
 over: the mesh, bounding boxes, colours and semantic features, object–object and
 object–room edges, edge weights (lengths come from the positions), the agent trajectory
 (``AGENTS``), buildings, 2-D places and layer partitions, and every attribute not named above.
@@ -188,6 +193,40 @@ def _position(node) -> list[float]:
     return [float(x) for x in node.attributes.position.reshape(-1)]
 
 
+#: the range of a scene graph's semantic labels (spark_dsg stores them as uint32 and wraps others silently)
+MAX_LABEL = 2**32 - 1
+
+
+def file_attributes(path) -> dict:
+    """``{node id value: the attributes object as written}`` of a JSON scene-graph file, ``{}`` for other files.
+
+    spark_dsg fills what a file leaves out (a missing ``position`` becomes ``[0, 0, 0]``) and wraps a
+    label outside uint32 (``-5`` -> ``4294967291``); the file itself says what was really given.
+    """
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (ValueError, OSError):  # not JSON (a binary .sparkdsg): spark_dsg's reading is all there is
+        return {}
+    nodes = data.get("nodes") if isinstance(data, Mapping) else None
+    return {n["id"]: n.get("attributes") for n in nodes or [] if isinstance(n, Mapping) and isinstance(n.get("id"), int)}
+
+
+def _check_file_node(raw: dict, node, source: str, kind: str) -> bool:
+    """Whether the file gives ``node`` a position; a label outside [0, :data:`MAX_LABEL`] is an error naming it."""
+    attrs = raw.get(node.id.value)
+    if attrs is None:  # not a JSON file (or a node it does not list): trust spark_dsg
+        return True
+    label = attrs.get("semantic_label") if isinstance(attrs, Mapping) else None
+    if label is not None and not (isinstance(label, int) and 0 <= label <= MAX_LABEL):
+        raise KeysRLError(f"{kind} {node.id} of {source!r} has semantic label {label!r}, outside the labels a scene "
+                          f"graph can hold (integers 0 to 2**32 - 1; spark_dsg would read it as "
+                          f"{node.attributes.semantic_label}). Fix: give it its label id from the labelspace.")
+    pos = attrs.get("position") if isinstance(attrs, Mapping) else None
+    return isinstance(pos, (list, tuple)) and len(pos) > 0
+
+
 def _components(nodes: list, edges) -> int:
     """Number of connected components of the places graph (path metrics need one)."""
     root = {n: n for n in nodes}
@@ -228,8 +267,15 @@ def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", obj
                           "poses. Fix: name the layer that holds the places (places_layer=..., --places-layer).")
     room_names = _label_names(G, rooms_layer)
     rooms = {n.id.value: n for n in G.get_layer(rooms_layer).nodes} if G.has_layer(rooms_layer) else {}
+    raw = file_attributes(source) if source != "scene graph" else {}
     poses, pos = [], {}
     for node in places.nodes:
+        if not _check_file_node(raw, node, source, "place"):
+            missing = sum(not _check_file_node(raw, n, source, "place") for n in places.nodes)
+            raise KeysRLError(f"place {node.id} of {source!r} has no position ({missing} of the {places.num_nodes()} "
+                              "places have none): a pose needs one, for its edges' lengths and for the objects seen "
+                              "from it (spark_dsg would put it at [0, 0, 0]). Fix: export the scene graph with the "
+                              "places' positions, or remove those places.")
         rec = {"id": str(node.id), "position": _position(node)}
         parent = node.get_parent()
         if parent is not None and parent in rooms:
@@ -239,9 +285,10 @@ def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", obj
         pos[node.id.value] = rec["position"]
     edges = [{"source": str(dsg.NodeSymbol(e.source)), "target": str(dsg.NodeSymbol(e.target))} for e in places.edges]
     names = _label_names(G, objects_layer)
-    landmarks, vis, dropped, kept, derived = [], [], {}, set(), 0
+    landmarks, vis, dropped, kept, derived, unplaced = [], [], {}, set(), 0, [0, 0]
     objects = list(G.get_layer(objects_layer).nodes) if G.has_layer(objects_layer) else []
     for node in objects:
+        placed = _check_file_node(raw, node, source, "object")
         label = names.get(node.attributes.semantic_label, node.attributes.semantic_label)
         if isinstance(label, int) and label not in lm_map.classes:
             raise KeysRLError(f"object {node.id} of {source!r} has semantic label {label}, which the scene graph's "
@@ -254,8 +301,13 @@ def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", obj
         if _key(label) not in lm_map.classes:
             kept.add(cls)
         oid, p = str(node.id), _position(node)
-        landmarks.append({"id": oid, "class": cls, "position": p})
         seen = sorted({s for s in (*node.parents(), *node.children(), *node.siblings()) if s in pos})
+        if not placed:  # no position: kept only where its object-place edges place it
+            unplaced[bool(seen)] += 1
+            if not seen:
+                continue
+            p = None
+        landmarks.append({"id": oid, "class": cls, **({"position": p} if p is not None else {})})
         if not seen:
             derived += 1
             dist = {s: math.dist(p, q) for s, q in pos.items()}
@@ -264,6 +316,7 @@ def scene_graph_data(scene, labels="hydra", *, places_layer: str = "PLACES", obj
     meta = {"source": "spark_dsg scene graph", "file": source, "label_map": lm_map.source, "units": "m",
             "places_layer": places_layer, "place_components": _components(list(pos), places.edges),
             "objects_without_place_edges": derived, "visibility_radius": visibility_radius,
+            "objects_without_position": {"kept": unplaced[1], "dropped": unplaced[0]},
             "labels_kept_unmapped": sorted(kept), "labels_dropped": dict(sorted(dropped.items()))}
     name = Path(source).stem if source != "scene graph" else "scene graph"
     return {"format": FORMAT, "version": VERSION, "name": name, "meta": meta, "poses": poses, "landmarks": landmarks,

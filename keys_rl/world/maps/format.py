@@ -10,6 +10,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 import numbers
 import unicodedata
 from collections.abc import Mapping
@@ -149,6 +150,26 @@ def nesting_depth(value, limit: int) -> int:
         depth += 1
         level = containers([v for x in level for v in (x.values() if isinstance(x, Mapping) else x)])
     return depth
+
+
+def meta_problem(meta) -> tuple[str, str] | None:
+    """``(expected, hint)`` when ``meta`` cannot be kept and written back as strict JSON, else None.
+
+    Example:
+        >>> meta_problem({"units": "m"}), meta_problem({"scale": float("nan")})[0]
+        (None, 'a JSON object of finite numbers (strict JSON has no NaN or Infinity)')
+    """
+    if nesting_depth(meta, MAX_META_DEPTH) > MAX_META_DEPTH:
+        return (f"a JSON object nested at most {MAX_META_DEPTH} levels deep",
+                "It is kept verbatim with the map (copied, written back). Fix: flatten it.")
+    level = [meta]
+    while level:
+        for x in level:
+            if isinstance(x, float) and not math.isfinite(x):
+                return ("a JSON object of finite numbers (strict JSON has no NaN or Infinity)",
+                        f"It holds {x}, which no map file can be written with. Fix: null or a string instead.")
+        level = [v for x in level if isinstance(x, (Mapping, list, tuple)) for v in (x.values() if isinstance(x, Mapping) else x)]
+    return None
 
 
 def class_key(name: str) -> tuple:

@@ -23,9 +23,9 @@ from collections.abc import Mapping
 
 import torch
 
-from keys_rl.world.maps.format import (FIELDS, FORMAT, MAX_COORDINATE, MAX_INT_ID, MAX_LENGTH, MAX_META_DEPTH, MIN_LENGTH,
+from keys_rl.world.maps.format import (FIELDS, FORMAT, MAX_COORDINATE, MAX_INT_ID, MAX_LENGTH, MIN_LENGTH,
                                        MISSING, REQUIRED_FIELDS, TOP_FIELDS, VERSION, MapFormatError, class_key,
-                                       nesting_depth, show, text_problem)
+                                       meta_problem, show, text_problem)
 from keys_rl.world.maps.semantic_map import SemanticMap
 from keys_rl.world.ontology import POSE_TOKEN, Ontology
 from keys_rl.world.vector_sources import load_vectors
@@ -234,9 +234,9 @@ class _Parser:
         meta = data.get("meta")
         if meta is not None and not isinstance(meta, Mapping):
             raise self.error(top, "a JSON object or null", field="meta", got=meta)
-        if meta is not None and nesting_depth(meta, MAX_META_DEPTH) > MAX_META_DEPTH:
-            raise self.error(top, f"a JSON object nested at most {MAX_META_DEPTH} levels deep", field="meta",
-                             hint="It is kept verbatim with the map (copied, written back). Fix: flatten it.")
+        problem = meta_problem(meta) if meta is not None else None
+        if problem:
+            raise self.error(top, problem[0], field="meta", hint=problem[1])
         sections = {}
         for section in ("poses", "landmarks", "edges", "visibility"):
             value = data.get(section, MISSING if section == "poses" else [])
@@ -301,7 +301,7 @@ class _Parser:
                 value = rec["length"]
                 if _is_number(value) and value <= 0:
                     raise self.error(where, "a length > 0", field="length", got=value, hint=ZERO_LENGTH_HINT)
-                length = self.number(value, where, None, "length", "a length", low=MIN_LENGTH, high=MAX_LENGTH)
+                length = self.number(value, where, None, "length", low=MIN_LENGTH, high=MAX_LENGTH)
             edges.append((a, b))
             given.append(length)
         return edges, given
