@@ -144,6 +144,37 @@ CASES = [
     ("visibility pose missing", _drop("visibility", 0, "pose"), ["visibility[0]", "field 'pose'", "the field is missing"]),
 ]
 
+def _scale(factor):
+    """Every position times ``factor`` (the map's shape unchanged, its unit absurd)."""
+    return lambda d: [r.update(position=[x * factor for x in r["position"]]) for r in d["poses"] + d["landmarks"]
+                      if "position" in r]
+
+
+#: odd but real values (issue 35): each was accepted, or failed somewhere else, before it was refused here
+CASES += [
+    ("coordinate 1e39 (no float32)", _set("poses", 1, "position", value=[1e39, 0.0]),
+     ["poses[1] (id 'p1')", "field 'position'", "in [-1e+09, 1e+09]", "float32"]),
+    ("coordinates at 1e308", _set("poses", 0, "position", value=[1e308, -1e308]), ["poses[0]", "field 'position'"]),
+    ("coordinates times 1e30", _scale(1e30), ["poses[1]", "field 'position'", "in [-1e+09, 1e+09]"]),
+    ("coordinates times 1e-320 (0 in float32)", _scale(1e-320), ["edges[0]", "field 'length'", "1e-06", "merge"]),
+    ("edge length 1e-300 (0 in float32)", lambda d: [e.update(length=1e-300) for e in d["edges"]],
+     ["edges[0]", "field 'length'", "in [1e-06, 1e+09]"]),
+    ("edge length 1e300", lambda d: [e.update(length=1e300) for e in d["edges"]], ["edges[0]", "field 'length'"]),
+    ("newline in an id", lambda d: (d["poses"][0].update(id="p\n0"), d["edges"][0].update(source="p\n0"),
+                                    d["visibility"][0].update(pose="p\n0")),
+     ["poses[0]", "field 'id'", "printable text", "control character (\\n)"]),
+    ("lone surrogate in an id", _set("poses", 0, "id", value="p\ud800"), ["poses[0]", "field 'id'", "lone surrogate"]),
+    ("lone surrogate in a room", _set("poses", 1, "room", value="k\udcff"), ["poses[1] (id 'p1')", "field 'room'"]),
+    ("tab in a class", _set("landmarks", 1, "class", value="so\tfa"), ["landmarks[1]", "field 'class'", "control"]),
+    ("NUL in the name", _set("name", value="flat\x00"), ["the top level", "field 'name'"]),
+    ("integer id 2**70", _set("poses", 0, "id", value=2**70), ["poses[0]", "field 'id'", "64-bit"]),
+    ("a 5001-digit integer id", '{"format": "keys_rl.map", "version": 1, "poses": [{"id": ' + "9" * 5001 + "}]}",
+     ["the file", "JSON that Python can read", "digits"]),
+    ("UTF-16 without a byte-order mark", json.dumps(base()).encode("utf-16-le"), ["the file", "UTF-16", "UTF-8"]),
+    ("UTF-16 with a byte-order mark", json.dumps(base()).encode("utf-16"), ["the file", "UTF-16"]),
+    ("NaN inside meta", _set("meta", value={"scale": float("nan")}), ["field 'meta'", "finite", "NaN"]),
+]
+
 
 def _write(tmp_path, case) -> Path:
     path = tmp_path / "map.json"
@@ -203,3 +234,25 @@ def test_the_cli_exits_2_without_a_traceback(name, tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and proc.stdout == "" and "Traceback" not in proc.stderr
     assert proc.stderr.startswith("error: ") and all(w in " ".join(proc.stderr.split()) for w in words), proc.stderr
+
+
+def test_a_long_repeated_id_is_shortened_in_the_message(tmp_path):
+    """A 200,000-character id repeated: the message names it shortened (it was 202 kB, the id twice)."""
+    long_id = "x" * 200_000
+    path = _write(tmp_path, lambda d: (d["poses"][1].update(id=long_id), d["poses"][2].update(id=long_id)))
+    with pytest.raises(MapFormatError) as err:
+        load_map(path, "paper")
+    msg = str(err.value)
+    assert "poses[2]" in msg and "field 'id'" in msg and "200002 characters" in msg and len(msg) < 400 + len(str(path))
+
+
+def test_integer_and_string_ids_are_different_ids_and_the_message_says_so(tmp_path):
+    """Pose ``5`` beside ``"p5"``: an edge to ``"5"`` names the integer 5 as the likely one; ``5`` itself is found."""
+    def mixed(target):
+        return lambda d: (d["poses"].append({"id": 5}), d["poses"].append({"id": "p5"}),
+                          d["edges"].append({"source": "p5", "target": target}), d["poses"][0].pop("position"),
+                          [r.pop("position", None) for r in d["poses"]])
+    assert load_map(_write(tmp_path, mixed(5)), "paper").num_poses == 5
+    with pytest.raises(MapFormatError) as err:
+        load_map(_write(tmp_path, mixed("5")), "paper")
+    assert "edges[2]" in str(err.value) and "There is a node with id 5" in str(err.value)
