@@ -71,7 +71,7 @@ def _job_error(err: BaseException, run_dir: Path) -> SweepJobError:
 def format_user_error(err: BaseException) -> str:
     """One paragraph: ``error: <message>``, whitespace collapsed, wrapped at 100 columns."""
     text = printable(" ".join(str(err).split()))
-    return textwrap.fill(f"error: {text}", width=100)
+    return textwrap.fill(f"error: {text}", width=100, break_long_words=False, break_on_hyphens=False)  # paths whole
 
 
 def _hydra_job():
@@ -213,13 +213,13 @@ def _hydra_quote(value: str) -> str:
     return "'" + value.replace("'", "\\'") + "'"
 
 
-def _parses_plain(arg: str) -> bool:
-    """Whether Hydra reads ``arg`` as one plain value (no parse error, sweep, list, dict or function)."""
+def _hydra_reads(arg: str) -> bool:
+    """Whether Hydra's override grammar can parse ``arg`` at all (as a value, a sweep, a list, ...)."""
     try:
-        o = OverridesParser.create().parse_overrides([arg])[0]
+        OverridesParser.create().parse_overrides([arg])
     except Exception:  # noqa: BLE001 - any grammar error
         return False
-    return not o.is_sweep_override() and isinstance(o.value(), str)
+    return True
 
 
 def quote_path_overrides(argv: list[str]) -> list[str]:
@@ -239,7 +239,7 @@ def quote_path_overrides(argv: list[str]) -> list[str]:
     for arg in argv:
         key, sep, value = arg.partition("=")
         if sep and key in PATH_KEYS and value and value[0] not in "'\"" and (
-                not _parses_plain(arg) or Path(value).expanduser().exists()):
+                not _hydra_reads(arg) or Path(value).expanduser().exists()):
             arg = f"{key}={_hydra_quote(value)}"
         out.append(arg)
     return out
