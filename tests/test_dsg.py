@@ -7,6 +7,7 @@ tests read the same ``dsg.json`` that Hydra writes.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -161,3 +162,74 @@ def test_convert_cli_errors_exit_2(tmp_path, capsys):
     err = " ".join(capsys.readouterr().err.split())
     assert "does not exist" in err and "Traceback" not in err
     assert not (tmp_path / "o.json").exists()
+
+
+def _edited(scene_file, tmp_path, kind: str, count: int, edit) -> Path:
+    """The scene file with ``edit(attributes)`` applied to its first ``count`` nodes of attribute type ``kind``."""
+    data = json.loads(scene_file.read_text())
+    nodes = [n for n in data["nodes"] if n["attributes"]["type"] == kind][:count]
+    for n in nodes:
+        edit(n["attributes"])
+    path = tmp_path / "edited.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def _convert_exits_2(capsys, *args) -> str:
+    with pytest.raises(SystemExit) as exit_:
+        maps_io.main(["convert", *map(str, args)])
+    out, err = capsys.readouterr()
+    assert exit_.value.code == 2 and out == "" and err.startswith("error: ") and "Traceback" not in err
+    return " ".join(err.split())
+
+
+def test_convert_output_paths_that_cannot_be_written_are_one_line(scene_file, tmp_path, capsys):
+    """A missing folder, a folder, a path under a file: exit 2 naming the path, nothing written."""
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    for out, words in ((tmp_path / "no" / "home.json", "does not exist"), (tmp_path, "is a folder"),
+                       (blocker / "home.json", "is a file, not a folder")):
+        err = _convert_exits_2(capsys, scene_file, out)
+        assert str(out) in err and words in err and "Fix:" in err, err
+    assert blocker.read_text() == "x"
+
+
+def test_a_place_without_a_position_is_refused(scene_file, tmp_path, capsys):
+    """spark_dsg would put it at [0, 0, 0] in silence (and bend every edge length through it)."""
+    path = _edited(scene_file, tmp_path, "PlaceNodeAttributes", 2, lambda a: a.pop("position"))
+    err = _convert_exits_2(capsys, path, tmp_path / "home.json")
+    assert "place p(0)" in err and "no position" in err and "2 of the 6 places" in err and "Fix:" in err, err
+    assert not (tmp_path / "home.json").exists()
+
+
+def test_objects_without_a_position_are_kept_where_edges_place_them_and_counted(scene_file, tmp_path, capsys):
+    """O(0) (the fridge, seen from p0 and p1) keeps its links and loses its position; O(4) (the tv, no
+    object-place edge) cannot be placed and is dropped; the summary counts both."""
+    data = json.loads(scene_file.read_text())
+    objects = [n for n in data["nodes"] if n["attributes"]["type"] == "ObjectNodeAttributes"]
+    for n in (objects[0], objects[4]):
+        n["attributes"].pop("position")
+    path = tmp_path / "edited.json"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "home.json"
+    assert maps_io.main(["convert", str(path), str(out)]) == 0
+    assert "objects without a position: 1 kept (seen from their places), 1 dropped" in capsys.readouterr().out
+    written = json.loads(out.read_text())
+    fridge = next(r for r in written["landmarks"] if r["id"] == "O(0)")
+    assert "position" not in fridge and "O(4)" not in {r["id"] for r in written["landmarks"]}
+    assert {v["pose"] for v in written["visibility"] if v["landmark"] == "O(0)"} == {"p(0)", "p(1)"}
+    assert written["meta"]["objects_without_position"] == {"kept": 1, "dropped": 1}
+
+
+@pytest.mark.parametrize("label", [-5, 2**70])
+def test_a_semantic_label_outside_uint32_is_refused(scene_file, tmp_path, capsys, label):
+    """spark_dsg reads -5 as 4294967291 and 2**70 as 0; the message names the label as written."""
+    path = _edited(scene_file, tmp_path, "ObjectNodeAttributes", 1, lambda a: a.update(semantic_label=label))
+    err = _convert_exits_2(capsys, path, tmp_path / "home.json")
+    assert "object O(0)" in err and f"semantic label {label}," in err and "2**32 - 1" in err, err
+
+
+def test_a_huge_position_is_refused_before_anything_is_written(scene_file, tmp_path, capsys):
+    path = _edited(scene_file, tmp_path, "PlaceNodeAttributes", 1, lambda a: a.update(position=[1e300, 0.0, 0.0]))
+    err = _convert_exits_2(capsys, path, tmp_path / "home.json")
+    assert "poses[0]" in err and "field 'position'" in err and not (tmp_path / "home.json").exists(), err
