@@ -1,5 +1,7 @@
 """User-facing errors: each says what is wrong, the offending value, and how to fix it."""
 
+import errno
+
 
 class KeysRLError(Exception):
     """Base class of errors caused by user input (configs, files, arguments).
@@ -79,8 +81,6 @@ def printable(text) -> str:
 
 
 def _os_fix(err: OSError) -> str:
-    import errno
-
     return {
         errno.ENOENT: "check the path: the file or a folder on the way to it does not exist (create the folder first)",
         errno.EACCES: "choose a location you may read/write, or change its permissions",

@@ -57,6 +57,7 @@ Example:
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections.abc import Mapping
@@ -203,8 +204,6 @@ def file_attributes(path) -> dict:
     spark_dsg fills what a file leaves out (a missing ``position`` becomes ``[0, 0, 0]``) and wraps a
     label outside uint32 (``-5`` -> ``4294967291``); the file itself says what was really given.
     """
-    import json
-
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (ValueError, OSError):  # not JSON (a binary .sparkdsg): spark_dsg's reading is all there is
