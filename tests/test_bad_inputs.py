@@ -130,9 +130,10 @@ def test_a_huge_map_name_is_shortened_in_the_table_and_plot(tmp_path, capsys):
     data["name"] = "flat " * 200_000
     path = tmp_path / "named.json"
     path.write_text(json.dumps(data))
-    assert query_main(["--map", str(path), "--target", "keys", "--policy", "oracle", "--top", "2"]) == 0
+    png = tmp_path / "named.png"
+    assert query_main(["--map", str(path), "--target", "keys", "--policy", "oracle", "--top", "2", "--plot", str(png)]) == 0
     head = capsys.readouterr().out.splitlines()[0]
-    assert len(head) < 200 and "characters" in head
+    assert len(head) < 200 and "characters" in head and png.stat().st_size > 20_000
 
 
 # ------------------------------------------------------------------ config values
