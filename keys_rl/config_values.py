@@ -50,6 +50,10 @@ def _positive_number(*, null: bool = False, zero: bool = False) -> tuple[Callabl
     return ok, ("a finite number >= 0" if zero else "a positive finite number") + (" or null" if null else "")
 
 
+def _fraction() -> tuple[Callable, str]:
+    return (lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool) and 0 <= v <= 1), "a number in [0, 1]"
+
+
 def _bool() -> tuple[Callable, str]:
     return (lambda v: isinstance(v, bool)), "true or false"
 
@@ -77,6 +81,8 @@ RULES: dict[str, tuple[Callable, str, str]] = {
     "train.snapshot_every": (*_int(0), "train.snapshot_every=5000, or 0 for no snapshots"),
     "train.progress": (*_bool(), "train.progress=false"),
     "train.reuse_logits": (*_bool(), "train.reuse_logits=true"),
+    "loss.gamma": (*_fraction(), "loss.gamma=0.5"),
+    "loss.entropy_coeff": (*_positive_number(zero=True), "loss.entropy_coeff=0.0"),
     "log.every": (*_int(1), "log.every=1000"),
     "log.plot": (*_bool(), "log.plot=true"),
     "log.logger": (*_one_of("csv", "tensorboard", "none"), "log.logger=csv"),

@@ -141,7 +141,7 @@ def test_a_huge_map_name_is_shortened_in_the_table_and_plot(tmp_path, capsys):
     ("seed", "abc", ["seed='abc'", "2**63 - 1"]), ("seed", -1, ["seed=-1"]), ("seed", 10**23, ["seed=1"]),
     ("device", "tpu9", ["device='tpu9'", "cpu, cuda"]), ("train.lr", "fast", ["train.lr='fast'", "positive"]),
     ("train.lr", float("nan"), ["train.lr=nan"]), ("train.snapshot_every", -5, ["train.snapshot_every=-5", ">= 0"]),
-    ("threads", 0, ["threads=0"]), ("eval.episodes", 2.5, ["eval.episodes=2.5"]), ("resume", "yes", ["resume='yes'"]),
+    ("threads", 0, ["threads=0"]), ("loss.gamma", "abc", ["loss.gamma='abc'", "[0, 1]"]), ("loss.gamma", 1.5, ["1.5"]), ("eval.episodes", 2.5, ["eval.episodes=2.5"]), ("resume", "yes", ["resume='yes'"]),
 ])
 def test_config_values_are_checked_naming_the_key(key, value, words):
     cfg = OmegaConf.create({"seed": 0, "device": "cpu", "train": {"lr": 3e-3, "snapshot_every": 5000}})
