@@ -17,10 +17,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from keys_rl.checkpoint import load_checkpoint, save_checkpoint
 from keys_rl.cli import check_overrides, quote_path_overrides
+from keys_rl.conf import CONF_DIR
 from keys_rl.config_values import check_config_values, check_device
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.maps_io import main as maps_io
@@ -141,7 +143,8 @@ def test_a_huge_map_name_is_shortened_in_the_table_and_plot(tmp_path, capsys):
     ("seed", "abc", ["seed='abc'", "2**63 - 1"]), ("seed", -1, ["seed=-1"]), ("seed", 10**23, ["seed=1"]),
     ("device", "tpu9", ["device='tpu9'", "cpu, cuda"]), ("train.lr", "fast", ["train.lr='fast'", "positive"]),
     ("train.lr", float("nan"), ["train.lr=nan"]), ("train.snapshot_every", -5, ["train.snapshot_every=-5", ">= 0"]),
-    ("threads", 0, ["threads=0"]), ("loss.gamma", "abc", ["loss.gamma='abc'", "[0, 1]"]), ("loss.gamma", 1.5, ["1.5"]), ("eval.episodes", 2.5, ["eval.episodes=2.5"]), ("resume", "yes", ["resume='yes'"]),
+    ("threads", 0, ["threads=0"]), ("loss.gamma", "abc", ["loss.gamma='abc'", "[0, 1]"]), ("loss.gamma", 1.5, ["1.5"]),
+    ("algo.epochs", 0, ["algo.epochs=0"]), ("algo.lmbda", -0.1, ["algo.lmbda=-0.1"]), ("eval.episodes", 2.5, ["eval.episodes=2.5"]), ("resume", "yes", ["resume='yes'"]),
 ])
 def test_config_values_are_checked_naming_the_key(key, value, words):
     cfg = OmegaConf.create({"seed": 0, "device": "cpu", "train": {"lr": 3e-3, "snapshot_every": 5000}})
@@ -209,3 +212,12 @@ def test_evaluate_takes_a_map_path_with_space_comma_equals_and_umlaut(tmp_path):
                 f"hydra.run.dir={tmp_path / 'run'}")
     assert proc.returncode == 0, proc.stderr
     assert json.loads((tmp_path / "run" / "metrics.json").read_text())["episodes"] == 4
+
+
+def test_every_shipped_config_passes_the_value_rules():
+    """The rules refuse no shipped configuration: each experiment and algorithm, evaluate's and pretrain's."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        runs = [("config", [f"+experiment={p.stem}"]) for p in sorted((CONF_DIR / "experiment").glob("[!_]*.yaml"))]
+        runs += [("config", [f"algo={p.stem}"]) for p in sorted((CONF_DIR / "algo").glob("[!_]*.yaml"))]
+        for name, overrides in runs + [("evaluate", []), ("pretrain", [])]:
+            check_config_values(compose(name, overrides=overrides))
