@@ -136,6 +136,8 @@ def test_a_huge_map_name_is_shortened_in_the_table_and_plot(tmp_path, capsys):
     assert query_main(["--map", str(path), "--target", "keys", "--policy", "oracle", "--top", "2", "--plot", str(png)]) == 0
     head = capsys.readouterr().out.splitlines()[0]
     assert len(head) < 200 and "characters" in head and png.stat().st_size > 20_000
+    assert maps_io(["validate", str(path)]) == 0
+    assert len(capsys.readouterr().out) < 400
 
 
 # ------------------------------------------------------------------ config values

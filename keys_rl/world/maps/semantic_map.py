@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from keys_rl import keys as K
-from keys_rl.errors import KeysRLError
+from keys_rl.errors import KeysRLError, shorten
 from keys_rl.world.generator import WorldConfig
 from keys_rl.world.maps.format import FORMAT, VERSION, class_key
 from keys_rl.world.ontology import POSE_TOKEN
@@ -80,7 +80,8 @@ class SemanticMap:
 
     def __repr__(self) -> str:
         metric = "hops" if self.edge_lengths is None else "lengths"
-        return (f"SemanticMap(name={self.name!r}, poses={self.num_poses}, landmarks={self.num_landmarks}, "
+        name = shorten(repr(self.name), 80)  # (a name may be as long as the file)
+        return (f"SemanticMap(name={name}, poses={self.num_poses}, landmarks={self.num_landmarks}, "
                 f"edges={self.edges.shape[1]} ({metric}), visibility={self.visibility.shape[1]}, "
                 f"extra_classes={list(self.extra_classes)})")
 
