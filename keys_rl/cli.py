@@ -26,9 +26,12 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import difflib
+import errno
 import functools
 import json
+import os
 import sys
 import textwrap
 import time
@@ -44,7 +47,7 @@ from omegaconf import OmegaConf
 
 from keys_rl.store.atomic import atomic_write
 from keys_rl.conf import CONF_DIR
-from keys_rl.errors import KeysRLError
+from keys_rl.errors import KeysRLError, file_error, printable, shorten
 
 __all__ = ["FAILED_FILE", "SweepJobError", "USER_ERROR_EXIT", "check_overrides", "format_user_error", "run_cli",
            "write_failure"]
@@ -67,8 +70,8 @@ def _job_error(err: BaseException, run_dir: Path) -> SweepJobError:
 
 def format_user_error(err: BaseException) -> str:
     """One paragraph: ``error: <message>``, whitespace collapsed, wrapped at 100 columns."""
-    text = " ".join(str(err).split())
-    return textwrap.fill(f"error: {text}", width=100)
+    text = printable(" ".join(str(err).split()))
+    return textwrap.fill(f"error: {text}", width=100, break_long_words=False, break_on_hyphens=False)  # paths whole
 
 
 def _hydra_job():
@@ -98,41 +101,62 @@ def write_failure(run_dir, err: BaseException, overrides=None) -> Path:
     return atomic_write(run_dir / FAILED_FILE, lambda tmp: tmp.write_text(json.dumps(record, indent=2) + "\n"))
 
 
+def _call(main_fn, args, kwargs):
+    """``main_fn(*args, **kwargs)``; an ``OSError`` on a named file or folder becomes a :func:`~keys_rl.errors.file_error`."""
+    try:
+        return main_fn(*args, **kwargs)
+    except OSError as err:
+        if err.filename is None:  # not about a path the user gave: a bug or the machine, keep the traceback
+            raise
+        raise file_error(err) from err
+
+
+def _record(job, err) -> None:
+    """:func:`write_failure` into the job's run directory, unless that directory is what cannot be written."""
+    try:
+        write_failure(job[0], err, job[2])
+    except OSError:
+        pass
+
+
 def run_cli(main_fn):
     """Decorates a CLI body so that a :class:`KeysRLError` exits 2 with a one-paragraph message.
 
     Put it *under* ``@hydra.main`` (so it runs inside Hydra's job and Hydra never sees the
     exception). The wrapped function keeps its name, docstring and return value. In a
     Hydra job, any failure also writes :data:`FAILED_FILE`; in a multirun job the error
-    is re-raised as an ordinary exception instead of exiting (see the module docstring).
+    is re-raised as an ordinary exception instead of exiting (see the module docstring). An
+    ``OSError`` that names a file or folder (unreadable, missing folder, read-only disk, a file
+    where a folder should be) is a user error too: one line with the path and the fix.
     """
 
     @functools.wraps(main_fn)
     def wrapper(*args, **kwargs):
         job = _hydra_job()
         if job is not None:
-            (job[0] / FAILED_FILE).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                (job[0] / FAILED_FILE).unlink(missing_ok=True)
         try:
-            result = main_fn(*args, **kwargs)
+            result = _call(main_fn, args, kwargs)
         except KeysRLError as err:
             sys.stdout.flush()
             print(format_user_error(err), file=sys.stderr, flush=True)
             if job is not None:
-                write_failure(job[0], err, job[2])
+                _record(job, err)
                 if job[1]:
                     raise _job_error(err, job[0]) from None
             sys.exit(USER_ERROR_EXIT)
         except SystemExit as err:
             if job is None or err.code in (None, 0):
                 raise
-            write_failure(job[0], err, job[2])
+            _record(job, err)
             if job[1]:
                 raise _job_error(err, job[0]) from None
             raise
         except Exception as err:
             if job is None:
                 raise
-            write_failure(job[0], err, job[2])
+            _record(job, err)
             if job[1]:
                 raise _job_error(err, job[0]) from err
             raise
@@ -175,6 +199,101 @@ def _check_group_option(conf_dir: Path, group: str, option: str | None, prefix: 
     sys.exit(USER_ERROR_EXIT)
 
 
+#: config keys whose values are file or folder paths: taken as written (see :func:`quote_path_overrides`)
+PATH_KEYS = ("eval.map", "policy", "run_dir", "pretrained", "eval.vectors", "eval.baseline_cache", "output",
+             "hydra.run.dir", "hydra.sweep.dir")
+
+
+def _hydra_quote(value: str) -> str:
+    """``value`` as one quoted string of Hydra's override grammar."""
+    if "'" not in value:
+        return f"'{value}'"
+    if '"' not in value:
+        return f'"{value}"'
+    return "'" + value.replace("'", "\\'") + "'"
+
+
+def _hydra_reads(arg: str) -> bool:
+    """Whether Hydra's override grammar can parse ``arg`` at all (as a value, a sweep, a list, ...)."""
+    try:
+        OverridesParser.create().parse_overrides([arg])
+    except Exception:  # noqa: BLE001 - any grammar error
+        return False
+    return True
+
+
+def quote_path_overrides(argv: list[str]) -> list[str]:
+    """``argv`` with the path-valued overrides (:data:`PATH_KEYS`) quoted for Hydra where it would misread them.
+
+    Hydra's override grammar reads ``,`` as a sweep, ``=`` and ``( )`` as syntax and refuses most
+    non-ASCII letters, so ``eval.map=/data/my flat (ü), v2.json`` would not reach keys_rl as written.
+    A path value that is not quoted already is quoted when Hydra cannot read it as one string, or when
+    a file or folder of exactly that name exists (``a.json,b.json`` stays a sweep unless a file is
+    named so).
+
+    Example:
+        >>> quote_path_overrides(["eval.map=/data/my flat (ü).json", "eval.episodes=5", "eval.map=a.json"])
+        ["eval.map='/data/my flat (ü).json'", 'eval.episodes=5', 'eval.map=a.json']
+    """
+    out = []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if sep and key in PATH_KEYS and value and value[0] not in "'\"" and (
+                not _hydra_reads(arg) or Path(value).expanduser().exists()):
+            arg = f"{key}={_hydra_quote(value)}"
+        out.append(arg)
+    return out
+
+
+def _grammar_error(args: list[str]) -> str | None:
+    """The message for the first override Hydra's grammar cannot read, with how to quote it; None if all parse."""
+    for arg in args:
+        try:
+            OverridesParser.create().parse_overrides([arg])
+        except Exception as err:  # noqa: BLE001 - Hydra's own grammar errors
+            key, _, value = arg.partition("=")
+            why = " ".join(str(err).split())
+            return (f"the override {printable(arg)!r} is not valid in Hydra's override grammar ({shorten(why, 160)}). "
+                    f"Fix: quote the value for Hydra inside the shell's quotes, e.g. "
+                    f"\"{printable(key)}={printable(_hydra_quote(value))}\" (characters such as , = ( ) [ ] {{ }} "
+                    "spaces and non-ASCII letters need it).")
+    return None
+
+
+def _dir_problem(path: Path) -> OSError | None:
+    """Why the folder ``path`` cannot be created or written (an ``OSError`` naming it), or None; creates nothing."""
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    if not p.is_dir():
+        code = errno.EEXIST if p == path else errno.ENOTDIR
+        return OSError(code, os.strerror(code), str(p))
+    if not os.access(p, os.W_OK | os.X_OK):
+        return PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(p))
+    return None
+
+
+def _check_run_dirs(config_name: str, conf_dir: Path, overrides: list[str], multirun: bool) -> None:
+    """Exits 2 when the run directory (Hydra's, or ``run_dir``) cannot be made: a file in the way, no permission."""
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+            cfg = compose(config_name, overrides=overrides, return_hydra_config=True)
+        found = {key: OmegaConf.select(cfg, key) for key in ("hydra.sweep.dir" if multirun else "hydra.run.dir", "run_dir")}
+    except Exception:  # noqa: BLE001 - not ours to judge: Hydra reports it
+        return
+    for key, node in found.items():
+        if isinstance(node, str) and node:
+            err = _dir_problem(Path(node).expanduser())
+            if err is not None:
+                _exit_user_error(KeysRLError(f"{key}: {file_error(err)} (the run directory: {key}=<a folder you "
+                                             "may write>)"))
+
+
+def _exit_user_error(err: KeysRLError) -> None:
+    print(format_user_error(err), file=sys.stderr, flush=True)
+    sys.exit(USER_ERROR_EXIT)
+
+
 def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: Path = CONF_DIR) -> None:
     """Exits 2 with a did-you-mean message when a command-line override names a config key that does not exist.
 
@@ -184,19 +303,34 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
     unknown one prints ``error: unknown config key train.episods. Fix: did you mean
     train.episodes? ...`` and exits :data:`USER_ERROR_EXIT`; so does a group choice of a shared fragment
     (``algo=_actor_critic``) or of an option that does not exist (``proxy=fast_transfr``: did you
-    mean ``proxy=fast_transfer``?), with the group's real options. Anything it cannot judge (a
-    parse error, ``+key=`` additions, options on a ``hydra.searchpath``) is left to Hydra.
+    mean ``proxy=fast_transfer``?), with the group's real options. Anything it cannot judge (
+    ``+key=`` additions, options on a ``hydra.searchpath``) is left to Hydra.
+
+    Before that, path values are quoted where Hydra would misread them (:func:`quote_path_overrides`;
+    with ``argv=None`` in ``sys.argv`` itself, for ``hydra.main``); an override Hydra's grammar cannot
+    read exits 2 saying how to quote it; and a run directory that cannot be made (a file in its place,
+    a read-only folder) exits 2 naming it, before Hydra tries.
     """
-    argv = sys.argv[1:] if argv is None else argv
+    if argv is None:
+        sys.argv[1:] = quote_path_overrides(sys.argv[1:])
+        argv = sys.argv[1:]
+    else:
+        argv = quote_path_overrides(argv)
+    multirun = any(a in ("-m", "--multirun") for a in argv)
     args = [a for a in argv if not a.startswith("-") and "=" in a]
     if not args:
         return
+    bad = _grammar_error(args)
+    if bad:
+        _exit_user_error(KeysRLError(bad))
     searchpath = any(a.startswith("hydra.searchpath") for a in args)  # group options may live elsewhere too
     try:
         parsed = OverridesParser.create().parse_overrides(args)
-        choices, values = [], []
+        choices, values, dirs = [], [], []
         for o in parsed:
             key = o.key_or_group
+            if key in PATH_KEYS and key.endswith("dir") and o.type == OverrideType.CHANGE and not o.is_sweep_override():
+                dirs.append(o.input_line)
             if key.startswith("hydra") or o.package:
                 continue
             is_group = o.is_add() or o.is_delete() or (conf_dir / key).is_dir()
@@ -214,6 +348,7 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
         known = _flat_keys(OmegaConf.to_container(cfg, resolve=False))
     except Exception:  # noqa: BLE001 - not ours to judge: Hydra reports it
         return
+    _check_run_dirs(config_name, conf_dir, choices + dirs, multirun)
     for key in values:
         if key in known:
             continue

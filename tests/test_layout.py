@@ -19,7 +19,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "keys_rl"
 #: level of each module, by its dotted name below ``keys_rl`` (a package's entry covers its modules)
 LEVELS = {
     "keys": 0, "errors": 0, "conf": 0, "config_keys": 0, "masks": 0, "compute": 0, "plotting": 0, "cli": 0,
-    "curves": 0,
+    "curves": 0, "config_values": 0,
     "store": 0, "store.checkpoint": 5, "store.resume": 5,
     "world": 1,
     "envs": 2,

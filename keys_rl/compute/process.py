@@ -47,6 +47,7 @@ import sys
 
 import torch
 
+from keys_rl.config_values import check_config_values
 from keys_rl.errors import check_int
 
 __all__ = ["AUTO_THREADS_MIN_WORK", "MMAP_THRESHOLD", "auto_threads", "available_cores", "configure_process",
@@ -159,8 +160,11 @@ def configure_process(threads: int | None, deterministic_algorithms: bool, cfg=N
     :func:`keep_freed_memory`; ``torch.use_deterministic_algorithms(deterministic_algorithms)``,
     with :data:`FILL_UNINITIALIZED_MEMORY`; :func:`set_threads`, where ``threads=None`` is
     :func:`auto_threads` of ``cfg``'s :func:`update_work` (printed, with why). Returns the
-    thread count set.
+    thread count set. First of all, every value of ``cfg`` (when given) is checked against its rule
+    (:func:`keys_rl.config_values.check_config_values`).
     """
+    if cfg is not None:
+        check_config_values(cfg)
     keep_freed_memory()
     torch.use_deterministic_algorithms(bool(deterministic_algorithms))
     torch.utils.deterministic.fill_uninitialized_memory = FILL_UNINITIALIZED_MEMORY

@@ -135,7 +135,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     """Reads a checkpoint file safely (``weights_only=True``) and checks its format.
 
     Raises:
-        KeysRLError: the file is missing, not a torch file, or not a keys_rl policy checkpoint.
+        KeysRLError: the file is missing, not a torch file, not a keys_rl policy checkpoint, or its
+            weights are not all finite.
     """
     path = Path(path).expanduser()
     if not path.is_file():
@@ -154,6 +155,7 @@ def load_checkpoint(path, map_location="cpu") -> dict:
         raise KeysRLError(f"checkpoint {str(path)!r} has format version {payload['version']}, newer than this "
                           f"keys_rl reads ({VERSION}). Fix: upgrade keys_rl.")
     _check_removed_settings(payload.get("model") or {}, path)
+    _check_finite(payload.get("state_dict"), path)
     return payload
 
 
@@ -165,6 +167,18 @@ def _check_removed_settings(spec: dict, path) -> None:
                 f"checkpoint {str(path)!r} holds a network trained with model.{key}={value}, an option removed from "
                 "keys_rl (issue #31: it did not pay, docs/results.md), so this keys_rl cannot rebuild it. Fix: train "
                 f"a new one, or load it with a keys_rl from before the removal (git log -S {key}).")
+
+
+
+def _check_finite(state, path) -> None:
+    """Refuses a state dict with NaN or infinite weights (a diverged run): it would score every pose NaN."""
+    bad = {k: int((~torch.isfinite(v)).sum()) for k, v in (state or {}).items()
+           if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())}
+    if bad:
+        first = next(iter(bad))
+        raise KeysRLError(f"checkpoint {str(path)!r} has non-finite weights (NaN or infinity) in {len(bad)} of its "
+                          f"tensors, e.g. {bad[first]} entries of {first!r}: the run that wrote it diverged. Fix: use "
+                          "an earlier checkpoint, or retrain (e.g. with a smaller train.lr or train.max_grad_norm=1).")
 
 
 def _mismatch(path, what: str, found, expected, fix: str) -> CheckpointMismatchError:

@@ -61,7 +61,7 @@ from keys_rl.store.checkpoint import load_weights, save_checkpoint
 from keys_rl.cli import check_overrides, run_cli
 from keys_rl.conf import CONF_DIR
 from keys_rl.envs import AgentStackEnv, make_env
-from keys_rl.errors import ConfigError, KeysRLError, check_int
+from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.evaluate import evaluate_run
 from keys_rl.nn import (EpisodeParamsCache, StackedPolicyNet, WaveUniforms, build_actor, make_actor, policy_net,
                         reads_history)
@@ -142,11 +142,7 @@ def train(cfg) -> dict:
 
 
 def _check_train_config(cfg, compute: Compute) -> None:
-    check_int(cfg.train.episodes, "train.episodes", fix="e.g. train.episodes=50000")
-    check_int(cfg.train.batch_size, "train.batch_size", fix="e.g. train.batch_size=64")
-    check_int(cfg.log.every, "log.every", fix="e.g. log.every=1000")
-    if not float(cfg.train.lr) > 0:
-        raise ConfigError("train.lr", cfg.train.lr, "a positive learning rate", "e.g. train.lr=3e-3")
+    """What needs several keys at once (single values: :mod:`keys_rl.config_values`, checked by configure_process)."""
     check_history_config(cfg)
     check_baseline_names(cfg.eval.baselines)
     if cfg.agents > 1 and compute.sampler == "torchrl":

@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from keys_rl import keys as K
-from keys_rl.errors import KeysRLError
+from keys_rl.errors import KeysRLError, shorten
 from keys_rl.world.generator import WorldConfig
 from keys_rl.world.maps.format import FORMAT, VERSION, class_key
 from keys_rl.world.ontology import POSE_TOKEN
@@ -80,7 +80,8 @@ class SemanticMap:
 
     def __repr__(self) -> str:
         metric = "hops" if self.edge_lengths is None else "lengths"
-        return (f"SemanticMap(name={self.name!r}, poses={self.num_poses}, landmarks={self.num_landmarks}, "
+        name = shorten(repr(self.name), 80)  # (a name may be as long as the file)
+        return (f"SemanticMap(name={name}, poses={self.num_poses}, landmarks={self.num_landmarks}, "
                 f"edges={self.edges.shape[1]} ({metric}), visibility={self.visibility.shape[1]}, "
                 f"extra_classes={list(self.extra_classes)})")
 
@@ -186,7 +187,8 @@ class SemanticMap:
         Args:
             world_capacity: pad to an env's sizes: a :class:`~keys_rl.world.WorldConfig`
                 (``N = num_nodes``, ``E = num_edges``) or ``(N, E)``; ``None``: no padding,
-                ``N = P + L`` and ``E = E_p + E_v``.
+                ``N = P + L`` and ``E = E_p + E_v``, at least 1 (a map without edges or landmarks
+                gets one masked slot, so that its edge dimension is never empty).
 
         Returns:
             A TensorDict of batch size ``[1]`` with ``node_class``, ``node_mask``,
@@ -200,7 +202,7 @@ class SemanticMap:
         P, L = self.num_poses, self.num_landmarks
         Ep, Ev = self.edges.shape[1], self.visibility.shape[1]
         if world_capacity is None:
-            N, E = P + L, Ep + Ev
+            N, E = P + L, max(Ep + Ev, 1)
         elif isinstance(world_capacity, WorldConfig):
             N, E = world_capacity.num_nodes, world_capacity.num_edges
         else:
