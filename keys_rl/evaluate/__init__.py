@@ -5,9 +5,10 @@
 and is the command line's body.
 """
 
-from keys_rl.evaluate.episodes import PATH_FIELDS, RESULT_FIELDS, format_class_table, run_episodes, spl_terms, summarize
-from keys_rl.evaluate.run import (baseline_spec, episode_cached, evaluate, evaluate_run, extra_class_note,
-                                  load_policy_checkpoint, needs_privileged, new_class_note, resolve_policy)
+from keys_rl.evaluate.episodes import (PATH_FIELDS, RESULT_FIELDS, extra_class_note, format_class_table, new_class_note,
+                                       run_episodes, spl_terms, summarize)
+from keys_rl.evaluate.run import (baseline_spec, episode_cached, evaluate, evaluate_run, load_policy_checkpoint,
+                                  needs_privileged, resolve_policy)
 
 __all__ = ["PATH_FIELDS", "RESULT_FIELDS", "baseline_spec", "episode_cached", "evaluate", "evaluate_run",
            "extra_class_note", "format_class_table", "load_policy_checkpoint", "needs_privileged", "new_class_note",

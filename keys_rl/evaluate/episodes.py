@@ -77,7 +77,8 @@ from keys_rl.envs import SemanticMapEnv
 from keys_rl.errors import check_int
 from keys_rl.nn import EpisodeParamsCache
 
-__all__ = ["PATH_FIELDS", "RESULT_FIELDS", "format_class_table", "run_episodes", "spl_terms", "summarize"]
+__all__ = ["PATH_FIELDS", "RESULT_FIELDS", "extra_class_note", "format_class_table", "new_class_note", "run_episodes",
+           "spl_terms", "summarize"]
 
 #: fields of :func:`run_episodes`' result, each a tensor of shape ``[n]``
 RESULT_FIELDS = ("success", "steps", "target", "env_id")
@@ -333,3 +334,30 @@ def format_class_table(m: dict) -> str:
     rows.append("-" * len(rows[0]))
     rows += [row(name, s) for name, s in m["per_class"].items()]
     return "\n".join([head, *rows])
+
+
+def extra_class_note(metrics: dict) -> str | None:
+    """The note printed for a map with landmark classes outside the ontology (``None`` without any).
+
+    Example:
+        >>> extra_class_note({"map": "flat.json", "extra_classes": ["lamp"]})[:58]
+        "note: map 'flat.json' has landmark classes outside the ont"
+    """
+    if not metrics.get("extra_classes"):
+        return None
+    return (f"note: map {metrics['map']!r} has landmark classes outside the ontology, kept as extra classes: "
+            f"{metrics['extra_classes']}. They are never spawn sites (the oracles score them 0); a learned policy "
+            "reads their word vectors (eval.allow_extra_classes=false refuses such a map).")
+
+
+def new_class_note(metrics: dict) -> str | None:
+    """The note printed when a learned policy met classes new to its checkpoint (``None`` without any).
+
+    Example:
+        >>> new_class_note({"new_classes": ["passport"]})[:53]
+        'note: classes new to the checkpoint, embedded with it'
+    """
+    if not metrics.get("new_classes"):
+        return None
+    return (f"note: classes new to the checkpoint, embedded with its own vocabulary (known classes keep their "
+            f"stored vectors): {metrics['new_classes']}.")

@@ -58,7 +58,7 @@ from keys_rl.cli import check_overrides, run_cli
 from keys_rl.conf import CONF_DIR
 from keys_rl.envs import make_env
 from keys_rl.errors import ConfigError, KeysRLError, check_int
-from keys_rl.evaluate.episodes import format_class_table, run_episodes, summarize
+from keys_rl.evaluate.episodes import extra_class_note, format_class_table, new_class_note, run_episodes, summarize
 from keys_rl.store.jsonio import plain
 from keys_rl.store.result_cache import cached_result
 from keys_rl.nn import POLICY_NETS, EpisodeParamsCache, reads_history
@@ -67,8 +67,8 @@ from keys_rl.config_keys import VOLATILE
 from keys_rl.world import SemanticMap, as_ontology, load_map
 from keys_rl.world.maps.pieces import path_piece, piece_note
 
-__all__ = ["baseline_spec", "episode_cached", "evaluate", "evaluate_run", "extra_class_note", "load_policy_checkpoint", "main",
-           "needs_privileged", "new_class_note", "resolve_policy"]
+__all__ = ["baseline_spec", "episode_cached", "evaluate", "evaluate_run", "load_policy_checkpoint", "main",
+           "needs_privileged", "resolve_policy"]
 
 
 def load_policy_checkpoint(path, device="cpu", ontology=None, vectors=None, compute: Compute | None = None):
@@ -327,33 +327,6 @@ def _load_eval_map(map_, ontology, allow_extra_classes: bool) -> SemanticMap:
                           "drop eval.allow_extra_classes=false (they are kept, never spawn sites), or rename those "
                           "landmarks' classes in the map to ontology classes")
     return smap
-
-
-def extra_class_note(metrics: dict) -> str | None:
-    """The note printed for a map with landmark classes outside the ontology (``None`` without any).
-
-    Example:
-        >>> extra_class_note({"map": "flat.json", "extra_classes": ["lamp"]})[:58]
-        "note: map 'flat.json' has landmark classes outside the ont"
-    """
-    if not metrics.get("extra_classes"):
-        return None
-    return (f"note: map {metrics['map']!r} has landmark classes outside the ontology, kept as extra classes: "
-            f"{metrics['extra_classes']}. They are never spawn sites (the oracles score them 0); a learned policy "
-            "reads their word vectors (eval.allow_extra_classes=false refuses such a map).")
-
-
-def new_class_note(metrics: dict) -> str | None:
-    """The note printed when a learned policy met classes new to its checkpoint (``None`` without any).
-
-    Example:
-        >>> new_class_note({"new_classes": ["passport"]})[:53]
-        'note: classes new to the checkpoint, embedded with it'
-    """
-    if not metrics.get("new_classes"):
-        return None
-    return (f"note: classes new to the checkpoint, embedded with its own vocabulary (known classes keep their "
-            f"stored vectors): {metrics['new_classes']}.")
 
 
 def _with_ontology(module, ontology, vectors):

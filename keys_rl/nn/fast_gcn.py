@@ -91,15 +91,12 @@ class FastGCNPolicyNet(HistoryDelta, GCNPolicyNet):
     """
 
     def __init__(self, *args, dedup_nodes: bool = False, **kwargs):
-        """:class:`GCNPolicyNet`'s arguments, and ``dedup_nodes``: run the MLP once per distinct node embedding of a
-        row (``compute=fastest``; see :meth:`_logits`; one GCN layer without history only, else ignored)."""
+        """:class:`GCNPolicyNet`'s arguments; ``dedup_nodes`` (``compute=fastest``): the MLP once per distinct node
+        embedding of a row (:meth:`_logits`; one GCN layer without history, else ignored). ``dedup_layouts`` (one
+        GCN pass per distinct map, :meth:`embed`) and ``cache_maps`` (:mod:`keys_rl.nn.map_cache`) are on; tests
+        turn them off."""
         super().__init__(*args, **kwargs)
-        self.dedup_nodes = bool(dedup_nodes)
-        #: compute the GCN embedding once per distinct map of a batch (see :meth:`embed`; tests turn it off)
-        self.dedup_layouts = True
-        #: keep what the forward pass computes from the map alone for the next call on the same map
-        #: (:mod:`keys_rl.nn.map_cache`; exact: the inputs are compared entry by entry; tests turn it off)
-        self.cache_maps = True
+        self.dedup_nodes, self.dedup_layouts, self.cache_maps = bool(dedup_nodes), True, True
 
     def embed(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, rows: Tensor | None = None,
               used: Tensor | None = None, dedup: bool | None = None) -> Tensor:
