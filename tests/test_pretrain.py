@@ -164,6 +164,8 @@ def test_default_checkpoint_changes_with_the_proxy_settings():
     assert len(paths) == 9  # every setting that changes the weights changes the file
     assert set(same) == {default_checkpoint(base)}  # the progress bar and the held-out batches do not
     # the paper's protocol keeps the location it had before proxy.queries_per_map existed (same weights)
+    assert str(default_checkpoint(base)).endswith("_proxy3000-ba6e64_fastest/policy.pt")  # the default mode's
+    base.compute.name = "fast"  # the mode that made the first checkpoints keeps their location (the same weights)
     assert str(default_checkpoint(base)).endswith("_proxy3000-ba6e64/policy.pt")
 
 

@@ -58,7 +58,7 @@ def test_the_knobs_name_a_new_checkpoint_only_when_set():
         changed = {default_checkpoint(compose("config", overrides=["+experiment=pretrained", ov]))
                    for ov in ("proxy.ema=0.99", "proxy.weight_decay=0.1")}
     assert set(unset) == {default_checkpoint(base)}
-    assert str(default_checkpoint(base)).endswith("_proxy3000-ba6e64/policy.pt")  # the paper's location, as before
+    assert str(default_checkpoint(base)).endswith("_proxy3000-ba6e64_fastest/policy.pt")  # the paper's, in this mode
     assert len(changed) == 2 and default_checkpoint(base) not in changed
 
 

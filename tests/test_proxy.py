@@ -7,6 +7,7 @@ import torch
 from torch import nn
 
 from keys_rl import keys as K
+from keys_rl.compute import Compute
 from keys_rl.nn import GCNPolicyNet, build_actor, make_actor, policy_net
 from keys_rl.objectives import ProxyLoss
 from keys_rl.pretrain import proxy_batch
@@ -73,8 +74,9 @@ def test_the_objectives_do_not_import_the_gcn():
 
 
 def test_rows_with_several_queries_per_map_propagate_each_map_once(monkeypatch):
-    """Per-map queries (``proxy.queries_per_map``): 2 maps x 6 classes are 12 rows but 2 GCN passes."""
-    actor = build_actor(MODEL, None, ONTO)
+    """Per-map queries (``proxy.queries_per_map``): 2 maps x 6 classes are 12 rows but 2 GCN passes (counted in
+    ``compute=fast``'s :meth:`_embed`; fastest also shares equal nodes)."""
+    actor = build_actor(MODEL, None, ONTO, Compute("fast"))
     net, passes = policy_net(actor), []
     embed = net._embed
     monkeypatch.setattr(net, "_embed", lambda node_class, *a: passes.append(node_class.shape[0]) or embed(node_class, *a))

@@ -7,6 +7,7 @@ inside an actor.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping, Sequence
 
 from tensordict.nn import InteractionType, TensorDictModule
@@ -25,14 +26,27 @@ from keys_rl.world import class_vectors
 __all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "SAMPLERS", "build_actor", "build_net", "make_actor", "policy_in_keys",
            "policy_net", "reads_history"]
 
-#: the keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`: the observations, ``done``
-#: (not an observation, only which rows to skip: see :func:`make_actor`) and ``map_id`` (which rows share a map)
-POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE, K.MAP_ID)
+#: the keys every policy network reads, in the order of :meth:`GCNPolicyNet.forward`: the observations and ``done``
+#: (not an observation, only which rows to skip: see :func:`make_actor`)
+POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)
 
 
 def policy_in_keys(net: nn.Module) -> tuple:
-    """The keys ``net`` reads: :data:`POLICY_IN_KEYS`, then ``history`` for a network built with ``history=True``."""
-    return (*POLICY_IN_KEYS, K.HISTORY) if reads_history(net) else POLICY_IN_KEYS
+    """The keys ``net`` reads: :data:`POLICY_IN_KEYS`, then ``map_id`` (which rows share a map) for a network whose
+    ``forward`` takes it (keys_rl's; a network of yours with the six inputs gets those), then ``history`` for a
+    network built with ``history=True``.
+
+    Example:
+        >>> import torch
+        >>> policy_in_keys(GCNPolicyNet(torch.zeros(3, 4)))[-1]
+        'map_id'
+        >>> policy_in_keys(nn.Linear(2, 2)) == POLICY_IN_KEYS
+        True
+    """
+    takes_id = any(p.name == "map_id" or p.kind is p.VAR_POSITIONAL
+                   for p in inspect.signature(net.forward).parameters.values())
+    keys = (*POLICY_IN_KEYS, K.MAP_ID) if takes_id else POLICY_IN_KEYS
+    return (*keys, K.HISTORY) if reads_history(net) else keys
 
 
 def reads_history(module: nn.Module) -> bool:
