@@ -74,7 +74,7 @@ TERMINATED = "terminated"
 TRUNCATED = "truncated"
 
 #: observation keys a policy may read (no privileged information)
-POLICY_KEYS = (NODE_CLASS, NODE_MASK, POSE_MASK, EDGE_INDEX, EDGE_MASK, TARGET, ACTION_MASK)
+POLICY_KEYS = (NODE_CLASS, NODE_MASK, POSE_MASK, EDGE_INDEX, EDGE_MASK, MAP_ID, TARGET, ACTION_MASK)
 #: the observation entries a map's geometry is read from: which nodes are poses, and the edges
 GEOMETRY_KEYS = (POSE_MASK, EDGE_INDEX, EDGE_MASK)
 #: privileged keys, written only by ``SemanticMapEnv(privileged=True)`` for the oracles
