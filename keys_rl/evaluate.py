@@ -140,7 +140,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         env_cfg: an ``env`` config node (``conf/env/*.yaml``), see :func:`keys_rl.envs.make_env`.
         env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"``.
         episodes: number of episodes.
-        seed: seed of the env's generator (and of a baseline built from a name).
+        seed: seed of the env's generator, of a baseline built from a name, and of torch's global generator
+            (seeded just before the episodes, after the policy is built: a sampling actor draws its goals from it).
         batch_size: parallel episodes per wave (capped at ``episodes``).
         device: torch device.
         fresh_layouts: ``None`` keeps ``env_cfg.fresh_layouts``.
@@ -176,6 +177,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     if hasattr(module, "to"):
         module = module.to(device)
     # ------------------------------------------------------------------ play
+    torch.manual_seed(seed)  # a sampling actor's goals: the same for a checkpoint and the actor in memory
     results = run_episodes(env, episode_cached(module), episodes, progress=progress, deterministic=deterministic)
     # ------------------------------------------------------------------ finish
     extra = {"seed": seed, "batch_size": env.batch_size[0], "deterministic": deterministic,

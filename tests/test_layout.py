@@ -25,7 +25,7 @@ LEVELS = {
     "nn": 3, "baselines": 3,
     "objectives": 4,
     "rollout": 5, "checkpoint": 5, "resume": 5,
-    "train": 6, "train_utils": 6, "evaluate": 6, "evaluation": 6, "pretrain": 6, "query": 6, "query_plot": 6,
+    "train": 6, "train_utils": 6, "evaluate": 6, "evaluation": 6, "policy_evaluation": 6, "pretrain": 6, "query": 6, "query_plot": 6,
     "maps_io": 6,
     "algos": 6,
     "report": 7,

@@ -26,10 +26,13 @@ Example:
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.data import utils as _torchrl_data_utils
 from torchrl.envs import ActionMask
 
 from keys_rl import keys as K
@@ -37,7 +40,10 @@ from keys_rl.envs.checks import LAYOUT_KEYS
 from keys_rl.errors import KeysRLError
 from keys_rl.masks import uniform_choice
 
-__all__ = ["MapBank", "NodeActionSpec", "PartialResetActionMask", "env_specs"]
+__all__ = ["BANK_DIR", "MapBank", "NodeActionSpec", "PartialResetActionMask", "env_specs"]
+
+#: the folder :meth:`MapBank.dump` writes the bank into (inside a replay buffer's ``dumps`` folder)
+BANK_DIR = "map_bank"
 
 
 class NodeActionSpec(Categorical):
@@ -57,6 +63,10 @@ class NodeActionSpec(Categorical):
     starts without one); pickling (``ParallelEnv``) copies the generator with its state; :meth:`to` another
     device gives a generator there, seeded from this one. ``NodeActionSpec(n, shape, mask=spec.mask.clone())``
     is a frozen copy.
+
+    TorchRL's value-based modules take it as a ``Categorical`` (``QValueActor(..., spec=env.action_spec)``,
+    ``DQNLoss(..., action_space=env.action_spec)``, ``DiscreteSACLoss``, ``EGreedyModule``, ``RandomPolicy``):
+    importing :mod:`keys_rl` registers the class in TorchRL's table of action spaces.
 
     Args:
         n, shape, device, dtype, mask: as TorchRL's ``Categorical``.
@@ -150,6 +160,21 @@ class NodeActionSpec(Categorical):
         return out
 
 
+def _register_action_space(cls: type, name: str = "categorical") -> None:
+    """Makes TorchRL's value-based modules recognise ``cls`` as the action space ``name``.
+
+    ``QValueActor(spec=...)``, ``DQNLoss(action_space=...)``, ``DiscreteSACLoss(action_space=...)`` (and the other
+    losses that take an ``action_space``) look the spec up by its exact class in TorchRL's table of action spaces
+    (``torchrl.data.utils.ACTION_SPACE_MAP``), where a subclass of ``Categorical`` is missing: this adds it.
+    """
+    table = getattr(_torchrl_data_utils, "ACTION_SPACE_MAP", None)
+    if isinstance(table, dict):
+        table.setdefault(cls, name)
+
+
+_register_action_space(NodeActionSpec)
+
+
 def env_specs(B: int, N: int, E: int, C: int, *, budget: int, privileged_keys=(), track_path: bool = False,
               banked: int | None = None, device=None, generator: torch.Generator | None = None
               ) -> tuple[Composite, NodeActionSpec, Unbounded, Composite]:
@@ -197,8 +222,11 @@ class MapBank(TensorDictModuleBase):
 
     Put it before a policy that reads maps (``TensorDictSequential(MapBank(env.map_bank), actor,
     selected_out_keys=["action", "action_log_prob"])`` keeps the maps out of the collected frames) or apply
-    it to a replay-buffer sample; the result equals the env's non-compact observations.
-    The bank's tensors are buffers (``.to(device)`` moves them).
+    it to a replay-buffer sample; the result equals the env's non-compact observations. A tensordict without
+    ``map_id`` (a full observation) passes unchanged, so one policy serves compact and full envs.
+    The bank's tensors are buffers (``.to(device)`` moves them). A dumped replay buffer of compact frames
+    needs its bank back: ``rb.dumps(path); MapBank(env.map_bank).dump(path)``, then ``rb.loads(path);
+    bank = MapBank.load(path)``.
 
     Args:
         bank: ``[M]`` TensorDict of maps (:attr:`SemanticMapEnv.map_bank
@@ -220,10 +248,38 @@ class MapBank(TensorDictModuleBase):
             self.register_buffer(f"bank_{i}", bank.get(key).clone())
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        map_id = tensordict.get(self.in_keys[0])
+        map_id = tensordict.get(self.in_keys[0], None)
+        if map_id is None:  # a full observation: its maps are there
+            return tensordict
         for i, out_key in enumerate(self.out_keys):
             tensordict.set(out_key, getattr(self, f"bank_{i}")[map_id])
         return tensordict
+
+    @property
+    def bank(self) -> TensorDict:
+        """``[M]`` the maps, as given."""
+        first = self.bank_0
+        return TensorDict({k: getattr(self, f"bank_{i}") for i, k in enumerate(self._names)}, first.shape[:1])
+
+    def dump(self, path) -> Path:
+        """Writes the bank into the folder ``path`` (``<path>/map_bank``, beside a replay buffer's ``dumps(path)``)."""
+        out = Path(path) / BANK_DIR
+        self.bank.memmap(out, copy_existing=True, existsok=True)
+        return out
+
+    @classmethod
+    def load(cls, path, map_key=K.MAP_ID) -> MapBank:
+        """The bank :meth:`dump` wrote into the folder ``path``.
+
+        Raises:
+            KeysRLError: ``path`` holds no bank.
+        """
+        src = Path(path) / BANK_DIR
+        if not src.is_dir():
+            raise KeysRLError(f"no map bank in {str(path)!r} (no {BANK_DIR}/ folder): write it with "
+                              "MapBank(env.map_bank).dump(path) when dumping the buffer, or rebuild it as "
+                              "MapBank(SemanticMapEnv(..., compact=True).map_bank) with the env's ids and world")
+        return cls(TensorDict.load_memmap(src).clone(), map_key)
 
 
 class PartialResetActionMask(ActionMask):

@@ -9,24 +9,64 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 
+from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModule
 from torch import Tensor, nn
 from torchrl.modules import ProbabilisticActor
 
 from keys_rl import keys as K
-from keys_rl.errors import ConfigError
+from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.nn.distributions import InverseCDFMaskedCategorical
 from keys_rl.nn.fast_gcn import FastGCNPolicyNet
 from keys_rl.nn.gcn import GCNPolicyNet
 from keys_rl.nn.pyg import PyGPolicyNet
 from keys_rl.world import class_vectors
 
-__all__ = ["MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "build_actor", "build_net", "make_actor", "policy_in_keys",
-           "policy_net", "reads_history"]
+__all__ = ["FINITE_NEG_INF", "MODELS", "POLICY_IN_KEYS", "POLICY_NETS", "MapReader", "build_actor", "build_net",
+           "make_actor", "policy_in_keys", "policy_net", "reads_history"]
 
 #: the keys the policy network reads, in the order of :meth:`GCNPolicyNet.forward`: the observations and ``done``
 #: (not an observation, only which rows to skip: see :func:`make_actor`)
 POLICY_IN_KEYS = (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK, K.TARGET, K.ACTION_MASK, K.DONE)
+
+
+#: a finite log-probability for the masked-out nodes (``make_actor(net, neg_inf=FINITE_NEG_INF)``): their
+#: probabilities stay exactly 0, and ``prob * log_prob`` is 0 there instead of NaN (TorchRL's ``DiscreteSACLoss``)
+FINITE_NEG_INF = -1e9
+
+
+class MapReader(TensorDictModule):
+    """TorchRL's ``TensorDictModule`` that names :class:`~keys_rl.envs.MapBank` when it meets a compact observation.
+
+    A compact observation (``SemanticMapEnv(compact=True)``) holds a ``map_id`` instead of the map entries;
+    given one without them, this raises a :class:`~keys_rl.errors.KeysRLError` saying to put
+    ``MapBank(env.map_bank)`` first, instead of TorchRL's generic error on missing inputs. Otherwise it is a
+    ``TensorDictModule`` (same parameters, same ``state_dict``).
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> m = MapReader(torch.nn.Identity(), in_keys=[K.NODE_CLASS], out_keys=["out"])
+        >>> m(TensorDict({K.MAP_ID: torch.zeros(2, dtype=torch.long)}, [2]))
+        Traceback (most recent call last):
+        ...
+        keys_rl.errors.KeysRLError: a compact observation (map_id, no node_class) reached a network ... MapBank...
+    """
+
+    def forward(self, tensordict: TensorDictBase = None, *args, **kwargs):
+        if isinstance(tensordict, TensorDictBase):
+            _check_maps(tensordict, self.in_keys)
+        return super().forward(tensordict, *args, **kwargs)
+
+
+def _check_maps(tensordict: TensorDictBase, in_keys) -> None:
+    """Raises the error of :class:`MapReader` when ``tensordict`` is compact and lacks a map entry of ``in_keys``."""
+    wanted = [k for k in in_keys if k in (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK)]
+    if not wanted or wanted[0] in tensordict.keys() or K.MAP_ID not in tensordict.keys():
+        return
+    raise KeysRLError(f"a compact observation ({K.MAP_ID}, no {wanted[0]}) reached a network that reads the map: put "
+                      "MapBank(env.map_bank) before it (keys_rl.envs.MapBank; TensorDictSequential(MapBank(bank), "
+                      "actor)), or apply it to the replay-buffer sample")
 
 
 def policy_in_keys(net: nn.Module) -> tuple:
@@ -40,10 +80,10 @@ def reads_history(module: nn.Module) -> bool:
 
 
 def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.ACTION_MASK,
-               uniform: Callable | None = None) -> ProbabilisticActor:
+               uniform: Callable | None = None, neg_inf: float | None = None) -> ProbabilisticActor:
     """Wraps a logits network as a TorchRL actor that samples allowed nodes.
 
-    The network becomes ``TensorDictModule(net, in_keys, out_keys=["logits"])``; the
+    The network becomes ``MapReader(net, in_keys, out_keys=["logits"])`` (a ``TensorDictModule``); the
     actor draws ``action`` from ``MaskedCategorical(logits, mask=td[mask_key])`` (sampled by
     :class:`InverseCDFMaskedCategorical`) and
     writes its log-probability to ``action_log_prob``. It samples by default (the paper
@@ -67,6 +107,8 @@ def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.AC
         mask_key: the boolean key of allowed actions.
         uniform: the sampler's source of uniform numbers (default: the global torch RNG;
             see :class:`InverseCDFMaskedCategorical`).
+        neg_inf: the log-probability of masked-out nodes (default ``-inf``, TorchRL's): a finite one
+            (:data:`FINITE_NEG_INF`) keeps entropy terms such as ``DiscreteSACLoss``'s ``prob * log_prob`` finite.
 
     Example:
         >>> import torch
@@ -76,14 +118,14 @@ def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.AC
         >>> env.rollout(10, actor, break_when_all_done=True)["action"].shape[0]
         3
     """
-    module = TensorDictModule(net, in_keys=list(policy_in_keys(net) if in_keys is None else in_keys),
-                              out_keys=[K.LOGITS])
+    module = MapReader(net, in_keys=list(policy_in_keys(net) if in_keys is None else in_keys), out_keys=[K.LOGITS])
+    kwargs = {k: v for k, v in (("uniform", uniform), ("neg_inf", neg_inf)) if v is not None}
     return ProbabilisticActor(
         module,
         in_keys={"logits": K.LOGITS, "mask": mask_key},
         out_keys=[K.ACTION],
         distribution_class=InverseCDFMaskedCategorical,
-        distribution_kwargs=None if uniform is None else {"uniform": uniform},
+        distribution_kwargs=kwargs or None,
         return_log_prob=True,
         log_prob_key=K.SAMPLE_LOG_PROB,
         default_interaction_type=InteractionType.RANDOM,

@@ -34,12 +34,11 @@ import inspect
 from collections.abc import Mapping
 
 import torch
-from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
 
 from keys_rl import keys as K
 from keys_rl.errors import ConfigError, check_int
-from keys_rl.nn.actor import policy_net
+from keys_rl.nn.actor import MapReader, policy_net
 from keys_rl.nn.shared_maps import layout_groups
 
 __all__ = ["CRITIC_IN_KEYS", "GCNValueNet", "build_critic"]
@@ -143,7 +142,7 @@ class GCNValueNet(nn.Module):
         return f"width={self.width}"
 
 
-def build_critic(critic_cfg: Mapping, actor: nn.Module) -> TensorDictModule:
+def build_critic(critic_cfg: Mapping, actor: nn.Module) -> MapReader:
     """The critic of an ``algo.critic`` config node on ``actor``'s network, writing ``state_value [*, 1]``.
 
     Args:
@@ -170,5 +169,5 @@ def build_critic(critic_cfg: Mapping, actor: nn.Module) -> TensorDictModule:
         raise ConfigError("algo.critic.share_trunk", share, "true or false", "e.g. algo.critic.share_trunk=false")
     net = policy_net(actor)
     trunk = net if share else copy.deepcopy(net)
-    return TensorDictModule(GCNValueNet(trunk, int(critic_cfg["hidden"])), in_keys=list(CRITIC_IN_KEYS),
-                            out_keys=[K.STATE_VALUE])
+    return MapReader(GCNValueNet(trunk, int(critic_cfg["hidden"])), in_keys=list(CRITIC_IN_KEYS),
+                     out_keys=[K.STATE_VALUE])
