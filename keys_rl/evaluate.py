@@ -49,6 +49,7 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
+from tensordict.nn import ProbabilisticTensorDictSequential
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
@@ -110,8 +111,10 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vector
 def episode_cached(policy):
     """A learned policy actor (one of :data:`~keys_rl.nn.POLICY_NETS` inside) wrapped in
     :class:`~keys_rl.nn.EpisodeParamsCache` (logits once per episode: same actions, about
-    ``steps`` times less network work); other policies as they are."""
+    ``steps`` times less network work); other policies (a ``QValueActor`` on such a network too) as they are."""
     if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, POLICY_NETS) for m in policy.modules()):
+        return policy
+    if not isinstance(policy, ProbabilisticTensorDictSequential):  # no distribution to cache
         return policy
     if reads_history(policy):  # its logits change within an episode: nothing to cache
         return policy

@@ -9,9 +9,8 @@ a ``QValueActor``, a baseline, any TensorDict module that reads the observations
 ``python -m keys_rl.evaluate policy=<actor's checkpoint> eval.env_set=s eval.episodes=n seed=k`` writes to
 ``metrics.json`` (without its ``config`` entry), with the CLI's defaults (``conf/evaluate.yaml``: 1,000
 episodes in waves of 1,000, sampled actions, random start poses and path metrics). Like the CLI, it seeds
-torch's global generator with ``seed`` before the episodes (a sampling actor draws its goals from it). It does not change the
-process's thread count (``threads=1`` in the CLI is ``torch.set_num_threads(1)`` here); the metrics do not
-depend on it.
+torch's global generator with ``seed`` before the episodes (a sampling actor draws its goals from it). It
+does not change the process's thread count (the CLI's ``threads=1`` is ``torch.set_num_threads(1)``).
 """
 
 from __future__ import annotations

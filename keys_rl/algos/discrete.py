@@ -23,7 +23,7 @@ __all__ = ["q_network", "reachable_entropy"]
 
 
 def q_network(model_cfg: Mapping, vectors: Tensor, out_key: str = "action_value") -> MapReader:
-    """A ``TensorDictModule`` writing ``action_value [*, N]``: the network of ``model_cfg`` (:func:`keys_rl.nn.build_net`).
+    """A ``TensorDictModule`` writing ``action_value [*, N]``: the network of ``model_cfg`` (``build_net``).
 
     Its per-node scores, the logits of the policy network, are read as Q-values; a ``QValueActor`` (with
     ``action_mask_key="action_mask"``) takes the best allowed node.

@@ -10,11 +10,12 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 
 from tensordict import TensorDictBase
-from tensordict.nn import InteractionType, TensorDictModule
+from tensordict.nn import InteractionType, TensorDictModule, TensorDictSequential
 from torch import Tensor, nn
 from torchrl.modules import ProbabilisticActor
 
 from keys_rl import keys as K
+from keys_rl.envs import MapBank
 from keys_rl.errors import ConfigError, KeysRLError
 from keys_rl.nn.distributions import InverseCDFMaskedCategorical
 from keys_rl.nn.fast_gcn import FastGCNPolicyNet
@@ -80,7 +81,8 @@ def reads_history(module: nn.Module) -> bool:
 
 
 def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.ACTION_MASK,
-               uniform: Callable | None = None, neg_inf: float | None = None) -> ProbabilisticActor:
+               uniform: Callable | None = None, neg_inf: float | None = None,
+               map_bank: TensorDictBase | None = None) -> ProbabilisticActor:
     """Wraps a logits network as a TorchRL actor that samples allowed nodes.
 
     The network becomes ``MapReader(net, in_keys, out_keys=["logits"])`` (a ``TensorDictModule``); the
@@ -109,6 +111,8 @@ def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.AC
             see :class:`InverseCDFMaskedCategorical`).
         neg_inf: the log-probability of masked-out nodes (default ``-inf``, TorchRL's): a finite one
             (:data:`FINITE_NEG_INF`) keeps entropy terms such as ``DiscreteSACLoss``'s ``prob * log_prob`` finite.
+        map_bank: for compact observations, the env's ``map_bank``: a :class:`~keys_rl.envs.MapBank` of it runs
+            before the network (full observations pass it unchanged).
 
     Example:
         >>> import torch
@@ -119,6 +123,8 @@ def make_actor(net: nn.Module, *, in_keys: Sequence | None = None, mask_key=K.AC
         3
     """
     module = MapReader(net, in_keys=list(policy_in_keys(net) if in_keys is None else in_keys), out_keys=[K.LOGITS])
+    if map_bank is not None:
+        module = TensorDictSequential(MapBank(map_bank), module)
     kwargs = {k: v for k, v in (("uniform", uniform), ("neg_inf", neg_inf)) if v is not None}
     return ProbabilisticActor(
         module,

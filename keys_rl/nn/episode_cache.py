@@ -12,6 +12,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, ProbabilisticTensorDictSequential, TensorDictModuleBase, interaction_type
 
 from keys_rl import keys as K
+from keys_rl.envs.checks import LAYOUT_KEYS
 from keys_rl.masks import UNDERFLOW, any_true, host_reads_are_cheap, masked_exp, outside, rows_any, support_width
 from keys_rl.nn.distributions import InverseCDFMaskedCategorical, _draw_from_cdf, masked_categorical_keys, masked_probs
 
@@ -72,6 +73,9 @@ class EpisodeParamsCache(TensorDictModuleBase):
         self.waves = bool(waves)
         self.fast_sample = bool(fast_sample)
         self.in_keys = list(dict.fromkeys([*actor.in_keys, step_key]))
+        # what the actor reads, and the maps: an actor with a MapBank in front (compact observations) lists map_id
+        # instead, and reads the maps of full observations as they are
+        self._reads = list(dict.fromkeys([*actor.in_keys, *LAYOUT_KEYS]))
         self.out_keys = list(actor.out_keys)
         self._params: TensorDictBase | None = None
         self._weights: tuple | None = None  # the fast sampler's (weights, their support, their width), see _sample
@@ -99,7 +103,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
                                    "start from env.reset() (or call reset_cache() and reset the env).")
         if wave:
             with torch.set_grad_enabled(self.keep_graph or torch.is_grad_enabled()):
-                cache = self.actor.get_dist_params(tensordict.select(*self.actor.in_keys, strict=False).copy())
+                cache = self.actor.get_dist_params(tensordict.select(*self._reads, strict=False).copy())
             cache = cache.exclude(*tensordict.keys(True, True))
             if self.keep_graph:
                 self.graph_params = cache
@@ -107,7 +111,7 @@ class EpisodeParamsCache(TensorDictModuleBase):
         elif not self.waves and fresh.any():
             self.graph_params = None  # only whole waves of fresh episodes are kept
             rows = fresh.nonzero().squeeze(-1)
-            part = self.actor.get_dist_params(tensordict[rows].select(*self.actor.in_keys, strict=False))
+            part = self.actor.get_dist_params(tensordict[rows].select(*self._reads, strict=False))
             cache = cache.clone(False)
             for key in cache.keys(True, True):
                 cache.set(key, cache.get(key).index_put((rows,), part.get(key)))
