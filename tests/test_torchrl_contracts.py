@@ -241,13 +241,18 @@ def test_set_seed_draws_anew(tiny_world):
     assert torch.equal(used._rng.get_state(), fresh._rng.get_state())
 
 
-def test_set_seed_none_leaves_torch_rng(tiny_world):
+@pytest.mark.parametrize("seed", [None, True, 1.5, "0"])
+def test_a_seed_that_is_no_int_is_refused_and_leaves_torch_rng(tiny_world, seed):
+    """An env's episodes are those of its seed: None (which would draw one at random) and non-integers are refused,
+    at construction and in set_seed, without touching torch's generator."""
+    with pytest.raises(ConfigError, match="seed=.*expected an integer"):
+        SemanticMapEnv(batch_size=2, world=tiny_world, seed=seed)
     env = SemanticMapEnv(batch_size=2, world=tiny_world)
     torch.manual_seed(0)
-    env.set_seed(None)
+    with pytest.raises(ConfigError, match="set_seed"):
+        env.set_seed(seed)
     after = torch.rand(3)
     torch.manual_seed(0)
-    torch.randint(2**62, ())  # the one number set_seed(None) draws
     assert torch.equal(after, torch.rand(3))
 
 

@@ -153,3 +153,46 @@ def test_evaluate_policy_gives_the_cli_metrics_for_the_same_seed(tmp_path):
     assert mine["per_class"].keys() == cli["per_class"].keys()
     other = evaluate_policy(actor, env_set="unseen_env", episodes=40, seed=8, world=tiny)
     assert (other["success_rate"], other["path_length"]) != (mine["success_rate"], mine["path_length"])
+
+
+def _batched(cls, world, **kw):
+    from functools import partial
+
+    from torchrl.envs import TransformedEnv
+
+    from keys_rl.envs import PartialResetActionMask
+    return TransformedEnv(cls(2, partial(SemanticMapEnv, batch_size=2, world=world, **kw)), PartialResetActionMask())
+
+
+def _first_random_actions(env, seed, advance=0):
+    env.set_seed(seed)
+    td = env.reset()
+    for _ in range(advance):
+        env.rand_action(td)
+    env.set_seed(seed)
+    td = env.reset()
+    return env.rand_action(td)[K.ACTION].clone()
+
+
+@pytest.mark.parametrize("cls", ["SerialEnv", pytest.param("ParallelEnv", marks=pytest.mark.slow)])
+def test_batched_workers_of_one_seed_are_warned_of_and_set_seed_makes_them_distinct(tiny_world, cls):
+    import warnings
+
+    import torchrl.envs
+
+    from keys_rl.envs import IdenticalWorkersWarning
+    env = _batched(getattr(torchrl.envs, cls), tiny_world)
+    try:
+        with pytest.warns(IdenticalWorkersWarning, match=r"seeds \[0, 0\]"):
+            td = env.reset()
+        assert torch.equal(td[K.TARGET][0], td[K.TARGET][1])  # what the warning is about
+        env.set_seed(3)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", IdenticalWorkersWarning)
+            env.reset()
+        # the batched env's random actions follow set_seed: the same after other draws, other for another seed
+        first = _first_random_actions(env, 5)
+        assert torch.equal(_first_random_actions(env, 5, advance=3), first)
+        assert not torch.equal(_first_random_actions(env, 6), first)
+    finally:
+        env.close()

@@ -11,10 +11,10 @@ from keys_rl.envs.geometry import (NearestTarget, chain_coordinates, landmark_ed
 from keys_rl.envs.semantic_map import EPISODE_STATIC_KEYS, SemanticMapEnv
 from keys_rl.envs.history import HISTORY_FEATURES, NUM_HISTORY_FEATURES, HistoryFeatures
 from keys_rl.envs.make import ENV_SETS, held_out_ids, make_env
-from keys_rl.envs.specs import MapBank, NodeActionSpec, PartialResetActionMask
+from keys_rl.envs.specs import IdenticalWorkersWarning, MapBank, NodeActionSpec, PartialResetActionMask
 from keys_rl.envs.stack import AgentStackEnv
 
-__all__ = ['AgentStackEnv', 'ENV_SETS', 'EPISODE_STATIC_KEYS', 'HISTORY_FEATURES', 'HistoryFeatures', 'MapBank',
+__all__ = ['AgentStackEnv', 'ENV_SETS', 'EPISODE_STATIC_KEYS', 'HISTORY_FEATURES', 'HistoryFeatures', 'IdenticalWorkersWarning', 'MapBank',
            'NUM_HISTORY_FEATURES', 'NearestTarget', 'NodeActionSpec', 'PartialResetActionMask', 'SemanticMapEnv',
            'chain_coordinates', 'held_out_ids', 'landmark_edges', 'make_env', 'pose_distances', 'poses_seeing',
            'shortest_path_to_any']

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import torch
@@ -19,6 +20,27 @@ __all__ = ["check_actions", "check_compact", "check_path_args", "check_sizes", "
 #: the map entries a layout must have
 LAYOUT_KEYS = (K.NODE_CLASS, K.NODE_MASK, K.POSE_MASK, K.EDGE_INDEX, K.EDGE_MASK)
 _ONE_DIM = "a positive integer B, or [B] (the env's batch has one dimension)"
+
+
+def check_seed(seed) -> int:
+    """``seed`` as an ``int``: an env's episodes are those of its seed, so one must be given (not None, not a bool).
+
+    Raises:
+        ConfigError: ``seed`` is not an integer.
+
+    Example:
+        >>> check_seed(3)
+        3
+        >>> check_seed(None)
+        Traceback (most recent call last):
+        ...
+        keys_rl.errors.ConfigError: seed=None is invalid: expected an integer (the seed of the env's episodes). Fix: ...
+    """
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise ConfigError("seed", seed, "an integer (the seed of the env's episodes)",
+                          "pass seed=<int>, e.g. seed=0; for the workers of a SerialEnv/ParallelEnv, call set_seed(<int>) "
+                          "on the batched env (worker k gets a seed of its own) or give each factory its own seed")
+    return int(seed)
 
 
 def check_sizes(batch_size, budget) -> int:

@@ -53,7 +53,7 @@ from torchrl.envs import EnvBase
 from keys_rl import keys as K
 from keys_rl.envs.cache import cached_environment
 from keys_rl.envs.checks import (LAYOUT_KEYS as _LAYOUT_KEYS, check_actions, check_compact, check_path_args,
-                                 check_sizes, checked_layouts, privileged_keys)
+                                 check_seed, check_sizes, checked_layouts, privileged_keys)
 from keys_rl.envs.geometry import landmark_edges, poses_seeing
 from keys_rl.envs.oracles import ORACLE_STATE, blind_state, oracle_scores, oracle_state
 from keys_rl.envs.partial_step import partial_step, steps_partially, takes_partial_step
@@ -89,7 +89,8 @@ class SemanticMapEnv(EnvBase):
         world: a :class:`~keys_rl.world.WorldConfig` or mapping of its fields.
         ontology: an :class:`~keys_rl.world.Ontology`, or a name/path for
             :meth:`Ontology.load` (default ``"paper"``).
-        seed: seed of the env's generator (target spawns, target choice, fresh layouts).
+        seed: an int (None is refused), of every draw of the env. Envs of one seed play the same episodes: give
+            a ``SerialEnv`` / ``ParallelEnv``'s workers seeds of their own (``set_seed`` on the batched env does).
         device: torch device of every tensor.
         validate_actions: raise on an action outside ``action_mask``.
         layouts: optional ``[M]`` TensorDict of fixed maps in the layout format of
@@ -194,9 +195,10 @@ class SemanticMapEnv(EnvBase):
         self.observation_spec, self.action_spec, self.reward_spec, self.done_spec = specs
         self._action_leaf = self.action_spec  # carries the mask of the last observation (_shown)
 
-    def _set_seed(self, seed: int | None):
+    def _set_seed(self, seed: int):
         """Reseeds the env's generators; the next reset starts every row anew (as a fresh env with ``seed``)."""
-        seed = int(seed) if seed is not None else int(torch.randint(2**62, ()))  # (torch.seed() would reseed torch)
+        seed = check_seed(seed)  # (None, which TorchRL allows, would make the episodes irreproducible)
+        self._seeded = (seed, getattr(self, "_seeded", (0, -1))[1] + 1)  # (seed, how many times seeded)
         self._state, self._episodes = None, torch.zeros_like(self._episodes)
         self._rng = torch.Generator(device=self.device)
         self._rng.manual_seed(seed)
@@ -204,6 +206,11 @@ class SemanticMapEnv(EnvBase):
         self._start_rng.manual_seed((seed * _START_SEED_MIX + 1) % (2**63 - 1))
         # reseeded in place: copies of the action spec taken earlier (a RandomPolicy's) draw from it too
         self._action_leaf.generator.manual_seed((seed * _START_SEED_MIX + 2) % (2**63 - 1))
+
+    def episode_seed(self) -> tuple[int, int]:
+        """``(seed, count)``: the seed of the env's episodes (the last :meth:`set_seed`) and how many times it was
+        seeded (:class:`~keys_rl.envs.PartialResetActionMask` asks a batched env's workers)."""
+        return self._seeded
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:

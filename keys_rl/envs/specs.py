@@ -26,6 +26,7 @@ Example:
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import torch
@@ -34,14 +35,16 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.data import utils as _torchrl_data_utils
 from torchrl.envs import ActionMask
+from torchrl.envs.batched_envs import BatchedEnvBase
 
 from keys_rl import keys as K
 from keys_rl.envs.checks import LAYOUT_KEYS
 from keys_rl.errors import KeysRLError
 from keys_rl.masks import uniform_choice
 
-__all__ = ["BANK_DIR", "MapBank", "NodeActionSpec", "PartialResetActionMask", "env_specs"]
+__all__ = ["BANK_DIR", "IdenticalWorkersWarning", "MapBank", "NodeActionSpec", "PartialResetActionMask", "env_specs"]
 
+_SEED_MIX = 0x9E3779B97F4A7C15  # chains the workers' seeds into the seed of a batched env's random actions
 #: the folder :meth:`MapBank.dump` writes the bank into (inside a replay buffer's ``dumps`` folder)
 BANK_DIR = "map_bank"
 
@@ -293,6 +296,12 @@ class PartialResetActionMask(ActionMask):
     or finds an all-False row. This transform keeps the spec's mask (the one of the last step, which
     ``ActionMask`` set) in the rows ``"_reset"`` leaves alone (``docs/env.md``, "TorchRL's stock parts").
 
+    Seeds. At a full reset it asks the workers for their seeds (:meth:`SemanticMapEnv.episode_seed
+    <keys_rl.envs.SemanticMapEnv.episode_seed>`): workers of one seed play identical episodes, which it warns of
+    (:class:`IdenticalWorkersWarning`: a ``SerialEnv`` / ``ParallelEnv`` of one factory without ``set_seed``); and
+    after a ``set_seed`` of the batched env it reseeds the batched spec's generator from the workers' seeds, so
+    the batched env's random actions follow ``set_seed`` too.
+
     Args:
         action_key, mask_key: as ``ActionMask``.
 
@@ -311,7 +320,35 @@ class PartialResetActionMask(ActionMask):
         spec = self.action_spec
         reset = tensordict.get("_reset", None) if tensordict is not None else None
         if reset is None or spec.mask is None:  # a full reset (or the first one): every row is new
+            self._follow_seeds(spec)
             return self._call(tensordict_reset)
         mask = tensordict_reset.get(self.in_keys[1]).to(spec.device)
         spec.update_mask(torch.where(reset.reshape(*mask.shape[:-1], 1).to(spec.device), mask, spec.mask))
         return tensordict_reset
+
+    def _follow_seeds(self, spec) -> None:
+        """At a full reset of a batched env: warns when workers share a seed, and reseeds ``spec``'s generator from
+        the workers' seeds when one was (re)seeded since the last full reset (random actions follow ``set_seed``)."""
+        base = getattr(self.parent, "base_env", None) if self.parent is not None else None
+        if not isinstance(base, BatchedEnvBase) or getattr(spec, "generator", None) is None:
+            return
+        try:
+            seeds = [tuple(s) for s in base.episode_seed()]
+        except (AttributeError, TypeError):  # workers other than SemanticMapEnv
+            return
+        if seeds == getattr(self, "_worker_seeds", None):
+            return
+        self._worker_seeds = seeds
+        if len({seed for seed, _ in seeds}) < len(seeds):
+            warnings.warn(f"the {len(seeds)} workers of this {type(base).__name__} have seeds {[s for s, _ in seeds]}"
+                          ": workers of one seed play identical episodes. Call set_seed(<int>) on the batched env "
+                          "(worker k gets a seed of its own) or give each factory its own seed.", IdenticalWorkersWarning,
+                          stacklevel=2)
+        mixed = 0
+        for seed, _ in seeds:
+            mixed = (mixed * _SEED_MIX + seed + 1) % (2**63 - 1)
+        spec.generator.manual_seed(mixed)
+
+
+class IdenticalWorkersWarning(UserWarning):
+    """Workers of a batched env (``SerialEnv``, ``ParallelEnv``) have equal seeds, so they play identical episodes."""

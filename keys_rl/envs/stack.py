@@ -104,10 +104,10 @@ class AgentStackEnv(SemanticMapEnv):
         ) else ()
         self._fixed_layouts: TensorDictBase | None = None
 
-    def _set_seed(self, seed: int | None):
-        super()._set_seed(seed)  # the stack's own generator is never drawn from
+    def _set_seed(self, seed: int):
+        super()._set_seed(seed)  # the stack's own generator is never drawn from (None is refused there)
         for k, m in enumerate(getattr(self, "members", ())):
-            m.set_seed(None if seed is None else int(seed) + k)
+            m.set_seed(int(seed) + k)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if tensordict is not None and "_reset" in tensordict.keys() and self._state is not None:
