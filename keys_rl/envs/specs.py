@@ -245,8 +245,9 @@ class MapBank(TensorDictModuleBase):
         super().__init__()
         self._names = tuple(LAYOUT_KEYS)
         prefix = map_key[:-1] if isinstance(map_key, tuple) else ()
-        self.in_keys = [map_key]
         self.out_keys = [(*prefix, key) if prefix else key for key in self._names]
+        # the maps too (read, and kept, where there is no map_id): a selection of a policy's in_keys keeps them
+        self.in_keys = [map_key, *self.out_keys]
         for i, key in enumerate(self._names):
             self.register_buffer(f"bank_{i}", bank.get(key).clone())
 
