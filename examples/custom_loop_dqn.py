@@ -63,7 +63,8 @@ def main(argv=None) -> dict:
     collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames * iterations)
     buffer = ReplayBuffer(storage=LazyTensorStorage(20_000), batch_size=256)
     loss_fn = DQNLoss(qvalue, action_space=env.action_spec, delay_value=True)  # the env's spec, as a Categorical
-    loss_fn.make_value_estimator(gamma=0.5)  # the discount of keys_rl's REINFORCE
+    # gamma: the discount of keys_rl's REINFORCE; deactivate_vmap: under vmap the GCN takes its slow form
+    loss_fn.make_value_estimator(gamma=0.5, deactivate_vmap=True)
     target_update = SoftUpdate(loss_fn, eps=0.99)
     optim = torch.optim.Adam(loss_fn.parameters(), lr=1e-3)
 

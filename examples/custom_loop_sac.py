@@ -65,7 +65,8 @@ def main(argv=None) -> dict:
     loss_fn = DiscreteSACLoss(actor, qvalue, action_space=env.action_spec, num_actions=env.action_spec.n,
                               target_entropy=target, alpha_init=args.alpha,
                               deactivate_vmap=True)  # under vmap the GCN takes its slow form (docs/algorithms.md)
-    loss_fn.make_value_estimator(gamma=0.5)
+    # gamma: the discount of keys_rl's REINFORCE; deactivate_vmap: under vmap the GCN takes its slow form
+    loss_fn.make_value_estimator(gamma=0.5, deactivate_vmap=True)
     target_update = SoftUpdate(loss_fn, eps=0.99)
     optim = torch.optim.Adam(loss_fn.parameters(), lr=1e-3)
 
