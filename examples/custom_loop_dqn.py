@@ -60,7 +60,8 @@ def main(argv=None) -> dict:
     explore = EGreedyModule(env.action_spec, eps_init=1.0, eps_end=0.05, annealing_num_steps=frames * 50,
                             action_mask_key="action_mask")  # random allowed nodes from the env's generator
     policy = TensorDictSequential(qvalue, explore, selected_out_keys=["action"])  # no maps in the frames
-    collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames * iterations)
+    collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames * iterations,
+                          auto_register_policy_transforms=False)
     buffer = ReplayBuffer(storage=LazyTensorStorage(20_000), batch_size=256)
     loss_fn = DQNLoss(qvalue, action_space=env.action_spec, delay_value=True)  # the env's spec, as a Categorical
     # gamma: the discount of keys_rl's REINFORCE; deactivate_vmap: under vmap the GCN takes its slow form

@@ -59,14 +59,14 @@ def main(argv=None) -> dict:
     actor = make_actor(build_net(MODEL, vectors), neg_inf=FINITE_NEG_INF, map_bank=env.map_bank)
     qvalue = TensorDictSequential(MapBank(env.map_bank), q_network(MODEL, vectors))
     frames = args.rows * 5
-    collector = Collector(env, actor, frames_per_batch=frames, total_frames=frames * iterations)
+    collector = Collector(env, actor, frames_per_batch=frames, total_frames=frames * iterations,
+                          auto_register_policy_transforms=False)
     buffer = ReplayBuffer(storage=LazyTensorStorage(20_000), batch_size=256)
     target = reachable_entropy(env, args.entropy_weight)
     loss_fn = DiscreteSACLoss(actor, qvalue, action_space=env.action_spec, num_actions=env.action_spec.n,
                               target_entropy=target, alpha_init=args.alpha,
                               deactivate_vmap=True)  # under vmap the GCN takes its slow form (docs/algorithms.md)
-    # gamma: the discount of keys_rl's REINFORCE; deactivate_vmap: under vmap the GCN takes its slow form
-    loss_fn.make_value_estimator(gamma=0.5, deactivate_vmap=True)
+    loss_fn.make_value_estimator(gamma=0.5)  # the discount of keys_rl's REINFORCE (deactivate_vmap: the loss's)
     target_update = SoftUpdate(loss_fn, eps=0.99)
     optim = torch.optim.Adam(loss_fn.parameters(), lr=1e-3)
 
