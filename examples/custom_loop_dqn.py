@@ -25,7 +25,6 @@ from torchrl.objectives import DQNLoss, SoftUpdate
 
 from keys_rl import SemanticMapEnv
 from keys_rl.algos import q_network
-from keys_rl.baselines import make_baseline
 from keys_rl.conf import group_defaults
 from keys_rl.envs import MapBank
 from keys_rl.policy_evaluation import evaluate_policy
@@ -99,7 +98,7 @@ def main(argv=None) -> dict:
     learned, random = {}, {}
     for env_set in args.eval_sets.split(","):
         learned[env_set] = evaluate_policy(qvalue, env_set, name="dqn", **world_kw)
-        random[env_set] = evaluate_policy(make_baseline("random"), env_set, **world_kw)
+        random[env_set] = evaluate_policy("random", env_set, **world_kw)
         print(f"{env_set}: success on {args.eval_episodes} episodes: learned {learned[env_set]['success_rate']:.3f} "
               f"({learned[env_set]['steps_to_target']:.2f} steps), random {random[env_set]['success_rate']:.3f}")
     print(f"{frames_seen} frames, {episodes} episodes in {seconds:.0f} s")

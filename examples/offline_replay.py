@@ -23,7 +23,6 @@ from torchrl.objectives import DQNLoss, SoftUpdate
 
 from keys_rl import SemanticMapEnv
 from keys_rl.algos import q_network
-from keys_rl.baselines import make_baseline
 from keys_rl.conf import group_defaults
 from keys_rl.envs import MapBank
 from keys_rl.policy_evaluation import evaluate_policy
@@ -83,7 +82,7 @@ def main(argv=None) -> dict:
 
     kw = {"world": TINY_WORLD if args.tiny else None, "episodes": args.eval_episodes, "seed": 1}
     learned = evaluate_policy(qvalue, name="offline_dqn", **kw)
-    random = evaluate_policy(make_baseline("random"), **kw)
+    random = evaluate_policy("random", **kw)
     print(f"{len(buffer)} frames loaded; success on {args.eval_episodes} episodes: offline DQN "
           f"{learned['success_rate']:.3f} ({learned['steps_to_target']:.2f} steps), random {random['success_rate']:.3f}")
     return {"learned": learned, "random": random, "frames": len(buffer)}
