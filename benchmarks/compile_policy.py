@@ -1,6 +1,6 @@
 """torch.compile on the policy network: compile time, steady-state forward time and graph breaks, against eager.
 
-Usage: python benchmarks/compile_policy.py [--calls 20] [--rows 64]   (1 thread; the paper's world, env 0)
+Usage: python benchmarks/compile_policy.py [--calls 20] [--rows 64] [--wave]   (1 thread; the paper's world, env 0)
 
 For the fast network (FastGCNPolicyNet, the training default) and the reference one (GCNPolicyNet), on one
 batch of ``rows`` observations of env 0 (the logits of one step, no gradients): the eager seconds per call,
@@ -31,6 +31,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=20)
     parser.add_argument("--rows", type=int, default=64)
+    parser.add_argument("--wave", action="store_true", help="also time the steps of a wave (inputs that change)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     env = SemanticMapEnv(batch_size=args.rows, env_id=0, seed=0)
@@ -52,8 +53,22 @@ def main() -> None:
             same = torch.allclose(out, net(*inputs), atol=1e-5)
         print(f"{cls.__name__}: eager {eager * 1e3:.1f} ms/call; compiled: first call {first:.1f} s, then "
               f"{steady * 1e3:.1f} ms/call ({eager / steady:.2f}x eager); {explained.graph_break_count} graph breaks, "
-              f"{explained.graph_count} graphs; same logits {same}")
+              f"{explained.graph_count} graphs; same logits {same}", flush=True)
+        if args.wave and cls is FastGCNPolicyNet:
+            wave_times(net, compiled, env, args.rows)
         torch._dynamo.reset()
+
+
+def wave_times(net, compiled, env, rows: int) -> None:
+    """The seconds of a wave's steps (masks shrink, rows end: other inputs each step), eager and compiled."""
+    steps = env.rollout(env.budget, lambda td: td.set("action", env.action_spec.rand()), break_when_all_done=True)
+    inputs = [tuple(steps[:, t].get(k) for k in POLICY_IN_KEYS) for t in range(steps.shape[1])]
+    for name, fn in (("eager", net), ("compiled", compiled), ("compiled again", compiled)):
+        start = time.perf_counter()
+        with torch.no_grad():
+            for x in inputs:
+                fn(*x)
+        print(f"  a wave of {len(inputs)} steps ({rows} rows), {name}: {time.perf_counter() - start:.2f} s", flush=True)
 
 
 if __name__ == "__main__":
