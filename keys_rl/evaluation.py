@@ -52,7 +52,8 @@ finite and the SPL a number.
 
 :func:`run_episodes` plays the episodes, :func:`summarize` turns its per-episode results
 into the metrics of ``metrics.json``, :func:`format_summary` prints them as a table;
-:func:`keys_rl.evaluate.evaluate` builds the env and the policy from a config.
+:func:`keys_rl.evaluate.evaluate` builds the env and the policy from a config, and
+:func:`keys_rl.policy_evaluation.evaluate_policy` runs the CLI's protocol on any actor in memory.
 
 Example:
     >>> from keys_rl.baselines import make_baseline
