@@ -7,6 +7,7 @@ checkpoints and evaluation (keys_rl/algos/actor_critic.py).
 
     python examples/custom_loop_ppo.py            # the paper's world, env 0: ~1 min per 10 iterations
     python examples/custom_loop_ppo.py --tiny     # a tiny world: seconds (what tests/test_examples.py runs)
+    python examples/custom_loop_ppo.py --tiny --workers 2   # on a ParallelEnv of 2 worker processes
 
 It prints, per iteration, the success rate of the episodes that ended in the batch, and at the
 end the success rate of the trained actor and of a uniformly random one on the same 200 episodes.
@@ -15,17 +16,20 @@ end the success rate of the trained actor and of a uniformly random one on the s
 from __future__ import annotations
 
 import argparse
+from functools import partial
 
 import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import ParallelEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from keys_rl import SemanticMapEnv
 from keys_rl.conf import group_defaults
+from keys_rl.envs import PartialResetActionMask
 from keys_rl.evaluate import evaluate
 from keys_rl.nn import build_actor, build_critic
 
@@ -38,6 +42,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--tiny", action="store_true", help="a 60-pose world instead of the paper's 1000 poses")
     parser.add_argument("--iterations", type=int, default=None, help="collections (default: 12 tiny, 30 paper)")
     parser.add_argument("--rows", type=int, default=32, help="parallel episodes (env batch size)")
+    parser.add_argument("--workers", type=int, default=0,
+                        help="> 0: a ParallelEnv of this many worker processes, each a batched env of --rows rows")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     iterations = args.iterations or (12 if args.tiny else 30)
@@ -45,11 +51,16 @@ def main(argv=None) -> dict:
     env_cfg.update(cache_dir=None, world={**env_cfg["world"], **(TINY_WORLD if args.tiny else {})})
     torch.manual_seed(args.seed)
 
-    env = SemanticMapEnv(batch_size=args.rows, env_id=env_cfg["id"], world=env_cfg["world"], seed=args.seed)
-    actor = build_actor(MODEL, None, env.ontology)  # bundled word vectors; samples a node under action_mask
+    make = partial(SemanticMapEnv, batch_size=args.rows, env_id=env_cfg["id"], world=env_cfg["world"])
+    if args.workers:  # workers of one factory: set_seed gives each its own seed (PartialResetActionMask warns if not)
+        env = TransformedEnv(ParallelEnv(args.workers, make), PartialResetActionMask())
+        env.set_seed(args.seed)
+    else:
+        env = make(seed=args.seed)
+    actor = build_actor(MODEL, None, SemanticMapEnv(world=env_cfg["world"]).ontology)  # samples under action_mask
     critic = build_critic({"share_trunk": False, "hidden": 64}, actor)  # writes "state_value" [B, 1]
 
-    frames = args.rows * 20  # 20 steps per row and collection; episodes (<= 10 goals) continue across batches
+    frames = args.rows * max(args.workers, 1) * 20  # 20 steps per row and collection (episodes continue across)
     collector = Collector(env, actor, frames_per_batch=frames, total_frames=frames * iterations,
                           auto_register_policy_transforms=False)
     buffer = ReplayBuffer(storage=LazyTensorStorage(frames), sampler=SamplerWithoutReplacement(),

@@ -60,3 +60,14 @@ def test_value_based_loops_learn(name, argv):
     learned, random = out["learned"], out["random"]
     learned, random = learned.get("train", learned), random.get("train", random)
     assert learned["success_rate"] > random["success_rate"] + 0.3, (learned["success_rate"], random["success_rate"])
+
+
+@pytest.mark.slow
+def test_custom_ppo_loop_on_a_parallel_env_of_distinct_workers():
+    import warnings
+
+    from keys_rl.envs import IdenticalWorkersWarning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IdenticalWorkersWarning)  # set_seed gave the workers seeds of their own
+        out = load("custom_loop_ppo").main(["--tiny", "--workers", "2", "--iterations", "2", "--rows", "4"])
+    assert out["learned"]["episodes"] == 200
