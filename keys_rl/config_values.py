@@ -79,7 +79,6 @@ RULES: dict[str, tuple[Callable, str, str]] = {
     "train.max_grad_norm": (*_positive_number(null=True), "train.max_grad_norm=1.0, or null for no clipping"),
     "train.snapshot_every": (*_int(0), "train.snapshot_every=5000, or 0 for no snapshots"),
     "train.progress": (*_bool(), "train.progress=false"),
-    "train.reuse_logits": (*_bool(), "train.reuse_logits=true"),
     "loss.gamma": (*_fraction(), "loss.gamma=0.5"),
     "loss.entropy_coeff": (*_positive_number(zero=True), "loss.entropy_coeff=0.0"),
     "algo.frames_per_batch": (*_int(1), "algo.frames_per_batch=1280"),

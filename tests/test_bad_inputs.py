@@ -20,7 +20,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from keys_rl.checkpoint import load_checkpoint, save_checkpoint
+from keys_rl.store.checkpoint import load_checkpoint, save_checkpoint
 from keys_rl.cli import check_overrides, quote_path_overrides
 from keys_rl.conf import CONF_DIR
 from keys_rl.config_values import check_config_values, check_device

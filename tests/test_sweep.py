@@ -30,7 +30,7 @@ def test_paper_preset_is_the_papers_grid_and_protocol():
     params = cfg.hydra.sweeper.params
     assert (params["env.id"], params["seed"]) == ("range(0,20)", "range(0,10)")
     assert params["variant"] == "scratch,pretrained,target_blind"
-    assert cfg.train.episodes == 50000 and cfg.eval.episodes == 1000 and cfg.threads == 1
+    assert cfg.train.episodes == 50000 and cfg.eval.episodes == 1000 and cfg.compute.threads == 1
     assert list(cfg.eval.env_sets) == ["train", "unseen_env", "unseen_classes"]
     assert list(cfg.eval.baselines) == ["random", "oracle", "oracle_paper"]
     assert cfg.env.unseen_ids.count * 10 == cfg.eval.episodes  # 100 held-out maps x 10 targets
@@ -56,7 +56,7 @@ def test_variants_and_regimes_compose(variant):
 def test_slurm_launcher_preset_composes():
     cfg = compose_cfg("+experiment=paper", "hydra/launcher=slurm", "hydra.launcher.partition=cpu")
     launcher = cfg.hydra.launcher
-    assert launcher._target_.endswith("SlurmLauncher") and launcher.cpus_per_task == 1 == cfg.threads
+    assert launcher._target_.endswith("SlurmLauncher") and launcher.cpus_per_task == 1 == cfg.compute.threads
     assert launcher.partition == "cpu" and launcher.timeout_min >= 30
 
 

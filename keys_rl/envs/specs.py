@@ -26,18 +26,27 @@ Example:
 
 from __future__ import annotations
 
+import warnings
+from pathlib import Path
+
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.data import utils as _torchrl_data_utils
 from torchrl.envs import ActionMask
+from torchrl.envs.batched_envs import BatchedEnvBase
 
 from keys_rl import keys as K
 from keys_rl.envs.checks import LAYOUT_KEYS
 from keys_rl.errors import KeysRLError
 from keys_rl.masks import uniform_choice
 
-__all__ = ["MapBank", "NodeActionSpec", "PartialResetActionMask", "env_specs"]
+__all__ = ["BANK_DIR", "IdenticalWorkersWarning", "MapBank", "NodeActionSpec", "PartialResetActionMask", "env_specs"]
+
+_SEED_MIX = 0x9E3779B97F4A7C15  # chains the workers' seeds into the seed of a batched env's random actions
+#: the folder :meth:`MapBank.dump` writes the bank into (inside a replay buffer's ``dumps`` folder)
+BANK_DIR = "map_bank"
 
 
 class NodeActionSpec(Categorical):
@@ -57,6 +66,10 @@ class NodeActionSpec(Categorical):
     starts without one); pickling (``ParallelEnv``) copies the generator with its state; :meth:`to` another
     device gives a generator there, seeded from this one. ``NodeActionSpec(n, shape, mask=spec.mask.clone())``
     is a frozen copy.
+
+    TorchRL's value-based modules take it as a ``Categorical`` (``QValueActor(..., spec=env.action_spec)``,
+    ``DQNLoss(..., action_space=env.action_spec)``, ``DiscreteSACLoss``, ``EGreedyModule``, ``RandomPolicy``):
+    importing :mod:`keys_rl` registers the class in TorchRL's table of action spaces.
 
     Args:
         n, shape, device, dtype, mask: as TorchRL's ``Categorical``.
@@ -150,6 +163,21 @@ class NodeActionSpec(Categorical):
         return out
 
 
+def _register_action_space(cls: type, name: str = "categorical") -> None:
+    """Makes TorchRL's value-based modules recognise ``cls`` as the action space ``name``.
+
+    ``QValueActor(spec=...)``, ``DQNLoss(action_space=...)``, ``DiscreteSACLoss(action_space=...)`` (and the other
+    losses that take an ``action_space``) look the spec up by its exact class in TorchRL's table of action spaces
+    (``torchrl.data.utils.ACTION_SPACE_MAP``), where a subclass of ``Categorical`` is missing: this adds it.
+    """
+    table = getattr(_torchrl_data_utils, "ACTION_SPACE_MAP", None)
+    if isinstance(table, dict):
+        table.setdefault(cls, name)
+
+
+_register_action_space(NodeActionSpec)
+
+
 def env_specs(B: int, N: int, E: int, C: int, *, budget: int, privileged_keys=(), track_path: bool = False,
               banked: int | None = None, device=None, generator: torch.Generator | None = None
               ) -> tuple[Composite, NodeActionSpec, Unbounded, Composite]:
@@ -198,8 +226,11 @@ class MapBank(TensorDictModuleBase):
 
     Put it before a policy that reads maps (``TensorDictSequential(MapBank(env.map_bank), actor,
     selected_out_keys=["action", "action_log_prob"])`` keeps the maps out of the collected frames) or apply
-    it to a replay-buffer sample; the result equals the env's non-compact observations.
-    The bank's tensors are buffers (``.to(device)`` moves them).
+    it to a replay-buffer sample; the result equals the env's non-compact observations. A tensordict without
+    ``map_id`` (a full observation) passes unchanged, so one policy serves compact and full envs.
+    The bank's tensors are buffers (``.to(device)`` moves them). A dumped replay buffer of compact frames
+    needs its bank back: ``rb.dumps(path); MapBank(env.map_bank).dump(path)``, then ``rb.loads(path);
+    bank = MapBank.load(path)``.
 
     Args:
         bank: ``[M]`` TensorDict of maps (:attr:`SemanticMapEnv.map_bank
@@ -215,16 +246,45 @@ class MapBank(TensorDictModuleBase):
         super().__init__()
         self._names = tuple(LAYOUT_KEYS)
         prefix = map_key[:-1] if isinstance(map_key, tuple) else ()
-        self.in_keys = [map_key]
         self.out_keys = [(*prefix, key) if prefix else key for key in self._names]
+        # the maps too (read, and kept, where there is no map_id): a selection of a policy's in_keys keeps them
+        self.in_keys = [map_key, *self.out_keys]
         for i, key in enumerate(self._names):
             self.register_buffer(f"bank_{i}", bank.get(key).clone())
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        map_id = tensordict.get(self.in_keys[0])
+        map_id = tensordict.get(self.in_keys[0], None)
+        if map_id is None:  # a full observation: its maps are there
+            return tensordict
         for i, out_key in enumerate(self.out_keys):
             tensordict.set(out_key, getattr(self, f"bank_{i}")[map_id])
         return tensordict
+
+    @property
+    def bank(self) -> TensorDict:
+        """``[M]`` the maps, as given."""
+        first = self.bank_0
+        return TensorDict({k: getattr(self, f"bank_{i}") for i, k in enumerate(self._names)}, first.shape[:1])
+
+    def dump(self, path) -> Path:
+        """Writes the bank into the folder ``path`` (``<path>/map_bank``, beside a replay buffer's ``dumps(path)``)."""
+        out = Path(path) / BANK_DIR
+        self.bank.memmap(out, copy_existing=True, existsok=True)
+        return out
+
+    @classmethod
+    def load(cls, path, map_key=K.MAP_ID) -> MapBank:
+        """The bank :meth:`dump` wrote into the folder ``path``.
+
+        Raises:
+            KeysRLError: ``path`` holds no bank.
+        """
+        src = Path(path) / BANK_DIR
+        if not src.is_dir():
+            raise KeysRLError(f"no map bank in {str(path)!r} (no {BANK_DIR}/ folder): write it with "
+                              "MapBank(env.map_bank).dump(path) when dumping the buffer, or rebuild it as "
+                              "MapBank(SemanticMapEnv(..., compact=True).map_bank) with the env's ids and world")
+        return cls(TensorDict.load_memmap(src).clone(), map_key)
 
 
 class PartialResetActionMask(ActionMask):
@@ -237,6 +297,12 @@ class PartialResetActionMask(ActionMask):
     ``EnvBase.reset`` pads what the reset did not write). Its next random action then takes a visited pose
     or finds an all-False row. This transform keeps the spec's mask (the one of the last step, which
     ``ActionMask`` set) in the rows ``"_reset"`` leaves alone (``docs/env.md``, "TorchRL's stock parts").
+
+    Seeds. At a full reset it asks the workers for their seeds (:meth:`SemanticMapEnv.episode_seed
+    <keys_rl.envs.SemanticMapEnv.episode_seed>`): workers of one seed play identical episodes, which it warns of
+    (:class:`IdenticalWorkersWarning`: a ``SerialEnv`` / ``ParallelEnv`` of one factory without ``set_seed``); and
+    after a ``set_seed`` of the batched env it reseeds the batched spec's generator from the workers' seeds, so
+    the batched env's random actions follow ``set_seed`` too.
 
     Args:
         action_key, mask_key: as ``ActionMask``.
@@ -256,7 +322,35 @@ class PartialResetActionMask(ActionMask):
         spec = self.action_spec
         reset = tensordict.get("_reset", None) if tensordict is not None else None
         if reset is None or spec.mask is None:  # a full reset (or the first one): every row is new
+            self._follow_seeds(spec)
             return self._call(tensordict_reset)
         mask = tensordict_reset.get(self.in_keys[1]).to(spec.device)
         spec.update_mask(torch.where(reset.reshape(*mask.shape[:-1], 1).to(spec.device), mask, spec.mask))
         return tensordict_reset
+
+    def _follow_seeds(self, spec) -> None:
+        """At a full reset of a batched env: warns when workers share a seed, and reseeds ``spec``'s generator from
+        the workers' seeds when one was (re)seeded since the last full reset (random actions follow ``set_seed``)."""
+        base = getattr(self.parent, "base_env", None) if self.parent is not None else None
+        if not isinstance(base, BatchedEnvBase) or getattr(spec, "generator", None) is None:
+            return
+        try:
+            seeds = [tuple(s) for s in base.episode_seed()]
+        except (AttributeError, TypeError):  # workers other than SemanticMapEnv
+            return
+        if seeds == getattr(self, "_worker_seeds", None):
+            return
+        self._worker_seeds = seeds
+        if len({seed for seed, _ in seeds}) < len(seeds):
+            warnings.warn(f"the {len(seeds)} workers of this {type(base).__name__} have seeds {[s for s, _ in seeds]}"
+                          ": workers of one seed play identical episodes. Call set_seed(<int>) on the batched env "
+                          "(worker k gets a seed of its own) or give each factory its own seed.", IdenticalWorkersWarning,
+                          stacklevel=2)
+        mixed = 0
+        for seed, _ in seeds:
+            mixed = (mixed * _SEED_MIX + seed + 1) % (2**63 - 1)
+        spec.generator.manual_seed(mixed)
+
+
+class IdenticalWorkersWarning(UserWarning):
+    """Workers of a batched env (``SerialEnv``, ``ParallelEnv``) have equal seeds, so they play identical episodes."""

@@ -50,6 +50,7 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
+from tensordict.nn import ProbabilisticTensorDictSequential
 
 from keys_rl import keys as K
 from keys_rl.baselines import BASELINES, make_baseline
@@ -115,9 +116,11 @@ def resolve_policy(policy, *, seed: int = 0, device="cpu", ontology=None, vector
 def episode_cached(policy, compute: Compute | None = None):
     """A learned policy actor (one of :data:`~keys_rl.nn.POLICY_NETS` inside) wrapped in
     :class:`~keys_rl.nn.EpisodeParamsCache` (logits once per episode: same actions, about
-    ``steps`` times less network work) where ``compute.reuse_logits`` (default: yes); other policies, and every
-    policy under ``compute=reference``, as they are."""
+    ``steps`` times less network work) where ``compute.reuse_logits`` (default: yes); other policies (a
+    ``QValueActor`` on such a network too), and every policy under ``compute=reference``, as they are."""
     if isinstance(policy, EpisodeParamsCache) or not any(isinstance(m, POLICY_NETS) for m in policy.modules()):
+        return policy
+    if not isinstance(policy, ProbabilisticTensorDictSequential):  # no distribution to cache
         return policy
     if compute is not None and not compute.reuse_logits:  # compute=reference: the network at every step
         return policy
@@ -149,7 +152,8 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
         env_cfg: an ``env`` config node (``conf/env/*.yaml``), see :func:`keys_rl.envs.make_env`.
         env_set: ``"train"``, ``"unseen_env"`` or ``"unseen_classes"``.
         episodes: number of episodes.
-        seed: seed of the env's generator (and of a baseline built from a name).
+        seed: seed of the env's generator, of a baseline built from a name, and of torch's global generator
+            (seeded just before the episodes, after the policy is built: a sampling actor draws its goals from it).
         batch_size: parallel episodes per wave (capped at ``episodes``).
         compute: the compute mode (:class:`~keys_rl.compute.Compute`: the device, and the forms of a policy
             loaded from a checkpoint; default ``fastest`` on the CPU).
@@ -189,6 +193,7 @@ def evaluate(policy, env_cfg, env_set: str = "train", episodes: int = 1000, *, s
     if hasattr(module, "to"):
         module = module.to(device)
     # ------------------------------------------------------------------ play
+    torch.manual_seed(seed)  # a sampling actor's goals: the same for a checkpoint and the actor in memory
     results = run_episodes(env, episode_cached(module, compute), episodes, progress=progress,
                            deterministic=deterministic)
     # ------------------------------------------------------------------ finish
