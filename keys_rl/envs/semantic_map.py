@@ -173,7 +173,6 @@ class SemanticMapEnv(EnvBase):
         self._episodes = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self._id_table = torch.tensor(self.env_ids, dtype=torch.long, device=self.device)
         self._row_bank = torch.zeros(batch_size, dtype=torch.long, device=self.device)
-        self._fresh_maps = 0  # fresh layouts drawn so far: the next one's map_id
         self._state: TensorDict | None = None
         self.start_pose, self.travel_cost, self.track_path = check_path_args(
             start_pose, travel_cost, track_path, num_poses=self.world.num_poses,
@@ -201,10 +200,8 @@ class SemanticMapEnv(EnvBase):
         seed = check_seed(seed)  # (None, which TorchRL allows, would make the episodes irreproducible)
         self._seeded = (seed, getattr(self, "_seeded", (0, -1))[1] + 1)  # (seed, how many times seeded)
         self._state, self._episodes, self._fresh_maps = None, torch.zeros_like(self._episodes), 0
-        self._rng = torch.Generator(device=self.device)
-        self._rng.manual_seed(seed)
-        self._start_rng = torch.Generator(device=self.device)
-        self._start_rng.manual_seed((seed * _START_SEED_MIX + 1) % (2**63 - 1))
+        self._rng = torch.Generator(device=self.device).manual_seed(seed)
+        self._start_rng = torch.Generator(device=self.device).manual_seed((seed * _START_SEED_MIX + 1) % (2**63 - 1))
         # reseeded in place: copies of the action spec taken earlier (a RandomPolicy's) draw from it too
         self._action_leaf.generator.manual_seed((seed * _START_SEED_MIX + 2) % (2**63 - 1))
 
@@ -257,12 +254,12 @@ class SemanticMapEnv(EnvBase):
         if self.fresh_layouts:
             layouts = generate_layouts(len(idx), self.world, self.ontology, self._rng).select(*_LAYOUT_KEYS)
             layouts.update(landmark_edges(layouts, self._lm_capacity))
-            ids = torch.arange(self._fresh_maps, self._fresh_maps + len(idx), device=self.device)
             self._fresh_maps += len(idx)
         else:  # one layout (a single id): every row shows it, as broadcast views instead of copies
             layouts = self._layouts.expand(len(idx)) if self._layouts.batch_size[0] == 1 else self._layouts[bank]
-            ids = bank
-        layouts.set(K.MAP_ID, ids)  # the env knows which rows share a map: it says so (the network groups by it)
+        # the env knows which rows share a map and says so: a new id per fresh layout, else the bank's row
+        layouts.set(K.MAP_ID, torch.arange(self._fresh_maps - len(idx), self._fresh_maps, device=self.device)
+                    if self.fresh_layouts else bank)
         return idx, layouts, self._spawn_draws(layouts, bank)
 
     def _spawn_draws(self, layouts: TensorDict, bank: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
