@@ -159,7 +159,7 @@ def bench_eval(policy, episodes: int) -> dict:
 
     env_cfg = OmegaConf.load(ROOT / "conf" / "env" / "paper.yaml")
     t0 = time.perf_counter()
-    evaluate(policy, env_cfg, "train", episodes, seed=0, batch_size=1000, device="cpu", progress=False)
+    evaluate(policy, env_cfg, "train", episodes, seed=0, batch_size=1000, progress=False)
     return {"episodes_per_s": episodes / (time.perf_counter() - t0)}
 
 

@@ -15,12 +15,11 @@ import torch
 
 
 def policy_hash(path) -> str:
-    """The first 16 hex digits of SHA-256 over ``state_dict[k]``'s bytes for the keys in sorted order."""
+    """The first 16 hex digits of SHA-256 over the bytes of ``state_dict[k]`` for the keys in sorted order."""
     state = torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
     h = hashlib.sha256()
     for key in sorted(state):
-        h.update(key.encode())
-        h.update(state[key].contiguous().numpy().tobytes())
+        h.update(state[key].detach().contiguous().numpy().tobytes())
     return h.hexdigest()[:16]
 
 

@@ -124,7 +124,7 @@ def test_checkpoint_hook(env_cfg, tmp_path, monkeypatch):
     with pytest.raises(KeysRLError, match="weights-only torch file"):  # a file: read by keys_rl.store.checkpoint
         evaluate(str(ckpt), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
     with monkeypatch.context() as patch:
-        patch.setattr(keys_rl.evaluate.run, "load_policy", lambda path, device="cpu", ontology=None: RandomPolicy(seed=0))
+        patch.setattr(keys_rl.evaluate.run, "load_policy", lambda path, device="cpu", **kw: RandomPolicy(seed=0))
         m = evaluate(str(ckpt), env_cfg, "train", 10, seed=0, batch_size=10, progress=False)
     assert m["policy"] == str(ckpt) and m["episodes"] == 10
     with pytest.raises(ConfigError, match="no file"):
@@ -176,7 +176,7 @@ def test_episode_cache_gives_identical_evaluation(monkeypatch):
     env_cfg = OmegaConf.load("conf/env/paper.yaml")
     env_cfg.world.num_poses, env_cfg.world.landmarks_max, env_cfg.world.landmarks_min = 120, 40, 10
     runs = []
-    for wrap in (ev.episode_cached, lambda p: p):
+    for wrap in (ev.episode_cached, lambda p, compute=None: p):
         monkeypatch.setattr(ev, "episode_cached", wrap)
         torch.manual_seed(1)
         runs.append(ev.evaluate(actor, env_cfg, "train", 200, seed=0, batch_size=100, progress=False))

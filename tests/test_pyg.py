@@ -103,7 +103,8 @@ def test_done_rows_get_no_logits_and_blind_nets_ignore_the_target(obs, vectors):
     # the rows not done: the full batch's logits, to float rounding (a smaller batch may take other BLAS kernels)
     torch.testing.assert_close(out[~done[:, 0]], net(*args)[~done[:, 0]], rtol=1e-5, atol=1e-5)
     blind = pyg(vectors, "SAGEConv", target_blind=True)
-    assert torch.equal(blind(*args), blind(*args[:3], torch.zeros_like(args[3]), args[4]))
+    # the target changes nothing but the (map, target) pairs the head runs on, so another batch shape: float rounding
+    torch.testing.assert_close(blind(*args), blind(*args[:3], torch.zeros_like(args[3]), args[4]), rtol=1e-5, atol=1e-6)
 
 
 def test_config_errors_name_the_choices(vectors):

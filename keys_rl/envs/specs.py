@@ -227,7 +227,8 @@ class MapBank(TensorDictModuleBase):
     Put it before a policy that reads maps (``TensorDictSequential(MapBank(env.map_bank), actor,
     selected_out_keys=["action", "action_log_prob"])`` keeps the maps out of the collected frames) or apply
     it to a replay-buffer sample; the result equals the env's non-compact observations. A tensordict without
-    ``map_id`` (a full observation) passes unchanged, so one policy serves compact and full envs.
+    ``map_id``, or with its map entries (a full observation), passes unchanged, so one policy serves compact and
+    full envs.
     The bank's tensors are buffers (``.to(device)`` moves them). A dumped replay buffer of compact frames
     needs its bank back: ``rb.dumps(path); MapBank(env.map_bank).dump(path)``, then ``rb.loads(path);
     bank = MapBank.load(path)``.
@@ -254,8 +255,8 @@ class MapBank(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         map_id = tensordict.get(self.in_keys[0], None)
-        if map_id is None:  # a full observation: its maps are there
-            return tensordict
+        if map_id is None or tensordict.get(self.out_keys[0], None) is not None:  # a full observation: its maps are
+            return tensordict  # there (it holds a map_id too, which says only which rows share a map)
         for i, out_key in enumerate(self.out_keys):
             tensordict.set(out_key, getattr(self, f"bank_{i}")[map_id])
         return tensordict

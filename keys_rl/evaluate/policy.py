@@ -19,6 +19,7 @@ from collections.abc import Mapping
 
 from omegaconf import OmegaConf
 
+from keys_rl.compute import Compute
 from keys_rl.conf import group_defaults
 from keys_rl.evaluate.run import evaluate
 
@@ -39,7 +40,7 @@ def evaluate_policy(actor, env_set: str = "train", episodes: int = 1000, seed: i
         world: fields replacing those of the env config's ``world`` (e.g. a smaller map for a quick look).
         batch_size, deterministic, path, map: ``eval.batch_size``, ``eval.deterministic``, ``eval.path``,
             ``eval.map``.
-        device: torch device.
+        device: torch device (a checkpoint or baseline named by ``actor`` is built in the default ``compute`` mode).
         progress: tqdm progress bar.
         name: the ``policy`` entry of the metrics (default: the actor's class name).
 
@@ -57,5 +58,6 @@ def evaluate_policy(actor, env_set: str = "train", episodes: int = 1000, seed: i
     env_cfg = OmegaConf.create(group_defaults("env", env) if isinstance(env, str) else env)  # (a copy)
     if world:
         env_cfg.world = OmegaConf.merge(env_cfg.world, dict(world))
-    return evaluate(actor, env_cfg, env_set, episodes, seed=seed, batch_size=batch_size, device=device,
-                    progress=progress, deterministic=deterministic, path=path, map=map, policy_name=name)
+    return evaluate(actor, env_cfg, env_set, episodes, seed=seed, batch_size=batch_size,
+                    compute=Compute(device=str(device)), progress=progress, deterministic=deterministic, path=path,
+                    map=map, policy_name=name)
