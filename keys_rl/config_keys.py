@@ -14,7 +14,7 @@ Example:
 
 from __future__ import annotations
 
-__all__ = ["IMPLIED", "LEGACY_MODES", "REMOVED", "VOLATILE", "config_diff", "flatten"]
+__all__ = ["IMPLIED", "LEGACY_MODES", "PROXY_LATER", "REMOVED", "VOLATILE", "config_diff", "flatten"]
 
 #: config fields that do not change a run's results (ignored when deciding to skip or resume it); ``threads``,
 #: ``device`` and ``malloc_reuse`` are where configs recorded before the ``compute`` group held them
@@ -31,6 +31,10 @@ IMPLIED = {"model.dedup_nodes": False, "loss.normalisers": "masks", "train.reuse
 #: ``model.history_gate: true``) is told apart by that field
 REMOVED = {"model.history_gate": False, "loss.baseline_decay": 0.9, "proxy.lr_final": None,
            "proxy.label_smoothing": 0.0, "proxy.pos_weight": 1.0}
+
+#: proxy settings added after the first pre-trained checkpoints, with the value that gives those: a pre-training's
+#: default location (:func:`keys_rl.pretrain.default_checkpoint`) hashes them only away from it, so it stays put
+PROXY_LATER = {"queries_per_map": None, "merge_blank_poses": False, "weight_decay": 0.0, "ema": None}
 
 #: the ``compute`` mode of a config recorded before the group existed, by its ``(model.dedup_nodes,
 #: loss.normalisers, train.reuse_logits)``; any other combination matches no mode of today

@@ -63,6 +63,7 @@ from keys_rl.nn import build_actor, policy_net
 from keys_rl.objectives import ProxyLoss
 from keys_rl.compute import Compute
 from keys_rl.conf import CONF_DIR
+from keys_rl.config_keys import PROXY_LATER
 from keys_rl.world import Ontology, WorldConfig, generate_layouts
 
 try:
@@ -74,8 +75,6 @@ __all__ = ["default_checkpoint", "proxy_classes", "proxy_layouts", "proxy_labels
            "pretrain", "proxy_metrics"]
 
 _SETS = ("furniture", "targets")
-#: proxy settings added after the first checkpoints, with the value that reproduces those
-_LATER_SETTINGS = {"queries_per_map": None, "merge_blank_poses": False, "weight_decay": 0.0, "ema": None}
 
 
 def proxy_classes(ontology: Ontology, sets=_SETS) -> torch.Tensor:
@@ -245,7 +244,7 @@ def _proxy_tag(proxy) -> str:
     settings = {**{k: p.get(k) for k in keys}, "pos_weight": 1.0}  # pos_weight: removed in #31, kept in the hash
     # settings added later count only away from the value that gives the earlier weights, so the paper's
     # protocol keeps the location (and checkpoint) it had before they existed
-    settings.update({k: p.get(k) for k, old in _LATER_SETTINGS.items() if p.get(k, old) != old})
+    settings.update({k: p.get(k) for k, old in PROXY_LATER.items() if p.get(k, old) != old})
     blob = json.dumps(settings, sort_keys=True)
     return f"{p.get('steps')}-{hashlib.sha1(blob.encode()).hexdigest()[:6]}"
 
