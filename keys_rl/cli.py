@@ -47,6 +47,7 @@ from omegaconf import OmegaConf
 
 from keys_rl.store.atomic import atomic_write
 from keys_rl.conf import CONF_DIR
+from keys_rl.config_keys import MOVED
 from keys_rl.errors import KeysRLError, file_error, printable, shorten
 
 __all__ = ["FAILED_FILE", "SweepJobError", "USER_ERROR_EXIT", "check_overrides", "format_user_error", "run_cli",
@@ -354,8 +355,9 @@ def check_overrides(config_name: str, argv: list[str] | None = None, conf_dir: P
             continue
         close = difflib.get_close_matches(key, known, n=2, cutoff=0.8)
         parent = key.rsplit(".", 1)[0] if "." in key else ""
-        siblings = [k for k in known if k.rsplit(".", 1)[0] == parent and k.count(".") == key.count(".")]
-        fix = f"did you mean {' or '.join(close)}?" if close else f"keys at this level: {', '.join(siblings[:12])}"
+        siblings = [k for k in known if (k.rsplit(".", 1)[0] if "." in k else "") == parent]
+        fix = (f"{key} is now {MOVED[key]}." if key in MOVED else f"did you mean {' or '.join(close)}?" if close
+               else f"keys at this level: {', '.join(siblings[:12])}")
         print(format_user_error(KeysRLError(
             f"unknown config key {key!r} (in the {config_name}.yaml config with this command line). Fix: {fix} "
             f"(a new key would be added with +{key}=...)")), file=sys.stderr, flush=True)

@@ -14,7 +14,7 @@ Example:
 
 from __future__ import annotations
 
-__all__ = ["IMPLIED", "LEGACY_MODES", "PROXY_LATER", "REMOVED", "VOLATILE", "config_diff", "flatten"]
+__all__ = ["IMPLIED", "LEGACY_MODES", "MOVED", "PROXY_LATER", "REMOVED", "VOLATILE", "config_diff", "flatten"]
 
 #: config fields that do not change a run's results (ignored when deciding to skip or resume it); ``threads``,
 #: ``device`` and ``malloc_reuse`` are where configs recorded before the ``compute`` group held them
@@ -35,6 +35,14 @@ REMOVED = {"model.history_gate": False, "loss.baseline_decay": 0.9, "proxy.lr_fi
 #: proxy settings added after the first pre-trained checkpoints, with the value that gives those: a pre-training's
 #: default location (:func:`keys_rl.pretrain.default_checkpoint`) hashes them only away from it, so it stays put
 PROXY_LATER = {"queries_per_map": None, "merge_blank_poses": False, "weight_decay": 0.0, "ema": None}
+
+#: keys of earlier versions that the ``compute`` group replaced, and what to write instead (the command line says so)
+MOVED = {"threads": "compute.threads", "device": "compute.device",
+         "deterministic_algorithms": "compute.deterministic_algorithms",
+         "malloc_reuse": "always on (no key: it changes no number)",
+         "model.dedup_nodes": "part of compute=fastest (the default; compute=fast without it)",
+         "loss.normalisers": "part of the compute mode (visits: compute=fastest, the default; masks: compute=fast)",
+         "train.reuse_logits": "part of the compute mode (false: compute=reference; true: fast, fastest)"}
 
 #: the ``compute`` mode of a config recorded before the group existed, by its ``(model.dedup_nodes,
 #: loss.normalisers, train.reuse_logits)``; any other combination matches no mode of today
