@@ -7,6 +7,10 @@ An ontology is data (``conf/ontology/*.yaml``)::
     targets:        {target class: [furniture it may spawn near, ...]}
     unseen_targets: {target class: [furniture, ...]}   # held out from training
 
+**Held-out folds.** ``NAME@fold<k>of<n>`` (e.g. ``household@fold2of5``, also after a file path)
+is the ontology ``NAME`` with fold ``k`` of its training targets moved to the unseen targets
+(:meth:`Ontology.held_out_fold`): a k-fold study over the objects, each held out once.
+
 It is validated on load and turned into integer tables used by the world generator
 and the environment. Every node of a map carries a *class id*, an index into
 :attr:`Ontology.classes`::
@@ -27,6 +31,8 @@ Example:
 from __future__ import annotations
 
 import difflib
+import hashlib
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
@@ -40,6 +46,7 @@ from keys_rl.errors import KeysRLError
 
 POSE_TOKEN = "<pose>"
 ONTOLOGY_DIR = CONF_DIR / "ontology"
+_FOLD = re.compile(r"^(?P<base>.+)@fold(?P<k>-?\d+)of(?P<n>-?\d+)$")
 
 
 class OntologyError(KeysRLError, ValueError):
@@ -84,7 +91,11 @@ class Ontology:
 
     @classmethod
     def load(cls, name_or_path: str | Path = "paper") -> Ontology:
-        """Reads ``conf/ontology/<name>.yaml`` or a YAML file path (safe loader)."""
+        """Reads ``conf/ontology/<name>.yaml`` or a YAML file path (safe loader); ``@fold<k>of<n>`` after
+        either holds out fold ``k`` of ``n`` (:meth:`held_out_fold`)."""
+        fold = _FOLD.match(str(name_or_path))
+        if fold:
+            return cls.load(fold["base"]).held_out_fold(int(fold["k"]), int(fold["n"]))
         path = Path(name_or_path)
         if not path.suffix:
             path = ONTOLOGY_DIR / f"{name_or_path}.yaml"
@@ -149,6 +160,38 @@ class Ontology:
             targets=targets,
             unseen_targets=unseen,
             source=source,
+        )
+
+    def held_out_fold(self, k: int, n: int) -> Ontology:
+        """This ontology with fold ``k`` of ``n`` of its training targets moved to its unseen targets.
+
+        The targets are ordered by the SHA-1 of their names (fixed on every machine, and independent
+        of the file's order) and dealt round-robin into ``n`` folds of near-equal size. The file's own
+        unseen targets stay unseen, after the fold's. The result is named ``<name>@fold<k>of<n>``.
+
+        Raises:
+            OntologyError: ``n < 2``, ``k`` outside ``0..n-1``, or fewer targets than folds.
+
+        Example:
+            >>> onto = Ontology.load("household@fold0of5")
+            >>> onto.name, len(onto.unseen_targets), len(onto.targets) + len(onto.unseen_targets)
+            ('household@fold0of5', 49, 242)
+            >>> folds = [set(Ontology.load("household").held_out_fold(k, 5).unseen_targets) for k in range(5)]
+            >>> sum(map(len, folds)) == len(set().union(*folds)) == 242
+            True
+        """
+        if not (isinstance(n, int) and n >= 2 and isinstance(k, int) and 0 <= k < n):
+            raise OntologyError(f"{self.source}: fold {k} of {n} is invalid: use NAME@fold<k>of<n> with n >= 2 "
+                                f"and 0 <= k < n, e.g. {self.name}@fold0of5.")
+        if len(self.targets) < n:
+            raise OntologyError(f"{self.source}: {len(self.targets)} training targets cannot make {n} folds; use fewer folds.")
+        order = sorted(self.targets, key=lambda t: hashlib.sha1(t.encode("utf-8")).hexdigest())
+        held = {t for i, t in enumerate(order) if i % n == k}
+        return Ontology(
+            name=f"{self.name}@fold{k}of{n}", rooms=self.rooms, room_furniture=self.room_furniture,
+            furniture=self.furniture, targets={t: f for t, f in self.targets.items() if t not in held},
+            unseen_targets={**{t: f for t, f in self.targets.items() if t in held}, **self.unseen_targets},
+            source=f"{self.source}@fold{k}of{n}",
         )
 
     # ----------------------------------------------------------------- tables
