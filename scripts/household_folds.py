@@ -1,0 +1,234 @@
+"""The k-fold held-out-class study on the household world: writes docs/household.md.
+
+For each fold k of 5 (``household@fold<k>of5``: 4/5 of the objects trained on, the other 1/5 never),
+a target-aware and a target-blind policy are trained (``+experiment=household``, one seed) and
+evaluated on the fold's held-out objects in the held-out houses (``unseen_classes``: ids
+1000..1099), beside ``oracle``, ``oracle_prior``, ``oracle_blind``, ``random`` and the hedged
+policy (:class:`keys_rl.nn.hedge.HedgedPolicyNet`, one row per gate of a grid), all on the same
+episodes. The hedge's gate is chosen on the *selection* folds (default 0 and 1) by their mean
+held-out success and reported on the others only.
+
+Usage::
+
+    python scripts/household_folds.py                       # train what is missing, evaluate, write the page
+    python scripts/household_folds.py --folds 0 1           # some folds only (the page needs all of them)
+    python scripts/household_folds.py --report-only         # rewrite docs/household.md from the results
+
+Trained runs and per-fold results live under ``--out`` (``outputs/household_folds``); a run whose
+``policy.pt`` exists is not trained again, a fold whose ``results/fold<k>.json`` exists is not evaluated again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+from keys_rl.checkpoint import load_policy  # noqa: E402
+from keys_rl.evaluate import evaluate  # noqa: E402
+from keys_rl.nn import make_actor, policy_net  # noqa: E402
+from keys_rl.nn.hedge import HedgedPolicyNet, max_similarity  # noqa: E402
+from keys_rl.train import train  # noqa: E402
+from keys_rl.world import Ontology  # noqa: E402
+
+BASELINES = ("oracle", "oracle_prior", "oracle_blind", "random")
+#: the hedge's gates (low, high): weight 0 on the aware net at cosine <= low, 1 at >= high
+GATES = [(lo, lo + w) for lo in (0.2, 0.3, 0.4, 0.5, 0.6) for w in (0.1, 0.3)]
+COLUMNS = ("oracle", "oracle_prior", "aware", "hedge", "blind", "oracle_blind", "random")
+
+
+def fold_name(k: int, n: int) -> str:
+    return f"household@fold{k}of{n}"
+
+
+def train_config(run_dir: Path, k: int, n: int, args, blind: bool):
+    overrides = ["+experiment=household", f"env.ontology={fold_name(k, n)}", f"seed={args.seed}",
+                 f"train.episodes={args.episodes}", "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false",
+                 "train.progress=false", f"run_dir={run_dir}", "threads=1"]
+    if blind:
+        overrides.append("model.target_blind=true")
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=overrides)
+
+
+def train_fold(out: Path, k: int, n: int, args) -> dict:
+    """Trains the fold's aware and blind policies where missing; their checkpoints and training seconds."""
+    runs = {}
+    for variant in ("aware", "blind"):
+        run_dir = out / f"fold{k}" / variant
+        if not (run_dir / "policy.pt").is_file():
+            start = time.perf_counter()
+            train(train_config(run_dir, k, n, args, variant == "blind"))
+            (run_dir / "train_seconds.txt").write_text(f"{time.perf_counter() - start:.1f}\n")
+        runs[variant] = run_dir / "policy.pt"
+    return runs
+
+
+def hedged(aware_path: Path, blind_path: Path, onto: Ontology, gate: tuple[float, float]):
+    aware, blind = policy_net(load_policy(aware_path)), policy_net(load_policy(blind_path))
+    return make_actor(HedgedPolicyNet(aware, blind, onto.target_ids("seen"), *gate))
+
+
+def slim(m: dict) -> dict:
+    """The fields of a summary the page reads (no per-env table)."""
+    keep = ("success_rate", "steps_to_target", "episodes")
+    return {**{f: m[f] for f in keep}, "per_class": {c: {f: v[f] for f in keep} for c, v in m["per_class"].items()}}
+
+
+def evaluate_fold(out: Path, k: int, n: int, runs: dict, args) -> dict:
+    """Every policy of the fold on the same held-out episodes (``unseen_classes``); cached as JSON."""
+    path = out / "results" / f"fold{k}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    onto = Ontology.load(fold_name(k, n))
+    env_cfg = train_config(out / "unused", k, n, args, False).env
+    kw = dict(env_set="unseen_classes", episodes=args.eval_episodes, seed=args.eval_seed, batch_size=1000,
+              path=False, progress=False)
+    res = {name: slim(evaluate(name, env_cfg, **kw)) for name in BASELINES}
+    res["aware"] = slim(evaluate(str(runs["aware"]), env_cfg, **kw))
+    res["blind"] = slim(evaluate(str(runs["blind"]), env_cfg, **kw))
+    for gate in GATES:
+        res[f"hedge{gate[0]:.1f}-{gate[1]:.1f}"] = slim(evaluate(hedged(runs["aware"], runs["blind"], onto, gate),
+                                                                env_cfg, **kw))
+    table = policy_net(load_policy(runs["aware"])).class_vectors
+    sim = max_similarity(table[onto.target_ids("unseen")], table[onto.target_ids("seen")])
+    res["similarity"] = dict(zip(onto.unseen_targets, [round(float(s), 3) for s in sim]))
+    res["train_seconds"] = {v: float((out / f"fold{k}" / v / "train_seconds.txt").read_text())
+                            for v in ("aware", "blind") if (out / f"fold{k}" / v / "train_seconds.txt").is_file()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=1))
+    return res
+
+
+# ------------------------------------------------------------------------------------------------ report
+def pooled(results: list[dict], policy: str) -> tuple[float, float, int]:
+    """Episode-weighted success, steps (over successes) and episodes of ``policy`` over folds."""
+    eps = sum(r[policy]["episodes"] for r in results)
+    succ = sum(r[policy]["success_rate"] * r[policy]["episodes"] for r in results)
+    steps = sum(r[policy]["steps_to_target"] * r[policy]["success_rate"] * r[policy]["episodes"] for r in results)
+    return succ / eps, steps / max(succ, 1e-9), eps
+
+
+def per_class(results: list[dict], policy: str) -> dict:
+    return {c: v["success_rate"] for r in results for c, v in r[policy]["per_class"].items()}
+
+
+def choose_gate(results: list[dict]) -> str:
+    """The hedge row with the highest pooled held-out success on ``results`` (the selection folds)."""
+    names = [f"hedge{lo:.1f}-{hi:.1f}" for lo, hi in GATES]
+    return max(names, key=lambda name: pooled(results, name)[0])
+
+
+def summary_rows(results: list[dict], hedge: str) -> list[str]:
+    ref = {p: pooled(results, p) for p in (*COLUMNS[:-1], "random")}
+    ref["hedge"] = pooled(results, hedge)
+    blind = per_class(results, "blind")
+    gap = ref["oracle"][0] - ref["oracle_blind"][0]
+    rows = ["| policy | success | steps | steps ÷ oracle_prior | target earns | classes below blind − 0.05 | worst class − blind |",
+            "|---|---|---|---|---|---|---|"]
+    for p in COLUMNS:
+        s, st, _ = ref[p]
+        cls = per_class(results, hedge if p == "hedge" else p)
+        diffs = {c: cls[c] - blind[c] for c in blind}
+        worst = min(diffs, key=diffs.get)
+        earns = (s - ref["blind"][0]) / gap if gap > 0 else math.nan
+        rows.append(f"| {p + (f' ({hedge[5:]})' if p == 'hedge' else '')} | {s:.3f} | {st:.2f} | {st / ref['oracle_prior'][1]:.2f} | "
+                    f"{earns:+.2f} | {sum(d < -0.05 for d in diffs.values())} of {len(diffs)} | {diffs[worst]:+.2f} ({worst}) |")
+    return rows
+
+
+def per_fold_rows(all_results: dict, hedge: str) -> list[str]:
+    rows = ["| fold | objects | episodes | " + " | ".join(COLUMNS) + " |", "|---|---|---|" + "---|" * len(COLUMNS)]
+    for k, r in sorted(all_results.items()):
+        cells = [f"{r[hedge if p == 'hedge' else p]['success_rate']:.3f}" for p in COLUMNS]
+        rows.append(f"| {k} | {len(r['similarity'])} | {r['aware']['episodes']} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def class_rows(results: list[dict], hedge: str) -> list[str]:
+    names = {p: per_class(results, hedge if p == "hedge" else p) for p in COLUMNS}
+    eps = {c: v["episodes"] for r in results for c, v in r["aware"]["per_class"].items()}
+    sim = {c: s for r in results for c, s in r["similarity"].items()}
+    rows = ["| class | episodes | max cos to training objects | " + " | ".join(COLUMNS) + " | aware − blind |",
+            "|---|---|---|" + "---|" * (len(COLUMNS) + 1)]
+    for c in sorted(eps, key=lambda c: names["aware"][c] - names["blind"][c]):
+        cells = [f"{names[p][c]:.2f}" for p in COLUMNS]
+        rows.append(f"| {c} | {eps[c]} | {sim[c]:.2f} | " + " | ".join(cells) + f" | {names['aware'][c] - names['blind'][c]:+.2f} |")
+    return rows
+
+
+def gate_rows(all_results: dict, select: list[int]) -> list[str]:
+    rows = ["| gate (low–high) | selection folds " + ",".join(map(str, select)) + " | reported folds |", "|---|---|---|"]
+    sel = [all_results[k] for k in select]
+    rep = [r for k, r in all_results.items() if k not in select]
+    for lo, hi in GATES:
+        name = f"hedge{lo:.1f}-{hi:.1f}"
+        rows.append(f"| {lo:.1f}–{hi:.1f} | {pooled(sel, name)[0]:.3f} | {pooled(rep, name)[0]:.3f} |")
+    return rows
+
+
+def commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    except OSError:
+        return "unknown"
+
+
+def write_page(all_results: dict, select: list[int], args, doc: Path) -> None:
+    report = [r for k, r in sorted(all_results.items()) if k not in select]
+    hedge = choose_gate([all_results[k] for k in select])
+    secs = [s for r in all_results.values() for s in r.get("train_seconds", {}).values()]
+    text = (Path(__file__).with_name("household_page.md").read_text()
+            .replace("{COMMIT}", commit()).replace("{EPISODES}", str(args.episodes))
+            .replace("{EVAL_EPISODES}", str(args.eval_episodes)).replace("{SEED}", str(args.seed))
+            .replace("{SELECT}", ", ".join(map(str, select)))
+            .replace("{REPORT}", ", ".join(str(k) for k in sorted(all_results) if k not in select))
+            .replace("{HEDGE}", hedge[5:]).replace("{TRAIN_SECONDS}", f"{min(secs):.0f}–{max(secs):.0f}" if secs else "?")
+            .replace("{SUMMARY}", "\n".join(summary_rows(report, hedge)))
+            .replace("{SUMMARY_SELECT}", "\n".join(summary_rows([all_results[k] for k in select], hedge)))
+            .replace("{FOLDS}", "\n".join(per_fold_rows(all_results, hedge)))
+            .replace("{GATES}", "\n".join(gate_rows(all_results, select)))
+            .replace("{CLASSES}", "\n".join(class_rows(report, hedge))))
+    doc.write_text(text)
+    print(f"wrote {doc} (hedge gate {hedge[5:]}, chosen on folds {select})")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "household_folds")
+    parser.add_argument("--folds", type=int, nargs="*", default=None, help="folds to run (default all)")
+    parser.add_argument("--num-folds", type=int, default=5)
+    parser.add_argument("--select", type=int, nargs="*", default=[0, 1], help="folds the hedge's gate is chosen on")
+    parser.add_argument("--episodes", type=int, default=50000, help="training episodes per policy")
+    parser.add_argument("--eval-episodes", type=int, default=2000)
+    parser.add_argument("--eval-seed", type=int, default=100000)
+    parser.add_argument("--seed", type=int, default=0, help="training seed (one seed per policy)")
+    parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--doc", type=Path, default=ROOT / "docs" / "household.md")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    folds = list(range(args.num_folds)) if args.folds is None else args.folds
+    if not args.report_only:
+        for k in folds:
+            evaluate_fold(args.out, k, args.num_folds, train_fold(args.out, k, args.num_folds, args), args)
+            print(f"fold {k} done", flush=True)
+    results = {int(p.stem[4:]): json.loads(p.read_text()) for p in sorted((args.out / "results").glob("fold*.json"))}
+    if sorted(results) == list(range(args.num_folds)):
+        write_page(results, args.select, args, args.doc)
+    else:
+        print(f"folds with results: {sorted(results)}; the page needs all {args.num_folds}")
+
+
+if __name__ == "__main__":
+    main()
