@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import subprocess
 import sys
 import time
@@ -52,8 +51,8 @@ def fold_name(k: int, n: int) -> str:
     return f"household@fold{k}of{n}"
 
 
-def train_config(run_dir: Path, k: int, n: int, args, blind: bool):
-    overrides = ["+experiment=household", f"env.ontology={fold_name(k, n)}", f"seed={args.seed}",
+def train_config(run_dir: Path, k: int, n: int, args, blind: bool, vocab: str | None = None):
+    overrides = [*([f"vocab={vocab}"] if vocab else []), "+experiment=household", f"env.ontology={fold_name(k, n)}", f"seed={args.seed}",
                  f"train.episodes={args.episodes}", "eval.env_sets=[]", "eval.baselines=[]", "log.plot=false",
                  "train.progress=false", f"run_dir={run_dir}", "threads=1"]
     if blind:
@@ -73,6 +72,41 @@ def train_fold(out: Path, k: int, n: int, args) -> dict:
             (run_dir / "train_seconds.txt").write_text(f"{time.perf_counter() - start:.1f}\n")
         runs[variant] = run_dir / "policy.pt"
     return runs
+
+
+def compare_vocab(out: Path, k: int, n: int, vocab: str, args) -> dict:
+    """The fold's aware policy trained with another vector source (``vocab=...``), on the same episodes; cached."""
+    path = out / "results" / f"vocab_{vocab}_fold{k}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    run_dir = out / f"vocab_{vocab}" / f"fold{k}"
+    if not (run_dir / "policy.pt").is_file():
+        train(train_config(run_dir, k, n, args, False, vocab))
+    env_cfg = train_config(out / "unused", k, n, args, False).env
+    res = slim(evaluate(str(run_dir / "policy.pt"), env_cfg, env_set="unseen_classes", episodes=args.eval_episodes,
+                        seed=args.eval_seed, batch_size=1000, path=False, progress=False))
+    path.write_text(json.dumps(res, indent=1))
+    return res
+
+
+def vocab_rows(out: Path, all_results: dict, select: list[int]) -> list[str]:
+    """Held-out success of the aware policy per fold and vector source (the bundled table and each compared one)."""
+    sources = sorted({p.stem.split("_fold")[0][6:] for p in (out / "results").glob("vocab_*_fold*.json")})
+    if not sources:
+        return []
+    rows = ["| vectors | " + " | ".join(f"fold {k}" for k in sorted(all_results)) + " | selection folds | reported folds |",
+            "|---|" + "---|" * (len(all_results) + 2)]
+    for source in ["bundled", *sources]:
+        res = {k: (r["aware"] if source == "bundled" else
+                   json.loads((out / "results" / f"vocab_{source}_fold{k}.json").read_text())
+                   if (out / "results" / f"vocab_{source}_fold{k}.json").is_file() else None)
+               for k, r in sorted(all_results.items())}
+        cells = [f"{r['success_rate']:.3f}" if r else "—" for r in res.values()]
+        sel = [r for k, r in res.items() if k in select and r]
+        rep = [r for k, r in res.items() if k not in select and r]
+        pool = lambda rs: f"{sum(r['success_rate'] * r['episodes'] for r in rs) / sum(r['episodes'] for r in rs):.3f}" if rs else "—"  # noqa: E731
+        rows.append(f"| {source} | " + " | ".join(cells) + f" | {pool(sel)} | {pool(rep)} |")
+    return ["", "**Vector sources** (the aware policy's held-out success, same episodes):", "", *rows]
 
 
 def hedged(aware_path: Path, blind_path: Path, onto: Ontology, gate: tuple[float, float]):
@@ -116,7 +150,8 @@ def pooled(results: list[dict], policy: str) -> tuple[float, float, int]:
     """Episode-weighted success, steps (over successes) and episodes of ``policy`` over folds."""
     eps = sum(r[policy]["episodes"] for r in results)
     succ = sum(r[policy]["success_rate"] * r[policy]["episodes"] for r in results)
-    steps = sum(r[policy]["steps_to_target"] * r[policy]["success_rate"] * r[policy]["episodes"] for r in results)
+    steps = sum(r[policy]["steps_to_target"] * r[policy]["success_rate"] * r[policy]["episodes"]
+                for r in results if r[policy]["success_rate"] > 0)
     return succ / eps, steps / max(succ, 1e-9), eps
 
 
@@ -131,8 +166,7 @@ def choose_gate(results: list[dict]) -> str:
 
 
 def summary_rows(results: list[dict], hedge: str) -> list[str]:
-    ref = {p: pooled(results, p) for p in (*COLUMNS[:-1], "random")}
-    ref["hedge"] = pooled(results, hedge)
+    ref = {p: pooled(results, hedge if p == "hedge" else p) for p in COLUMNS}
     blind = per_class(results, "blind")
     gap = ref["oracle"][0] - ref["oracle_blind"][0]
     rows = ["| policy | success | steps | steps ÷ oracle_prior | target earns | classes below blind − 0.05 | worst class − blind |",
@@ -142,9 +176,9 @@ def summary_rows(results: list[dict], hedge: str) -> list[str]:
         cls = per_class(results, hedge if p == "hedge" else p)
         diffs = {c: cls[c] - blind[c] for c in blind}
         worst = min(diffs, key=diffs.get)
-        earns = (s - ref["blind"][0]) / gap if gap > 0 else math.nan
+        earns = f"{(s - ref['blind'][0]) / gap:+.2f}" if gap > 0 and p in ("aware", "hedge") else "—"
         rows.append(f"| {p + (f' ({hedge[5:]})' if p == 'hedge' else '')} | {s:.3f} | {st:.2f} | {st / ref['oracle_prior'][1]:.2f} | "
-                    f"{earns:+.2f} | {sum(d < -0.05 for d in diffs.values())} of {len(diffs)} | {diffs[worst]:+.2f} ({worst}) |")
+                    f"{earns} | {sum(d < -0.05 for d in diffs.values())} of {len(diffs)} | {diffs[worst]:+.2f} ({worst}) |")
     return rows
 
 
@@ -185,23 +219,43 @@ def commit() -> str:
         return "unknown"
 
 
-def write_page(all_results: dict, select: list[int], args, doc: Path) -> None:
+BEGIN, END = "<!-- household_folds:begin -->", "<!-- household_folds:end -->"
+
+
+def generated_block(all_results: dict, select: list[int], args) -> str:
+    """The page's generated part: settings, the summary, per-fold, gate and per-class tables."""
     report = [r for k, r in sorted(all_results.items()) if k not in select]
     hedge = choose_gate([all_results[k] for k in select])
     secs = [s for r in all_results.values() for s in r.get("train_seconds", {}).values()]
-    text = (Path(__file__).with_name("household_page.md").read_text()
-            .replace("{COMMIT}", commit()).replace("{EPISODES}", str(args.episodes))
-            .replace("{EVAL_EPISODES}", str(args.eval_episodes)).replace("{SEED}", str(args.seed))
-            .replace("{SELECT}", ", ".join(map(str, select)))
-            .replace("{REPORT}", ", ".join(str(k) for k in sorted(all_results) if k not in select))
-            .replace("{HEDGE}", hedge[5:]).replace("{TRAIN_SECONDS}", f"{min(secs):.0f}–{max(secs):.0f}" if secs else "?")
-            .replace("{SUMMARY}", "\n".join(summary_rows(report, hedge)))
-            .replace("{SUMMARY_SELECT}", "\n".join(summary_rows([all_results[k] for k in select], hedge)))
-            .replace("{FOLDS}", "\n".join(per_fold_rows(all_results, hedge)))
-            .replace("{GATES}", "\n".join(gate_rows(all_results, select)))
-            .replace("{CLASSES}", "\n".join(class_rows(report, hedge))))
+    reported = ", ".join(str(k) for k in sorted(all_results) if k not in select)
+    return "\n".join([
+        BEGIN,
+        f"Written by `python scripts/household_folds.py` at commit {commit()}: {len(all_results)} folds, one training "
+        f"seed ({args.seed}) per policy, {args.episodes} training episodes each ({min(secs, default=0):.0f}–"
+        f"{max(secs, default=0):.0f} s wall per training, 1 thread, on the shared 2-core machine), {args.eval_episodes} "
+        f"evaluation episodes per fold (`unseen_classes`: the fold's held-out objects in held-out houses, ids "
+        f"1000..1099, `eval.seed={args.eval_seed}`), every policy on the same episodes. The hedge's gate "
+        f"({hedge[5:]}) was chosen on folds {', '.join(map(str, select))} (highest pooled held-out success of the "
+        f"grid) and is reported on folds {reported} only.",
+        "", f"**Reported folds ({reported}), pooled over their episodes:**", "", *summary_rows(report, hedge),
+        "", f"**Selection folds ({', '.join(map(str, select))}), for reference (the gate was chosen here):**", "",
+        *summary_rows([all_results[k] for k in select], hedge),
+        "", "**Success per fold:**", "", *per_fold_rows(all_results, hedge),
+        "", "**The gate grid** (pooled held-out success):", "", *gate_rows(all_results, select),
+        "", f"**Per held-out class, reported folds ({reported})**, success, sorted by aware − blind:", "",
+        *class_rows(report, hedge), *vocab_rows(args.out, all_results, select), END])
+
+
+def write_page(all_results: dict, select: list[int], args, doc: Path) -> None:
+    """Replaces the generated block of ``doc`` (between :data:`BEGIN` and :data:`END`; appended if absent)."""
+    block = generated_block(all_results, select, args)
+    text = doc.read_text() if doc.is_file() else "# The household world\n\n"
+    if BEGIN in text and END in text:
+        text = text[:text.index(BEGIN)] + block + text[text.index(END) + len(END):]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
     doc.write_text(text)
-    print(f"wrote {doc} (hedge gate {hedge[5:]}, chosen on folds {select})")
+    print(f"wrote {doc} (hedge gate {choose_gate([all_results[k] for k in select])[5:]}, chosen on folds {select})")
 
 
 def main() -> None:
@@ -215,6 +269,7 @@ def main() -> None:
     parser.add_argument("--eval-seed", type=int, default=100000)
     parser.add_argument("--seed", type=int, default=0, help="training seed (one seed per policy)")
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--compare-vocab", default=None, help="also train the aware policy with vocab=NAME per fold")
     parser.add_argument("--doc", type=Path, default=ROOT / "docs" / "household.md")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -222,6 +277,8 @@ def main() -> None:
     if not args.report_only:
         for k in folds:
             evaluate_fold(args.out, k, args.num_folds, train_fold(args.out, k, args.num_folds, args), args)
+            if args.compare_vocab:
+                compare_vocab(args.out, k, args.num_folds, args.compare_vocab, args)
             print(f"fold {k} done", flush=True)
     results = {int(p.stem[4:]): json.loads(p.read_text()) for p in sorted((args.out / "results").glob("fold*.json"))}
     if sorted(results) == list(range(args.num_folds)):
