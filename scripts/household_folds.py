@@ -44,7 +44,16 @@ from keys_rl.world import Ontology  # noqa: E402
 BASELINES = ("oracle", "oracle_prior", "oracle_blind", "random")
 #: the hedge's gates (low, high): weight 0 on the aware net at cosine <= low, 1 at >= high
 GATES = [(lo, lo + w) for lo in (0.2, 0.3, 0.4, 0.5, 0.6) for w in (0.1, 0.3)]
-COLUMNS = ("oracle", "oracle_prior", "aware", "hedge", "blind", "oracle_blind", "random")
+COLUMNS = ("oracle", "oracle_prior", "aware", "hedge", "mix0.5", "blind", "oracle_blind", "random")
+#: the control: both networks' logits mixed half and half for every target (the ensemble, no similarity)
+CONTROL = "mix0.5"
+
+
+class ConstantMix(HedgedPolicyNet):
+    """The control of the hedge: the same two networks with the weight 0.5 on every target."""
+
+    def gate(self, target):
+        return torch.full(target.shape, 0.5, device=target.device)
 
 
 def fold_name(k: int, n: int) -> str:
@@ -109,9 +118,9 @@ def vocab_rows(out: Path, all_results: dict, select: list[int]) -> list[str]:
     return ["", "**Vector sources** (the aware policy's held-out success, same episodes):", "", *rows]
 
 
-def hedged(aware_path: Path, blind_path: Path, onto: Ontology, gate: tuple[float, float]):
+def hedged(aware_path: Path, blind_path: Path, onto: Ontology, gate: tuple[float, float], cls=HedgedPolicyNet):
     aware, blind = policy_net(load_policy(aware_path)), policy_net(load_policy(blind_path))
-    return make_actor(HedgedPolicyNet(aware, blind, onto.target_ids("seen"), *gate))
+    return make_actor(cls(aware, blind, onto.target_ids("seen"), *gate))
 
 
 def slim(m: dict) -> dict:
@@ -123,18 +132,23 @@ def slim(m: dict) -> dict:
 def evaluate_fold(out: Path, k: int, n: int, runs: dict, args) -> dict:
     """Every policy of the fold on the same held-out episodes (``unseen_classes``); cached as JSON."""
     path = out / "results" / f"fold{k}.json"
-    if path.is_file():
-        return json.loads(path.read_text())
     onto = Ontology.load(fold_name(k, n))
     env_cfg = train_config(out / "unused", k, n, args, False).env
     kw = dict(env_set="unseen_classes", episodes=args.eval_episodes, seed=args.eval_seed, batch_size=1000,
               path=False, progress=False)
+    if path.is_file():
+        res = json.loads(path.read_text())
+        if CONTROL not in res:  # results of an earlier version of this script: add the control
+            res[CONTROL] = slim(evaluate(hedged(runs["aware"], runs["blind"], onto, (0.0, 1.0), ConstantMix), env_cfg, **kw))
+            path.write_text(json.dumps(res, indent=1))
+        return res
     res = {name: slim(evaluate(name, env_cfg, **kw)) for name in BASELINES}
     res["aware"] = slim(evaluate(str(runs["aware"]), env_cfg, **kw))
     res["blind"] = slim(evaluate(str(runs["blind"]), env_cfg, **kw))
     for gate in GATES:
         res[f"hedge{gate[0]:.1f}-{gate[1]:.1f}"] = slim(evaluate(hedged(runs["aware"], runs["blind"], onto, gate),
                                                                 env_cfg, **kw))
+    res[CONTROL] = slim(evaluate(hedged(runs["aware"], runs["blind"], onto, (0.0, 1.0), ConstantMix), env_cfg, **kw))
     table = policy_net(load_policy(runs["aware"])).class_vectors
     sim = max_similarity(table[onto.target_ids("unseen")], table[onto.target_ids("seen")])
     res["similarity"] = dict(zip(onto.unseen_targets, [round(float(s), 3) for s in sim]))
@@ -176,7 +190,7 @@ def summary_rows(results: list[dict], hedge: str) -> list[str]:
         cls = per_class(results, hedge if p == "hedge" else p)
         diffs = {c: cls[c] - blind[c] for c in blind}
         worst = min(diffs, key=diffs.get)
-        earns = f"{(s - ref['blind'][0]) / gap:+.2f}" if gap > 0 and p in ("aware", "hedge") else "—"
+        earns = f"{(s - ref['blind'][0]) / gap:+.2f}" if gap > 0 and p in ("aware", "hedge", CONTROL) else "—"
         rows.append(f"| {p + (f' ({hedge[5:]})' if p == 'hedge' else '')} | {s:.3f} | {st:.2f} | {st / ref['oracle_prior'][1]:.2f} | "
                     f"{earns} | {sum(d < -0.05 for d in diffs.values())} of {len(diffs)} | {diffs[worst]:+.2f} ({worst}) |")
     return rows
