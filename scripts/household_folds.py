@@ -216,6 +216,22 @@ def class_rows(results: list[dict], hedge: str) -> list[str]:
     return rows
 
 
+BINS = (0.0, 0.45, 0.55, 0.65, 1.01)
+
+
+def similarity_rows(results: list[dict], hedge: str) -> list[str]:
+    """Per bin of the held-out classes' max cosine to the training objects: mean per-class success gaps to blind."""
+    sim = {c: s for r in results for c, s in r["similarity"].items()}
+    cls = {p: per_class(results, hedge if p == "hedge" else p) for p in ("aware", "hedge", CONTROL, "blind")}
+    rows = ["| max cos to training objects | classes | aware − blind | hedge − blind | mix0.5 − blind |", "|---|---|---|---|---|"]
+    for lo, hi in zip(BINS[:-1], BINS[1:]):
+        group = [c for c in sim if lo <= sim[c] < hi]
+        if group:
+            gaps = [sum(cls[p][c] - cls["blind"][c] for c in group) / len(group) for p in ("aware", "hedge", CONTROL)]
+            rows.append(f"| {lo:.2f}–{min(hi, 1.0):.2f} | {len(group)} | " + " | ".join(f"{g:+.3f}" for g in gaps) + " |")
+    return rows
+
+
 def gate_rows(all_results: dict, select: list[int]) -> list[str]:
     rows = ["| gate (low–high) | selection folds " + ",".join(map(str, select)) + " | reported folds |", "|---|---|---|"]
     sel = [all_results[k] for k in select]
@@ -256,6 +272,8 @@ def generated_block(all_results: dict, select: list[int], args) -> str:
         *summary_rows([all_results[k] for k in select], hedge),
         "", "**Success per fold:**", "", *per_fold_rows(all_results, hedge),
         "", "**The gate grid** (pooled held-out success):", "", *gate_rows(all_results, select),
+        "", f"**By the word's similarity to the training objects**, reported folds ({reported}), mean over classes:", "",
+        *similarity_rows(report, hedge),
         "", f"**Per held-out class, reported folds ({reported})**, success, sorted by aware − blind:", "",
         *class_rows(report, hedge), *vocab_rows(args.out, all_results, select), END])
 
