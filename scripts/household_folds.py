@@ -42,18 +42,18 @@ from keys_rl.train import train  # noqa: E402
 from keys_rl.world import Ontology  # noqa: E402
 
 BASELINES = ("oracle", "oracle_prior", "oracle_blind", "random")
-#: the hedge's gates (low, high): weight 0 on the aware net at cosine <= low, 1 at >= high
-GATES = [(lo, lo + w) for lo in (0.2, 0.3, 0.4, 0.5, 0.6) for w in (0.1, 0.3)]
+#: the hedge's gates (low, high, top): weight 0 on the aware net at cosine <= low, ``top`` at >= high
+GATES = [*[(lo, lo + w, 1.0) for lo in (0.2, 0.3, 0.4, 0.5, 0.6) for w in (0.1, 0.3)],
+         *[(lo, lo + 0.3, 0.5) for lo in (0.3, 0.4, 0.5)]]
 COLUMNS = ("oracle", "oracle_prior", "aware", "hedge", "mix0.5", "blind", "oracle_blind", "random")
 #: the control: both networks' logits mixed half and half for every target (the ensemble, no similarity)
 CONTROL = "mix0.5"
+CONTROL_GATE = (-3.0, -2.0, 0.5)  # every cosine is above -2: the weight 0.5 on every word
 
 
-class ConstantMix(HedgedPolicyNet):
-    """The control of the hedge: the same two networks with the weight 0.5 on every target."""
-
-    def gate(self, target):
-        return torch.full(target.shape, 0.5, device=target.device)
+def gate_name(gate: tuple[float, float, float]) -> str:
+    lo, hi, top = gate
+    return f"hedge{lo:.1f}-{hi:.1f}" + ("" if top == 1.0 else f"x{top}")
 
 
 def fold_name(k: int, n: int) -> str:
@@ -118,9 +118,9 @@ def vocab_rows(out: Path, all_results: dict, select: list[int]) -> list[str]:
     return ["", "**Vector sources** (the aware policy's held-out success, same episodes):", "", *rows]
 
 
-def hedged(aware_path: Path, blind_path: Path, onto: Ontology, gate: tuple[float, float], cls=HedgedPolicyNet):
+def hedged(aware_path: Path, blind_path: Path, onto: Ontology, gate: tuple[float, float, float]):
     aware, blind = policy_net(load_policy(aware_path)), policy_net(load_policy(blind_path))
-    return make_actor(cls(aware, blind, onto.target_ids("seen"), *gate))
+    return make_actor(HedgedPolicyNet(aware, blind, onto.target_ids("seen"), *gate))
 
 
 def slim(m: dict) -> dict:
@@ -136,19 +136,17 @@ def evaluate_fold(out: Path, k: int, n: int, runs: dict, args) -> dict:
     env_cfg = train_config(out / "unused", k, n, args, False).env
     kw = dict(env_set="unseen_classes", episodes=args.eval_episodes, seed=args.eval_seed, batch_size=1000,
               path=False, progress=False)
-    if path.is_file():
-        res = json.loads(path.read_text())
-        if CONTROL not in res:  # results of an earlier version of this script: add the control
-            res[CONTROL] = slim(evaluate(hedged(runs["aware"], runs["blind"], onto, (0.0, 1.0), ConstantMix), env_cfg, **kw))
+    res = json.loads(path.read_text()) if path.is_file() else {}
+    wanted = {**{name: name for name in BASELINES}, "aware": str(runs["aware"]), "blind": str(runs["blind"]),
+              **{gate_name(g): g for g in GATES}, CONTROL: CONTROL_GATE}
+    missing = [name for name in wanted if name not in res]  # rows an earlier version of this script did not have
+    for name in missing:
+        policy = wanted[name] if isinstance(wanted[name], str) else hedged(runs["aware"], runs["blind"], onto, wanted[name])
+        res[name] = slim(evaluate(policy, env_cfg, **kw))
+    if "similarity" in res:
+        if missing:
             path.write_text(json.dumps(res, indent=1))
         return res
-    res = {name: slim(evaluate(name, env_cfg, **kw)) for name in BASELINES}
-    res["aware"] = slim(evaluate(str(runs["aware"]), env_cfg, **kw))
-    res["blind"] = slim(evaluate(str(runs["blind"]), env_cfg, **kw))
-    for gate in GATES:
-        res[f"hedge{gate[0]:.1f}-{gate[1]:.1f}"] = slim(evaluate(hedged(runs["aware"], runs["blind"], onto, gate),
-                                                                env_cfg, **kw))
-    res[CONTROL] = slim(evaluate(hedged(runs["aware"], runs["blind"], onto, (0.0, 1.0), ConstantMix), env_cfg, **kw))
     table = policy_net(load_policy(runs["aware"])).class_vectors
     sim = max_similarity(table[onto.target_ids("unseen")], table[onto.target_ids("seen")])
     res["similarity"] = dict(zip(onto.unseen_targets, [round(float(s), 3) for s in sim]))
@@ -175,7 +173,7 @@ def per_class(results: list[dict], policy: str) -> dict:
 
 def choose_gate(results: list[dict]) -> str:
     """The hedge row with the highest pooled held-out success on ``results`` (the selection folds)."""
-    names = [f"hedge{lo:.1f}-{hi:.1f}" for lo, hi in GATES]
+    names = [gate_name(g) for g in GATES]
     return max(names, key=lambda name: pooled(results, name)[0])
 
 
@@ -233,12 +231,14 @@ def similarity_rows(results: list[dict], hedge: str) -> list[str]:
 
 
 def gate_rows(all_results: dict, select: list[int]) -> list[str]:
-    rows = ["| gate (low–high) | selection folds " + ",".join(map(str, select)) + " | reported folds |", "|---|---|---|"]
+    rows = ["| gate: low–high, weight at high | selection folds " + ",".join(map(str, select)) + " | reported folds |",
+            "|---|---|---|"]
     sel = [all_results[k] for k in select]
     rep = [r for k, r in all_results.items() if k not in select]
-    for lo, hi in GATES:
-        name = f"hedge{lo:.1f}-{hi:.1f}"
-        rows.append(f"| {lo:.1f}–{hi:.1f} | {pooled(sel, name)[0]:.3f} | {pooled(rep, name)[0]:.3f} |")
+    for gate in GATES:
+        name = gate_name(gate)
+        lo, hi, top = gate
+        rows.append(f"| {lo:.1f}–{hi:.1f}, {top} | {pooled(sel, name)[0]:.3f} | {pooled(rep, name)[0]:.3f} |")
     return rows
 
 

@@ -49,6 +49,9 @@ def test_logits_are_the_aware_the_blind_or_their_mixture():
     half = HedgedPolicyNet(aware, blind, seen, low=-1.0, high=3.0)  # gate (1 + 1) / 4 = 0.5 on training targets
     assert torch.allclose(half(*x), 0.5 * aware(*x) + 0.5 * blind(*x), atol=1e-5)
     assert not torch.allclose(aware(*x), blind(*x))
+    ensemble = HedgedPolicyNet(aware, blind, seen, low=-3.0, high=-2.0, top=0.25)  # the same weight for every word
+    assert bool((ensemble.gate(onto.target_ids("unseen")) == 0.25).all())
+    assert torch.allclose(ensemble(*x), 0.25 * aware(*x) + 0.75 * blind(*x), atol=1e-5)
 
 
 def test_hedged_actor_plays_an_episode():
@@ -65,5 +68,7 @@ def test_bad_thresholds_and_tables_are_refused():
     table = class_vectors(list(onto.classes))
     with pytest.raises(ConfigError, match="low < high"):
         HedgedPolicyNet(GCNPolicyNet(table), GCNPolicyNet(table), onto.target_ids("seen"), low=0.7, high=0.3)
+    with pytest.raises(ConfigError, match=r"\[0, 1\]"):
+        HedgedPolicyNet(GCNPolicyNet(table), GCNPolicyNet(table), onto.target_ids("seen"), low=0.3, high=0.7, top=1.5)
     with pytest.raises(ConfigError, match="class table"):
         HedgedPolicyNet(GCNPolicyNet(table), GCNPolicyNet(table[:5]), onto.target_ids("seen"), low=0.3, high=0.7)

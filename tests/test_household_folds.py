@@ -19,8 +19,8 @@ def summary(success: dict, steps: float = 2.0, episodes: int = 10) -> dict:
 def fold(best_gate: str, classes=("a", "b")) -> dict:
     res = {p: summary({c: 0.5 for c in classes}) for p in (*hf.BASELINES, "aware", "blind", hf.CONTROL)}
     res["oracle"] = summary({c: 1.0 for c in classes})
-    for lo, hi in hf.GATES:
-        name = f"hedge{lo:.1f}-{hi:.1f}"
+    for gate in hf.GATES:
+        name = hf.gate_name(gate)
         res[name] = summary({c: 0.9 if name == best_gate else 0.6 for c in classes})
     res["similarity"] = {c: 0.5 for c in classes}
     return res

@@ -9,13 +9,15 @@ furniture-rich poses that are good for anything. :class:`HedgedPolicyNet` mixes 
 .. math::
 
     s = \max_{t \in \mathcal{T}} \cos(\mathbf{y}_{\mathrm{target}}, \mathbf{y}_t), \qquad
-    g = \mathrm{clamp}\!\left(\frac{s - s_0}{s_1 - s_0}, 0, 1\right), \qquad
+    g = g_{\max}\,\mathrm{clamp}\!\left(\frac{s - s_0}{s_1 - s_0}, 0, 1\right), \qquad
     \ell_i = g\,\ell^{\mathrm{aware}}_i + (1 - g)\,\ell^{\mathrm{blind}}_i
 
 with :math:`\mathcal{T}` the aware network's training targets (their vectors are stored, so the
-gate does not depend on class ids) and :math:`s_0 < s_1` the two thresholds. A training target has
-:math:`s = 1` and, with :math:`s_1 \le 1`, the aware network's logits exactly; a word with
-:math:`s \le s_0` gets the blind network's. Mixing logits is a product of the two distributions
+gate does not depend on class ids), :math:`s_0 < s_1` the two thresholds and :math:`g_{\max}` the
+weight of a familiar word (default 1). A training target has :math:`s = 1` and, with
+:math:`s_1 \le 1` and :math:`g_{\max} = 1`, the aware network's logits exactly; a word with
+:math:`s \le s_0` gets the blind network's. With thresholds below -1 every word gets
+:math:`g_{\max}`: a fixed ensemble of the two networks, the control that tells what the similarity adds. Mixing logits is a product of the two distributions
 (the geometric mixture), so the env's mask applies as to either network. Both networks are
 trained as they are (nothing here changes the paper's network or its weights); the thresholds are
 chosen on held-out folds that are not reported (``scripts/household_folds.py``).
@@ -64,21 +66,25 @@ class HedgedPolicyNet(nn.Module):
         blind: a network over the same class ids, trained target-blind.
         train_targets: ``[T]`` class ids (in ``aware``'s class table) of the targets it trained on.
         low, high: the similarity thresholds :math:`s_0 < s_1` of the gate (module docstring).
+        top: the aware network's weight :math:`g_{\max}` in ``[0, 1]`` for a word at or above ``high``.
 
     Both networks take the same positional inputs (node classes, edges, edge mask, target, ...);
     the forward passes them on and mixes the two ``[*, N]`` logits.
     """
 
-    def __init__(self, aware: nn.Module, blind: nn.Module, train_targets: Tensor, low: float, high: float):
+    def __init__(self, aware: nn.Module, blind: nn.Module, train_targets: Tensor, low: float, high: float,
+                 top: float = 1.0):
         super().__init__()
         if not (isinstance(low, (int, float)) and isinstance(high, (int, float)) and low < high):
             raise ConfigError("hedge thresholds", (low, high), "two numbers low < high (cosine similarities)",
                               "e.g. low=0.3 high=0.8")
+        if not (isinstance(top, (int, float)) and 0.0 <= top <= 1.0):
+            raise ConfigError("hedge top", top, "a weight in [0, 1]", "e.g. top=1.0 (the aware network on familiar words)")
         if aware.class_vectors.shape != blind.class_vectors.shape:
             raise ConfigError("hedge blind network", tuple(blind.class_vectors.shape),
                               f"the aware network's class table shape {tuple(aware.class_vectors.shape)}",
                               "train both networks on the same ontology and vocabulary")
-        self.aware, self.blind, self.low, self.high = aware, blind, float(low), float(high)
+        self.aware, self.blind, self.low, self.high, self.top = aware, blind, float(low), float(high), float(top)
         self.register_buffer("reference", aware.class_vectors[train_targets].detach().clone())
 
     @property
@@ -88,7 +94,7 @@ class HedgedPolicyNet(nn.Module):
     def gate(self, target: Tensor) -> Tensor:
         """``[*]`` the aware network's weight :math:`g` for target class ids ``[*]``."""
         s = max_similarity(self.class_vectors[target.reshape(-1)], self.reference)
-        return ((s - self.low) / (self.high - self.low)).clamp(0.0, 1.0).reshape(target.shape)
+        return (self.top * ((s - self.low) / (self.high - self.low)).clamp(0.0, 1.0)).reshape(target.shape)
 
     def forward(self, node_class: Tensor, edge_index: Tensor, edge_mask: Tensor, target: Tensor, *rest) -> Tensor:
         g = self.gate(target)[..., None]
@@ -98,4 +104,4 @@ class HedgedPolicyNet(nn.Module):
         return g * aware + (1 - g) * self.blind(node_class, edge_index, edge_mask, target, *rest)
 
     def extra_repr(self) -> str:
-        return f"targets={len(self.reference)}, low={self.low}, high={self.high}"
+        return f"targets={len(self.reference)}, low={self.low}, high={self.high}, top={self.top}"
