@@ -92,6 +92,7 @@ def compare_vocab(out: Path, k: int, n: int, vocab: str, args) -> dict:
     if not (run_dir / "policy.pt").is_file():
         train(train_config(run_dir, k, n, args, False, vocab))
     env_cfg = train_config(out / "unused", k, n, args, False).env
+    torch.manual_seed(args.eval_seed)
     res = slim(evaluate(str(run_dir / "policy.pt"), env_cfg, env_set="unseen_classes", episodes=args.eval_episodes,
                         seed=args.eval_seed, batch_size=1000, path=False, progress=False))
     path.write_text(json.dumps(res, indent=1))
@@ -142,6 +143,7 @@ def evaluate_fold(out: Path, k: int, n: int, runs: dict, args) -> dict:
     missing = [name for name in wanted if name not in res]  # rows an earlier version of this script did not have
     for name in missing:
         policy = wanted[name] if isinstance(wanted[name], str) else hedged(runs["aware"], runs["blind"], onto, wanted[name])
+        torch.manual_seed(args.eval_seed)  # a learned policy samples its goals from torch's global generator
         res[name] = slim(evaluate(policy, env_cfg, **kw))
     if "similarity" in res:
         if missing:
