@@ -10,7 +10,7 @@
 # How the associations were judged. Written for this project from ordinary household sense, no
 # dataset or list copied: for each object, the places where a person tidying or searching a
 # typical home would expect to find it on an ordinary day (where it is kept, and where it is
-# left after use), limited to two to five pieces of furniture. Things used in one room stay with
+# left after use), limited to one to five pieces of furniture. Things used in one room stay with
 # that room's furniture (toothpaste: sink, cabinet, shower); things carried around get the
 # surfaces they are dropped on (keys: console table, coat rack, bedside, coffee table, desk).
 # Doubtful pairs were left out rather than put in: a missing pair only makes an object harder to
