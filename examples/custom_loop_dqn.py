@@ -92,8 +92,7 @@ def main(argv=None) -> dict:
     collector.shutdown()
     seconds = time.perf_counter() - start
 
-    # keys_rl's evaluation protocol: the greedy Q-policy and a random one on the same seeded episodes
-    # keys_rl's evaluation protocol: the learned and a random policy on the same seeded episodes of each set
+    # keys_rl's evaluation protocol: the greedy Q-policy and a random one on the same seeded episodes of each set
     world_kw = {"world": TINY_WORLD if args.tiny else None, "episodes": args.eval_episodes, "seed": args.eval_seed}
     learned, random = {}, {}
     for env_set in args.eval_sets.split(","):
