@@ -178,7 +178,7 @@ ontologies:
       plant: plant  # own word
       curtain: null  # table
       chair: chair  # table
-      car: null  # no word vector
+      car: car  # own word
       water: water  # own word
       painting: null  # table
       sofa: sofa  # table
@@ -202,7 +202,7 @@ ontologies:
       box: box  # own word
       column: null  # table
       signboard: null  # no word vector
-      chest: null  # no word vector
+      chest: chest  # own word
       counter: benchtop  # table
       sand: null  # no word vector
       sink: sink  # own word
@@ -272,7 +272,7 @@ ontologies:
       barrel: null  # no word vector
       basket: basket  # own word
       waterfall: null  # no word vector
-      tent: null  # no word vector
+      tent: tent  # own word
       bag: bag  # own word
       minibike: null  # no word vector
       cradle: null  # no word vector

@@ -80,7 +80,7 @@ ontologies:
       sky: null  # no word vector
       person: null  # table
       rider: null  # no word vector
-      car: null  # no word vector
+      car: car  # own word
       truck: null  # no word vector
       bus: null  # no word vector
       caravan: null  # no word vector
