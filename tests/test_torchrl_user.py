@@ -130,11 +130,12 @@ def test_the_map_bank_travels_with_a_dumped_buffer(tiny_world, tmp_path):
         assert torch.equal(sample[key], ref[key]), key
 
 
-def test_map_bank_passes_full_observations_through(env):
+def test_map_bank_gives_a_full_observation_of_its_env_its_own_maps(env, tiny_world):
     td = env.reset()
-    bank = MapBank(SemanticMapEnv(batch_size=1, world={"num_poses": 40, "landmarks_min": 5, "landmarks_max": 15},
-                                  compact=True).map_bank)
-    assert torch.equal(bank(td.clone())[K.NODE_CLASS], td[K.NODE_CLASS])
+    bank = MapBank(SemanticMapEnv(batch_size=1, world=tiny_world, seed=3, compact=True).map_bank)  # env 0's map
+    out = bank(td.clone())
+    assert all(torch.equal(out[k], td[k]) for k in (K.NODE_CLASS, K.EDGE_INDEX, K.EDGE_MASK))
+    assert torch.equal(bank(td.exclude(K.MAP_ID))[K.NODE_CLASS], td[K.NODE_CLASS])  # no id: nothing filled
 
 
 def test_evaluate_policy_gives_the_cli_metrics_for_the_same_seed(tmp_path):

@@ -227,8 +227,8 @@ class MapBank(TensorDictModuleBase):
     Put it before a policy that reads maps (``TensorDictSequential(MapBank(env.map_bank), actor,
     selected_out_keys=["action", "action_log_prob"])`` keeps the maps out of the collected frames) or apply
     it to a replay-buffer sample; the result equals the env's non-compact observations. A tensordict without
-    ``map_id``, or with its map entries (a full observation), passes unchanged, so one policy serves compact and
-    full envs.
+    ``map_id`` passes unchanged; a full observation of the env the bank came from (which holds ``map_id`` too)
+    gets its own maps back, so one policy serves that env compact and full.
     The bank's tensors are buffers (``.to(device)`` moves them). A dumped replay buffer of compact frames
     needs its bank back: ``rb.dumps(path); MapBank(env.map_bank).dump(path)``, then ``rb.loads(path);
     bank = MapBank.load(path)``.
@@ -255,8 +255,8 @@ class MapBank(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         map_id = tensordict.get(self.in_keys[0], None)
-        if map_id is None or tensordict.get(self.out_keys[0], None) is not None:  # a full observation: its maps are
-            return tensordict  # there (it holds a map_id too, which says only which rows share a map)
+        if map_id is None:  # no map id: nothing to fill
+            return tensordict
         for i, out_key in enumerate(self.out_keys):
             tensordict.set(out_key, getattr(self, f"bank_{i}")[map_id])
         return tensordict
