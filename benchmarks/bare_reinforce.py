@@ -30,7 +30,7 @@ from keys_rl.compute.process import keep_freed_memory
 def config_settings(cfg) -> dict:
     """The keyword arguments of :func:`bare_train` that a composed ``conf/config.yaml`` sets (one place: the config)."""
     tc = cfg.train
-    return {"batch_size": int(tc.batch_size), "lr": float(tc.lr), "gamma": float(cfg.loss.gamma),
+    return {"batch_size": int(tc.batch_size), "lr": float(tc.lr), "gamma": float(cfg.train.gamma),
             "env_id": int(cfg.env.id), "seed": int(cfg.seed), "budget": int(cfg.env.budget),
             "lr_min": float(tc.lr_min) if tc.lr_schedule == "cosine" else None}
 

@@ -8,7 +8,6 @@ defaults:
   - env: paper
   - vocab: bundled
   - model: gcn
-  - loss: reinforce
   - algo: reinforce         # reinforce (the paper's) | ppo | a2c (conf/algo, keys_rl/algos)
   - compute: fastest        # reference | fast | fastest, and threads, device (conf/compute, keys_rl/compute)
   - _self_
@@ -25,6 +24,8 @@ agent_env_ids: null     # agents > 1: one env id per agent (null: env.id for eve
 
 train:
   episodes: 50000       # the paper's budget per agent, rounded up to whole batches
+  gamma: 0.5            # discount of the return, every algorithm's; < 1 rewards finding the target in fewer goals
+                        # (0.9: ~0.2 more steps)
   batch_size: 64        # episodes per update (parallel rows of the training env, one wave of full episodes)
   lr: 3.0e-3            # Adam (the paper: 1e-4 with one episode per update, see experiment/paper_faithful)
   lr_schedule: cosine   # constant | cosine (anneals from train.lr to train.lr_min over the run)

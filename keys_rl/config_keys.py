@@ -14,7 +14,7 @@ Example:
 
 from __future__ import annotations
 
-__all__ = ["IMPLIED", "LEGACY_MODES", "MOVED", "PROXY_LATER", "REMOVED", "VOLATILE", "config_diff", "flatten"]
+__all__ = ["IMPLIED", "LEGACY_MODES", "LOSS_MOVED", "MOVED", "PROXY_LATER", "REMOVED", "VOLATILE", "config_diff", "flatten"]
 
 #: config fields that do not change a run's results (ignored when deciding to skip or resume it); ``threads``,
 #: ``device`` and ``malloc_reuse`` are where configs recorded before the ``compute`` group held them
@@ -36,13 +36,18 @@ REMOVED = {"model.history_gate": False, "loss.baseline_decay": 0.9, "proxy.lr_fi
 #: default location (:func:`keys_rl.pretrain.default_checkpoint`) hashes them only away from it, so it stays put
 PROXY_LATER = {"queries_per_map": None, "merge_blank_poses": False, "weight_decay": 0.0, "ema": None}
 
+#: REINFORCE's settings of configs recorded before they moved out of the ``loss`` group, and where they are now
+#: (a recorded ``algo=ppo|a2c`` config's ``loss`` entries were not read: they are dropped)
+LOSS_MOVED = {"loss.gamma": "train.gamma", "loss.baseline": "algo.baseline", "loss.entropy_coeff": "algo.entropy_coeff"}
+
 #: keys of earlier versions that the ``compute`` group replaced, and what to write instead (the command line says so)
 MOVED = {"threads": "compute.threads", "device": "compute.device",
          "deterministic_algorithms": "compute.deterministic_algorithms",
          "malloc_reuse": "always on (no key: it changes no number)",
          "model.dedup_nodes": "part of compute=fastest (the default; compute=fast without it)",
          "loss.normalisers": "part of the compute mode (visits: compute=fastest, the default; masks: compute=fast)",
-         "train.reuse_logits": "part of the compute mode (false: compute=reference; true: fast, fastest)"}
+         "train.reuse_logits": "part of the compute mode (false: compute=reference; true: fast, fastest)",
+         **LOSS_MOVED}
 
 #: the ``compute`` mode of a config recorded before the group existed, by its ``(model.dedup_nodes,
 #: loss.normalisers, train.reuse_logits)``; any other combination matches no mode of today
@@ -61,6 +66,12 @@ def _upgraded(flat: dict) -> dict:
     """A flat config in today's keys: removed options at today's value dropped, a config recorded before the
     ``compute`` group given its mode (others as they are)."""
     flat = {k: v for k, v in flat.items() if k not in REMOVED or v != REMOVED[k]}
+    if "loss.name" in flat:  # REINFORCE's settings where they are now (an actor-critic config's were unused)
+        reinforce = flat.pop("loss.name") == "reinforce" and flat.get("algo.name", "reinforce") == "reinforce"
+        for old, new in LOSS_MOVED.items():
+            value = flat.pop(old, None)
+            if reinforce and value is not None:
+                flat[new] = value
     if "compute.name" in flat:
         return flat
     old = tuple(flat.pop(k, IMPLIED[k]) for k in ("model.dedup_nodes", "loss.normalisers", "train.reuse_logits"))
@@ -79,10 +90,12 @@ def config_diff(old: dict, new: dict) -> list[str]:
     Example:
         >>> config_diff({"seed": 0, "threads": 1, "train": {"lr": 0.1}}, {"seed": 0, "threads": 2, "train": {"lr": 0.2}})
         ['train.lr']
-        >>> config_diff({"loss": {"gamma": 0.5}}, {"loss": {"gamma": 0.5}, "compute": {"name": "fast"}})
+        >>> config_diff({"train": {"gamma": 0.5}}, {"train": {"gamma": 0.5}, "compute": {"name": "fast"}})
         []
-        >>> config_diff({"loss": {"gamma": 0.5}}, {"loss": {"gamma": 0.5}, "compute": {"name": "fastest"}})
+        >>> config_diff({"train": {"gamma": 0.5}}, {"train": {"gamma": 0.5}, "compute": {"name": "fastest"}})
         ['compute.name']
+        >>> config_diff({"loss": {"name": "reinforce", "gamma": 0.5}}, {"train": {"gamma": 0.5}})  # moved, same value
+        []
         >>> config_diff({"model": {"history_gate": False}}, {"model": {}})  # a removed option at today's value
         []
         >>> config_diff({"model": {"history_gate": True}}, {"model": {}})  # ... and at another one

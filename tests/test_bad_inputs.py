@@ -145,7 +145,7 @@ def test_a_huge_map_name_is_shortened_in_the_table_and_plot(tmp_path, capsys):
     ("seed", "abc", ["seed='abc'", "2**63 - 1"]), ("seed", -1, ["seed=-1"]), ("seed", 10**23, ["seed=1"]),
     ("compute.device", "tpu9", ["compute.device='tpu9'", "cpu, cuda"]), ("train.lr", "fast", ["train.lr='fast'", "positive"]),
     ("train.lr", float("nan"), ["train.lr=nan"]), ("train.snapshot_every", -5, ["train.snapshot_every=-5", ">= 0"]),
-    ("compute.threads", 0, ["compute.threads=0"]), ("loss.gamma", "abc", ["loss.gamma='abc'", "[0, 1]"]), ("loss.gamma", 1.5, ["1.5"]),
+    ("compute.threads", 0, ["compute.threads=0"]), ("train.gamma", "abc", ["train.gamma='abc'", "[0, 1]"]), ("train.gamma", 1.5, ["1.5"]),
     ("algo.epochs", 0, ["algo.epochs=0"]), ("algo.lmbda", -0.1, ["algo.lmbda=-0.1"]), ("eval.episodes", 2.5, ["eval.episodes=2.5"]), ("resume", "yes", ["resume='yes'"]),
 ])
 def test_config_values_are_checked_naming_the_key(key, value, words):

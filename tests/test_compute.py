@@ -58,7 +58,7 @@ def _mode_outputs(mode: str, cfg, env, state: dict, td):
     first = td[:, 0]
     mask = first[K.ACTION_MASK]
     logits = (EpisodeParamsCache(actor) if compute.reuse_logits else actor)(first.clone())[K.LOGITS]
-    loss = build_loss(cfg.loss, actor, compute)(td)
+    loss = build_loss(cfg, actor, compute)(td)
     total = sum(v for k, v in loss.items() if k.startswith("loss_"))
     grads = torch.autograd.grad(total, [p for p in actor.parameters() if p.requires_grad])
     return logits[mask], total.detach(), grads

@@ -105,7 +105,7 @@ def test_the_training_loss_has_the_plain_gradients():
     grads = []
     for dedup in (False, True):  # the real loss on the real rollout (one network pass per episode)
         net.dedup_nodes = dedup
-        out = build_loss(cfg.loss, actor, Compute("fast"))(td)
+        out = build_loss(cfg, actor, Compute("fast"))(td)
         total = sum(v for k, v in out.items() if k.startswith("loss_"))  # the default's: the objective only
         grads.append((total.detach(), torch.autograd.grad(total, list(net.parameters()))))
     torch.testing.assert_close(grads[0][0], grads[1][0], atol=1e-6, rtol=1e-6)

@@ -34,7 +34,7 @@ def test_batch_mean_baseline_is_leave_one_out_per_step():
 
 def test_the_removed_running_mean_baseline_is_refused_by_name():
     actor = make_actor(GCNPolicyNet(torch.zeros(3, 2)))
-    with pytest.raises(ConfigError, match="loss.baseline='running_mean'.*none, batch_mean.*removed in issue #31"):
+    with pytest.raises(ConfigError, match="algo.baseline='running_mean'.*none, batch_mean.*removed in issue #31"):
         ReinforceLoss(actor, baseline="running_mean")
 
 
@@ -117,8 +117,8 @@ def test_outputs_and_config_errors(tiny_world, vectors):
     assert "loss_entropy" not in out.keys() and out["loss_objective"].shape == ()
     out = ReinforceLoss(actor, entropy_coeff=0.01)(ro)
     assert out["loss_entropy"].item() < 0 and out["entropy"].item() > 0
-    for kw, field in (({"baseline": "mean"}, "loss.baseline"), ({"gamma": 1.5}, "loss.gamma"),
-                      ({"entropy_coeff": -1}, "loss.entropy_coeff")):
+    for kw, field in (({"baseline": "mean"}, "algo.baseline"), ({"gamma": 1.5}, "train.gamma"),
+                      ({"entropy_coeff": -1}, "algo.entropy_coeff")):
         with pytest.raises(ConfigError, match=field):
             ReinforceLoss(actor, **kw)
     with pytest.raises(ValueError, match=r"\[B, T\]"):

@@ -131,9 +131,9 @@ def test_pretrained_preset_fine_tunes_with_entropy_bonus_scratch_does_not():
         grid = compose("config", overrides=["+experiment=paper", "variant=pretrained"])
         standalone = compose("pretrain")
         fast, paper = (compose("pretrain", overrides=[f"proxy={name}"]) for name in ("fast_transfer", "paper"))
-    assert scratch.loss.entropy_coeff == 0.0 and "proxy" not in scratch and not scratch.pretrained
+    assert scratch.algo.entropy_coeff == 0.0 and "proxy" not in scratch and not scratch.pretrained
     for cfg in (pre, grid):  # the paper's protocol, so the published figures reproduce (docs/pretraining.md)
-        assert cfg.pretrained == "auto" and cfg.loss.entropy_coeff == 0.01 and cfg.proxy == paper.proxy
+        assert cfg.pretrained == "auto" and cfg.algo.entropy_coeff == 0.01 and cfg.proxy == paper.proxy
     # python -m keys_rl.pretrain writes the same default checkpoint the preset reads: same proxy settings
     assert standalone.proxy == pre.proxy
     # the fast recipe is the paper's task with several query classes per map; proxy=paper is the paper's protocol

@@ -35,11 +35,14 @@ def weights(run_dir):
 
 def _as_written_before_issue_31(snap):
     """The snapshot as the code before issue #31 wrote it: the removed running-mean baseline's buffers in the loss
-    state, and the removed options at their defaults in the config (``loss.baseline_decay``, ``model.history_gate``)."""
+    state, REINFORCE's settings in the ``loss`` group, and the removed options at their defaults in the config
+    (``loss.baseline_decay``, ``model.history_gate``)."""
     s = torch.load(snap, weights_only=True)
     s["loss"] = {**s["loss"], "running_return": torch.zeros(10), "running_weight": torch.zeros(10)}
     config = json.loads(s["config"])
-    config["loss"]["baseline_decay"], config["model"]["history_gate"] = 0.9, False
+    config["loss"] = {"name": "reinforce", "gamma": config["train"].pop("gamma"), "baseline": config["algo"].pop("baseline"),
+                      "entropy_coeff": config["algo"].pop("entropy_coeff"), "baseline_decay": 0.9}
+    config["model"]["history_gate"] = False
     s["config"] = json.dumps(config)
     torch.save(s, snap)
 

@@ -140,13 +140,13 @@ def test_same_seed_same_numbers(tmp_path):
 
 def test_presets_and_config_errors(tmp_path):
     cfg = compose_cfg("+experiment=paper_faithful")
-    assert (cfg.train.lr, cfg.train.batch_size, cfg.loss.baseline) == (1e-4, 1, "none")
+    assert (cfg.train.lr, cfg.train.batch_size, cfg.algo.baseline) == (1e-4, 1, "none")
     default = compose_cfg()
     assert default.train.episodes == 50000 and default.env.id == 0 and default.vocab.source == "bundled"
     with pytest.raises(ConfigError, match="train.batch_size"):
         train_module().train(tiny_cfg(tmp_path, "train.batch_size=0"))
-    with pytest.raises(ConfigError, match="loss.baseline"):
-        train_module().train(tiny_cfg(tmp_path, "loss.baseline=median"))
+    with pytest.raises(ConfigError, match="algo.baseline"):
+        train_module().train(tiny_cfg(tmp_path, "algo.baseline=median"))
 
 
 def test_cli_user_error_exits_2_with_one_paragraph(tmp_path):
@@ -160,7 +160,7 @@ def test_cli_user_error_exits_2_with_one_paragraph(tmp_path):
 def test_a_typo_in_an_override_key_names_the_close_key_and_exits_2(capsys):
     from keys_rl.cli import check_overrides
 
-    for argv, want in ((["train.episods=10"], "train.episodes"), (["seed=1", "loss.gama=0.9"], "loss.gamma"),
+    for argv, want in ((["train.episods=10"], "train.episodes"), (["seed=1", "train.gama=0.9"], "train.gamma"),
                        (["-m", "+experiment=paper_small", "seed=0,1", "env.world.num_pose=5"], "env.world.num_poses")):
         with pytest.raises(SystemExit) as exc:
             check_overrides("config", argv)

@@ -2,14 +2,14 @@
 # TorchRL's stock loss + GAE, trained on a torchrl Collector over SemanticMapEnv (keys_rl/algos),
 # with the same actor, evaluation and checkpoint as REINFORCE, and a critic on the GCN embedding (keys_rl/nn/critic.py).
 # The env runs train.batch_size rows; the run stops after train.episodes finished episodes or max_seconds.
-# train.lr / lr_schedule and the `loss` group are REINFORCE's and not read here (train.snapshot_every is: resume.pt).
+# train.lr / lr_schedule are REINFORCE's and not read here (train.snapshot_every and train.gamma are).
 name: ???               # set by each algorithm's file
 frames_per_batch: ???   # frames per collection (train.batch_size rows x steps; episodes run on across batches)
 epochs: ???             # passes over each collected batch
 minibatch_size: ???     # frames per gradient step
 lr: ???                 # Adam, constant
 max_grad_norm: 1.0      # clip the gradient norm of each step (null: no clipping)
-gamma: ${loss.gamma}    # the discount: REINFORCE's (conf/loss/reinforce.yaml), so all algorithms optimise one objective
+gamma: ${train.gamma}   # the discount: every algorithm's (conf/config.yaml), so all optimise one objective
 lmbda: 0.95             # GAE's lambda
 entropy_coeff: 0.01
 critic_coeff: 1.0

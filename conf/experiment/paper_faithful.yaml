@@ -6,5 +6,5 @@ train:
   batch_size: 1
   lr: 1.0e-4
   lr_schedule: constant
-loss:
+algo:
   baseline: none

@@ -14,5 +14,5 @@ pretrain_seed: 0
 # 50k episodes, env 0, with it and proxy=paper (3000 steps) vs without (1500 steps): 0.963 / 1.95 vs
 # 0.951 / 2.03 on seeds 0-4 (the seeds it was chosen on), 0.954 / 1.99 vs 0.951 / 1.98 on
 # seeds 5-9 (README "Pre-training with the proxy task").
-loss:
+algo:
   entropy_coeff: 0.01

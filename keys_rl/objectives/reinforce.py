@@ -166,12 +166,12 @@ class ReinforceLoss(LossModule):
         if baseline not in ADVANTAGE_BASELINES:
             removed = " (running_mean was removed in issue #31, never measured to pay)" \
                 if baseline == "running_mean" else ""
-            raise ConfigError("loss.baseline", baseline, f"one of {', '.join(ADVANTAGE_BASELINES)}{removed}",
-                              "e.g. loss.baseline=batch_mean")
+            raise ConfigError("algo.baseline", baseline, f"one of {', '.join(ADVANTAGE_BASELINES)}{removed}",
+                              "e.g. algo.baseline=batch_mean")
         if not 0.0 <= float(gamma) <= 1.0:
-            raise ConfigError("loss.gamma", gamma, "a discount in [0, 1]", "e.g. loss.gamma=0.9")
+            raise ConfigError("train.gamma", gamma, "a discount in [0, 1]", "e.g. train.gamma=0.9")
         if float(entropy_coeff) < 0.0:
-            raise ConfigError("loss.entropy_coeff", entropy_coeff, "a non-negative weight", "loss.entropy_coeff=0 disables it")
+            raise ConfigError("algo.entropy_coeff", entropy_coeff, "a non-negative weight", "algo.entropy_coeff=0 disables it")
         check_int(groups, "agents", expected="a positive number of agents")
         if normalisers not in NORMALISERS:
             raise ConfigError("normalisers", normalisers, f"one of {', '.join(NORMALISERS)}",

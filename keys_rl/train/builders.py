@@ -29,22 +29,24 @@ def check_history_config(cfg) -> None:
                           "agents=1")
 
 
-def build_loss(loss_cfg, actor, compute: Compute, *, groups: int = 1) -> ReinforceLoss:
-    """The loss of a ``loss`` config node (``conf/loss/reinforce.yaml``) in ``compute``'s form; ``groups``: agents in a
-    stack.
+def build_loss(cfg, actor, compute: Compute, *, groups: int = 1) -> ReinforceLoss:
+    """REINFORCE's loss for a training config (``algo=reinforce``, ``conf/algo/reinforce.yaml``, with ``train.gamma``)
+    in ``compute``'s form; ``groups``: agents in a stack.
 
     ``compute=reference`` recomputes every step's log-probability from the actor (the paper's sum as written);
     the fast modes compute the logits once per episode (exact for logits that depend on the map and the target
     only: not for a network that reads the history features) with ``compute.normalisers``.
     """
     episode_static = compute.reuse_logits and not reads_history(actor)
-    if loss_cfg.name != "reinforce":
-        raise ConfigError("loss.name", loss_cfg.name, "'reinforce' for keys_rl.train", "loss=reinforce")
+    algo = cfg.algo
+    if algo.name != "reinforce":
+        raise ConfigError("algo", algo.name, "'reinforce' for this loss (algo=ppo|a2c train with keys_rl.algos)",
+                          "algo=reinforce")
     return ReinforceLoss(
         actor,
-        gamma=loss_cfg.gamma,
-        baseline=loss_cfg.baseline,
-        entropy_coeff=loss_cfg.entropy_coeff,
+        gamma=cfg.train.gamma,
+        baseline=algo.baseline,
+        entropy_coeff=algo.entropy_coeff,
         episode_static=episode_static,
         groups=groups,
         normalisers=compute.normalisers if episode_static else "masks",

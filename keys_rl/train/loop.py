@@ -224,7 +224,7 @@ def _build(cfg, members: list[tuple], stacked: bool, compute: Compute) -> _Run:
         env = AgentStackEnv(envs)
         uniforms = WaveUniforms(env.budget, generators, B)
         actor = make_actor(StackedPolicyNet([policy_net(a) for a in actors], B), uniform=uniforms)
-    loss_fn = build_loss(cfg.loss, actor, compute, groups=len(configs)).to(device)
+    loss_fn = build_loss(cfg, actor, compute, groups=len(configs)).to(device)
     optim = torch.optim.Adam(actor.parameters(), lr=float(tc.lr))
     updates = -(-tc.episodes // B)
     # with reuse_logits the network runs once per update: the wave's logits, with gradients, serve the loss too;
@@ -365,8 +365,8 @@ def _finish(cfg, run_dir: Path, resolved: dict, actor, ontology, curve: list, in
                 refs["exact oracle, same episodes"] = metrics["baselines"]["oracle"]["train"]
         tc = cfg.train
         plot_curves(curve, run_dir / "training_curves.png", references=refs,
-                    title=f"env {cfg.env.id}, seed {cfg.seed}: batch {tc.batch_size}, lr {tc.lr}, gamma {cfg.loss.gamma}, "
-                          f"baseline {cfg.loss.baseline}, vocab {cfg.vocab.source}/{cfg.vocab.preprocess}")
+                    title=f"env {cfg.env.id}, seed {cfg.seed}: batch {tc.batch_size}, lr {tc.lr}, gamma {cfg.train.gamma}, "
+                          f"{cfg.algo.name} (baseline {cfg.algo.get('baseline', 'critic')}), vocab {cfg.vocab.source}/{cfg.vocab.preprocess}")
     metrics["checkpoint"], metrics["run_dir"] = str(ckpt), str(run_dir)
     metrics["config"] = resolved
     metrics["seconds_total"] = time.perf_counter() - t_start
